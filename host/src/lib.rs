@@ -1,0 +1,18 @@
+//! # sapo (host)
+//!
+//! The workstation side of sapo: reading the real data set and fitting the surrogate
+//! ([`data`]), the built-in fuselage model ([`builtin`]), the exact placement solver
+//! ([`exact`]), evaluation of policies ([`eval`]), training and export of agents, figures, and
+//! the `sapo` CLI ([`cli`]).
+
+pub mod cli;
+pub mod data;
+pub mod problem;
+
+pub use problem::{Instance, Metrics, Pair, Shape, Source, Split, Surrogate};
+
+/// Bad input that is not a data-set file: a malformed checkpoint, an inconsistent option.
+/// Maps to exit code 2 like [`data::DataError`].
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct InputError(pub String);

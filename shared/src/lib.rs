@@ -1,0 +1,30 @@
+//! # sapo-core
+//!
+//! The `no_std`, heap-free core of sapo, the shape-control actuator placement and drive system
+//! for composite fuselage assembly. It runs unchanged on the Cortex-M4F actuator controller
+//! (`f32`) and on the host (`f64`):
+//!
+//! - [`plant`]: the linear surrogate `delta = psi + U F` as a borrowed, validated view.
+//! - [`lp`]: the max-gap force LP (eq. 6 of the SAPO-RL paper), an exact bounded primal
+//!   active-set method on the `k + 1 <= 19` variables, warm-started as actuators are added.
+//! - [`cert`]: an optimality certificate (dual feasibility, complementary slackness, gap).
+//!
+//! Capacities are compile-time constants ([`N_MAX`], [`M_MAX`]); sizes are runtime values below
+//! them. Nothing here allocates or panics on input: bad input is a typed error.
+#![cfg_attr(not(any(test, feature = "std")), no_std)]
+#![deny(missing_docs)]
+#![warn(clippy::unwrap_used)]
+
+pub mod cert;
+pub mod lp;
+pub mod plant;
+pub mod real;
+
+pub use real::Real;
+
+/// Largest number of gap components (2 x edge nodes) the core is built for.
+pub const N_MAX: usize = 512;
+/// Largest number of candidate actuator positions.
+pub const M_MAX: usize = 18;
+/// Largest LP dimension: the forces of up to [`M_MAX`] actuators plus the max gap `d`.
+pub const K_MAX: usize = M_MAX + 1;

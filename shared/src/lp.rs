@@ -1,0 +1,1 @@
+//! max-gap LP (under construction)
