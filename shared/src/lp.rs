@@ -1,1 +1,772 @@
-//! max-gap LP (under construction)
+//! The max-gap force LP (eq. 6 of the SAPO-RL paper) for a set `S` of actuators:
+//!
+//! ```text
+//!   f(S) = min_{F_S, d} d   s.t.  -d <= psi_i + (U_S F_S)_i <= d  (i = 0..n),  lo_j <= F_j <= hi_j
+//! ```
+//!
+//! # Method
+//! A bounded primal active-set (simplex) method on the `k + 1 <= 19` variables `z = (x, d)`, where
+//! `x_j` is the force of the `j`-th chosen actuator scaled to `[-1, 1]`
+//! (`F_j = c_j + h_j x_j`, `c_j = (lo_j + hi_j)/2`, `h_j = (hi_j - lo_j)/2`): the columns of `U`
+//! differ by two orders of magnitude, the scaled columns `a_j = h_j U_j` do not, so `f32` stays
+//! well-conditioned. The 2n row constraints `sigma (psi + A x)_i - d <= 0` (`sigma = +-1`) and the
+//! bounds `+-x_j <= 1` are never formed as a matrix: only the working set is.
+//!
+//! - **Working set:** exactly `k + 1` items, each an active row (with its sign), an active bound,
+//!   or a *free* item that pins a variable at its current value (not a real constraint: its
+//!   multiplier must be zero at the optimum, either sign may leave). The `(k+1) x (k+1)` matrix `B`
+//!   of their normals is kept as an explicit inverse, updated by a rank-one (product form) update
+//!   per pivot and refactored (Gauss-Jordan, partial pivoting) every `k + 1` pivots.
+//! - **Pivot:** multipliers `lambda = -B^-T e_d` (the `d` row of `B^-1`); the item with the most
+//!   negative multiplier (free items: `-|lambda|`) leaves; the direction is the matching column of
+//!   `B^-1`; `w = A p_x` is the only `O(nk)` step; a two-pass Harris ratio test over both signs of
+//!   every row (one `w_i` serves both) and the bounds picks the entering item with the largest
+//!   pivot among near-ties.
+//! - **Start:** every variable pinned by a free item (or its bound if it sits on one) plus the row
+//!   of largest `|r_i|`: a feasible vertex of the working-set system from any feasible point.
+//!   Cold start: `F = 0`. **Warm start** (`S -> S + {e}`, [`LpSolver::add`]): the previous optimal
+//!   point with `F_e = 0` is feasible and the previous working set stays valid; only a free item
+//!   for `e` is added, so a few pivots finish the job.
+//! - **Anti-cycling:** after `2 (k+1)` pivots without progress the solver refactors and switches to
+//!   Bland's rule (smallest index leaves and enters) until progress resumes.
+//! - **Termination:** optimal when no multiplier has the wrong sign; an iteration cap of
+//!   `30 (k+1) + 100` pivots returns [`LpError::IterationLimit`], never a wrong answer.
+//!
+//! The reported optimum is recomputed from the final forces (`delta = psi + U F`,
+//! `d = max |delta_i|`), so round-off in the iteration cannot produce an infeasible answer.
+//! [`crate::cert`] checks optimality independently.
+//!
+//! **Note:** the solver holds its last solution; cloning it gives a warm start for branching
+//! (greedy tries every candidate from the same `S`). It is `~ (n + (k+1)^2) x size_of::<T>()`
+//! bytes, all inline: no heap.
+
+use crate::plant::{Plant, PlantError};
+use crate::real::Real;
+use crate::{K_MAX, M_MAX, N_MAX};
+use core::fmt;
+
+/// Why a solve failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum LpError {
+    /// The plant or `psi` was rejected.
+    Plant(PlantError),
+    /// An actuator index is `>= m`.
+    BadActuator(u8),
+    /// The same actuator appears twice in the set.
+    DuplicateActuator(u8),
+    /// More than [`M_MAX`] actuators.
+    TooManyActuators,
+    /// [`LpSolver::add`] was called without a previous successful solve on this plant.
+    NotSolved,
+    /// The working-set matrix became singular (degenerate `U`, e.g. two identical columns).
+    Singular,
+    /// The pivot cap was reached (cycling or a badly scaled instance).
+    IterationLimit,
+}
+
+impl fmt::Display for LpError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            LpError::Plant(e) => write!(f, "{e}"),
+            LpError::BadActuator(j) => write!(f, "lp: actuator index {j} out of range"),
+            LpError::DuplicateActuator(j) => write!(f, "lp: actuator {j} chosen twice"),
+            LpError::TooManyActuators => write!(f, "lp: more than {M_MAX} actuators"),
+            LpError::NotSolved => write!(f, "lp: warm start requested before any solve"),
+            LpError::Singular => write!(f, "lp: singular working set"),
+            LpError::IterationLimit => write!(f, "lp: pivot limit reached"),
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for LpError {}
+
+impl From<PlantError> for LpError {
+    fn from(e: PlantError) -> Self {
+        LpError::Plant(e)
+    }
+}
+
+/// One member of the working set. Variable indices are positions in the chosen set.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Active {
+    /// Row `i` of the gap at its bound: `delta_i = d` (`neg = false`) or `delta_i = -d`.
+    Row {
+        /// Gap component.
+        i: u16,
+        /// `true` for the lower side `delta_i = -d`.
+        neg: bool,
+    },
+    /// Variable `j` at its upper force bound.
+    Upper(u8),
+    /// Variable `j` at its lower force bound.
+    Lower(u8),
+    /// Variable `j` pinned at its current value (not a constraint).
+    Free(u8),
+}
+
+impl Active {
+    /// A total order used by Bland's rule.
+    fn key(self) -> u32 {
+        match self {
+            Active::Free(j) => j as u32,
+            Active::Upper(j) => 64 + 2 * j as u32,
+            Active::Lower(j) => 65 + 2 * j as u32,
+            Active::Row { i, neg } => 256 + 2 * i as u32 + neg as u32,
+        }
+    }
+}
+
+/// Tolerances of the active-set method, scaled to the precision of `T`.
+#[derive(Clone, Copy, Debug)]
+struct Tol<T> {
+    /// Multiplier sign tolerance.
+    dual: T,
+    /// Smallest acceptable pivot (rate of slack decrease).
+    pivot: T,
+    /// Harris feasibility relaxation, relative to `max(1, d)`.
+    feas: T,
+}
+
+impl<T: Real> Tol<T> {
+    fn new() -> Self {
+        // f64: eps = 2.2e-16 -> dual 1e-12, pivot 1e-10, feas 1e-13.
+        // f32: eps = 1.2e-7  -> dual 5e-6,  pivot 5e-5,  feas 6e-7 (patterned on DAQP's
+        // single-precision constants, loosened by the n = 354 accumulations of a row).
+        let e = T::EPSILON;
+        let f64_like = e < T::from_f64(1e-10);
+        if f64_like {
+            Tol {
+                dual: T::from_f64(1e-12),
+                pivot: T::from_f64(1e-10),
+                feas: T::from_f64(1e-13),
+            }
+        } else {
+            Tol {
+                dual: T::from_f64(5e-6),
+                pivot: T::from_f64(5e-5),
+                feas: T::from_f64(6e-7),
+            }
+        }
+    }
+}
+
+/// The max-gap LP solver and its last solution (the warm start for the next solve).
+#[derive(Clone, Debug)]
+pub struct LpSolver<T: Real> {
+    n: usize,
+    /// Chosen actuators in order; variable `j` is actuator `set[j]`.
+    set: [u8; M_MAX],
+    k: usize,
+    /// Scaled forces.
+    x: [T; M_MAX],
+    /// Force centre and half-range per variable.
+    c: [T; M_MAX],
+    h: [T; M_MAX],
+    d: T,
+    /// Residual `r = psi + U F`.
+    r: [T; N_MAX],
+    /// Row flags: bit 0 = `+` side in the working set, bit 1 = `-` side.
+    row_flags: [u8; N_MAX],
+    work: [Active; K_MAX],
+    /// `B^-1`, row-major, `(k+1) x (k+1)` used.
+    binv: [[T; K_MAX]; K_MAX],
+    pivots: u32,
+    solved: bool,
+}
+
+impl<T: Real> Default for LpSolver<T> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<T: Real> LpSolver<T> {
+    /// An empty solver.
+    pub const fn new_const(zero: T) -> Self {
+        LpSolver {
+            n: 0,
+            set: [0; M_MAX],
+            k: 0,
+            x: [zero; M_MAX],
+            c: [zero; M_MAX],
+            h: [zero; M_MAX],
+            d: zero,
+            r: [zero; N_MAX],
+            row_flags: [0; N_MAX],
+            work: [Active::Free(0); K_MAX],
+            binv: [[zero; K_MAX]; K_MAX],
+            pivots: 0,
+            solved: false,
+        }
+    }
+
+    /// An empty solver.
+    pub fn new() -> Self {
+        Self::new_const(T::ZERO)
+    }
+
+    /// Solves `f(S)` for `set` from scratch (all forces zero at the start).
+    ///
+    /// ```
+    /// use sapo_core::{lp::LpSolver, plant::Plant};
+    /// // Two gap components, one actuator that moves both by 1e-3 per lbf.
+    /// let u = [1.0e-3f64, 1.0e-3];
+    /// let plant = Plant::new(2, 1, &u, &[-1000.0], &[1000.0]).unwrap();
+    /// let psi = [-0.5, -0.3];
+    /// let mut lp = LpSolver::new();
+    /// lp.solve(&plant, &psi, &[0]).unwrap();
+    /// // Best force shifts both by +0.4: gaps -0.1 and +0.1.
+    /// assert!((lp.mg() - 0.1).abs() < 1e-12);
+    /// let mut f = [0.0; 1];
+    /// lp.forces_full(&mut f);
+    /// assert!((f[0] - 400.0).abs() < 1e-9);
+    /// ```
+    pub fn solve(&mut self, plant: &Plant<T>, psi: &[T], set: &[u8]) -> Result<(), LpError> {
+        self.solve_from(plant, psi, set, &[])
+    }
+
+    /// Solves `f(S)` starting from the given forces (lbf, one per member of `set`, clamped to
+    /// the bounds; missing entries are zero). Any start is feasible, so this is a warm start
+    /// whenever a good point is known (e.g. a parent node's solution minus one actuator).
+    pub fn solve_from(
+        &mut self,
+        plant: &Plant<T>,
+        psi: &[T],
+        set: &[u8],
+        forces: &[T],
+    ) -> Result<(), LpError> {
+        self.solved = false;
+        plant.check_psi(psi)?;
+        if set.len() > M_MAX {
+            return Err(LpError::TooManyActuators);
+        }
+        let mut seen: u32 = 0;
+        for &e in set {
+            if e as usize >= plant.m() {
+                return Err(LpError::BadActuator(e));
+            }
+            if seen & (1 << e) != 0 {
+                return Err(LpError::DuplicateActuator(e));
+            }
+            seen |= 1 << e;
+        }
+        let n = plant.n();
+        self.n = n;
+        self.k = set.len();
+        self.set[..self.k].copy_from_slice(set);
+        self.r[..n].copy_from_slice(psi);
+        for j in 0..self.k {
+            let (lo, hi) = plant.bounds(set[j] as usize);
+            let two = T::ONE + T::ONE;
+            self.c[j] = (lo + hi) / two;
+            self.h[j] = (hi - lo) / two;
+            let f = forces.get(j).copied().unwrap_or(T::ZERO);
+            let f = if f.is_finite() { f.max(lo).min(hi) } else { T::ZERO };
+            self.x[j] = ((f - self.c[j]) / self.h[j]).max(-T::ONE).min(T::ONE);
+            let fj = self.c[j] + self.h[j] * self.x[j];
+            if fj != T::ZERO {
+                for (r, &u) in self.r[..n].iter_mut().zip(plant.column(set[j] as usize)) {
+                    *r += u * fj;
+                }
+            }
+        }
+        self.start(plant)?;
+        self.iterate(plant)?;
+        self.finish(plant, psi);
+        Ok(())
+    }
+
+    /// Warm start: adds actuator `e` to the last solved set and re-solves. The previous optimum
+    /// with `F_e = 0` is feasible and its working set stays valid.
+    pub fn add(&mut self, plant: &Plant<T>, psi: &[T], e: u8) -> Result<(), LpError> {
+        if !self.solved || self.n != plant.n() {
+            return Err(LpError::NotSolved);
+        }
+        if e as usize >= plant.m() {
+            return Err(LpError::BadActuator(e));
+        }
+        if self.set[..self.k].contains(&e) {
+            return Err(LpError::DuplicateActuator(e));
+        }
+        if self.k >= M_MAX {
+            return Err(LpError::TooManyActuators);
+        }
+        plant.check_psi(psi)?;
+        self.solved = false;
+        // The residual is recomputed from psi so that no drift accumulates across warm starts.
+        let j = self.k;
+        let (lo, hi) = plant.bounds(e as usize);
+        let two = T::ONE + T::ONE;
+        self.set[j] = e;
+        self.c[j] = (lo + hi) / two;
+        self.h[j] = (hi - lo) / two;
+        self.x[j] = (-self.c[j] / self.h[j]).max(-T::ONE).min(T::ONE);
+        self.k += 1;
+        self.recompute_residual(plant, psi);
+        // Keep the previous working set; append the free item of the new variable.
+        // The old working set (k_old + 1 items) stays at 0..=k_old; the new item goes last.
+        self.work[self.k] = Active::Free(j as u8);
+        // Rows in the working set must still be active at the new point: the residual is
+        // unchanged in exact arithmetic; re-level d to the largest of them to absorb round-off.
+        self.d = self.max_abs_residual();
+        if !self.refactor(plant) {
+            // Fall back to a fresh start at the same point.
+            self.start(plant)?;
+        }
+        self.iterate(plant)?;
+        self.finish(plant, psi);
+        Ok(())
+    }
+
+    /// The optimal maximum gap `f(S)` of the last solve.
+    #[inline]
+    pub fn mg(&self) -> T {
+        self.d
+    }
+
+    /// The chosen actuators, in the order they were added.
+    #[inline]
+    pub fn set(&self) -> &[u8] {
+        &self.set[..self.k]
+    }
+
+    /// The gap `delta = psi + U F` at the solution (length n).
+    #[inline]
+    pub fn delta(&self) -> &[T] {
+        &self.r[..self.n]
+    }
+
+    /// The force (lbf) of the `j`-th chosen actuator.
+    #[inline]
+    pub fn force(&self, j: usize) -> T {
+        self.c[j] + self.h[j] * self.x[j]
+    }
+
+    /// All forces (lbf) by actuator index into `out` (length >= m); zero for unused actuators.
+    pub fn forces_full(&self, out: &mut [T]) {
+        for o in out.iter_mut() {
+            *o = T::ZERO;
+        }
+        for j in 0..self.k {
+            if let Some(o) = out.get_mut(self.set[j] as usize) {
+                *o = self.force(j);
+            }
+        }
+    }
+
+    /// Forces (lbf) in the order of [`LpSolver::set`] into `out` (length >= k).
+    pub fn forces_in_order(&self, out: &mut [T]) {
+        for (j, o) in out.iter_mut().enumerate().take(self.k) {
+            *o = self.force(j);
+        }
+    }
+
+    /// Pivots taken by the last solve.
+    #[inline]
+    pub fn pivots(&self) -> u32 {
+        self.pivots
+    }
+
+    /// Whether the last solve succeeded (its solution is a valid warm start).
+    #[inline]
+    pub fn is_solved(&self) -> bool {
+        self.solved
+    }
+
+    /// The final working set (for the certificate).
+    pub fn working_set(&self) -> &[Active] {
+        &self.work[..self.k + 1]
+    }
+
+    /// Scaled half-range `h_j` and centre `c_j` of variable `j` (for the certificate).
+    pub fn scaling(&self, j: usize) -> (T, T) {
+        (self.c[j], self.h[j])
+    }
+
+    // ----------------------------------------------------------------------------------------
+
+    fn recompute_residual(&mut self, plant: &Plant<T>, psi: &[T]) {
+        let n = self.n;
+        self.r[..n].copy_from_slice(&psi[..n]);
+        for j in 0..self.k {
+            let fj = self.force(j);
+            if fj != T::ZERO {
+                for (r, &u) in self.r[..n].iter_mut().zip(plant.column(self.set[j] as usize)) {
+                    *r += u * fj;
+                }
+            }
+        }
+    }
+
+    fn max_abs_residual(&self) -> T {
+        self.r[..self.n].iter().fold(T::ZERO, |a, &v| a.max(v.abs()))
+    }
+
+    fn argmax_abs_residual(&self) -> (usize, T) {
+        let mut best = 0;
+        let mut bv = T::ZERO;
+        for (i, &v) in self.r[..self.n].iter().enumerate() {
+            let a = v.abs();
+            if a > bv {
+                bv = a;
+                best = i;
+            }
+        }
+        (best, bv)
+    }
+
+    /// Working set at the current point: bounds or free items for every variable, plus the row
+    /// of largest |r_i|.
+    fn start(&mut self, plant: &Plant<T>) -> Result<(), LpError> {
+        for j in 0..self.k {
+            self.work[j] = if self.x[j] >= T::ONE {
+                Active::Upper(j as u8)
+            } else if self.x[j] <= -T::ONE {
+                Active::Lower(j as u8)
+            } else {
+                Active::Free(j as u8)
+            };
+        }
+        let (i, v) = self.argmax_abs_residual();
+        self.work[self.k] = Active::Row {
+            i: i as u16,
+            neg: self.r[i] < T::ZERO,
+        };
+        self.d = v;
+        if self.refactor(plant) {
+            Ok(())
+        } else {
+            Err(LpError::Singular)
+        }
+    }
+
+    /// The normal of a working-set item, as a dense vector of length k + 1.
+    pub(crate) fn normal(&self, plant: &Plant<T>, a: Active, out: &mut [T; K_MAX]) {
+        let k = self.k;
+        for o in out[..=k].iter_mut() {
+            *o = T::ZERO;
+        }
+        match a {
+            Active::Row { i, neg } => {
+                let i = i as usize;
+                let n = self.n;
+                let u = plant.u();
+                for j in 0..k {
+                    let v = self.h[j] * u[self.set[j] as usize * n + i];
+                    out[j] = if neg { -v } else { v };
+                }
+                out[k] = -T::ONE;
+            }
+            Active::Upper(j) | Active::Free(j) => out[j as usize] = T::ONE,
+            Active::Lower(j) => out[j as usize] = -T::ONE,
+        }
+    }
+
+    /// Rebuilds `B^-1` from the working set by Gauss-Jordan with partial pivoting, and the row
+    /// flags. Returns `false` if `B` is singular.
+    fn refactor(&mut self, plant: &Plant<T>) -> bool {
+        let kk = self.k + 1;
+        let mut a = [[T::ZERO; K_MAX]; K_MAX];
+        let mut nrm = [T::ZERO; K_MAX];
+        let mut scale = T::ZERO;
+        for (row, item) in self.work[..kk].iter().enumerate() {
+            self.normal(plant, *item, &mut nrm);
+            a[row][..kk].copy_from_slice(&nrm[..kk]);
+            for v in &nrm[..kk] {
+                scale = scale.max(v.abs());
+            }
+        }
+        for f in self.row_flags[..self.n].iter_mut() {
+            *f = 0;
+        }
+        for item in &self.work[..kk] {
+            if let Active::Row { i, neg } = *item {
+                self.row_flags[i as usize] |= if neg { 2 } else { 1 };
+            }
+        }
+        let mut inv = [[T::ZERO; K_MAX]; K_MAX];
+        for (i, row) in inv.iter_mut().enumerate().take(kk) {
+            row[i] = T::ONE;
+        }
+        let tiny = T::EPSILON * T::from_f64(64.0) * scale.max(T::ONE);
+        for col in 0..kk {
+            let mut p = col;
+            let mut pv = a[col][col].abs();
+            for r in col + 1..kk {
+                if a[r][col].abs() > pv {
+                    pv = a[r][col].abs();
+                    p = r;
+                }
+            }
+            if !(pv > tiny) {
+                return false;
+            }
+            a.swap(col, p);
+            inv.swap(col, p);
+            let piv = a[col][col];
+            for c in 0..kk {
+                a[col][c] = a[col][c] / piv;
+                inv[col][c] = inv[col][c] / piv;
+            }
+            for r in 0..kk {
+                if r != col {
+                    let f = a[r][col];
+                    if f != T::ZERO {
+                        for c in 0..kk {
+                            a[r][c] -= f * a[col][c];
+                            inv[r][c] -= f * inv[col][c];
+                        }
+                    }
+                }
+            }
+        }
+        // `inv` is A^-1 where row `row` of A is the normal of work[row]; we need B^-1 with the
+        // same convention (B's rows are the normals), so `binv = inv` directly: B^-1 e_a is
+        // column a.
+        self.binv = inv;
+        true
+    }
+
+    fn iterate(&mut self, plant: &Plant<T>) -> Result<(), LpError> {
+        let tol = Tol::<T>::new();
+        let k = self.k;
+        let kk = k + 1;
+        let n = self.n;
+        let cap = 30 * kk as u32 + 100;
+        let mut since_refactor = 0usize;
+        let mut stall = 0usize;
+        let mut bland = false;
+        self.pivots = 0;
+        let mut w = [T::ZERO; N_MAX];
+        let mut nq = [T::ZERO; K_MAX];
+        loop {
+            // Multipliers: lambda_a = -binv[k][a].
+            let mut leave = usize::MAX;
+            let mut best = T::ZERO;
+            let mut best_key = u32::MAX;
+            for a in 0..kk {
+                let lam = -self.binv[k][a];
+                let viol = match self.work[a] {
+                    Active::Free(_) => -lam.abs(),
+                    _ => lam,
+                };
+                if viol < -tol.dual {
+                    if bland {
+                        let key = self.work[a].key();
+                        if key < best_key {
+                            best_key = key;
+                            leave = a;
+                        }
+                    } else if viol < best {
+                        best = viol;
+                        leave = a;
+                    }
+                }
+            }
+            if leave == usize::MAX {
+                return Ok(());
+            }
+            if self.pivots >= cap {
+                return Err(LpError::IterationLimit);
+            }
+            self.pivots += 1;
+            let lam = -self.binv[k][leave];
+            // Direction p = -B^-1 e_leave (lambda < 0), +B^-1 e_leave (free with lambda > 0).
+            let sgn = if lam < T::ZERO { -T::ONE } else { T::ONE };
+            let mut p = [T::ZERO; K_MAX];
+            for r in 0..kk {
+                p[r] = sgn * self.binv[r][leave];
+            }
+            let pd = p[k];
+            // w = A p_x
+            for v in w[..n].iter_mut() {
+                *v = T::ZERO;
+            }
+            for j in 0..k {
+                let s = p[j] * self.h[j];
+                if s != T::ZERO {
+                    for (wi, &u) in w[..n].iter_mut().zip(plant.column(self.set[j] as usize)) {
+                        *wi += s * u;
+                    }
+                }
+            }
+            // Ratio test (two-pass Harris; Bland: smallest ratio, ties by key).
+            let feas = tol.feas * self.d.max(T::ONE);
+            let mut tmax = T::ZERO;
+            let mut have = false;
+            // Pass 1: the relaxed step bound.
+            let consider = |slack: T, rate: T, tmax: &mut T, have: &mut bool| {
+                if rate > tol.pivot {
+                    let s = slack.max(T::ZERO);
+                    let t = (s + feas) / rate;
+                    if !*have || t < *tmax {
+                        *tmax = t;
+                        *have = true;
+                    }
+                }
+            };
+            for i in 0..n {
+                let fl = self.row_flags[i];
+                let up = self.d - self.r[i];
+                let dn = self.d + self.r[i];
+                if fl & 1 == 0 {
+                    consider(up, w[i] - pd, &mut tmax, &mut have);
+                }
+                if fl & 2 == 0 {
+                    consider(dn, -w[i] - pd, &mut tmax, &mut have);
+                }
+            }
+            // Bounds in the working set have p_j = 0 (or -1 for the leaving one), so the rate
+            // test alone excludes them.
+            for j in 0..k {
+                consider(T::ONE - self.x[j], p[j], &mut tmax, &mut have);
+                consider(T::ONE + self.x[j], -p[j], &mut tmax, &mut have);
+            }
+            if !have {
+                // Cannot happen for n >= 1 (d decreases, some row side must block); treat as a
+                // breakdown rather than trusting an unbounded step.
+                return Err(LpError::Singular);
+            }
+            // Pass 2: among items whose exact ratio is within tmax, the largest rate (Bland: the
+            // smallest ratio, smallest key).
+            let mut enter: Option<(Active, T, T)> = None; // (item, step, rate)
+            let pick = |item: Active, slack: T, rate: T, enter: &mut Option<(Active, T, T)>| {
+                if rate > tol.pivot {
+                    let s = slack.max(T::ZERO);
+                    let t = s / rate;
+                    if t <= tmax {
+                        let better = match *enter {
+                            None => true,
+                            Some((it, bt, br)) => {
+                                if bland {
+                                    t < bt || (t == bt && item.key() < it.key())
+                                } else {
+                                    rate > br
+                                }
+                            }
+                        };
+                        if better {
+                            *enter = Some((item, t, rate));
+                        }
+                    }
+                }
+            };
+            for i in 0..n {
+                let fl = self.row_flags[i];
+                if fl & 1 == 0 {
+                    pick(
+                        Active::Row { i: i as u16, neg: false },
+                        self.d - self.r[i],
+                        w[i] - pd,
+                        &mut enter,
+                    );
+                }
+                if fl & 2 == 0 {
+                    pick(
+                        Active::Row { i: i as u16, neg: true },
+                        self.d + self.r[i],
+                        -w[i] - pd,
+                        &mut enter,
+                    );
+                }
+            }
+            for j in 0..k {
+                pick(Active::Upper(j as u8), T::ONE - self.x[j], p[j], &mut enter);
+                pick(Active::Lower(j as u8), T::ONE + self.x[j], -p[j], &mut enter);
+            }
+            let Some((item, t, _rate)) = enter else {
+                return Err(LpError::Singular);
+            };
+            // Step.
+            if t > T::ZERO {
+                for j in 0..k {
+                    self.x[j] += t * p[j];
+                }
+                for i in 0..n {
+                    self.r[i] += t * w[i];
+                }
+                self.d += t * pd;
+            }
+            // Snap the entering bound exactly.
+            match item {
+                Active::Upper(j) => self.x[j as usize] = T::ONE,
+                Active::Lower(j) => self.x[j as usize] = -T::ONE,
+                _ => {}
+            }
+            for j in 0..k {
+                self.x[j] = self.x[j].max(-T::ONE).min(T::ONE);
+            }
+            // Progress bookkeeping for the anti-cycling rule.
+            let gain = -(t * pd);
+            if gain <= T::from_f64(1e-9) * self.d.max(T::from_f64(1e-9)) {
+                stall += 1;
+                if stall >= 2 * kk && !bland {
+                    bland = true;
+                    since_refactor = usize::MAX; // force a refactor below
+                }
+            } else {
+                stall = 0;
+                bland = false;
+            }
+            // Replace work[leave] by item.
+            let old = self.work[leave];
+            if let Active::Row { i, neg } = old {
+                self.row_flags[i as usize] &= !(if neg { 2 } else { 1 });
+            }
+            if let Active::Row { i, neg } = item {
+                self.row_flags[i as usize] |= if neg { 2 } else { 1 };
+            }
+            self.work[leave] = item;
+            since_refactor = since_refactor.saturating_add(1);
+            if since_refactor >= kk {
+                if !self.refactor(plant) {
+                    return Err(LpError::Singular);
+                }
+                since_refactor = 0;
+            } else {
+                // Product-form update: alpha = n_q . col_leave.
+                self.normal(plant, item, &mut nq);
+                let mut row = [T::ZERO; K_MAX]; // n_q^T B^-1
+                for c in 0..kk {
+                    let mut s = T::ZERO;
+                    for r in 0..kk {
+                        s += nq[r] * self.binv[r][c];
+                    }
+                    row[c] = s;
+                }
+                let alpha = row[leave];
+                if !(alpha.abs() > tol.pivot * T::from_f64(1e-3)) {
+                    if !self.refactor(plant) {
+                        return Err(LpError::Singular);
+                    }
+                    since_refactor = 0;
+                    continue;
+                }
+                for r in 0..kk {
+                    self.binv[r][leave] = self.binv[r][leave] / alpha;
+                }
+                for c in 0..kk {
+                    if c != leave {
+                        let f = row[c];
+                        if f != T::ZERO {
+                            for r in 0..kk {
+                                let v = self.binv[r][leave];
+                                self.binv[r][c] -= f * v;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Recomputes the residual from the final forces (no drift from the incremental updates)
+    /// and reports the max gap those forces achieve.
+    fn finish(&mut self, plant: &Plant<T>, psi: &[T]) {
+        self.recompute_residual(plant, psi);
+        self.d = self.max_abs_residual();
+        self.solved = true;
+    }
+}
