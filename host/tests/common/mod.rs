@@ -1,0 +1,21 @@
+//! Locating the real data set for tests: `SAPO_DATA`, else `../shared/data/lutz2024` beside the
+//! repository. Missing data fails loudly under CI and is skipped with a notice elsewhere.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+/// The data directory, or `None` (after a notice) when it is absent outside CI.
+pub fn data_dir() -> Option<PathBuf> {
+    let dir = match std::env::var_os("SAPO_DATA") {
+        Some(d) => PathBuf::from(d),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/lutz2024"),
+    };
+    if dir.join("pairs.csv").is_file() {
+        return Some(dir);
+    }
+    if std::env::var_os("CI").is_some() {
+        panic!("real data set not found at {} (set SAPO_DATA); required under CI", dir.display());
+    }
+    eprintln!("notice: real data set not found at {}; skipping", dir.display());
+    None
+}

@@ -1,0 +1,269 @@
+//! The MDP state of SAPO-RL (section 3.3 of the paper): `U` and `psi` projected onto the
+//! orthogonal complement of `span(U_S)` for the chosen set `S`.
+//!
+//! `U_o(S)` has the columns `P_e = (I - Q Q^T) u_e`, `psi_o(S) = (I - Q Q^T) psi`, where `Q` is an
+//! orthonormal basis of `span(U_S)`. By eq. 8 the greedy gain of adding `e` depends on `S` only
+//! through `(P_e, psi_o)`, which is why this is the state. Each non-zero vector is
+//! L2-normalised before it reaches the network (the norms shrink as `S` grows), chosen actuators
+//! give zero rows, and a bit mask marks them.
+//!
+//! # Incremental update
+//! Modified Gram-Schmidt without storing `Q`: when `e` joins `S`, `q = P_e / |P_e|` and every
+//! other column and `psi_o` lose their component along `q` (`P_j -= q (q . P_j)`), `O(nm)` per
+//! pick. Because each `P_j` has already been orthogonalised against every earlier `q`, this is
+//! MGS; its loss of orthogonality (`~ eps cond(U_S)`) only perturbs network features, which the
+//! int8 network quantises to 1/127 anyway. The LP never reads this state.
+//!
+//! # Ambiguities in the paper, and what is chosen here
+//! - The paper calls `U_o` "projecting onto the subspace `U_S`" but defines it as orthogonal
+//!   vectors; the orthogonal complement is meant (the chosen rows become zero, as it says).
+//! - "Non-zero" is taken relative: a column whose projection is below `1e-6` (f32: `1e-4`) of its
+//!   original norm lies in `span(U_S)` and is reported as zero.
+//! - The paper's state is `(m+1) x (n+1)` with `psi_o` as an extra row and the mask as an extra
+//!   column; the network input (section 3.4, Fig. 5) repeats `psi_o` on every row. Both views are
+//!   derived from this struct: [`ProjectionState::features_row`] and
+//!   [`ProjectionState::chosen_mask`].
+//!
+//! **Note:** memory is `(N_MAX x M_MAX + N_MAX) x size_of::<T>()`, 38 KB for f32; no heap.
+
+use crate::plant::{Plant, PlantError};
+use crate::real::Real;
+use crate::{M_MAX, N_MAX};
+
+/// Why a feature row could not be written.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum StateError {
+    /// The plant or `psi` was rejected.
+    Plant(PlantError),
+    /// Actuator index out of range or already chosen.
+    BadActuator(u8),
+    /// The output buffer has the wrong length (expected, got).
+    Length(usize, usize),
+}
+
+impl core::fmt::Display for StateError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            StateError::Plant(e) => write!(f, "{e}"),
+            StateError::BadActuator(e) => write!(f, "state: actuator {e} out of range or chosen"),
+            StateError::Length(e, g) => write!(f, "state: buffer length {g}, expected {e}"),
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for StateError {}
+
+impl From<PlantError> for StateError {
+    fn from(e: PlantError) -> Self {
+        StateError::Plant(e)
+    }
+}
+
+/// `U_o(S)`, `psi_o(S)` and the chosen mask, updated one pick at a time.
+#[derive(Clone, Debug)]
+pub struct ProjectionState<T: Real> {
+    n: usize,
+    m: usize,
+    /// Projected columns, column-major `n x m`.
+    p: [T; N_MAX * M_MAX],
+    /// Squared norms of the original columns (for the relative zero test).
+    u_norm2: [T; M_MAX],
+    psi_o: [T; N_MAX],
+    psi_norm2: T,
+    chosen: u32,
+}
+
+impl<T: Real> Default for ProjectionState<T> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<T: Real> ProjectionState<T> {
+    /// An empty state (call [`ProjectionState::reset`] before use).
+    pub fn new() -> Self {
+        ProjectionState {
+            n: 0,
+            m: 0,
+            p: [T::ZERO; N_MAX * M_MAX],
+            u_norm2: [T::ZERO; M_MAX],
+            psi_o: [T::ZERO; N_MAX],
+            psi_norm2: T::ZERO,
+            chosen: 0,
+        }
+    }
+
+    fn rel_zero() -> T {
+        if T::EPSILON < T::from_f64(1e-10) {
+            T::from_f64(1e-12) // squared: 1e-6 relative
+        } else {
+            T::from_f64(1e-8) // squared: 1e-4 relative
+        }
+    }
+
+    /// The state for `S = {}`: `U_o = U`, `psi_o = psi`.
+    pub fn reset(&mut self, plant: &Plant<T>, psi: &[T]) -> Result<(), StateError> {
+        plant.check_psi(psi)?;
+        let (n, m) = (plant.n(), plant.m());
+        self.n = n;
+        self.m = m;
+        self.chosen = 0;
+        for j in 0..m {
+            let col = plant.column(j);
+            self.p[j * n..(j + 1) * n].copy_from_slice(col);
+            self.u_norm2[j] = dot(col, col);
+        }
+        self.psi_o[..n].copy_from_slice(psi);
+        self.psi_norm2 = dot(psi, psi);
+        Ok(())
+    }
+
+    /// Adds actuator `e` to `S` and projects every other column and `psi_o` off its direction.
+    pub fn push(&mut self, e: u8) -> Result<(), StateError> {
+        let eu = e as usize;
+        if eu >= self.m || self.chosen & (1 << eu) != 0 {
+            return Err(StateError::BadActuator(e));
+        }
+        let n = self.n;
+        self.chosen |= 1 << eu;
+        let mut q = [T::ZERO; N_MAX];
+        q[..n].copy_from_slice(&self.p[eu * n..(eu + 1) * n]);
+        let nq2 = dot(&q[..n], &q[..n]);
+        // Zero the chosen column in any case.
+        for v in self.p[eu * n..(eu + 1) * n].iter_mut() {
+            *v = T::ZERO;
+        }
+        if !(nq2 > Self::rel_zero() * self.u_norm2[eu]) || !(nq2 > T::ZERO) {
+            // u_e already lies in span(U_S): the subspace does not grow.
+            return Ok(());
+        }
+        let inv = T::ONE / nq2.sqrt();
+        for v in q[..n].iter_mut() {
+            *v *= inv;
+        }
+        for j in 0..self.m {
+            if self.chosen & (1 << j) != 0 {
+                continue;
+            }
+            let col = &mut self.p[j * n..(j + 1) * n];
+            let a = dot(&q[..n], col);
+            for (c, &qi) in col.iter_mut().zip(&q[..n]) {
+                *c -= a * qi;
+            }
+        }
+        let a = dot(&q[..n], &self.psi_o[..n]);
+        for (c, &qi) in self.psi_o[..n].iter_mut().zip(&q[..n]) {
+            *c -= a * qi;
+        }
+        Ok(())
+    }
+
+    /// Number of gap components.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    /// Bit `e` set for every chosen actuator.
+    pub fn chosen_mask(&self) -> u32 {
+        self.chosen
+    }
+
+    /// The projected column `P_e` (unnormalised; zero for chosen actuators).
+    pub fn column(&self, e: usize) -> &[T] {
+        &self.p[e * self.n..(e + 1) * self.n]
+    }
+
+    /// The projected gap `psi_o` (unnormalised).
+    pub fn psi_o(&self) -> &[T] {
+        &self.psi_o[..self.n]
+    }
+
+    /// `|P_e|` relative to `|u_e|` (0 for chosen or spanned actuators).
+    pub fn relative_norm(&self, e: usize) -> T {
+        if e >= self.m || self.u_norm2[e] == T::ZERO {
+            return T::ZERO;
+        }
+        let c = self.column(e);
+        (dot(c, c) / self.u_norm2[e]).sqrt()
+    }
+
+    /// `|psi_o| / |psi|`.
+    pub fn psi_relative_norm(&self) -> T {
+        if self.psi_norm2 == T::ZERO {
+            return T::ZERO;
+        }
+        (dot(self.psi_o(), self.psi_o()) / self.psi_norm2).sqrt()
+    }
+
+    /// Writes `v / |v|` into `out` (zeros when `v` is zero relative to `ref_norm2`).
+    fn write_normalised(v: &[T], ref_norm2: T, out: &mut [T]) {
+        let n2 = dot(v, v);
+        if n2 > Self::rel_zero() * ref_norm2 && n2 > T::ZERO {
+            let inv = T::ONE / n2.sqrt();
+            for (o, &x) in out.iter_mut().zip(v) {
+                *o = x * inv;
+            }
+        } else {
+            for o in out.iter_mut() {
+                *o = T::ZERO;
+            }
+        }
+    }
+
+    /// The network input row of actuator `e` (section 3.4): `[u_o,norm^e, psi_o,norm]`, 2n values,
+    /// and with `delta = Some(..)` a third block `delta / |delta|` (3n values). Chosen actuators
+    /// give a zero `u` block.
+    pub fn features_row(&self, e: usize, delta: Option<&[T]>, out: &mut [T]) -> Result<(), StateError> {
+        let n = self.n;
+        let want = if delta.is_some() { 3 * n } else { 2 * n };
+        if out.len() != want {
+            return Err(StateError::Length(want, out.len()));
+        }
+        if e >= self.m {
+            return Err(StateError::BadActuator(e as u8));
+        }
+        if self.chosen & (1 << e) != 0 {
+            for o in out[..n].iter_mut() {
+                *o = T::ZERO;
+            }
+        } else {
+            Self::write_normalised(self.column(e), self.u_norm2[e], &mut out[..n]);
+        }
+        Self::write_normalised(self.psi_o(), self.psi_norm2, &mut out[n..2 * n]);
+        if let Some(d) = delta {
+            if d.len() != n {
+                return Err(StateError::Length(n, d.len()));
+            }
+            let d2 = dot(d, d);
+            // delta is compared with its own norm only (it never lies in a subspace).
+            Self::write_normalised(d, d2, &mut out[2 * n..]);
+        }
+        Ok(())
+    }
+
+    /// The normalised projected gap `psi_o,norm` into `out` (length n).
+    pub fn psi_o_norm(&self, out: &mut [T]) {
+        Self::write_normalised(self.psi_o(), self.psi_norm2, &mut out[..self.n]);
+    }
+}
+
+/// Dot product with four independent accumulators (pipelines well on an FPU).
+#[inline]
+pub fn dot<T: Real>(a: &[T], b: &[T]) -> T {
+    let len = a.len().min(b.len());
+    let (mut s0, mut s1, mut s2, mut s3) = (T::ZERO, T::ZERO, T::ZERO, T::ZERO);
+    let chunks = len / 4;
+    for c in 0..chunks {
+        let i = 4 * c;
+        s0 += a[i] * b[i];
+        s1 += a[i + 1] * b[i + 1];
+        s2 += a[i + 2] * b[i + 2];
+        s3 += a[i + 3] * b[i + 3];
+    }
+    for i in 4 * chunks..len {
+        s0 += a[i] * b[i];
+    }
+    (s0 + s1) + (s2 + s3)
+}
