@@ -1,3 +1,374 @@
+//! The actuator controller image for a Cortex-M4F (`thumbv7em-none-eabihf`), run without a
+//! probe in QEMU's `mps2-an386`. See `firmware/README.md`.
+//!
+//! Thin by design: it parses the model built into flash, puts the core's
+//! [`sapo_core::controller::Controller`] in a static and binds its traits to this board
+//! (semihosting file link, recording actuator bank, SysTick clock). Everything that decides
+//! anything is in `sapo-core`, shared with the desktop sim and the tests.
+//!
+//! - `cargo run -p firmware --release --target thumbv7em-none-eabihf` (no arguments): a
+//!   self-check (DSP kernel against the portable one, then episodes on a built-in gap) that
+//!   prints instructions per episode and the peak stack; exits 0 when everything passed.
+//! - `... -- REQUESTS [REPLIES]`: serves every plan-request frame in the host file
+//!   `REQUESTS` and writes the reply frames to `REPLIES` (binary) or, without it, as hex lines.
+//!
+//! On the host target this is an empty program, so the workspace builds and tests everywhere.
 #![cfg_attr(target_os = "none", no_std, no_main)]
+
+#[cfg(target_os = "none")]
+mod bank;
+#[cfg(target_os = "none")]
+mod counter;
+#[cfg(target_os = "none")]
+mod link;
+#[cfg(target_os = "none")]
+mod model;
+#[cfg(target_os = "none")]
+mod semi;
+#[cfg(target_os = "none")]
+mod stack;
+
+#[cfg(target_os = "none")]
+mod app {
+    use crate::bank::RecordingBank;
+    use crate::counter::Counter;
+    use crate::link::{SemiLink, Sink};
+    use crate::{model, semi, stack};
+    use core::fmt::Write;
+    use cortex_m_rt::{entry, exception, ExceptionFrame};
+    use sapo_core::blob::{parse_qnet, parse_surrogate};
+    use sapo_core::controller::{Clock, Controller, ControllerMemory, Stats};
+    use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule};
+    use sapo_core::qnet::{kernel, QScratch};
+    use sapo_core::N_MAX;
+
+    /// The controller's working memory (about 70 KB): a zero-initialised static in `.bss`.
+    static mut MEMORY: ControllerMemory = ControllerMemory::new();
+
+    /// Nominal core clock of the target (STM32F407).
+    const CORE_HZ: f64 = 168.0e6;
+
+    fn fail(out: &mut semi::File, what: &str) -> ! {
+        let _ = writeln!(out, "FAIL: {what}");
+        semi::exit(false)
+    }
+
+    #[entry]
+    fn main() -> ! {
+        stack::paint();
+        let Ok(mut out) = semi::File::stdout() else {
+            semi::exit(false)
+        };
+        let Some(cp) = cortex_m::Peripherals::take() else {
+            fail(&mut out, "core peripherals taken")
+        };
+        let mut counter = Counter::start(cp.SYST);
+        let (ticks, per_tick) = counter.calibrate(1_000_000);
+        let _ = writeln!(out, "counter: 2000000 loop instructions = {ticks} SysTick ticks -> {per_tick} instructions per tick");
+
+        let sv = match parse_surrogate(model::surrogate()) {
+            Ok(s) => s,
+            Err(e) => {
+                let _ = writeln!(out, "surrogate blob: {e}");
+                fail(&mut out, "model")
+            }
+        };
+        let plant = match sv.plant() {
+            Ok(p) => p,
+            Err(e) => {
+                let _ = writeln!(out, "surrogate: {e}");
+                fail(&mut out, "model")
+            }
+        };
+        let net = if model::weights().is_empty() {
+            None
+        } else {
+            match parse_qnet(model::weights()) {
+                Ok(q) => Some(q),
+                Err(e) => {
+                    let _ = writeln!(out, "weight blob: {e}");
+                    fail(&mut out, "model")
+                }
+            }
+        };
+        match &net {
+            Some(q) => {
+                let (h1, h2) = q.hidden();
+                let _ = writeln!(
+                    out,
+                    "model: n = {}, m = {}, int8 Q-network {} -> {h1} -> {h2} -> 1 ({} B weights, {} B surrogate)",
+                    plant.n(),
+                    plant.m(),
+                    q.in_dim(),
+                    model::weights().len(),
+                    model::surrogate().len()
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    out,
+                    "model: n = {}, m = {}, no weights: greedy",
+                    plant.n(),
+                    plant.m()
+                );
+            }
+        }
+        // SAFETY: `main` runs once, so this is the only reference to the static ever made.
+        let mem = unsafe { &mut *core::ptr::addr_of_mut!(MEMORY) };
+        let mut ctrl = match Controller::new(plant, net, mem) {
+            Ok(c) => c,
+            Err(e) => {
+                let _ = writeln!(out, "{e}");
+                fail(&mut out, "controller")
+            }
+        };
+        let mut bank = RecordingBank::new(ctrl.plant().m());
+
+        let mut line = [0u8; 512];
+        let cmdline = semi::cmdline(&mut line).unwrap_or("");
+        // The first word is the program (QEMU passes the kernel path when there are no args).
+        let mut words = cmdline.split(' ').filter(|w| !w.is_empty()).skip(1);
+        let ok = match words.next() {
+            None => self_check(&mut ctrl, &mut bank, &mut counter, &mut out),
+            Some(requests) => serve(
+                &mut ctrl,
+                &mut bank,
+                &mut counter,
+                &mut out,
+                requests,
+                words.next(),
+            ),
+        };
+        let (used, avail) = stack::peak();
+        let _ = writeln!(out, "stack: peak {used} of {avail} bytes");
+        let _ = writeln!(out, "{}", if ok { "PASS" } else { "FAIL" });
+        semi::exit(ok)
+    }
+
+    fn report(out: &mut semi::File, reply: &PlanReply, st: Stats, bank: &mut RecordingBank) {
+        let (commands, zeroed) = bank.take_commands();
+        let _ = write!(
+            out,
+            "reply id={} status={} detail={} actuators=[",
+            reply.id, reply.status, reply.detail
+        );
+        for (i, e) in reply.chosen.iter().enumerate() {
+            let _ = write!(out, "{}{e}", if i > 0 { "," } else { "" });
+        }
+        let _ = write!(out, "] forces=[");
+        for (i, f) in reply.forces.iter().enumerate() {
+            let _ = write!(out, "{}{f:.2}", if i > 0 { "," } else { "" });
+        }
+        let _ = writeln!(
+            out,
+            "] mg_before={:.6} mg_after={:.6} lp_solves={} commands={commands} zero_all={zeroed}",
+            reply.mg_before, reply.mg_after, st.lp_solves
+        );
+        let _ = writeln!(
+            out,
+            "  episode {} instructions ({:.1} ms at 168 MHz), request {} instructions ({:.1} ms)",
+            st.episode_ticks,
+            st.episode_ticks as f64 / CORE_HZ * 1e3,
+            st.request_ticks,
+            st.request_ticks as f64 / CORE_HZ * 1e3
+        );
+        // The commanded state of every actuator, as the bank saw it.
+        let _ = write!(out, "  bank=[");
+        for (j, f) in bank.forces[..bank.m].iter().enumerate() {
+            let _ = write!(out, "{}{f:.2}", if j > 0 { "," } else { "" });
+        }
+        let _ = writeln!(out, "]");
+    }
+
+    fn serve(
+        ctrl: &mut Controller<'_>,
+        bank: &mut RecordingBank,
+        counter: &mut Counter,
+        out: &mut semi::File,
+        requests: &str,
+        replies: Option<&str>,
+    ) -> bool {
+        let Ok(input) = semi::File::open_read(requests) else {
+            let _ = writeln!(out, "cannot open {requests}");
+            return false;
+        };
+        let sink = match replies {
+            Some(p) => match semi::File::create(p) {
+                Ok(f) => Sink::File(f),
+                Err(_) => {
+                    let _ = writeln!(out, "cannot create {p}");
+                    return false;
+                }
+            },
+            None => match semi::File::stdout() {
+                Ok(f) => Sink::Hex(f),
+                Err(_) => return false,
+            },
+        };
+        let mut link = SemiLink::new(input, sink);
+        let mut console = match semi::File::stdout() {
+            Ok(f) => f,
+            Err(_) => return false,
+        };
+        let r = ctrl.poll(&mut link, bank, counter, |reply, st, bank| {
+            report(&mut console, reply, st, bank)
+        });
+        match r {
+            Ok(n) => {
+                let _ = writeln!(out, "served {n} requests ({} bytes in)", link.read);
+                true
+            }
+            Err(_) => {
+                let _ = writeln!(out, "link write failed");
+                false
+            }
+        }
+    }
+
+    /// The DSP kernel (SMLAD) against the portable one on pseudo-random vectors of every tail
+    /// length; returns the number of mismatches.
+    fn kernel_check() -> (u32, u32) {
+        let mut seed = 0x2545_F491u32;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            (seed >> 24) as u8 as i8
+        };
+        let mut x = [0i8; 360];
+        let mut wa = [0i8; 360];
+        let mut wb = [0i8; 360];
+        let mut packed = [0u32; kernel::packed_words(360)];
+        let (mut cases, mut bad) = (0, 0);
+        for len in (0..=40).chain([354, 355, 357, 360]) {
+            for v in x[..len]
+                .iter_mut()
+                .chain(wa[..len].iter_mut())
+                .chain(wb[..len].iter_mut())
+            {
+                *v = next();
+            }
+            let words = kernel::pack(&x[..len], &mut packed);
+            let tail = &x[4 * (len / 4)..len];
+            let (a, b) = kernel::dot2_packed(&wa[..len], &wb[..len], &packed[..words], tail);
+            let c = kernel::dot1_packed(&wa[..len], &packed[..words], tail);
+            cases += 1;
+            if a != kernel::dot_ref(&wa[..len], &x[..len])
+                || b != kernel::dot_ref(&wb[..len], &x[..len])
+                || c != a
+            {
+                bad += 1;
+            }
+        }
+        (cases, bad)
+    }
+
+    fn self_check(
+        ctrl: &mut Controller<'_>,
+        bank: &mut RecordingBank,
+        counter: &mut Counter,
+        out: &mut semi::File,
+    ) -> bool {
+        let (cases, bad) = kernel_check();
+        let _ =
+            writeln!(
+            out,
+            "kernel: {} SMLAD/SXTB16 ({}) vs portable dot product: {cases} cases, {bad} mismatches",
+            if kernel::NATIVE_DSP { "native" } else { "emulated" },
+            if kernel::NATIVE_DSP { "inline asm" } else { "software" }
+        );
+        let mut ok = bad == 0;
+        if let Some(q) = ctrl.qnet() {
+            // The int8 pass alone: one step's shared blocks and one candidate row.
+            let mut scratch = QScratch::new();
+            let n = q.n();
+            let mut x = [0f32; 2 * N_MAX];
+            for (i, v) in x[..(q.features().blocks() - 1) * n].iter_mut().enumerate() {
+                *v = 0.05 * libm::sinf(0.1 * i as f32);
+            }
+            let t0 = counter.now();
+            let r0 = q.begin_step(&x[..(q.features().blocks() - 1) * n], &mut scratch);
+            let t1 = counter.now();
+            let r1 = q.row_advantage(&x[..n], &mut scratch);
+            let t2 = counter.now();
+            ok &= r0.is_ok() && r1.is_ok();
+            let _ = writeln!(
+                out,
+                "int8: begin_step {} instructions, one candidate row {} instructions",
+                t1 - t0,
+                t2 - t1
+            );
+        }
+        // A gap the actuators can mostly remove: psi = -U F* plus a ripple they cannot.
+        let (n, m) = (ctrl.plant().n(), ctrl.plant().m());
+        let mut psi = [0f32; N_MAX];
+        for j in 0..m {
+            let f = 400.0 * libm::sinf(1.7 * j as f32 + 0.3);
+            for (p, &u) in psi[..n].iter_mut().zip(ctrl.plant().column(j)) {
+                *p -= u * f;
+            }
+        }
+        for (i, p) in psi[..n].iter_mut().enumerate() {
+            *p += 0.002 * libm::sinf(0.37 * i as f32);
+        }
+        let mut mg10 = 0.0;
+        for (id, stop, top) in [
+            (1u32, StopRule::Count(10), 1u8),
+            (2, StopRule::Count(10), 3),
+            (3, StopRule::Count(3), 1),
+            (4, StopRule::Spec { mg: 0.0, max: 10 }, 1),
+        ] {
+            let stop = match stop {
+                StopRule::Spec { max, .. } => StopRule::Spec {
+                    mg: 1.5 * mg10,
+                    max,
+                },
+                s => s,
+            };
+            let Some(req) = PlanRequest::new(id, stop, top, &psi[..n]) else {
+                return false;
+            };
+            let reply = ctrl.handle_request(&req, bank, counter);
+            let _ = writeln!(out, "self-check episode {id}: {stop:?}, check_top {top}");
+            report(out, &reply, ctrl.stats(), bank);
+            if id == 1 {
+                mg10 = reply.mg_after;
+            }
+            ok &= reply.status == Status::Ok && reply.mg_after < reply.mg_before;
+        }
+        // A bad measurement is refused and zeroes every actuator.
+        psi[7] = f32::NAN;
+        if let Some(req) = PlanRequest::new(9, StopRule::Count(10), 1, &psi[..n]) {
+            let reply = ctrl.handle_request(&req, bank, counter);
+            let (_, zeroed) = bank.take_commands();
+            let _ = writeln!(
+                out,
+                "self-check NaN measurement: status={} detail={} zero_all={zeroed}",
+                reply.status, reply.detail
+            );
+            ok &= reply.status == Status::BadMeasurement && reply.detail == 7 && zeroed == 1;
+            ok &= bank.forces.iter().all(|&f| f == 0.0);
+        }
+        let _ = writeln!(
+            out,
+            "clock: {} ticks per us nominal",
+            counter.ticks_per_us()
+        );
+        ok
+    }
+
+    #[exception]
+    unsafe fn HardFault(_ef: &ExceptionFrame) -> ! {
+        semi::exit(false)
+    }
+
+    #[panic_handler]
+    fn panic(_: &core::panic::PanicInfo) -> ! {
+        // No Debug formatting here: it would pull the formatting machinery into every panic
+        // path. The exit status tells the host that the image failed.
+        semi::exit(false)
+    }
+}
+
 #[cfg(not(target_os = "none"))]
 fn main() {}

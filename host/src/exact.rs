@@ -145,7 +145,14 @@ fn forces_for(lp: &LpSolver<f64>, set: &[u8]) -> Vec<f64> {
 /// Greedy followed by first-improvement 1-swap local search: the initial incumbent.
 fn incumbent(plant: &Plant<f64>, psi: &[f64], count: usize) -> Result<(u32, f64, u64), ExactError> {
     let mut ws = EpisodeWorkspace::<f64>::new();
-    let out = run_episode(plant, psi, Stop::Count(count as u8), &mut Greedy, 0, &mut ws)?;
+    let out = run_episode(
+        plant,
+        psi,
+        Stop::Count(count as u8),
+        &mut Greedy,
+        0,
+        &mut ws,
+    )?;
     let mut solves = ws.lp_solves() as u64;
     let mut mask: u32 = out.set.iter().fold(0, |a, &e| a | (1 << e));
     let mut mg = out.mg;
@@ -186,17 +193,35 @@ fn incumbent(plant: &Plant<f64>, psi: &[f64], count: usize) -> Result<(u32, f64,
     Ok((mask, mg, solves))
 }
 
-fn finish(plant: &Plant<f64>, psi: &[f64], mask: u32, nodes: u64, solves: u64, met: bool) -> Result<ExactSolution, ExactError> {
+fn finish(
+    plant: &Plant<f64>,
+    psi: &[f64],
+    mask: u32,
+    nodes: u64,
+    solves: u64,
+    met: bool,
+) -> Result<ExactSolution, ExactError> {
     let set = mask_to_set(mask, plant.m());
     let mut lp = LpSolver::new();
     lp.solve(plant, psi, &set)?;
     let mut forces = vec![0.0; set.len()];
     lp.forces_in_order(&mut forces);
-    Ok(ExactSolution { set, forces, mg: lp.mg(), nodes, lp_solves: solves + 1, met })
+    Ok(ExactSolution {
+        set,
+        forces,
+        mg: lp.mg(),
+        nodes,
+        lp_solves: solves + 1,
+        met,
+    })
 }
 
 /// The optimal set of exactly `count` actuators for one pair.
-pub fn exact_count(plant: &Plant<f64>, psi: &[f64], count: usize) -> Result<ExactSolution, ExactError> {
+pub fn exact_count(
+    plant: &Plant<f64>,
+    psi: &[f64],
+    count: usize,
+) -> Result<ExactSolution, ExactError> {
     let m = plant.m();
     if count == 0 || count > m {
         return Err(ExactError::BadCount(count, m));
@@ -209,7 +234,16 @@ pub fn exact_count(plant: &Plant<f64>, psi: &[f64], count: usize) -> Result<Exac
     let (mask, mg, solves) = incumbent(plant, psi, count)?;
     let mut root = LpSolver::new();
     root.solve(plant, psi, &all)?;
-    let mut s = Search { plant, psi, m, count, best_mg: mg, best_set: mask, nodes: 0, lp_solves: solves + 1 };
+    let mut s = Search {
+        plant,
+        psi,
+        m,
+        count,
+        best_mg: mg,
+        best_set: mask,
+        nodes: 0,
+        lp_solves: solves + 1,
+    };
     s.explore(0, all_mask, &root)?;
     let (best, nodes, lps) = (s.best_set, s.nodes, s.lp_solves);
     finish(plant, psi, best, nodes, lps, true)
@@ -217,14 +251,26 @@ pub fn exact_count(plant: &Plant<f64>, psi: &[f64], count: usize) -> Result<Exac
 
 /// The smallest number of actuators (at most `max`) whose optimal set meets `mg <= spec`, and
 /// that set. If even `max` actuators cannot meet it, the optimum at `max` with `met = false`.
-pub fn exact_spec(plant: &Plant<f64>, psi: &[f64], spec: f64, max: usize) -> Result<ExactSolution, ExactError> {
+pub fn exact_spec(
+    plant: &Plant<f64>,
+    psi: &[f64],
+    spec: f64,
+    max: usize,
+) -> Result<ExactSolution, ExactError> {
     let m = plant.m();
     if max > m {
         return Err(ExactError::BadCount(max, m));
     }
     let psi_mg = psi.iter().fold(0.0f64, |a, v| a.max(v.abs()));
     if psi_mg <= spec || max == 0 {
-        return Ok(ExactSolution { set: vec![], forces: vec![], mg: psi_mg, nodes: 0, lp_solves: 0, met: psi_mg <= spec });
+        return Ok(ExactSolution {
+            set: vec![],
+            forces: vec![],
+            mg: psi_mg,
+            nodes: 0,
+            lp_solves: 0,
+            met: psi_mg <= spec,
+        });
     }
     let all: Vec<u8> = (0..m as u8).collect();
     let all_mask: u32 = (1u32 << m) - 1;

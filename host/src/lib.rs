@@ -5,9 +5,17 @@
 //! ([`exact`]), evaluation of policies ([`eval`]), training and export of agents, figures, and
 //! the `sapo` CLI ([`cli`]).
 
+pub mod builtin;
 pub mod cli;
 pub mod data;
+pub mod eval;
+pub mod exact;
+pub mod plot;
+pub mod ppo;
 pub mod problem;
+pub mod quant;
+pub mod reference;
+pub mod rl;
 
 pub use problem::{Instance, Metrics, Pair, Shape, Source, Split, Surrogate};
 

@@ -91,7 +91,12 @@ impl Pair {
         Pair {
             name: format!("{}->{}", source.name, target.name),
             split,
-            psi: source.coords.iter().zip(&target.coords).map(|(s, t)| s - t).collect(),
+            psi: source
+                .coords
+                .iter()
+                .zip(&target.coords)
+                .map(|(s, t)| s - t)
+                .collect(),
         }
     }
 }
@@ -124,7 +129,10 @@ pub struct Instance {
 impl Instance {
     /// Pairs of one split (or all with `None`).
     pub fn pairs_of(&self, split: Option<Split>) -> Vec<&Pair> {
-        self.pairs.iter().filter(|p| split.is_none_or(|s| p.split == s)).collect()
+        self.pairs
+            .iter()
+            .filter(|p| split.is_none_or(|s| p.split == s))
+            .collect()
     }
 
     /// Shapes of one split.

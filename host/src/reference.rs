@@ -42,7 +42,9 @@ pub struct ReferenceLp {
 
 impl std::fmt::Debug for ReferenceLp {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ReferenceLp").field("k", &self.scale.len()).finish()
+        f.debug_struct("ReferenceLp")
+            .field("k", &self.scale.len())
+            .finish()
     }
 }
 
@@ -50,7 +52,9 @@ impl ReferenceLp {
     /// Builds the problem (the setup cost is part of a solve in benchmarks only if the caller
     /// times it).
     pub fn new(plant: &Plant<f64>, psi: &[f64], set: &[u8]) -> Result<Self, ReferenceError> {
-        plant.check_psi(psi).map_err(|e| ReferenceError::Input(e.to_string()))?;
+        plant
+            .check_psi(psi)
+            .map_err(|e| ReferenceError::Input(e.to_string()))?;
         let n = plant.n();
         let k = set.len();
         let mut scale = Vec::with_capacity(k);
@@ -115,7 +119,12 @@ impl ReferenceLp {
     }
 
     /// Solves and returns the solution.
-    pub fn solve(&mut self, plant: &Plant<f64>, psi: &[f64], set: &[u8]) -> Result<ReferenceSolution, ReferenceError> {
+    pub fn solve(
+        &mut self,
+        plant: &Plant<f64>,
+        psi: &[f64],
+        set: &[u8],
+    ) -> Result<ReferenceSolution, ReferenceError> {
         self.solver.solve();
         let st = self.solver.solution.status;
         if !matches!(st, SolverStatus::Solved | SolverStatus::AlmostSolved) {
@@ -126,7 +135,10 @@ impl ReferenceLp {
         let forces: Vec<f64> = (0..k)
             .map(|j| {
                 let (c, h) = self.scale[j];
-                (c + h * x[j].clamp(-1.0, 1.0)).clamp(plant.bounds(set[j] as usize).0, plant.bounds(set[j] as usize).1)
+                (c + h * x[j].clamp(-1.0, 1.0)).clamp(
+                    plant.bounds(set[j] as usize).0,
+                    plant.bounds(set[j] as usize).1,
+                )
             })
             .collect();
         let mut delta = psi.to_vec();
@@ -136,11 +148,19 @@ impl ReferenceLp {
             }
         }
         let mg = delta.iter().fold(0.0f64, |a, &v| a.max(v.abs()));
-        Ok(ReferenceSolution { mg, objective: x[k], forces })
+        Ok(ReferenceSolution {
+            mg,
+            objective: x[k],
+            forces,
+        })
     }
 }
 
 /// One-shot reference solve.
-pub fn solve_reference(plant: &Plant<f64>, psi: &[f64], set: &[u8]) -> Result<ReferenceSolution, ReferenceError> {
+pub fn solve_reference(
+    plant: &Plant<f64>,
+    psi: &[f64],
+    set: &[u8],
+) -> Result<ReferenceSolution, ReferenceError> {
     ReferenceLp::new(plant, psi, set)?.solve(plant, psi, set)
 }

@@ -54,7 +54,14 @@ fn random_case(seed: u64, n: usize, m: usize, asym: bool) -> Case {
     } else {
         (vec![-1000.0; m], vec![1000.0; m])
     };
-    Case { n, m, u, psi, lo, hi }
+    Case {
+        n,
+        m,
+        u,
+        psi,
+        lo,
+        hi,
+    }
 }
 
 fn random_set(rng: &mut ChaCha8Rng, m: usize, k: usize) -> Vec<u8> {
@@ -86,7 +93,12 @@ fn check_against_clarabel(c: &Case, set: &[u8]) {
         r.mg
     );
     // The core is exact; clarabel is an IPM and stops slightly above the optimum.
-    assert!(lp.mg() <= r.mg * (1.0 + 1e-9) + 1e-12, "core above clarabel: {} vs {}", lp.mg(), r.mg);
+    assert!(
+        lp.mg() <= r.mg * (1.0 + 1e-9) + 1e-12,
+        "core above clarabel: {} vs {}",
+        lp.mg(),
+        r.mg
+    );
     assert!(rel <= 1e-6, "objective differs by {rel:e} for {set:?}");
 }
 
@@ -119,7 +131,10 @@ fn warm_start_equals_cold_solve_along_a_sequence() {
             cold.solve(&plant, &c.psi, &order[..k]).expect("cold");
             let rel = (warm.mg() - cold.mg()).abs() / cold.mg();
             assert!(rel < 1e-9, "k = {k}: warm {} cold {}", warm.mg(), cold.mg());
-            assert!(warm.mg() <= prev * (1.0 + 1e-12), "f(S) must not increase as S grows");
+            assert!(
+                warm.mg() <= prev * (1.0 + 1e-12),
+                "f(S) must not increase as S grows"
+            );
             prev = warm.mg();
             let cert = certify(&warm, &plant, &c.psi).expect("cert");
             assert!(cert.is_optimal(1e-9, 1e-12, 1e-9), "{cert:?}");
@@ -157,7 +172,10 @@ fn bad_input_is_a_typed_error() {
     let c = random_case(1, 354, 18, false);
     let plant = Plant::new(c.n, c.m, &c.u, &c.lo, &c.hi).expect("plant");
     let mut lp = LpSolver::<f64>::new();
-    assert!(lp.add(&plant, &c.psi, 0).is_err(), "warm start before solve");
+    assert!(
+        lp.add(&plant, &c.psi, 0).is_err(),
+        "warm start before solve"
+    );
     let mut psi = c.psi.clone();
     psi[5] = f64::NAN;
     assert!(lp.solve(&plant, &psi, &[0, 1]).is_err());

@@ -146,7 +146,10 @@ pub fn certify<T: Real>(lp: &LpSolver<T>, plant: &Plant<T>, psi: &[T]) -> Option
 
 /// Solves the `kk x kk` system held in `a` (augmented with the right-hand side in column `kk`)
 /// by Gaussian elimination with partial pivoting.
-fn gauss_solve<T: Real>(a: &mut [[T; K_MAX + 1]; K_MAX], kk: usize) -> Option<[T; K_MAX]> {
+pub(crate) fn gauss_solve<T: Real>(
+    a: &mut [[T; K_MAX + 1]; K_MAX],
+    kk: usize,
+) -> Option<[T; K_MAX]> {
     for col in 0..kk {
         let mut p = col;
         for r in col + 1..kk {

@@ -57,7 +57,9 @@ impl<T: Real> Stop<T> {
     fn check(&self, m: usize) -> Result<(), EpisodeError> {
         match *self {
             Stop::Count(c) if (c as usize) <= m => Ok(()),
-            Stop::Spec { mg, max } if (max as usize) <= m && mg.is_finite() && mg >= T::ZERO => Ok(()),
+            Stop::Spec { mg, max } if (max as usize) <= m && mg.is_finite() && mg >= T::ZERO => {
+                Ok(())
+            }
             _ => Err(EpisodeError::BadStop),
         }
     }
@@ -174,7 +176,7 @@ impl<T: Real> Default for EpisodeWorkspace<T> {
 
 impl<T: Real> EpisodeWorkspace<T> {
     /// A fresh workspace.
-    pub fn new() -> Self {
+    pub const fn new() -> Self {
         EpisodeWorkspace {
             lp: LpSolver::new(),
             trial: LpSolver::new(),
@@ -189,7 +191,12 @@ impl<T: Real> EpisodeWorkspace<T> {
     }
 
     /// Starts an episode at `S = {}` (maintaining the projection state if `with_state`).
-    pub fn reset(&mut self, plant: &Plant<T>, psi: &[T], with_state: bool) -> Result<(), EpisodeError> {
+    pub fn reset(
+        &mut self,
+        plant: &Plant<T>,
+        psi: &[T],
+        with_state: bool,
+    ) -> Result<(), EpisodeError> {
         plant.check_psi(psi)?;
         self.lp.solve(plant, psi, &[])?;
         self.with_state = with_state;
@@ -267,7 +274,11 @@ impl<T: Real> EpisodeWorkspace<T> {
         let ctx = StepContext {
             plant,
             psi,
-            state: if self.with_state { Some(&self.state) } else { None },
+            state: if self.with_state {
+                Some(&self.state)
+            } else {
+                None
+            },
             lp: &self.lp,
             chosen: self.chosen,
             step: self.count(),
@@ -376,7 +387,11 @@ pub fn run_episode<T: Real, P: Policy<T> + ?Sized>(
     ws: &mut EpisodeWorkspace<T>,
 ) -> Result<EpisodeOutcome<T>, EpisodeError> {
     stop.check(plant.m())?;
-    let k = if check_top == 0 { policy.default_check_top() } else { check_top };
+    let k = if check_top == 0 {
+        policy.default_check_top()
+    } else {
+        check_top
+    };
     ws.reset(plant, psi, policy.needs_state())?;
     while !stop.done(ws.count(), ws.mg()) {
         ws.step(plant, psi, policy, k)?;

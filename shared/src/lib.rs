@@ -8,6 +8,9 @@
 //! - [`lp`]: the max-gap force LP (eq. 6 of the SAPO-RL paper), an exact bounded primal
 //!   active-set method on the `k + 1 <= 19` variables, warm-started as actuators are added.
 //! - [`cert`]: an optimality certificate (dual feasibility, complementary slackness, gap).
+//! - [`state`]: the MDP state of SAPO-RL (U and psi projected off span(U_S), normalised).
+//! - [`policy`]: greedy (eq. 7), fixed orders, uniform/all layouts; the [`policy::Policy`] trait.
+//! - [`episode`]: one placement episode (to M actuators or an MG spec, optional top-K LP check).
 //!
 //! Capacities are compile-time constants ([`N_MAX`], [`M_MAX`]); sizes are runtime values below
 //! them. Nothing here allocates or panics on input: bad input is a typed error.
@@ -15,10 +18,21 @@
 #![deny(missing_docs)]
 #![warn(clippy::unwrap_used)]
 
+pub mod blob;
 pub mod cert;
+pub mod controller;
+pub mod crc;
+pub mod episode;
+pub mod frame;
 pub mod lp;
+pub mod msg;
 pub mod plant;
+pub mod policy;
+pub mod qnet;
+pub mod qpolicy;
+pub mod quantise;
 pub mod real;
+pub mod state;
 
 pub use real::Real;
 

@@ -131,22 +131,24 @@ struct Tol<T> {
 
 impl<T: Real> Tol<T> {
     fn new() -> Self {
-        // f64: eps = 2.2e-16 -> dual 1e-12, pivot 1e-10, feas 1e-13.
-        // f32: eps = 1.2e-7  -> dual 5e-6,  pivot 5e-5,  feas 6e-7 (patterned on DAQP's
-        // single-precision constants, loosened by the n = 354 accumulations of a row).
+        // The pivot tolerance is relative to the largest rate of the direction; the dual
+        // tolerance is absolute on multipliers that sum to 1 over the active rows, so a
+        // multiplier of -tol can still improve d by ~tol per unit step: it must sit near the
+        // precision of the multipliers themselves (eps x cond(B)), not at DAQP's 1e-6, or f32
+        // stops up to 1e-3 relative short of the optimum at d ~ 0.005.
         let e = T::EPSILON;
         let f64_like = e < T::from_f64(1e-10);
         if f64_like {
             Tol {
-                dual: T::from_f64(1e-12),
-                pivot: T::from_f64(1e-10),
-                feas: T::from_f64(1e-13),
+                dual: T::from_f64(1e-13),
+                pivot: T::from_f64(1e-11),
+                feas: T::from_f64(1e-14),
             }
         } else {
             Tol {
-                dual: T::from_f64(5e-6),
-                pivot: T::from_f64(5e-5),
-                feas: T::from_f64(6e-7),
+                dual: T::from_f64(3e-7),
+                pivot: T::from_f64(1e-6),
+                feas: T::from_f64(1e-7),
             }
         }
     }
@@ -174,6 +176,8 @@ pub struct LpSolver<T: Real> {
     binv: [[T; K_MAX]; K_MAX],
     pivots: u32,
     solved: bool,
+    /// Start [`LpSolver::solve_from`] at the clamped least-squares forces instead of zero.
+    cold_start: bool,
 }
 
 impl<T: Real> Default for LpSolver<T> {
@@ -195,15 +199,16 @@ impl<T: Real> LpSolver<T> {
             d: zero,
             r: [zero; N_MAX],
             row_flags: [0; N_MAX],
-            work: [Active::Free(0); K_MAX],
+            work: [Active::Row { i: 0, neg: false }; K_MAX], // all-zero bytes: a static solver stays in .bss
             binv: [[zero; K_MAX]; K_MAX],
             pivots: 0,
             solved: false,
+            cold_start: false,
         }
     }
 
     /// An empty solver.
-    pub fn new() -> Self {
+    pub const fn new() -> Self {
         Self::new_const(T::ZERO)
     }
 
@@ -224,7 +229,10 @@ impl<T: Real> LpSolver<T> {
     /// assert!((f[0] - 400.0).abs() < 1e-9);
     /// ```
     pub fn solve(&mut self, plant: &Plant<T>, psi: &[T], set: &[u8]) -> Result<(), LpError> {
-        self.solve_from(plant, psi, set, &[])
+        self.cold_start = true;
+        let r = self.solve_from(plant, psi, set, &[]);
+        self.cold_start = false;
+        r
     }
 
     /// Solves `f(S)` starting from the given forces (lbf, one per member of `set`, clamped to
@@ -263,7 +271,11 @@ impl<T: Real> LpSolver<T> {
             self.c[j] = (lo + hi) / two;
             self.h[j] = (hi - lo) / two;
             let f = forces.get(j).copied().unwrap_or(T::ZERO);
-            let f = if f.is_finite() { f.max(lo).min(hi) } else { T::ZERO };
+            let f = if f.is_finite() {
+                f.max(lo).min(hi)
+            } else {
+                T::ZERO
+            };
             self.x[j] = ((f - self.c[j]) / self.h[j]).max(-T::ONE).min(T::ONE);
             let fj = self.c[j] + self.h[j] * self.x[j];
             if fj != T::ZERO {
@@ -272,10 +284,47 @@ impl<T: Real> LpSolver<T> {
                 }
             }
         }
+        // f32 keeps the zero start: from the least-squares point it lands on nearly singular
+        // working sets more often (measured: worst f32/f64 gap 2e-3 vs 3e-4 on the real data).
+        let f64_like = T::EPSILON < T::from_f64(1e-10);
+        if self.cold_start && f64_like && forces.is_empty() && self.k > 0 {
+            self.least_squares_start(plant, psi);
+        }
         self.start(plant)?;
-        self.iterate(plant)?;
+        self.iterate(plant, psi)?;
         self.finish(plant, psi);
         Ok(())
+    }
+
+    /// Moves the start to the least-squares forces `argmin |psi + A x|_2`, clamped to the box.
+    /// The Chebyshev optimum is usually close to it, so the walk over the breakpoints of
+    /// `max_i |r_i|` from there is short (about 3x fewer pivots than from zero on the real data).
+    /// Any point is a valid start, so a singular Gram matrix just keeps the zero start.
+    fn least_squares_start(&mut self, plant: &Plant<T>, psi: &[T]) {
+        let k = self.k;
+        let n = self.n;
+        let mut g = [[T::ZERO; K_MAX + 1]; K_MAX];
+        for a in 0..k {
+            let ca = plant.column(self.set[a] as usize);
+            for b in a..k {
+                let cb = plant.column(self.set[b] as usize);
+                let v = crate::state::dot(ca, cb) * self.h[a] * self.h[b];
+                g[a][b] = v;
+                g[b][a] = v;
+            }
+            // Right-hand side: -A^T r(x = 0), r at the current start.
+            g[a][k] = -crate::state::dot(ca, &self.r[..n]) * self.h[a];
+        }
+        let Some(dx) = crate::cert::gauss_solve(&mut g, k) else {
+            return;
+        };
+        if dx[..k].iter().any(|v| !v.is_finite()) {
+            return;
+        }
+        for j in 0..k {
+            self.x[j] = (self.x[j] + dx[j]).max(-T::ONE).min(T::ONE);
+        }
+        self.recompute_residual(plant, psi);
     }
 
     /// Warm start: adds actuator `e` to the last solved set and re-solves. The previous optimum
@@ -315,7 +364,7 @@ impl<T: Real> LpSolver<T> {
             // Fall back to a fresh start at the same point.
             self.start(plant)?;
         }
-        self.iterate(plant)?;
+        self.iterate(plant, psi)?;
         self.finish(plant, psi);
         Ok(())
     }
@@ -393,7 +442,10 @@ impl<T: Real> LpSolver<T> {
         for j in 0..self.k {
             let fj = self.force(j);
             if fj != T::ZERO {
-                for (r, &u) in self.r[..n].iter_mut().zip(plant.column(self.set[j] as usize)) {
+                for (r, &u) in self.r[..n]
+                    .iter_mut()
+                    .zip(plant.column(self.set[j] as usize))
+                {
                     *r += u * fj;
                 }
             }
@@ -401,7 +453,9 @@ impl<T: Real> LpSolver<T> {
     }
 
     fn max_abs_residual(&self) -> T {
-        self.r[..self.n].iter().fold(T::ZERO, |a, &v| a.max(v.abs()))
+        self.r[..self.n]
+            .iter()
+            .fold(T::ZERO, |a, &v| a.max(v.abs()))
     }
 
     fn argmax_abs_residual(&self) -> (usize, T) {
@@ -529,7 +583,7 @@ impl<T: Real> LpSolver<T> {
         true
     }
 
-    fn iterate(&mut self, plant: &Plant<T>) -> Result<(), LpError> {
+    fn iterate(&mut self, plant: &Plant<T>, psi: &[T]) -> Result<(), LpError> {
         let tol = Tol::<T>::new();
         let k = self.k;
         let kk = k + 1;
@@ -538,6 +592,7 @@ impl<T: Real> LpSolver<T> {
         let mut since_refactor = 0usize;
         let mut stall = 0usize;
         let mut bland = false;
+        let mut restarts = 0u32;
         self.pivots = 0;
         let mut w = [T::ZERO; N_MAX];
         let mut nq = [T::ZERO; K_MAX];
@@ -566,7 +621,23 @@ impl<T: Real> LpSolver<T> {
                 }
             }
             if leave == usize::MAX {
-                return Ok(());
+                // Confirm optimality on a freshly factored B^-1 (the product-form updates
+                // accumulate error in the multipliers).
+                if since_refactor == 0 {
+                    return Ok(());
+                }
+                if !self.refactor(plant) {
+                    restarts += 1;
+                    if restarts > 3 {
+                        return Err(LpError::Singular);
+                    }
+                    self.recompute_residual(plant, psi);
+                    self.start(plant)?;
+                    since_refactor = 0;
+                    continue;
+                }
+                since_refactor = 0;
+                continue;
             }
             if self.pivots >= cap {
                 return Err(LpError::IterationLimit);
@@ -594,11 +665,19 @@ impl<T: Real> LpSolver<T> {
             }
             // Ratio test (two-pass Harris; Bland: smallest ratio, ties by key).
             let feas = tol.feas * self.d.max(T::ONE);
+            let mut wmax = pd.abs();
+            for &v in &w[..n] {
+                wmax = wmax.max(v.abs());
+            }
+            for &v in &p[..k] {
+                wmax = wmax.max(v.abs());
+            }
+            let piv_tol = tol.pivot * wmax;
             let mut tmax = T::ZERO;
             let mut have = false;
             // Pass 1: the relaxed step bound.
             let consider = |slack: T, rate: T, tmax: &mut T, have: &mut bool| {
-                if rate > tol.pivot {
+                if rate > piv_tol {
                     let s = slack.max(T::ZERO);
                     let t = (s + feas) / rate;
                     if !*have || t < *tmax {
@@ -633,7 +712,7 @@ impl<T: Real> LpSolver<T> {
             // smallest ratio, smallest key).
             let mut enter: Option<(Active, T, T)> = None; // (item, step, rate)
             let pick = |item: Active, slack: T, rate: T, enter: &mut Option<(Active, T, T)>| {
-                if rate > tol.pivot {
+                if rate > piv_tol {
                     let s = slack.max(T::ZERO);
                     let t = s / rate;
                     if t <= tmax {
@@ -657,7 +736,10 @@ impl<T: Real> LpSolver<T> {
                 let fl = self.row_flags[i];
                 if fl & 1 == 0 {
                     pick(
-                        Active::Row { i: i as u16, neg: false },
+                        Active::Row {
+                            i: i as u16,
+                            neg: false,
+                        },
                         self.d - self.r[i],
                         w[i] - pd,
                         &mut enter,
@@ -665,7 +747,10 @@ impl<T: Real> LpSolver<T> {
                 }
                 if fl & 2 == 0 {
                     pick(
-                        Active::Row { i: i as u16, neg: true },
+                        Active::Row {
+                            i: i as u16,
+                            neg: true,
+                        },
                         self.d + self.r[i],
                         -w[i] - pd,
                         &mut enter,
@@ -674,7 +759,12 @@ impl<T: Real> LpSolver<T> {
             }
             for j in 0..k {
                 pick(Active::Upper(j as u8), T::ONE - self.x[j], p[j], &mut enter);
-                pick(Active::Lower(j as u8), T::ONE + self.x[j], -p[j], &mut enter);
+                pick(
+                    Active::Lower(j as u8),
+                    T::ONE + self.x[j],
+                    -p[j],
+                    &mut enter,
+                );
             }
             let Some((item, t, _rate)) = enter else {
                 return Err(LpError::Singular);
@@ -722,8 +812,21 @@ impl<T: Real> LpSolver<T> {
             since_refactor = since_refactor.saturating_add(1);
             if since_refactor >= kk {
                 if !self.refactor(plant) {
-                    return Err(LpError::Singular);
+                    // Nearly dependent rows (adjacent nodes, f32): restart the working set at
+                    // the current point, which is always nonsingular; bounded.
+                    restarts += 1;
+                    if restarts > 3 {
+                        return Err(LpError::Singular);
+                    }
+                    self.recompute_residual(plant, psi);
+                    self.start(plant)?;
+                    since_refactor = 0;
+                    continue;
                 }
+                // The residual is not recomputed here: the incremental updates of x and r are
+                // consistent with each other and with the working set, and re-levelling either
+                // alone (or snapping to the vertex through an ill-conditioned f32 B^-1) was
+                // measured to lose more than the drift does; `finish` recomputes r from x.
                 since_refactor = 0;
             } else {
                 // Product-form update: alpha = n_q . col_leave.
@@ -737,9 +840,14 @@ impl<T: Real> LpSolver<T> {
                     row[c] = s;
                 }
                 let alpha = row[leave];
-                if !(alpha.abs() > tol.pivot * T::from_f64(1e-3)) {
+                if !(alpha.abs() > piv_tol * T::from_f64(1e-3)) {
                     if !self.refactor(plant) {
-                        return Err(LpError::Singular);
+                        restarts += 1;
+                        if restarts > 3 {
+                            return Err(LpError::Singular);
+                        }
+                        self.recompute_residual(plant, psi);
+                        self.start(plant)?;
                     }
                     since_refactor = 0;
                     continue;

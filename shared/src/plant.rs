@@ -32,7 +32,10 @@ impl fmt::Display for PlantError {
             PlantError::Length(w, e, g) => write!(f, "plant: {w} has length {g}, expected {e}"),
             PlantError::NonFinite(w, i) => write!(f, "plant: {w}[{i}] is not finite"),
             PlantError::BadBounds(j) => {
-                write!(f, "plant: bounds of actuator {j} must satisfy lo <= 0 <= hi, lo < hi")
+                write!(
+                    f,
+                    "plant: bounds of actuator {j} must satisfy lo <= 0 <= hi, lo < hi"
+                )
             }
         }
     }
@@ -89,7 +92,13 @@ impl<'a, T: Real> Plant<'a, T> {
             l[j] = a;
             h[j] = b;
         }
-        Ok(Plant { n, m, u, lo: l, hi: h })
+        Ok(Plant {
+            n,
+            m,
+            u,
+            lo: l,
+            hi: h,
+        })
     }
 
     /// Number of gap components.

@@ -30,7 +30,9 @@ pub enum PolicyError {
 impl fmt::Display for PolicyError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
-            PolicyError::NonFiniteScore(e) => write!(f, "policy: score of actuator {e} is not finite"),
+            PolicyError::NonFiniteScore(e) => {
+                write!(f, "policy: score of actuator {e} is not finite")
+            }
             PolicyError::NeedsState => write!(f, "policy: projection state not available"),
             PolicyError::Mismatch(w) => write!(f, "policy: model does not match the plant ({w})"),
             PolicyError::Model(w) => write!(f, "policy: {w}"),
@@ -57,7 +59,11 @@ pub trait Policy<T: Real> {
 
     /// Writes a score for every unchosen actuator into `scores[e]` (higher is better). Entries of
     /// chosen actuators are ignored.
-    fn rank(&mut self, ctx: &StepContext<'_, T>, scores: &mut [T; M_MAX]) -> Result<(), PolicyError>;
+    fn rank(
+        &mut self,
+        ctx: &StepContext<'_, T>,
+        scores: &mut [T; M_MAX],
+    ) -> Result<(), PolicyError>;
 }
 
 impl<T: Real, P: Policy<T> + ?Sized> Policy<T> for &mut P {
@@ -67,7 +73,11 @@ impl<T: Real, P: Policy<T> + ?Sized> Policy<T> for &mut P {
     fn default_check_top(&self) -> u8 {
         (**self).default_check_top()
     }
-    fn rank(&mut self, ctx: &StepContext<'_, T>, scores: &mut [T; M_MAX]) -> Result<(), PolicyError> {
+    fn rank(
+        &mut self,
+        ctx: &StepContext<'_, T>,
+        scores: &mut [T; M_MAX],
+    ) -> Result<(), PolicyError> {
         (**self).rank(ctx, scores)
     }
 }
@@ -81,7 +91,11 @@ impl<T: Real> Policy<T> for Greedy {
     fn default_check_top(&self) -> u8 {
         M_MAX as u8
     }
-    fn rank(&mut self, _ctx: &StepContext<'_, T>, scores: &mut [T; M_MAX]) -> Result<(), PolicyError> {
+    fn rank(
+        &mut self,
+        _ctx: &StepContext<'_, T>,
+        scores: &mut [T; M_MAX],
+    ) -> Result<(), PolicyError> {
         // Equal scores: the LP check decides; ties keep the lower index.
         for s in scores.iter_mut() {
             *s = T::ZERO;
@@ -108,7 +122,11 @@ impl FixedOrder {
 }
 
 impl<T: Real> Policy<T> for FixedOrder {
-    fn rank(&mut self, _ctx: &StepContext<'_, T>, scores: &mut [T; M_MAX]) -> Result<(), PolicyError> {
+    fn rank(
+        &mut self,
+        _ctx: &StepContext<'_, T>,
+        scores: &mut [T; M_MAX],
+    ) -> Result<(), PolicyError> {
         for s in scores.iter_mut() {
             *s = T::from_f64(-1.0e9);
         }
@@ -147,7 +165,11 @@ pub fn uniform_layout(m: usize, count: usize) -> heapless::Vec<u8, M_MAX> {
         // Round half to even, as numpy does.
         let f = libm::floor(v);
         let frac = v - f;
-        let r = if frac > 0.5 || (frac == 0.5 && (f as i64) % 2 == 1) { f + 1.0 } else { f };
+        let r = if frac > 0.5 || (frac == 0.5 && (f as i64) % 2 == 1) {
+            f + 1.0
+        } else {
+            f
+        };
         let r = r as u8;
         if !out.contains(&r) {
             let _ = out.push(r);

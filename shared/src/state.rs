@@ -83,7 +83,7 @@ impl<T: Real> Default for ProjectionState<T> {
 
 impl<T: Real> ProjectionState<T> {
     /// An empty state (call [`ProjectionState::reset`] before use).
-    pub fn new() -> Self {
+    pub const fn new() -> Self {
         ProjectionState {
             n: 0,
             m: 0,
@@ -215,7 +215,12 @@ impl<T: Real> ProjectionState<T> {
     /// The network input row of actuator `e` (section 3.4): `[u_o,norm^e, psi_o,norm]`, 2n values,
     /// and with `delta = Some(..)` a third block `delta / |delta|` (3n values). Chosen actuators
     /// give a zero `u` block.
-    pub fn features_row(&self, e: usize, delta: Option<&[T]>, out: &mut [T]) -> Result<(), StateError> {
+    pub fn features_row(
+        &self,
+        e: usize,
+        delta: Option<&[T]>,
+        out: &mut [T],
+    ) -> Result<(), StateError> {
         let n = self.n;
         let want = if delta.is_some() { 3 * n } else { 2 * n };
         if out.len() != want {

@@ -1,10 +1,221 @@
-//! (under construction)
+//! `sapo demo`: the main job, on the built-in fuselage model by default (no external data).
+//!
+//! 1. trains a small SAPO-RL agent (`sapo train`),
+//! 2. evaluates it, with and without the top-3 LP check, against greedy, uniform and the exact
+//!    optimum at M actuators, and in spec mode (`sapo eval --json`),
+//! 3. writes the figures (`sapo plot curves|section|counts`, PNG and SVG),
+//! 4. prints a summary table and writes it as `summary.json`.
+//!
+//! Every stage runs this same binary's subcommands, so the demo exercises exactly what a user
+//! runs by hand, and each stage's command line is printed.
 
-/// Arguments.
+use crate::eval::EvalReport;
+use anyhow::{bail, Context};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// Run the main job.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// Data set directory (default: the built-in fuselage model).
+    #[arg(long, value_name = "DIR")]
+    data: Option<PathBuf>,
+    /// Output directory for the agent, the JSON results and the figures.
+    #[arg(long, default_value = "out/demo")]
+    out: PathBuf,
+    /// Number of actuators.
+    #[arg(long, short = 'M', default_value_t = 5)]
+    actuators: u8,
+    /// Training episodes (small: the demo should take a few minutes on 2 cores).
+    #[arg(long, default_value_t = 1500)]
+    episodes: usize,
+    /// Expert demonstrations from certified optima seeded into the replay (0 = pure RL).
+    #[arg(long, default_value_t = 40)]
+    demos: usize,
+    /// Training seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// MG specification for the spec-mode comparison.
+    #[arg(long, default_value_t = 0.03)]
+    mg_spec: f64,
+}
 
-/// Runs the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("not built yet")
+fn sapo(args: &[String]) -> anyhow::Result<()> {
+    let exe = std::env::current_exe().context("locating the sapo binary")?;
+    eprintln!("$ sapo {}", args.join(" "));
+    let st = Command::new(&exe)
+        .args(args)
+        .status()
+        .with_context(|| format!("running {}", exe.display()))?;
+    if !st.success() {
+        bail!("`sapo {}` failed ({st})", args.join(" "));
+    }
+    Ok(())
+}
+
+fn s(x: impl AsRef<std::ffi::OsStr>) -> String {
+    x.as_ref().to_string_lossy().into_owned()
+}
+
+fn read(path: &Path) -> anyhow::Result<EvalReport> {
+    let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
+    Ok(serde_json::from_reader(std::io::BufReader::new(f))
+        .with_context(|| format!("reading {}", path.display()))?)
+}
+
+/// Runs the demo.
+pub fn run(a: Args) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let data: Vec<String> = match &a.data {
+        Some(d) => vec!["--data".into(), s(d)],
+        None => vec![],
+    };
+    let m = a.actuators.to_string();
+    let agent = a.out.join("agent.safetensors");
+    let curves = a.out.join("curves.csv");
+    let t0 = std::time::Instant::now();
+    let mut train = vec!["train".to_string()];
+    train.extend(data.clone());
+    train.extend(
+        [
+            "--method",
+            "sapo-rl",
+            "--actuators",
+            &m,
+            "--episodes",
+            &a.episodes.to_string(),
+            "--seed",
+            &a.seed.to_string(),
+            "--demos",
+            &a.demos.to_string(),
+            "--out",
+            &s(&agent),
+            "--curves",
+            &s(&curves),
+        ]
+        .map(String::from),
+    );
+    sapo(&train)?;
+    let train_secs = t0.elapsed().as_secs_f64();
+    let mut rows: Vec<(String, EvalReport)> = Vec::new();
+    let evals: Vec<(&str, Vec<&str>)> = vec![
+        ("greedy", vec!["--policy", "greedy"]),
+        ("uniform", vec!["--policy", "uniform"]),
+        ("exact", vec!["--policy", "exact"]),
+        ("sapo-rl", vec!["--policy", "sapo-rl", "--agent"]),
+        (
+            "sapo-rl-top3",
+            vec!["--policy", "sapo-rl", "--check-top", "3", "--agent"],
+        ),
+    ];
+    for (name, pol) in &evals {
+        for spec in [false, true] {
+            if spec && *name == "uniform" {
+                continue;
+            }
+            let file = a.out.join(if spec {
+                format!("{name}-spec.json")
+            } else {
+                format!("{name}.json")
+            });
+            let mut args = vec!["eval".to_string(), "--quiet".into()];
+            args.extend(data.clone());
+            args.extend(pol.iter().map(|x| x.to_string()));
+            if pol.last() == Some(&"--agent") {
+                args.push(s(&agent));
+            }
+            if spec {
+                args.extend(["--mg-spec".to_string(), a.mg_spec.to_string()]);
+            } else {
+                args.extend(["--actuators".to_string(), m.clone()]);
+            }
+            args.extend(["--json".to_string(), s(&file)]);
+            sapo(&args)?;
+            rows.push((
+                if spec {
+                    format!("{name} (spec {})", a.mg_spec)
+                } else {
+                    name.to_string()
+                },
+                read(&file)?,
+            ));
+        }
+    }
+    // Figures.
+    let figs = a.out.join("fig");
+    std::fs::create_dir_all(&figs)?;
+    let find = |n: &str| rows.iter().find(|(k, _)| k == n).map(|(_, r)| r.mean.mg);
+    let mut c = vec![
+        "plot".to_string(),
+        "curves".into(),
+        "--run".into(),
+        format!("sapo-rl={}", s(&curves)),
+    ];
+    for (n, key) in [("greedy", "greedy"), ("exact", "exact")] {
+        if let Some(v) = find(key) {
+            c.extend(["--reference".to_string(), format!("{n}={v}")]);
+        }
+    }
+    c.extend(["--out".to_string(), s(figs.join("curves"))]);
+    sapo(&c)?;
+    let mut sec = vec!["plot".to_string(), "section".into()];
+    sec.extend(data.clone());
+    for n in ["sapo-rl", "greedy", "exact"] {
+        sec.extend([
+            "--eval".to_string(),
+            format!("{n}={}", s(a.out.join(format!("{n}.json")))),
+        ]);
+    }
+    sec.extend(["--out".to_string(), s(figs.join("section"))]);
+    sapo(&sec)?;
+    let mut cnt = vec!["plot".to_string(), "counts".into()];
+    for n in ["sapo-rl", "greedy", "exact"] {
+        cnt.extend([
+            "--eval".to_string(),
+            format!(
+                "{n}@{}={}",
+                a.mg_spec,
+                s(a.out.join(format!("{n}-spec.json")))
+            ),
+        ]);
+    }
+    cnt.extend(["--out".to_string(), s(figs.join("counts"))]);
+    sapo(&cnt)?;
+    // Summary.
+    println!(
+        "\nsummary ({}, {} test pairs, training {:.0} s)",
+        match &a.data {
+            Some(d) => d.display().to_string(),
+            None => "built-in fuselage model".into(),
+        },
+        rows.first().map(|r| r.1.pairs.len()).unwrap_or(0),
+        train_secs
+    );
+    println!(
+        "{:<26} {:>10} {:>10} {:>10} {:>8}",
+        "policy", "mean MG", "mean RMSG", "actuators", "met %"
+    );
+    for (name, r) in &rows {
+        println!(
+            "{:<26} {:>10.6} {:>10.6} {:>10.2} {:>8.0}",
+            name,
+            r.mean.mg,
+            r.mean.rmsg,
+            r.mean.actuators,
+            100.0 * r.mean.met
+        );
+    }
+    let summary: Vec<serde_json::Value> = rows
+        .iter()
+        .map(|(n, r)| serde_json::json!({"policy": n, "mg": r.mean.mg, "rmsg": r.mean.rmsg, "actuators": r.mean.actuators, "met": r.mean.met}))
+        .collect();
+    let path = a.out.join("summary.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    println!(
+        "figures in {}, results in {}",
+        figs.display(),
+        a.out.display()
+    );
+    Ok(())
 }

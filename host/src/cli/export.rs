@@ -1,10 +1,157 @@
-//! (under construction)
+//! `sapo export`: a trained agent (or a seeded stand-in) as the controller's int8 weight blob
+//! (`weights.bin`, format `SAPQ` in `sapo_core::blob`), optionally with the surrogate blob
+//! (`surrogate.bin`, `SAPU`) and the quantisation cost on the test pairs.
+//!
+//! ```text
+//! sapo export --agent runs/agent.safetensors --out weights.bin --report
+//! sapo export --seeded 1 --out firmware/model/weights.bin --surrogate-out firmware/model/surrogate.bin
+//! ```
+//!
+//! The second line is how the committed firmware artefacts are made (built-in model, seed
+//! 2024; a seeded network of the real architecture until a trained agent replaces it). The
+//! output is deterministic: `host/tests/export_firmware_model.rs` regenerates it and compares
+//! bytes.
 
-/// Arguments.
+use super::DataArgs;
+use crate::quant::{calibrate, quant_cost, surrogate_blob, weight_blob, FloatNet};
+use crate::rl::net::Features as FeatureArg;
+use crate::Split;
+use anyhow::Context;
+use sapo_core::blob::parse_qnet;
+use sapo_core::qnet::Features;
+use std::path::PathBuf;
+
+/// Export an agent for the controller.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    #[command(flatten)]
+    data: DataArgs,
+    /// Checkpoint to export (safetensors with the JSON sidecar FILE.json).
+    #[arg(
+        long,
+        value_name = "FILE",
+        required_unless_present = "seeded",
+        conflicts_with = "seeded"
+    )]
+    agent: Option<PathBuf>,
+    /// Export a seeded random network of the controller's architecture instead (bring-up, tests).
+    #[arg(long, value_name = "SEED")]
+    seeded: Option<u64>,
+    /// Feature variant of the seeded network.
+    #[arg(long, value_enum, default_value_t = FeatureArg::Paper, requires = "seeded")]
+    features: FeatureArg,
+    /// Hidden width of the seeded network.
+    #[arg(long, default_value_t = 64, requires = "seeded")]
+    hidden: usize,
+    /// Where to write the weight blob.
+    #[arg(long, value_name = "FILE")]
+    out: Option<PathBuf>,
+    /// Also write the surrogate blob (U as f32 and the force bounds) here.
+    #[arg(long, value_name = "FILE")]
+    surrogate_out: Option<PathBuf>,
+    /// Calibration states (episodes of the f32 agent on training pairings).
+    #[arg(long, value_name = "N", default_value_t = 200)]
+    calib_states: usize,
+    /// Report the quantisation cost (int8 vs f32 agent) on the test pairs.
+    #[arg(long)]
+    report: bool,
+    /// Actuators per episode for the report (default: the agent's).
+    #[arg(long, short = 'M', value_name = "M")]
+    actuators: Option<u8>,
+    /// Write the report as JSON.
+    #[arg(long, value_name = "FILE", requires = "report")]
+    json: Option<PathBuf>,
+}
 
 /// Runs the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.out.is_none() && args.surrogate_out.is_none() && !args.report {
+        return Err(crate::InputError(
+            "nothing to do: give --out, --surrogate-out or --report".into(),
+        )
+        .into());
+    }
+    let inst = args.data.load()?;
+    let s = &inst.surrogate;
+    let net = match (&args.agent, args.seeded) {
+        (Some(path), _) => FloatNet::load(path)?,
+        (None, Some(seed)) => {
+            if args.hidden == 0 || args.hidden > sapo_core::qnet::H_MAX {
+                return Err(crate::InputError(format!(
+                    "--hidden must be in 1..={}",
+                    sapo_core::qnet::H_MAX
+                ))
+                .into());
+            }
+            let f = match args.features {
+                FeatureArg::Paper => Features::Paper,
+                FeatureArg::Delta => Features::PaperDelta,
+            };
+            FloatNet::seeded(s.n, s.m, f, (args.hidden, args.hidden), seed)
+        }
+        (None, None) => {
+            return Err(crate::InputError("give --agent FILE or --seeded SEED".into()).into())
+        }
+    };
+    let train = inst.training_pairings();
+    let cal = calibrate(&net, s, &train, args.calib_states)?;
+    let blob = weight_blob(&net, s, &cal)?;
+    let q = parse_qnet(&blob).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (h1, h2) = q.hidden();
+    println!(
+        "network: n = {}, m = {}, features {:?}, {} -> {h1} -> {h2} -> 1; calibrated on {} rows",
+        q.n(),
+        q.m(),
+        q.features(),
+        q.in_dim(),
+        cal.rows()
+    );
+    let scales: Vec<String> = (0..q.features().blocks())
+        .map(|b| format!("{:.3e}", q.input_scale(b)))
+        .collect();
+    println!(
+        "input scales per block [{}], hidden scales {:.3e} / {:.3e}",
+        scales.join(", "),
+        q.layers()[0].output_quant().0,
+        q.layers()[1].output_quant().0
+    );
+    if let Some(out) = &args.out {
+        std::fs::write(out, &blob).with_context(|| format!("writing {}", out.display()))?;
+        println!("wrote {} ({} bytes)", out.display(), blob.len());
+    }
+    if let Some(out) = &args.surrogate_out {
+        let sb = surrogate_blob(s)?;
+        std::fs::write(out, &sb).with_context(|| format!("writing {}", out.display()))?;
+        println!("wrote {} ({} bytes)", out.display(), sb.len());
+    }
+    if args.report {
+        let pairs = inst.pairs_of(Some(Split::Test));
+        let m = args.actuators.unwrap_or(net.actuators);
+        if m == 0 || m as usize > s.m {
+            return Err(crate::InputError(format!("--actuators must be in 1..={}", s.m)).into());
+        }
+        let c = quant_cost(&net, &blob, s, &pairs, m)?;
+        println!(
+            "quantisation cost on {} test pairs at M = {}: argmax agreement {}/{} steps ({:.1} %), identical sets {}/{}",
+            c.pairs,
+            c.actuators,
+            c.argmax_agree,
+            c.steps,
+            100.0 * c.argmax_agree as f64 / c.steps.max(1) as f64,
+            c.identical_sets,
+            c.pairs
+        );
+        println!(
+            "mean MG f32 {:.5}, int8 {:.5} ({:+.2} %), largest per-pair difference {:.2} %",
+            c.mean_mg_f32,
+            c.mean_mg_int8,
+            100.0 * (c.mean_mg_int8 - c.mean_mg_f32) / c.mean_mg_f32.max(f64::MIN_POSITIVE),
+            100.0 * c.max_rel_mg_diff
+        );
+        if let Some(j) = &args.json {
+            std::fs::write(j, serde_json::to_string_pretty(&c)? + "\n")
+                .with_context(|| format!("writing {}", j.display()))?;
+        }
+    }
+    Ok(())
 }

@@ -12,9 +12,108 @@ pub mod train;
 /// Exit code for an error: 2 for bad input (a malformed or missing data file, a bad
 /// checkpoint), 1 for anything else.
 pub fn exit_code(e: &anyhow::Error) -> u8 {
-    if e.chain().any(|c| c.is::<crate::data::DataError>() || c.is::<crate::InputError>()) {
+    if e.chain().any(|c| {
+        c.is::<crate::data::DataError>()
+            || c.is::<crate::InputError>()
+            || c.is::<crate::builtin::BuiltinError>()
+    }) {
         2
     } else {
         1
+    }
+}
+
+/// Where the pairs come from, shared by every subcommand that reads a problem.
+#[derive(clap::Args, Debug, Clone)]
+pub struct DataArgs {
+    /// Data set directory (the Lutz et al. layout: fea/, shapes/, pairs.csv). Without it the
+    /// built-in fuselage model is used.
+    #[arg(long, value_name = "DIR")]
+    pub data: Option<std::path::PathBuf>,
+    /// A pairs CSV in the `pairs.csv` format (paths relative to the data set's `shapes/`).
+    #[arg(long, value_name = "FILE", requires = "data")]
+    pub pairs: Option<std::path::PathBuf>,
+    /// Seed of the built-in model's shape generator (ignored with --data).
+    #[arg(long, default_value_t = 2024)]
+    pub model_seed: u64,
+}
+
+impl DataArgs {
+    /// Loads the instance: the data set if `--data` is given, else the built-in model.
+    pub fn load(&self) -> anyhow::Result<crate::Instance> {
+        match &self.data {
+            Some(dir) => Ok(crate::data::load_dataset(dir, self.pairs.as_deref())?),
+            None => {
+                let cfg = crate::builtin::BuiltinConfig {
+                    seed: self.model_seed,
+                    ..Default::default()
+                };
+                Ok(crate::builtin::instance(&cfg)?)
+            }
+        }
+    }
+}
+
+/// Which pairs to use.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SplitArg {
+    /// Training pairs.
+    Train,
+    /// Test pairs.
+    Test,
+    /// Both.
+    All,
+}
+
+impl SplitArg {
+    /// As a filter for [`crate::Instance::pairs_of`].
+    pub fn filter(self) -> Option<crate::Split> {
+        match self {
+            SplitArg::Train => Some(crate::Split::Train),
+            SplitArg::Test => Some(crate::Split::Test),
+            SplitArg::All => None,
+        }
+    }
+}
+
+/// The stop rule options shared by `eval` and `train`.
+#[derive(clap::Args, Debug, Clone, Copy)]
+#[group(required = true, multiple = false, id = "stop")]
+pub struct StopArgs {
+    /// Stop at exactly M actuators.
+    #[arg(long, short = 'M', value_name = "M")]
+    pub actuators: Option<u8>,
+    /// Stop as soon as the max gap is <= X (fewest actuators for a tolerance).
+    #[arg(long, value_name = "X")]
+    pub mg_spec: Option<f64>,
+}
+
+impl StopArgs {
+    /// The core stop rule; `max` caps spec mode (default: all m actuators).
+    pub fn to_stop(
+        self,
+        max: Option<u8>,
+        m: usize,
+    ) -> anyhow::Result<sapo_core::episode::Stop<f64>> {
+        use sapo_core::episode::Stop;
+        let cap = max.unwrap_or(m as u8);
+        if cap as usize > m {
+            return Err(crate::InputError(format!(
+                "--max-actuators {cap} exceeds the {m} actuators"
+            ))
+            .into());
+        }
+        match (self.actuators, self.mg_spec) {
+            (Some(c), _) if c == 0 || c as usize > m => {
+                Err(crate::InputError(format!("--actuators must be in 1..={m}, got {c}")).into())
+            }
+            (Some(c), _) => Ok(Stop::Count(c)),
+            (None, Some(x)) if !(x.is_finite() && x >= 0.0) => Err(crate::InputError(format!(
+                "--mg-spec must be a finite non-negative gap, got {x}"
+            ))
+            .into()),
+            (None, Some(x)) => Ok(Stop::Spec { mg: x, max: cap }),
+            (None, None) => Err(crate::InputError("give --actuators or --mg-spec".into()).into()),
+        }
     }
 }

@@ -1,10 +1,306 @@
-//! (under construction)
+//! `sapo train`: trains a SAPO-RL (D3QN) or SAPO-ReEs (reward estimator) agent on the
+//! training pairings of the data set (or of the built-in model without `--data`), keeps the
+//! checkpoint with the best validation MG, and writes it as `--out` (safetensors) plus
+//! `--out`.json (architecture, settings, outcome). `--method ppo` trains the PPO baseline of
+//! Lutz et al. (2024) instead ([`crate::ppo`]).
+//!
+//! ```text
+//! sapo train --data ../shared/data/lutz2024 --method sapo-rl --actuators 10 \
+//!     --episodes 8000 --seed 1 --out agent.safetensors --curves curve.csv
+//! ```
 
-/// Arguments.
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::rl::{self, EvalPoint, Features, Hyper, Method, TrainConfig};
+use crate::Instance;
+
+/// Which learner.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum MethodArg {
+    /// Dueling Double DQN (the paper's SAPO-RL).
+    SapoRl,
+    /// Reward estimator + greedy (the paper's SAPO-ReEs ablation).
+    SapoRees,
+    /// PPO on the forces (the baseline of Lutz et al. 2024).
+    Ppo,
+}
+
+/// Arguments of `sapo train`.
 #[derive(clap::Args, Debug)]
-pub struct Args {}
+pub struct Args {
+    /// Data set directory (default: the built-in fuselage model).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Learner.
+    #[arg(long, value_enum, default_value = "sapo-rl")]
+    pub method: MethodArg,
+    /// Actuators per episode M (the cap with --mg-spec).
+    #[arg(long, default_value_t = 10)]
+    pub actuators: usize,
+    /// End each episode as soon as the max gap is at or below this (paper 4.4).
+    #[arg(long)]
+    pub mg_spec: Option<f64>,
+    /// Training episodes (PPO: environment steps).
+    #[arg(long, default_value_t = 5000)]
+    pub episodes: usize,
+    /// Seed of every random draw.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Checkpoint to write (safetensors; the sidecar is FILE.json).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Row features: the paper's [u, psi] or with the normalised gap vector appended.
+    #[arg(long, value_enum, default_value = "paper")]
+    pub features: Features,
+    /// At evaluation, LP-check the K best candidates by score and take the best (0 = plain).
+    #[arg(long, default_value_t = 0)]
+    pub check_top: u8,
+    /// Seed the replay with demonstrations along the certified optima of N training pairings.
+    #[arg(long, default_value_t = 0)]
+    pub demos: usize,
+    /// Episodes between evaluations (default: episodes / 40).
+    #[arg(long)]
+    pub eval_every: Option<usize>,
+    /// Write the periodic evaluations as CSV.
+    #[arg(long)]
+    pub curves: Option<PathBuf>,
+    /// Discount (1 = the paper's finite horizon; below 1 favours short spec-mode episodes).
+    #[arg(long, default_value_t = 1.0)]
+    pub gamma: f64,
+    /// n of the n-step return (1 = the paper).
+    #[arg(long, default_value_t = 1)]
+    pub n_step: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 5e-4)]
+    pub lr: f64,
+    /// Final learning rate as a fraction of --lr (linear decay; 1 = constant, the paper).
+    #[arg(long, default_value_t = 1.0)]
+    pub lr_end_factor: f64,
+    /// Minibatch size.
+    #[arg(long, default_value_t = 64)]
+    pub batch: usize,
+    /// Hidden width.
+    #[arg(long, default_value_t = 64)]
+    pub hidden: usize,
+    /// Fraction of the episodes over which epsilon decays from 1 to 0.1.
+    #[arg(long, default_value_t = 0.3)]
+    pub eps_fraction: f64,
+    /// Training pairings held out for checkpoint selection.
+    #[arg(long, default_value_t = 60)]
+    pub val_pairings: usize,
+    /// DQfD margin for non-expert actions (with --demos).
+    #[arg(long, default_value_t = 0.05)]
+    pub margin: f64,
+    /// Weight of the large-margin loss (with --demos; 0 = TD only).
+    #[arg(long, default_value_t = 1.0)]
+    pub margin_weight: f64,
+    /// Updates on demonstrations alone before the first episode (with --demos).
+    #[arg(long, default_value_t = 2000)]
+    pub pretrain_updates: usize,
+    /// Orders in which each optimal set is demonstrated (the first is the greedy order).
+    #[arg(long, default_value_t = 3)]
+    pub demo_orders: usize,
+}
 
-/// Runs the subcommand.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("not built yet")
+fn load_instance(data: Option<&PathBuf>) -> anyhow::Result<Instance> {
+    match data {
+        Some(dir) => crate::data::load_dataset(dir, None)
+            .with_context(|| format!("loading the data set at {}", dir.display())),
+        None => crate::builtin::instance(&crate::builtin::BuiltinConfig::default())
+            .map_err(|e| anyhow::Error::new(crate::InputError(e.to_string()))),
+    }
+}
+
+/// The indicatif bar (drawn only on a terminal; evaluations are printed either way).
+struct Bar {
+    pb: ProgressBar,
+    last_eval: Option<EvalPoint>,
+}
+
+impl Bar {
+    fn line(&self, s: &str) {
+        if self.pb.is_hidden() {
+            eprintln!("{s}");
+        } else {
+            self.pb.println(s);
+        }
+    }
+}
+
+impl rl::Progress for Bar {
+    fn start(&mut self, episodes: usize) {
+        self.pb.set_length(episodes as u64);
+        self.pb.reset_elapsed();
+    }
+    fn episode(&mut self, done: usize, recent_mg: f64) {
+        self.pb.set_position(done as u64);
+        if done % 20 == 0 {
+            let eval = match &self.last_eval {
+                Some(p) => format!(" | val {:.4} test {:.4}", p.val_mg, p.test_mg),
+                None => String::new(),
+            };
+            self.pb
+                .set_message(format!("train MG {recent_mg:.4}{eval}"));
+        }
+    }
+    fn eval(&mut self, p: &EvalPoint, best: bool) {
+        self.line(&format!(
+            "episode {:>6}: val MG {:.5}{} | train MG {:.5} RMSG {:.5} | test MG {:.5} RMSG {:.5} n {:.2} | {:.0} s",
+            p.episode,
+            p.val_mg,
+            if best { " *" } else { "  " },
+            p.train_mg,
+            p.train_rmsg,
+            p.test_mg,
+            p.test_rmsg,
+            p.test_count,
+            p.wall_s
+        ));
+        self.last_eval = Some(*p);
+    }
+    fn message(&mut self, msg: &str) {
+        self.line(msg);
+    }
+}
+
+fn write_curves(path: &PathBuf, history: &[EvalPoint]) -> anyhow::Result<()> {
+    let mut s =
+        String::from("episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s,val_mg,test_count\n");
+    for p in history {
+        s.push_str(&format!(
+            "{},{},{},{},{},{:.3},{},{}\n",
+            p.episode,
+            p.train_mg,
+            p.train_rmsg,
+            p.test_mg,
+            p.test_rmsg,
+            p.wall_s,
+            p.val_mg,
+            p.test_count
+        ));
+    }
+    std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+}
+
+fn run_ppo(args: &Args, inst: &Instance) -> anyhow::Result<()> {
+    let mut cfg = crate::ppo::PpoConfig {
+        n_actuators: args.actuators,
+        seed: args.seed,
+        total_steps: args.episodes as u64,
+        ..crate::ppo::PpoConfig::default()
+    };
+    if let Some(e) = args.eval_every {
+        cfg.eval_every_steps = e as u64;
+    }
+    let mut curve = Vec::new();
+    let agent = crate::ppo::train(inst, &cfg, &mut |p| {
+        eprintln!(
+            "step {:>9}: train MG {:.5} | test MG {:.5} RMSG {:.5} | {:.0} s",
+            p.episode, p.train_mg, p.test_mg, p.test_rmsg, p.wall_s
+        );
+        curve.push(p.clone());
+    })
+    .map_err(|e| {
+        if e.is_input() {
+            anyhow::Error::new(crate::InputError(e.to_string()))
+        } else {
+            anyhow::Error::new(e)
+        }
+    })?;
+    agent.save(&args.out)?;
+    if let Some(c) = &args.curves {
+        crate::ppo::write_curve_csv(c, &curve)?;
+    }
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// Runs `sapo train`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    // One matmul thread: deterministic and polite on a shared machine (see `rl` docs). An
+    // explicit RAYON_NUM_THREADS wins.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    let inst = load_instance(args.data.as_ref())?;
+    let method = match args.method {
+        MethodArg::SapoRl => Method::SapoRl,
+        MethodArg::SapoRees => Method::SapoRees,
+        MethodArg::Ppo => return run_ppo(&args, &inst),
+    };
+    let hyper = Hyper {
+        hidden: args.hidden,
+        lr: args.lr,
+        lr_end_factor: args.lr_end_factor,
+        batch: args.batch,
+        n_step: args.n_step,
+        gamma: args.gamma,
+        eps_fraction: args.eps_fraction,
+        val_pairings: args.val_pairings,
+        margin: args.margin,
+        margin_weight: args.margin_weight,
+        pretrain_updates: args.pretrain_updates,
+        demo_orders: args.demo_orders,
+        ..Hyper::default()
+    };
+    let cfg = TrainConfig {
+        method,
+        actuators: args.actuators,
+        mg_spec: args.mg_spec,
+        episodes: args.episodes,
+        seed: args.seed,
+        features: args.features,
+        check_top: args.check_top,
+        demos: args.demos,
+        eval_every: args.eval_every.unwrap_or((args.episodes / 40).max(1)),
+        hyper,
+    };
+    let pb = if std::io::stderr().is_terminal() {
+        ProgressBar::new(cfg.episodes as u64)
+    } else {
+        ProgressBar::hidden()
+    };
+    pb.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} ep {per_sec} eta {eta} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut bar = Bar {
+        pb,
+        last_eval: None,
+    };
+    let t0 = Instant::now();
+    let outcome = rl::train(&inst, &cfg, &mut bar).map_err(|e| match e {
+        rl::RlError::Config(s) => anyhow::Error::new(crate::InputError(s)),
+        other => anyhow::Error::new(other),
+    })?;
+    bar.pb.finish_and_clear();
+    rl::checkpoint::save(&args.out, &outcome.weights, &outcome.meta)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    if let Some(c) = &args.curves {
+        write_curves(c, &outcome.meta.history)?;
+    }
+    let m = &outcome.meta;
+    eprintln!(
+        "{} M={} {}: best validation MG {:.5} at episode {} of {}; {} updates, {:.1} episodes/s, {:.0} s",
+        method.name(),
+        m.actuators,
+        m.arch.features.name(),
+        m.best_val_mg,
+        m.best_episode,
+        m.episodes,
+        m.updates,
+        m.episodes as f64 / t0.elapsed().as_secs_f64(),
+        t0.elapsed().as_secs_f64()
+    );
+    eprintln!(
+        "wrote {} and {}",
+        args.out.display(),
+        rl::checkpoint::sidecar_path(&args.out).display()
+    );
+    Ok(())
 }

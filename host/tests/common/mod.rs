@@ -14,8 +14,14 @@ pub fn data_dir() -> Option<PathBuf> {
         return Some(dir);
     }
     if std::env::var_os("CI").is_some() {
-        panic!("real data set not found at {} (set SAPO_DATA); required under CI", dir.display());
+        panic!(
+            "real data set not found at {} (set SAPO_DATA); required under CI",
+            dir.display()
+        );
     }
-    eprintln!("notice: real data set not found at {}; skipping", dir.display());
+    eprintln!(
+        "notice: real data set not found at {}; skipping",
+        dir.display()
+    );
     None
 }

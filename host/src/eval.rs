@@ -1,0 +1,341 @@
+//! Evaluating a placement policy on a list of pairs: per pair the initial and final max gap,
+//! RMSG, largest node distance, the actuators and forces; and the means. This is what
+//! `sapo eval` prints and writes as JSON, and what the figures and comparisons read.
+
+use crate::exact::{exact_count, exact_spec};
+use crate::problem::{Metrics, Pair, Surrogate};
+use sapo_core::episode::{run_episode, run_layout, EpisodeWorkspace, Stop};
+use sapo_core::policy::{all_layout, uniform_layout, Greedy, Policy};
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// A plan for one pair: which actuators, which forces.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Plan {
+    /// Chosen actuators (pick order for sequential policies).
+    pub actuators: Vec<u8>,
+    /// Forces in lbf, in the order of `actuators`.
+    pub forces: Vec<f64>,
+}
+
+/// Anything that plans forces for a measured gap.
+pub trait Planner {
+    /// A short name for tables (`greedy`, `exact`, `sapo-rl`, ...).
+    fn name(&self) -> String;
+    /// Plans for one pair under a stop rule.
+    fn plan(&mut self, surrogate: &Surrogate, psi: &[f64], stop: Stop<f64>)
+        -> anyhow::Result<Plan>;
+}
+
+fn plan_of(set: &[u8], forces_by_actuator: &[f64]) -> Plan {
+    Plan {
+        actuators: set.to_vec(),
+        forces: set
+            .iter()
+            .map(|&e| forces_by_actuator[e as usize])
+            .collect(),
+    }
+}
+
+/// A core [`Policy`] run through the core episode (greedy, learned agents), with an optional
+/// top-K LP check (`0` = the policy's default).
+#[derive(Debug)]
+pub struct EpisodePlanner<P> {
+    /// The policy.
+    pub policy: P,
+    /// Name for tables.
+    pub label: String,
+    /// LP-check the best K candidates per step (0 = policy default).
+    pub check_top: u8,
+    ws: Box<EpisodeWorkspace<f64>>,
+}
+
+impl<P> EpisodePlanner<P> {
+    /// Wraps a policy.
+    pub fn new(policy: P, label: impl Into<String>, check_top: u8) -> Self {
+        EpisodePlanner {
+            policy,
+            label: label.into(),
+            check_top,
+            ws: Box::new(EpisodeWorkspace::new()),
+        }
+    }
+}
+
+impl<P: Policy<f64>> Planner for EpisodePlanner<P> {
+    fn name(&self) -> String {
+        self.label.clone()
+    }
+    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
+        let plant = s.plant()?;
+        let out = run_episode(
+            &plant,
+            psi,
+            stop,
+            &mut self.policy,
+            self.check_top,
+            &mut self.ws,
+        )?;
+        Ok(plan_of(&out.set, &out.forces))
+    }
+}
+
+/// Greedy (eq. 7).
+pub fn greedy() -> EpisodePlanner<Greedy> {
+    EpisodePlanner::new(Greedy, "greedy", 0)
+}
+
+/// A fixed layout per count: `uniform` (equally spaced) or `all`.
+#[derive(Clone, Copy, Debug)]
+pub enum Layout {
+    /// `round(linspace(0, m - 1, M))`.
+    Uniform,
+    /// All m actuators (the stop rule's count is ignored).
+    All,
+}
+
+impl Planner for Layout {
+    fn name(&self) -> String {
+        match self {
+            Layout::Uniform => "uniform".into(),
+            Layout::All => "all".into(),
+        }
+    }
+    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
+        let plant = s.plant()?;
+        let mut ws = EpisodeWorkspace::new();
+        let m = s.m;
+        let out = match self {
+            Layout::Uniform => run_layout(&plant, psi, stop, |c| uniform_layout(m, c), &mut ws)?,
+            Layout::All => {
+                let stop = match stop {
+                    Stop::Count(_) => Stop::Count(m as u8),
+                    Stop::Spec { mg, .. } => Stop::Spec { mg, max: m as u8 },
+                };
+                // In spec mode "all" still means all m (or none if psi already meets it).
+                run_layout(
+                    &plant,
+                    psi,
+                    stop,
+                    |c| if c == 0 { all_layout(0) } else { all_layout(m) },
+                    &mut ws,
+                )?
+            }
+        };
+        Ok(plan_of(&out.set, &out.forces))
+    }
+}
+
+/// The certified optimum ([`crate::exact`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Exact;
+
+impl Planner for Exact {
+    fn name(&self) -> String {
+        "exact".into()
+    }
+    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
+        let plant = s.plant()?;
+        let sol = match stop {
+            Stop::Count(c) => exact_count(&plant, psi, c as usize)?,
+            Stop::Spec { mg, max } => exact_spec(&plant, psi, mg, max as usize)?,
+        };
+        Ok(Plan {
+            actuators: sol.set,
+            forces: sol.forces,
+        })
+    }
+}
+
+/// One pair's result.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PairResult {
+    /// `source->target`.
+    pub name: String,
+    /// Max gap before shape control.
+    pub initial_mg: f64,
+    /// Max gap after.
+    pub mg: f64,
+    /// RMS gap after.
+    pub rmsg: f64,
+    /// Largest node distance after.
+    pub max_node: f64,
+    /// Chosen actuators.
+    pub actuators: Vec<u8>,
+    /// Forces (lbf), in the order of `actuators`.
+    pub forces: Vec<f64>,
+    /// Largest |force| (lbf).
+    pub max_force: f64,
+    /// Spec met (count mode: true).
+    pub met: bool,
+    /// Planning time (s).
+    pub seconds: f64,
+}
+
+/// Means over the pairs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Means {
+    /// Mean initial max gap.
+    pub initial_mg: f64,
+    /// Mean final max gap.
+    pub mg: f64,
+    /// Mean final RMSG.
+    pub rmsg: f64,
+    /// Mean largest node distance.
+    pub max_node: f64,
+    /// Mean number of actuators.
+    pub actuators: f64,
+    /// Mean of the per-pair largest |force|.
+    pub max_force: f64,
+    /// Share of pairs meeting the spec.
+    pub met: f64,
+}
+
+/// A whole evaluation, as `sapo eval --json` writes it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// Policy name.
+    pub policy: String,
+    /// `count` or `spec`.
+    pub mode: String,
+    /// The count or the cap.
+    pub actuators: usize,
+    /// The spec (spec mode).
+    pub mg_spec: Option<f64>,
+    /// The same spec under the name the figures read (`sapo plot counts`).
+    pub spec: Option<f64>,
+    /// Per pair.
+    pub pairs: Vec<PairResult>,
+    /// Means.
+    pub mean: Means,
+    /// Wall time of all plans (s).
+    pub wall_seconds: f64,
+}
+
+/// Evaluates `planner` on `pairs`.
+pub fn evaluate(
+    planner: &mut dyn Planner,
+    surrogate: &Surrogate,
+    pairs: &[&Pair],
+    stop: Stop<f64>,
+) -> anyhow::Result<EvalReport> {
+    let t0 = Instant::now();
+    let mut rows = Vec::with_capacity(pairs.len());
+    for p in pairs {
+        let t = Instant::now();
+        let plan = planner.plan(surrogate, &p.psi, stop)?;
+        let seconds = t.elapsed().as_secs_f64();
+        let mut full = vec![0.0; surrogate.m];
+        for (&e, &f) in plan.actuators.iter().zip(&plan.forces) {
+            let (lo, hi) = (surrogate.lo[e as usize], surrogate.hi[e as usize]);
+            anyhow::ensure!(
+                f.is_finite() && f >= lo - 1e-9 && f <= hi + 1e-9,
+                "{}: force {f} of actuator {e} outside [{lo}, {hi}]",
+                planner.name()
+            );
+            full[e as usize] = f;
+        }
+        let delta = surrogate.apply(&p.psi, &full);
+        let m = Metrics::of(&delta);
+        let met = match stop {
+            Stop::Count(_) => true,
+            Stop::Spec { mg, .. } => m.mg <= mg * (1.0 + 1e-9),
+        };
+        rows.push(PairResult {
+            name: p.name.clone(),
+            initial_mg: Metrics::of(&p.psi).mg,
+            mg: m.mg,
+            rmsg: m.rmsg,
+            max_node: m.max_node,
+            max_force: plan.forces.iter().fold(0.0f64, |a, f| a.max(f.abs())),
+            actuators: plan.actuators,
+            forces: plan.forces,
+            met,
+            seconds,
+        });
+    }
+    let wall_seconds = t0.elapsed().as_secs_f64();
+    let k = rows.len().max(1) as f64;
+    let avg = |f: &dyn Fn(&PairResult) -> f64| rows.iter().map(f).sum::<f64>() / k;
+    let mean = Means {
+        initial_mg: avg(&|r| r.initial_mg),
+        mg: avg(&|r| r.mg),
+        rmsg: avg(&|r| r.rmsg),
+        max_node: avg(&|r| r.max_node),
+        actuators: avg(&|r| r.actuators.len() as f64),
+        max_force: avg(&|r| r.max_force),
+        met: avg(&|r| r.met as u8 as f64),
+    };
+    let (mode, actuators, mg_spec) = match stop {
+        Stop::Count(c) => ("count", c as usize, None),
+        Stop::Spec { mg, max } => ("spec", max as usize, Some(mg)),
+    };
+    Ok(EvalReport {
+        policy: planner.name(),
+        mode: mode.into(),
+        actuators,
+        mg_spec,
+        spec: mg_spec,
+        pairs: rows,
+        mean,
+        wall_seconds,
+    })
+}
+
+impl EvalReport {
+    /// The per-pair table and the means, as `sapo eval` prints them.
+    pub fn table(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "{:<14} {:>9} {:>9} {:>9} {:>9} {:>3}  {:<28} forces (lbf)",
+            "pair", "init MG", "MG", "RMSG", "max node", "n", "actuators"
+        );
+        for r in &self.pairs {
+            let acts = r
+                .actuators
+                .iter()
+                .map(|a| a.to_string())
+                .collect::<Vec<_>>()
+                .join(",");
+            let forces = r
+                .forces
+                .iter()
+                .map(|f| format!("{f:.0}"))
+                .collect::<Vec<_>>()
+                .join(",");
+            let _ = writeln!(
+                s,
+                "{:<14} {:>9.6} {:>9.6} {:>9.6} {:>9.6} {:>3}  {:<28} {}",
+                r.name,
+                r.initial_mg,
+                r.mg,
+                r.rmsg,
+                r.max_node,
+                r.actuators.len(),
+                acts,
+                forces
+            );
+        }
+        let m = &self.mean;
+        let _ = writeln!(
+            s,
+            "{:<14} {:>9.6} {:>9.6} {:>9.6} {:>9.6} {:>5.2}  ({} pairs, {}{}, {:.3} s)",
+            "mean",
+            m.initial_mg,
+            m.mg,
+            m.rmsg,
+            m.max_node,
+            m.actuators,
+            self.pairs.len(),
+            self.policy,
+            match self.mg_spec {
+                Some(x) => format!(", spec {x}, met {:.0} %", 100.0 * m.met),
+                None => format!(", M = {}", self.actuators),
+            },
+            self.wall_seconds
+        );
+        s
+    }
+}

@@ -1,0 +1,161 @@
+//! Agent checkpoints: the weights as safetensors (candle's `VarMap::save` format, tensor names
+//! fixed by [`super::net`]) and a JSON sidecar `FILE.json` (the checkpoint path with `.json`
+//! appended) that records the architecture, the training settings and the outcome.
+//!
+//! The sidecar is required to load an agent: it says which network the tensors form. Every
+//! tensor's shape is checked against it on load, and a mismatch is an [`crate::InputError`]
+//! (exit code 2), like any malformed input file.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::net::{Arch, Weights};
+use super::{Hyper, Method, RlError};
+
+/// The sidecar's format tag.
+pub const FORMAT: &str = "sapo-agent/1";
+
+/// One periodic evaluation (also written to the curves CSV).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalPoint {
+    /// Training episodes done.
+    pub episode: usize,
+    /// Mean MG on the data set's train pairs (greedy).
+    pub train_mg: f64,
+    /// Mean RMSG on the train pairs.
+    pub train_rmsg: f64,
+    /// Mean MG on the held-out validation pairings (selects the checkpoint).
+    pub val_mg: f64,
+    /// Mean MG on the test pairs (reporting only, never used for selection).
+    pub test_mg: f64,
+    /// Mean RMSG on the test pairs.
+    pub test_rmsg: f64,
+    /// Mean actuator count on the test pairs (equals M in count mode).
+    pub test_count: f64,
+    /// Seconds since the start of training.
+    pub wall_s: f64,
+}
+
+/// The JSON sidecar.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointMeta {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// SAPO-RL or SAPO-ReEs.
+    pub method: Method,
+    /// The network.
+    pub arch: Arch,
+    /// Row length (`arch.in_dim()`, repeated for readers that do not know the layout).
+    pub in_dim: usize,
+    /// Widths of the hidden layers (`enc1`, `enc2`, and `val1` for the dueling net).
+    pub hidden_sizes: Vec<usize>,
+    /// Episode length M (the cap in spec mode).
+    pub actuators: usize,
+    /// MG spec that ended training episodes, if any.
+    pub mg_spec: Option<f64>,
+    /// Top-K LP check used at evaluation (0 = plain greedy on the scores).
+    pub check_top: u8,
+    /// Training episodes run.
+    pub episodes: usize,
+    /// Seed of the run.
+    pub seed: u64,
+    /// Training pairs whose certified optima were used as demonstrations (0 = pure RL).
+    pub demos: usize,
+    /// Hyper-parameters.
+    pub hyper: Hyper,
+    /// Where the data came from (a directory or `builtin`).
+    pub data: String,
+    /// Training pairings used for training.
+    pub train_pairings: usize,
+    /// Held-out pairings of training shapes used for checkpoint selection.
+    pub val_pairings: usize,
+    /// Best validation mean MG (the saved weights).
+    pub best_val_mg: f64,
+    /// Episode at which it was reached.
+    pub best_episode: usize,
+    /// Greedy's mean MG on the validation pairings (a reference, not used for selection).
+    #[serde(default)]
+    pub val_greedy_mg: f64,
+    /// Wall-clock seconds of the whole run.
+    pub wall_s: f64,
+    /// Seconds spent solving for demonstrations.
+    pub demo_wall_s: f64,
+    /// Demonstration transitions in the replay.
+    #[serde(default)]
+    pub demo_transitions: usize,
+    /// Bytes of int8 weight matrices on the controller.
+    pub int8_weight_bytes: usize,
+    /// Bytes with int32 biases.
+    pub int8_total_bytes: usize,
+    /// Multiply-accumulates per decision step.
+    pub macs_per_step: usize,
+    /// Gradient updates done.
+    pub updates: usize,
+    /// Environment steps done.
+    pub env_steps: usize,
+    /// The periodic evaluations.
+    pub history: Vec<EvalPoint>,
+}
+
+/// The sidecar path of a checkpoint: `FILE.json`.
+pub fn sidecar_path(path: &Path) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(".json");
+    PathBuf::from(s)
+}
+
+/// Writes the weights (safetensors) and the sidecar.
+pub fn save(path: &Path, weights: &Weights, meta: &CheckpointMeta) -> Result<(), RlError> {
+    let names = weights.named()?;
+    let map: HashMap<String, Tensor> = names.into_iter().collect();
+    candle_core::safetensors::save(&map, path)?;
+    let json = serde_json::to_string_pretty(meta)?;
+    std::fs::write(sidecar_path(path), json + "\n")?;
+    Ok(())
+}
+
+/// Reads a checkpoint written by [`save`].
+pub fn load(path: &Path) -> Result<(Weights, CheckpointMeta), RlError> {
+    let side = sidecar_path(path);
+    let text = std::fs::read_to_string(&side).map_err(|e| {
+        RlError::checkpoint(format!("cannot read the sidecar {}: {e}", side.display()))
+    })?;
+    let meta: CheckpointMeta = serde_json::from_str(&text)
+        .map_err(|e| RlError::checkpoint(format!("{}: {e}", side.display())))?;
+    if meta.format != FORMAT {
+        return Err(RlError::checkpoint(format!(
+            "{}: format `{}`, expected `{FORMAT}`",
+            side.display(),
+            meta.format
+        )));
+    }
+    if meta.in_dim != meta.arch.in_dim() {
+        return Err(RlError::checkpoint(format!(
+            "{}: in_dim {} does not match the architecture ({})",
+            side.display(),
+            meta.in_dim,
+            meta.arch.in_dim()
+        )));
+    }
+    let tensors = candle_core::safetensors::load(path, &Device::Cpu)
+        .map_err(|e| RlError::checkpoint(format!("{}: {e}", path.display())))?;
+    let weights = Weights::from_named(meta.arch, &|name| tensors.get(name).cloned())?;
+    Ok((weights, meta))
+}
+
+impl Weights {
+    /// `(name, tensor)` of every tensor under the fixed export names.
+    pub fn named(&self) -> Result<Vec<(String, Tensor)>, RlError> {
+        let layers = self.arch().layers();
+        let flat = self.tensors();
+        let mut out = Vec::with_capacity(flat.len());
+        for (i, (name, _, _)) in layers.iter().enumerate() {
+            out.push((format!("{name}.weight"), flat[2 * i].copy()?));
+            out.push((format!("{name}.bias"), flat[2 * i + 1].copy()?));
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,172 @@
+//! The D3QN learner of SAPO-RL (paper 3.4): dueling Q-network, Double DQN target from a target
+//! network copied every `target_every` environment steps, Huber loss, Adam.
+//!
+//! ```text
+//! a*  = argmax_{a unchosen in s'} Q_online(s', a)
+//! y   = R + gamma^k Q_target(s', a*)      (no bootstrap when s' is terminal)
+//! L   = Huber(Q_online(s, a) - y)  +  lambda_E * J_E
+//! J_E = max_{a unchosen} [Q(s, a) + l(a_E, a)] - Q(s, a_E)   (demonstration samples only)
+//! ```
+//!
+//! `R` is the reward of eq. 9 summed over the `k` steps of an n-step transition (`k = 1` in the
+//! paper). `J_E` is the large-margin loss of DQfD (Hester et al. 2018) with `l = margin` for
+//! every non-expert action: it only acts on demonstration transitions, so without `--demos`
+//! this is exactly the paper's D3QN.
+//!
+//! The minibatch's states are rebuilt from the replay snapshots and scored in one forward pass
+//! over `batch x m` rows (see [`super::net`] for the split first layer).
+
+use candle_core::{Device, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+use rand::Rng;
+
+use super::env::PlacementEnv;
+use super::net::{masked_argmax, Arch, BatchTensors, StateBatch, Weights};
+use super::replay::Replay;
+use super::{Hyper, RlError};
+
+/// Additive penalty that removes chosen actuators from the margin maximum.
+const MASKED: f32 = -1.0e4;
+
+/// The online and target networks and the optimiser.
+#[derive(Debug)]
+pub struct D3qn {
+    hyper: Hyper,
+    online: Weights,
+    view: Weights,
+    target: Weights,
+    opt: AdamW,
+    s: StateBatch,
+    s2: StateBatch,
+    idx: Vec<usize>,
+    updates: usize,
+}
+
+impl D3qn {
+    /// Fresh networks (weights drawn from `rng`).
+    pub fn new<R: Rng>(arch: Arch, hyper: Hyper, rng: &mut R) -> Result<Self, RlError> {
+        let varmap = VarMap::new();
+        let online = Weights::init(arch, &varmap, rng)?;
+        let params = ParamsAdamW {
+            lr: hyper.lr,
+            weight_decay: 0.0,
+            ..ParamsAdamW::default()
+        };
+        // Sort the variables so that the optimiser's state is built in a fixed order.
+        let mut vars: Vec<(String, candle_core::Var)> = varmap
+            .data()
+            .lock()
+            .map_err(|_| RlError::Config("variable map lock poisoned".into()))?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let opt = AdamW::new(vars.into_iter().map(|(_, v)| v).collect(), params)?;
+        Ok(D3qn {
+            hyper,
+            view: online.detached()?,
+            target: online.frozen_copy()?,
+            online,
+            opt,
+            s: StateBatch::new(arch.m),
+            s2: StateBatch::new(arch.m),
+            idx: Vec::new(),
+            updates: 0,
+        })
+    }
+
+    /// The current online weights, without gradient tracking (shares their storage).
+    pub fn weights(&self) -> &Weights {
+        &self.view
+    }
+
+    /// Sets the optimiser's learning rate.
+    pub fn set_lr(&mut self, lr: f64) {
+        self.opt.set_learning_rate(lr);
+    }
+
+    /// Gradient updates done.
+    pub fn updates(&self) -> usize {
+        self.updates
+    }
+
+    /// Copies the online network into the target network.
+    pub fn sync_target(&mut self) -> Result<(), RlError> {
+        self.target = self.online.frozen_copy()?;
+        Ok(())
+    }
+
+    /// One gradient step on a minibatch; `demos_only` samples demonstrations only (DQfD
+    /// pre-training). Returns the loss, or `None` when there is nothing to sample.
+    pub fn update<R: Rng>(
+        &mut self,
+        replay: &Replay,
+        env: &mut PlacementEnv,
+        rng: &mut R,
+        demos_only: bool,
+    ) -> Result<Option<f32>, RlError> {
+        let b = self.hyper.batch;
+        if demos_only {
+            replay.sample_demos(rng, b, &mut self.idx);
+        } else {
+            replay.sample(rng, b, &mut self.idx);
+        }
+        if self.idx.is_empty() {
+            return Ok(None);
+        }
+        let m = env.m();
+        self.s.clear();
+        self.s2.clear();
+        let mut onehot = vec![0f32; b * m];
+        let mut reward = Vec::with_capacity(b);
+        let mut done = Vec::with_capacity(b);
+        let mut discount = Vec::with_capacity(b);
+        let mut demo = Vec::with_capacity(b);
+        for (i, &k) in self.idx.iter().enumerate() {
+            let t = *replay
+                .get(k)
+                .ok_or_else(|| RlError::Config("replay index out of range".into()))?;
+            env.write_transition(&t, &mut self.s, &mut self.s2)?;
+            onehot[i * m + t.action as usize] = 1.0;
+            reward.push(t.reward);
+            done.push(t.done);
+            discount.push(self.hyper.gamma.powi(t.steps as i32) as f32);
+            demo.push(if t.demo { 1f32 } else { 0.0 });
+        }
+        let s2 = BatchTensors::new(self.online.arch(), &self.s2)?;
+        let q2_online = self.view.forward_t(&s2)?.to_vec2::<f32>()?;
+        let q2_target = self.target.forward_t(&s2)?.to_vec2::<f32>()?;
+        let mut y = Vec::with_capacity(b);
+        for i in 0..b {
+            let mut yi = reward[i];
+            if !done[i] {
+                let mask = &self.s2.mask[i * m..(i + 1) * m];
+                if let Some(a) = masked_argmax(&q2_online[i], mask) {
+                    yi += discount[i] * q2_target[i][a];
+                }
+            }
+            y.push(yi);
+        }
+        let dev = Device::Cpu;
+        let q = self.online.forward(&self.s)?; // (b, m)
+        let onehot_t = Tensor::from_vec(onehot, (b, m), &dev)?;
+        let qsa = (&q * &onehot_t)?.sum(1)?; // (b,)
+        let y_t = Tensor::from_vec(y, b, &dev)?;
+        let mut loss = candle_nn::loss::huber(&qsa, &y_t, self.hyper.huber_delta)?;
+        let n_demo: f32 = demo.iter().sum();
+        if n_demo > 0.0 && self.hyper.margin_weight > 0.0 {
+            let mask = Tensor::from_slice(&self.s.mask, (b, m), &dev)?;
+            // margin for every action but the expert's, MASKED for chosen ones.
+            let bonus = ((onehot_t.ones_like()? - &onehot_t)? * self.hyper.margin)?;
+            let penalty = ((mask.ones_like()? - &mask)? * MASKED as f64)?;
+            let best = ((&q + bonus)? + penalty)?.max(1)?; // (b,)
+            let demo_t = Tensor::from_vec(demo, b, &dev)?;
+            let je = ((best - &qsa)? * demo_t)?.sum_all()?;
+            let je = (je * (self.hyper.margin_weight / n_demo as f64))?;
+            loss = (loss + je)?;
+        }
+        self.opt.backward_step(&loss)?;
+        self.updates += 1;
+        Ok(Some(loss.to_scalar::<f32>()?))
+    }
+}

@@ -1,0 +1,223 @@
+//! SAPO-RL and SAPO-ReEs training on the host (paper sections 3.3, 3.4, 4.2-4.4), with candle
+//! on the CPU.
+//!
+//! - [`env`]: the placement MDP of paper 3.3 on the core's projection state and warm-started
+//!   LP: one episode is one training pair, one action adds one actuator, the reward is eq. 9.
+//! - [`net`]: the dueling Q-network (SAPO-RL) and the reward estimator (SAPO-ReEs), one
+//!   per-candidate encoder shared across the `m` rows, sized for the controller.
+//! - [`replay`]: compact experience replay (states are rebuilt from the chosen set).
+//! - [`d3qn`]: Double DQN with the dueling head, Huber loss, a periodically copied target,
+//!   optional n-step returns and an optional DQfD large-margin loss on demonstrations.
+//! - [`rees`]: the reward estimator trained by regression on the observed rewards.
+//! - [`demos`]: demonstrations along certified optimal sets from [`crate::exact`].
+//! - [`trainer`]: the episode loop shared by both methods, epsilon-greedy exploration, the
+//!   periodic evaluation (validation pairings select the checkpoint; test pairs are reported,
+//!   never used for selection) and the outcome.
+//! - [`agent`]: a trained network as a core [`sapo_core::policy::Policy`] for evaluation.
+//! - [`checkpoint`]: safetensors + JSON sidecar.
+//!
+//! **Determinism.** Every random draw comes from one ChaCha generator seeded by the run's seed
+//! (weights included: candle's CPU initialisers are unseeded). candle's matmul splits work
+//! across threads by output blocks, so each output is reduced in the same order whatever the
+//! thread count; the CLI still pins `RAYON_NUM_THREADS=1` unless it is set, which is also the
+//! right choice on a shared two-core machine. Same seed, same data, same build: same weights.
+
+pub mod agent;
+pub mod checkpoint;
+pub mod d3qn;
+pub mod demos;
+pub mod env;
+pub mod net;
+pub mod rees;
+pub mod replay;
+pub mod trainer;
+
+use serde::{Deserialize, Serialize};
+
+pub use agent::{load_agent, Agent};
+pub use checkpoint::{CheckpointMeta, EvalPoint};
+pub use net::{Arch, Features, NetKind};
+pub use trainer::{train, NoProgress, Progress, TrainOutcome};
+
+/// Training method.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// Dueling Double DQN (paper 3.4).
+    SapoRl,
+    /// Reward estimation + greedy (paper 4.3).
+    SapoRees,
+}
+
+impl Method {
+    /// The CLI / JSON name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::SapoRl => "sapo-rl",
+            Method::SapoRees => "sapo-rees",
+        }
+    }
+}
+
+/// Hyper-parameters (defaults: the paper and the prototype in `docs/rl-notes.md`). Fields
+/// missing from a sidecar take their defaults.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Hyper {
+    /// Hidden width of the encoder and the value head.
+    pub hidden: usize,
+    /// Adam learning rate (at the start).
+    pub lr: f64,
+    /// Learning rate at the last episode as a fraction of `lr` (linear decay; 1 = constant,
+    /// the paper's setting).
+    pub lr_end_factor: f64,
+    /// Minibatch size.
+    pub batch: usize,
+    /// Discount (1: finite horizon).
+    pub gamma: f64,
+    /// Environment steps between target-network copies.
+    pub target_every: usize,
+    /// Environment steps between gradient updates.
+    pub update_every: usize,
+    /// Transitions collected before the first update.
+    pub warmup: usize,
+    /// Replay capacity (agent transitions).
+    pub replay: usize,
+    /// Initial exploration rate.
+    pub eps_start: f64,
+    /// Final exploration rate (the paper's 0.1).
+    pub eps_end: f64,
+    /// Fraction of the episodes over which epsilon decays linearly.
+    pub eps_fraction: f64,
+    /// n of the n-step return (1 = the paper's one-step TD).
+    pub n_step: usize,
+    /// Huber threshold.
+    pub huber_delta: f64,
+    /// DQfD margin `l(a_E, a)` for non-expert actions.
+    pub margin: f64,
+    /// Weight of the large-margin loss on demonstration samples.
+    pub margin_weight: f64,
+    /// Updates on demonstrations only before the first episode (DQfD pre-training).
+    pub pretrain_updates: usize,
+    /// Orders in which each optimal set is demonstrated (the first is the greedy order).
+    pub demo_orders: usize,
+    /// Training pairings held out for checkpoint selection.
+    pub val_pairings: usize,
+}
+
+impl Default for Hyper {
+    fn default() -> Self {
+        Hyper {
+            hidden: 64,
+            lr: 5e-4,
+            lr_end_factor: 1.0,
+            batch: 64,
+            gamma: 1.0,
+            target_every: 1000,
+            update_every: 2,
+            warmup: 500,
+            replay: 50_000,
+            eps_start: 1.0,
+            eps_end: 0.1,
+            eps_fraction: 0.3,
+            n_step: 1,
+            huber_delta: 1.0,
+            margin: 0.05,
+            margin_weight: 1.0,
+            pretrain_updates: 2000,
+            demo_orders: 3,
+            val_pairings: 60,
+        }
+    }
+}
+
+/// One training run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainConfig {
+    /// SAPO-RL or SAPO-ReEs.
+    pub method: Method,
+    /// Episode length M (the cap when `mg_spec` is set).
+    pub actuators: usize,
+    /// End episodes once MG <= spec (paper 4.4).
+    pub mg_spec: Option<f64>,
+    /// Training episodes.
+    pub episodes: usize,
+    /// Seed of every random draw.
+    pub seed: u64,
+    /// Row layout.
+    pub features: Features,
+    /// Top-K LP check at evaluation (0 = plain greedy on the scores).
+    pub check_top: u8,
+    /// Training pairings whose certified optima seed the replay (0 = pure RL).
+    pub demos: usize,
+    /// Episodes between evaluations (0 = only at the end).
+    pub eval_every: usize,
+    /// Hyper-parameters.
+    pub hyper: Hyper,
+}
+
+/// Why training or loading failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RlError {
+    /// A tensor operation failed.
+    #[error("candle: {0}")]
+    Candle(#[from] candle_core::Error),
+    /// The core LP failed.
+    #[error("LP: {0}")]
+    Lp(sapo_core::lp::LpError),
+    /// The plant or a gap vector was rejected.
+    #[error("plant: {0}")]
+    Plant(sapo_core::plant::PlantError),
+    /// The core projection state failed.
+    #[error("projection state: {0}")]
+    State(sapo_core::state::StateError),
+    /// The core episode failed.
+    #[error("episode: {0}")]
+    Episode(sapo_core::episode::EpisodeError),
+    /// The exact solver failed (demonstrations).
+    #[error("exact solver: {0}")]
+    Exact(String),
+    /// Inconsistent settings.
+    #[error("{0}")]
+    Config(String),
+    /// A malformed checkpoint (an input error, exit code 2).
+    #[error("bad checkpoint: {0}")]
+    Input(#[source] crate::InputError),
+    /// A file could not be written or read.
+    #[error("I/O: {0}")]
+    Io(#[from] std::io::Error),
+    /// JSON (de)serialisation failed.
+    #[error("JSON: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+impl RlError {
+    /// A malformed checkpoint.
+    pub fn checkpoint(msg: String) -> Self {
+        RlError::Input(crate::InputError(msg))
+    }
+}
+
+impl From<sapo_core::lp::LpError> for RlError {
+    fn from(e: sapo_core::lp::LpError) -> Self {
+        RlError::Lp(e)
+    }
+}
+
+impl From<sapo_core::plant::PlantError> for RlError {
+    fn from(e: sapo_core::plant::PlantError) -> Self {
+        RlError::Plant(e)
+    }
+}
+
+impl From<sapo_core::state::StateError> for RlError {
+    fn from(e: sapo_core::state::StateError) -> Self {
+        RlError::State(e)
+    }
+}
+
+impl From<sapo_core::episode::EpisodeError> for RlError {
+    fn from(e: sapo_core::episode::EpisodeError) -> Self {
+        RlError::Episode(e)
+    }
+}

@@ -1,0 +1,442 @@
+//! The training run shared by SAPO-RL and SAPO-ReEs: episode loop, epsilon-greedy exploration,
+//! replay, updates, demonstrations, periodic evaluation and checkpoint selection.
+//!
+//! - **Pairs.** Every ordered pairing of the training shapes ([`Instance::training_pairings`]);
+//!   `val_pairings` of them (chosen by the seed) are held out of training and select the
+//!   checkpoint. Test shapes are never trained on or selected on.
+//! - **Exploration.** Epsilon decays linearly from `eps_start` to `eps_end` over the first
+//!   `eps_fraction` of the episodes, then stays (the paper's 0.1); evaluation is greedy.
+//! - **Schedule.** An update every `update_every` environment steps once `warmup` agent
+//!   transitions are stored; the D3QN target is copied every `target_every` environment steps.
+//! - **Evaluation** every `eval_every` episodes and at the end: greedy episodes through the core
+//!   ([`sapo_core::episode::run_episode`], with the configured top-K LP check) on the
+//!   validation pairings, the data set's train pairs and its test pairs. The best validation
+//!   mean MG keeps a frozen copy of the weights; the test figures are reported only.
+
+use std::time::Instant;
+
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use sapo_core::episode::{run_episode, EpisodeWorkspace};
+use sapo_core::policy::Greedy;
+
+use super::agent::{evaluate, Agent, EvalSummary};
+use super::checkpoint::{CheckpointMeta, EvalPoint, FORMAT};
+use super::d3qn::D3qn;
+use super::demos;
+use super::env::{PlacementEnv, StopRule};
+use super::net::{masked_argmax, Arch, NetKind, StateBatch, Weights};
+use super::rees::Rees;
+use super::replay::{Replay, Snapshot, Transition};
+use super::{Method, RlError, TrainConfig};
+use crate::problem::{Instance, Pair, Source, Split};
+
+/// Receives progress (the CLI draws a bar; tests ignore it).
+pub trait Progress {
+    /// Training starts (after demonstrations and pre-training).
+    fn start(&mut self, _episodes: usize) {}
+    /// An episode finished; `recent_mg` is the mean final MG of the last 100 training episodes.
+    fn episode(&mut self, _done: usize, _recent_mg: f64) {}
+    /// A periodic evaluation finished.
+    fn eval(&mut self, _point: &EvalPoint, _best: bool) {}
+    /// A free-form status line.
+    fn message(&mut self, _msg: &str) {}
+}
+
+/// Ignores progress.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoProgress;
+
+impl Progress for NoProgress {}
+
+/// The result of a run: the best weights by validation MG and the sidecar describing them.
+#[derive(Debug)]
+pub struct TrainOutcome {
+    /// The selected weights.
+    pub weights: Weights,
+    /// Architecture, settings and outcome.
+    pub meta: CheckpointMeta,
+}
+
+impl TrainOutcome {
+    /// The selected weights as an agent.
+    pub fn agent(&self) -> Agent {
+        Agent::new(self.weights.clone(), self.meta.check_top)
+    }
+}
+
+enum Learner {
+    D3qn(D3qn),
+    Rees(Rees),
+}
+
+impl Learner {
+    fn weights(&self) -> &Weights {
+        match self {
+            Learner::D3qn(l) => l.weights(),
+            Learner::Rees(l) => l.weights(),
+        }
+    }
+
+    fn set_lr(&mut self, lr: f64) {
+        match self {
+            Learner::D3qn(l) => l.set_lr(lr),
+            Learner::Rees(l) => l.set_lr(lr),
+        }
+    }
+
+    fn updates(&self) -> usize {
+        match self {
+            Learner::D3qn(l) => l.updates(),
+            Learner::Rees(l) => l.updates(),
+        }
+    }
+
+    fn update(
+        &mut self,
+        replay: &Replay,
+        env: &mut PlacementEnv,
+        rng: &mut ChaCha8Rng,
+        demos_only: bool,
+    ) -> Result<Option<f32>, RlError> {
+        match self {
+            Learner::D3qn(l) => l.update(replay, env, rng, demos_only),
+            Learner::Rees(l) => l.update(replay, env, rng),
+        }
+    }
+}
+
+fn check_config(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
+    let h = &cfg.hyper;
+    let bad = |s: String| Err(RlError::Config(s));
+    if cfg.episodes == 0 {
+        return bad("--episodes must be positive".into());
+    }
+    if cfg.actuators == 0 || cfg.actuators > inst.surrogate.m {
+        return bad(format!("--actuators must be in 1..={}", inst.surrogate.m));
+    }
+    if cfg.check_top as usize > inst.surrogate.m {
+        return bad(format!("--check-top must be at most {}", inst.surrogate.m));
+    }
+    if let Some(s) = cfg.mg_spec {
+        if !(s.is_finite() && s > 0.0) {
+            return bad(format!("--mg-spec must be a positive number, got {s}"));
+        }
+    }
+    if h.batch == 0 || h.update_every == 0 || h.target_every == 0 || h.n_step == 0 {
+        return bad("batch, update interval, target interval and n-step must be positive".into());
+    }
+    if !(h.lr.is_finite() && h.lr > 0.0) || !(0.0..=1.0).contains(&h.gamma) {
+        return bad("learning rate must be positive and gamma in [0, 1]".into());
+    }
+    if !(0.0..=1.0).contains(&h.lr_end_factor) {
+        return bad("the final learning-rate factor must be in [0, 1]".into());
+    }
+    if h.n_step > sapo_core::M_MAX {
+        return bad(format!("n-step must be at most {}", sapo_core::M_MAX));
+    }
+    if !(0.0..=1.0).contains(&h.eps_start)
+        || !(0.0..=1.0).contains(&h.eps_end)
+        || !(0.0..=1.0).contains(&h.eps_fraction)
+    {
+        return bad("epsilon settings must be in [0, 1]".into());
+    }
+    Ok(())
+}
+
+/// Epsilon after `ep` of `total` episodes.
+pub fn epsilon(h: &super::Hyper, ep: usize, total: usize) -> f64 {
+    let decay = (h.eps_fraction * total as f64).max(1.0);
+    let t = (ep as f64 / decay).min(1.0);
+    h.eps_start + (h.eps_end - h.eps_start) * t
+}
+
+/// Splits the training pairings into (training, validation), deterministically by `rng`.
+pub fn split_pairings(
+    mut pairings: Vec<Pair>,
+    val: usize,
+    rng: &mut ChaCha8Rng,
+) -> Result<(Vec<Pair>, Vec<Pair>), RlError> {
+    if pairings.len() < 2 {
+        return Err(RlError::Config(format!(
+            "need at least 2 training pairings, the instance has {}",
+            pairings.len()
+        )));
+    }
+    pairings.shuffle(rng);
+    // Keep at least half of the pairings for training on small instances.
+    let val = val.min(pairings.len() / 2);
+    let train = pairings.split_off(val);
+    Ok((train, pairings))
+}
+
+/// Trains one agent on `inst` (training shapes only) and returns the best checkpoint by
+/// validation MG.
+pub fn train(
+    inst: &Instance,
+    cfg: &TrainConfig,
+    progress: &mut dyn Progress,
+) -> Result<TrainOutcome, RlError> {
+    check_config(inst, cfg)?;
+    let t0 = Instant::now();
+    let h = cfg.hyper;
+    let surrogate = &inst.surrogate;
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let (train_pairs, val_pairs) =
+        split_pairings(inst.training_pairings(), h.val_pairings, &mut rng)?;
+    let ds_train: Vec<&Pair> = inst.pairs_of(Some(Split::Train));
+    let ds_test: Vec<&Pair> = inst.pairs_of(Some(Split::Test));
+    let val_refs: Vec<&Pair> = val_pairs.iter().collect();
+
+    let kind = match cfg.method {
+        Method::SapoRl => NetKind::Dueling,
+        Method::SapoRees => NetKind::RewardEstimator,
+    };
+    let arch = Arch {
+        kind,
+        n: surrogate.n,
+        m: surrogate.m,
+        features: cfg.features,
+        hidden: h.hidden,
+    };
+    arch.check()?;
+    let stop = StopRule {
+        max: cfg.actuators,
+        spec: cfg.mg_spec,
+    };
+    let mut env = PlacementEnv::new(surrogate, &train_pairs, stop, cfg.features)?;
+    let mut learner = match cfg.method {
+        Method::SapoRl => Learner::D3qn(D3qn::new(arch, h, &mut rng)?),
+        Method::SapoRees => Learner::Rees(Rees::new(arch, h, &mut rng)?),
+    };
+    // The reward estimator learns one-step rewards only.
+    let n_step = if cfg.method == Method::SapoRees {
+        1
+    } else {
+        h.n_step
+    };
+    let mut replay = Replay::new(h.replay);
+
+    // Demonstrations from certified optima of training pairings (never validation or test).
+    let mut demo_wall_s = 0.0;
+    if cfg.demos > 0 {
+        let td = Instant::now();
+        let chosen = demos::pick_pairs(train_pairs.len(), cfg.demos, &mut rng);
+        progress.message(&format!(
+            "solving {} training pairings exactly for demonstrations",
+            chosen.len()
+        ));
+        let plant = surrogate.plant()?;
+        let mut solve = |psi: &[f64]| demos::optimal_set(&plant, psi, stop);
+        let ts = demos::collect(
+            &mut env,
+            &chosen,
+            h.demo_orders,
+            n_step,
+            h.gamma,
+            &mut rng,
+            &mut solve,
+        )?;
+        for t in ts {
+            replay.push_demo(t);
+        }
+        demo_wall_s = td.elapsed().as_secs_f64();
+        progress.message(&format!(
+            "{} demonstration transitions in {demo_wall_s:.1} s; pre-training {} updates",
+            replay.demo_len(),
+            h.pretrain_updates
+        ));
+        for _ in 0..h.pretrain_updates {
+            learner.update(&replay, &mut env, &mut rng, true)?;
+        }
+        if let Learner::D3qn(l) = &mut learner {
+            l.sync_target()?;
+        }
+    }
+
+    let eval_all = |w: &Weights| -> Result<[EvalSummary; 3], RlError> {
+        let agent = Agent::new(w.clone(), cfg.check_top);
+        let rule = stop;
+        Ok([
+            evaluate(&agent, surrogate, &val_refs, rule, cfg.check_top)?,
+            evaluate(&agent, surrogate, &ds_train, rule, cfg.check_top)?,
+            evaluate(&agent, surrogate, &ds_test, rule, cfg.check_top)?,
+        ])
+    };
+
+    // Greedy (eq. 7) on the validation pairings: a reference for the log, never a target.
+    let val_greedy_mg = {
+        let plant = surrogate.plant()?;
+        let mut ws = Box::new(EpisodeWorkspace::<f64>::new());
+        let mut total = 0.0;
+        for p in &val_pairs {
+            total += run_episode(&plant, &p.psi, stop.to_core(), &mut Greedy, 0, &mut ws)?.mg;
+        }
+        total / val_pairs.len().max(1) as f64
+    };
+    progress.message(&format!(
+        "{} training pairings, {} validation pairings (greedy MG on them {val_greedy_mg:.5})",
+        train_pairs.len(),
+        val_pairs.len()
+    ));
+    progress.start(cfg.episodes);
+    let mut history = Vec::new();
+    let mut best: Option<(f64, usize, Weights)> = None;
+    let mut recent: Vec<f64> = Vec::with_capacity(100);
+    let mut env_steps = 0usize;
+    let mut act = StateBatch::new(arch.m);
+    let mut traj: Vec<(Snapshot, u8, f64)> = Vec::with_capacity(arch.m);
+    let mut unchosen: Vec<usize> = Vec::with_capacity(arch.m);
+    for ep in 0..cfg.episodes {
+        let eps = epsilon(&h, ep, cfg.episodes);
+        if h.lr_end_factor != 1.0 {
+            let frac = ep as f64 / cfg.episodes as f64;
+            learner.set_lr(h.lr * (1.0 - (1.0 - h.lr_end_factor) * frac));
+        }
+        let pair = rng.gen_range(0..env.num_pairs());
+        traj.clear();
+        let mut done = env.reset(pair)?;
+        while !done {
+            let snap = env.snapshot();
+            let chosen = snap.set;
+            let a = if rng.gen::<f64>() < eps {
+                unchosen.clear();
+                unchosen.extend((0..arch.m).filter(|&e| chosen & (1 << e) == 0));
+                unchosen[rng.gen_range(0..unchosen.len())]
+            } else {
+                act.clear();
+                env.write_state(&mut act)?;
+                let scores = learner.weights().scores(&act)?;
+                masked_argmax(&scores[0], &act.mask).ok_or_else(|| {
+                    RlError::Config("no unchosen actuator left in a non-terminal state".into())
+                })?
+            };
+            let out = env.step(a)?;
+            done = out.done;
+            traj.push((snap, a as u8, out.reward));
+            env_steps += 1;
+            // Complete the n-step transition that starts n steps back; at the end of the
+            // episode, every transition not pushed yet ends at the terminal state.
+            let t = traj.len();
+            if !done && t >= n_step {
+                let next = env.snapshot();
+                replay.push(make_transition(
+                    pair,
+                    &traj[t - n_step..],
+                    next,
+                    false,
+                    h.gamma,
+                ));
+            }
+            if done {
+                let terminal = env.snapshot();
+                for s in t.saturating_sub(n_step)..t {
+                    replay.push(make_transition(pair, &traj[s..], terminal, true, h.gamma));
+                }
+            }
+            if env_steps % h.update_every == 0 && replay.agent_len() >= h.warmup {
+                learner.update(&replay, &mut env, &mut rng, false)?;
+            }
+            if env_steps % h.target_every == 0 {
+                if let Learner::D3qn(l) = &mut learner {
+                    l.sync_target()?;
+                }
+            }
+        }
+        if recent.len() == 100 {
+            recent.remove(0);
+        }
+        recent.push(env.mg());
+        progress.episode(ep + 1, recent.iter().sum::<f64>() / recent.len() as f64);
+
+        let last = ep + 1 == cfg.episodes;
+        if last || (cfg.eval_every > 0 && (ep + 1) % cfg.eval_every == 0) {
+            let [v, tr, te] = eval_all(learner.weights())?;
+            let point = EvalPoint {
+                episode: ep + 1,
+                train_mg: tr.mg,
+                train_rmsg: tr.rmsg,
+                val_mg: v.mg,
+                test_mg: te.mg,
+                test_rmsg: te.rmsg,
+                test_count: te.count,
+                wall_s: t0.elapsed().as_secs_f64(),
+            };
+            let improved = best.as_ref().is_none_or(|(b, _, _)| v.mg < *b);
+            if improved {
+                best = Some((v.mg, ep + 1, learner.weights().frozen_copy()?));
+            }
+            progress.eval(&point, improved);
+            history.push(point);
+        }
+    }
+    let (best_val_mg, best_episode, weights) =
+        best.ok_or_else(|| RlError::Config("no evaluation was run".into()))?;
+    let data = match &inst.source {
+        Source::DataSet(p) => p.display().to_string(),
+        Source::Builtin { seed } => format!("builtin:{seed}"),
+    };
+    let mut hidden_sizes = vec![h.hidden, h.hidden];
+    if kind == NetKind::Dueling {
+        hidden_sizes.push(h.hidden);
+    }
+    let meta = CheckpointMeta {
+        format: FORMAT.to_string(),
+        method: cfg.method,
+        arch,
+        in_dim: arch.in_dim(),
+        hidden_sizes,
+        actuators: cfg.actuators,
+        mg_spec: cfg.mg_spec,
+        check_top: cfg.check_top,
+        episodes: cfg.episodes,
+        seed: cfg.seed,
+        demos: cfg.demos,
+        hyper: super::Hyper { n_step, ..h },
+        data,
+        train_pairings: train_pairs.len(),
+        val_pairings: val_pairs.len(),
+        best_val_mg,
+        best_episode,
+        val_greedy_mg,
+        wall_s: t0.elapsed().as_secs_f64(),
+        demo_wall_s,
+        demo_transitions: replay.demo_len(),
+        int8_weight_bytes: arch.int8_weight_bytes(),
+        int8_total_bytes: arch.int8_total_bytes(),
+        macs_per_step: arch.macs_per_step(),
+        updates: learner.updates(),
+        env_steps,
+        history,
+    };
+    Ok(TrainOutcome { weights, meta })
+}
+
+/// The transition that starts at `steps[0]` and sums the (discounted) rewards of `steps`.
+pub fn make_transition(
+    pair: usize,
+    steps: &[(Snapshot, u8, f64)],
+    next: Snapshot,
+    done: bool,
+    gamma: f64,
+) -> Transition {
+    let (state, action, _) = steps[0];
+    let mut reward = 0.0;
+    let mut g = 1.0;
+    for s in steps {
+        reward += g * s.2;
+        g *= gamma;
+    }
+    Transition {
+        pair: pair as u32,
+        state,
+        action,
+        reward: reward as f32,
+        steps: steps.len() as u8,
+        next,
+        done,
+        demo: false,
+    }
+}

@@ -1,0 +1,209 @@
+//! Training SAPO-RL and SAPO-ReEs agents for a few episodes on the built-in model: the
+//! checkpoint round trip (weights, sidecar, and the validation figure it records), same seed
+//! same weights, and that a short D3QN run learns something a random placement does not.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use sapo::builtin::{self, BuiltinConfig};
+use sapo::rl::agent::evaluate;
+use sapo::rl::env::{PlacementEnv, StopRule};
+use sapo::rl::trainer::split_pairings;
+use sapo::rl::{self, checkpoint, Features, Hyper, Method, NoProgress, TrainConfig};
+use sapo::{Instance, Pair};
+
+type R = Result<(), Box<dyn std::error::Error>>;
+
+fn instance() -> Result<Instance, Box<dyn std::error::Error>> {
+    Ok(builtin::instance(&BuiltinConfig::default())?)
+}
+
+fn tiny(method: Method, features: Features, seed: u64) -> TrainConfig {
+    TrainConfig {
+        method,
+        actuators: 3,
+        mg_spec: None,
+        episodes: 40,
+        seed,
+        features,
+        check_top: 0,
+        demos: 0,
+        eval_every: 20,
+        hyper: Hyper {
+            batch: 16,
+            warmup: 30,
+            target_every: 50,
+            val_pairings: 12,
+            hidden: 32,
+            ..Hyper::default()
+        },
+    }
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("sapo-rl-test-{}-{name}", std::process::id()))
+}
+
+/// The validation pairings a run with `seed` holds out (the trainer's first draw).
+fn val_pairs(
+    inst: &Instance,
+    seed: u64,
+    val: usize,
+) -> Result<Vec<Pair>, Box<dyn std::error::Error>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    Ok(split_pairings(inst.training_pairings(), val, &mut rng)?.1)
+}
+
+fn round_trip(method: Method, features: Features) -> R {
+    std::env::set_var("RAYON_NUM_THREADS", "1");
+    let inst = instance()?;
+    let cfg = tiny(method, features, 7);
+    let a = rl::train(&inst, &cfg, &mut NoProgress)?;
+    let b = rl::train(&inst, &cfg, &mut NoProgress)?;
+    // Same seed, same everything.
+    assert_eq!(a.weights.flat_values()?, b.weights.flat_values()?);
+    let figures = |h: &[rl::EvalPoint]| -> Vec<[f64; 6]> {
+        h.iter()
+            .map(|p| {
+                [
+                    p.episode as f64,
+                    p.train_mg,
+                    p.train_rmsg,
+                    p.val_mg,
+                    p.test_mg,
+                    p.test_rmsg,
+                ]
+            })
+            .collect()
+    };
+    assert_eq!(figures(&a.meta.history), figures(&b.meta.history));
+    assert_eq!(a.meta.history.len(), 2);
+    assert_eq!(a.meta.episodes, 40);
+    assert!(a.meta.updates > 0, "no gradient update ran");
+    // Another seed gives other weights.
+    let c = rl::train(&inst, &tiny(method, features, 8), &mut NoProgress)?;
+    assert_ne!(a.weights.flat_values()?, c.weights.flat_values()?);
+
+    let path = tmp(&format!(
+        "{}-{}.safetensors",
+        method.name(),
+        features.name()
+    ));
+    checkpoint::save(&path, &a.weights, &a.meta)?;
+    let agent = rl::load_agent(&path)?;
+    assert_eq!(agent.weights().flat_values()?, a.weights.flat_values()?);
+    let meta = agent.meta().ok_or("loaded agent has no sidecar")?;
+    assert_eq!(meta, &a.meta);
+    assert_eq!(meta.arch.in_dim(), features.blocks() * inst.surrogate.n);
+    // The saved weights reproduce the validation MG that selected them, through the core
+    // episode and the Policy implementation.
+    let val = val_pairs(&inst, 7, 12)?;
+    let refs: Vec<&Pair> = val.iter().collect();
+    let s = evaluate(
+        &agent,
+        &inst.surrogate,
+        &refs,
+        StopRule { max: 3, spec: None },
+        0,
+    )?;
+    assert_eq!(s.pairs, 12);
+    assert!(
+        (s.mg - meta.best_val_mg).abs() <= 1e-12,
+        "{} vs {}",
+        s.mg,
+        meta.best_val_mg
+    );
+    assert!(meta
+        .history
+        .iter()
+        .any(|p| p.episode == meta.best_episode && p.val_mg == meta.best_val_mg));
+    assert_eq!(s.count, 3.0);
+
+    // A damaged sidecar is an input error (exit code 2), not a panic.
+    let side = checkpoint::sidecar_path(&path);
+    let text = std::fs::read_to_string(&side)?;
+    std::fs::write(&side, text.replace("\"in_dim\"", "\"in_dim_\""))?;
+    let err = rl::load_agent(&path)
+        .err()
+        .ok_or("damaged sidecar loaded")?;
+    assert!(matches!(err, rl::RlError::Input(_)), "{err}");
+    let _ = std::fs::remove_file(&path);
+    let _ = std::fs::remove_file(&side);
+    Ok(())
+}
+
+#[test]
+fn d3qn_round_trip_and_determinism() -> R {
+    round_trip(Method::SapoRl, Features::Paper)
+}
+
+#[test]
+fn d3qn_delta_features_round_trip() -> R {
+    round_trip(Method::SapoRl, Features::Delta)
+}
+
+#[test]
+fn reward_estimator_round_trip_and_determinism() -> R {
+    round_trip(Method::SapoRees, Features::Paper)
+}
+
+/// Mean final MG of uniformly random placements of `m` actuators over `pairs`.
+fn random_mg(inst: &Instance, pairs: &[Pair], m: usize) -> Result<f64, Box<dyn std::error::Error>> {
+    let mut env = PlacementEnv::new(
+        &inst.surrogate,
+        pairs,
+        StopRule { max: m, spec: None },
+        Features::Paper,
+    )?;
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let mut total = 0.0;
+    let reps = 5;
+    for p in 0..pairs.len() {
+        for _ in 0..reps {
+            env.reset(p)?;
+            loop {
+                let free: Vec<usize> = (0..env.m())
+                    .filter(|&e| env.chosen() & (1 << e) == 0)
+                    .collect();
+                if env.step(free[rng.gen_range(0..free.len())])?.done {
+                    break;
+                }
+            }
+            total += env.mg();
+        }
+    }
+    Ok(total / (pairs.len() * reps) as f64)
+}
+
+#[test]
+fn short_d3qn_run_beats_random_placement() -> R {
+    std::env::set_var("RAYON_NUM_THREADS", "1");
+    let inst = instance()?;
+    let cfg = TrainConfig {
+        method: Method::SapoRl,
+        actuators: 4,
+        mg_spec: None,
+        episodes: 300,
+        seed: 1,
+        features: Features::Paper,
+        check_top: 0,
+        demos: 0,
+        eval_every: 100,
+        hyper: Hyper {
+            val_pairings: 30,
+            ..Hyper::default()
+        },
+    };
+    let out = rl::train(&inst, &cfg, &mut NoProgress)?;
+    let val = val_pairs(&inst, 1, 30)?;
+    let random = random_mg(&inst, &val, 4)?;
+    eprintln!(
+        "validation MG: trained {:.5}, random {random:.5}",
+        out.meta.best_val_mg
+    );
+    assert!(
+        out.meta.best_val_mg < 0.8 * random,
+        "trained {} vs random {random}",
+        out.meta.best_val_mg
+    );
+    Ok(())
+}

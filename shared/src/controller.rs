@@ -1,0 +1,476 @@
+//! The actuator controller: receives plan requests over a byte link, plans actuators and forces
+//! with the episode ([`crate::episode`]), checks every force against its bounds, commands the
+//! actuators and answers. The firmware, the desktop sim and the tests run this same code; only
+//! the three small traits below differ (hardware in the firmware, fakes elsewhere).
+//!
+//! ```text
+//!   Link bytes ─▶ FrameAccumulator ─▶ decode (COBS, CRC, postcard) ─▶ validate request
+//!        ▲                                                              │
+//!        └── encode reply ◀── command ActuatorBank ◀── clamp + verify ◀─ episode (QNet | greedy)
+//! ```
+//!
+//! # Safety rule
+//! Any failure (a frame that does not decode, a bad stop rule, a measurement of the wrong
+//! length or with a NaN, an LP or policy failure, a missed deadline, a force that fails its
+//! bounds check, an actuator fault) commands **every actuator to zero force** before the error
+//! reply is sent. On success every actuator is commanded: the chosen ones to their planned
+//! forces, all others to zero, so no force of an earlier plan survives.
+//!
+//! # Policy
+//! With a weight blob the policy is the int8 Q-network ([`QNetPolicy`], `check_top` as
+//! requested, 0 = 1); without one, greedy (every candidate LP-checked).
+//!
+//! **Note:** the ~70 KB of working memory (episode workspace, policy and frame buffers) is a
+//! separate [`ControllerMemory`] with a `const` all-zero constructor, so that on the
+//! controller it is a `static` in `.bss`; the [`Controller`] itself only borrows it.
+
+use crate::episode::{EpisodeError, EpisodeWorkspace, Stop};
+use crate::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator, FrameError};
+use crate::lp::LpError;
+use crate::msg::{PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use crate::plant::Plant;
+use crate::policy::{Greedy, Policy};
+use crate::qnet::QNet;
+use crate::qpolicy::{QNetBuffers, QNetPolicy};
+use crate::{K_MAX, M_MAX, N_MAX};
+use core::fmt;
+
+/// Largest request frame (delimiter included).
+pub const REQUEST_FRAME_LEN: usize = max_frame_len(REQUEST_MAX_SIZE);
+/// Largest reply frame (delimiter included).
+pub const REPLY_FRAME_LEN: usize = max_frame_len(REPLY_MAX_SIZE);
+
+/// An actuator refused a command.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ActuatorFault {
+    /// The actuator.
+    pub actuator: u8,
+}
+
+/// The actuator outputs.
+pub trait ActuatorBank {
+    /// Commands actuator `j` to `force` lbf (already bounds-checked).
+    fn command(&mut self, j: usize, force: f32) -> Result<(), ActuatorFault>;
+    /// Commands every actuator to zero force (the safe state). Must not fail.
+    fn zero_all(&mut self);
+}
+
+/// The link could not send.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LinkError;
+
+/// The byte link to the planner host.
+pub trait Link {
+    /// Reads whatever bytes are available into `buf` (0 = none now).
+    fn read(&mut self, buf: &mut [u8]) -> usize;
+    /// Sends `bytes` completely.
+    fn write(&mut self, bytes: &[u8]) -> Result<(), LinkError>;
+}
+
+/// A monotonic clock for the deadline and the timing figures.
+///
+/// Ticks are the controller's CPU cycles where it can count them (the STM32's SysTick on the
+/// core clock); under QEMU with `-icount shift=0` they are guest instructions, the stand-in for
+/// cycles (see `firmware/README.md`); on the desktop, nanoseconds.
+pub trait Clock {
+    /// Ticks since an arbitrary start.
+    fn now(&mut self) -> u64;
+    /// Ticks per microsecond (168 for a 168 MHz core).
+    fn ticks_per_us(&self) -> u64;
+}
+
+/// A clock for setups without a deadline (always 0).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoClock;
+
+impl Clock for NoClock {
+    fn now(&mut self) -> u64 {
+        0
+    }
+    fn ticks_per_us(&self) -> u64 {
+        1
+    }
+}
+
+/// The model pieces do not fit together.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ControllerError {
+    /// The weight blob was exported for another plant (`what` differs).
+    Mismatch(&'static str),
+}
+
+impl fmt::Display for ControllerError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            ControllerError::Mismatch(w) => {
+                write!(f, "controller: weights do not match the plant ({w})")
+            }
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for ControllerError {}
+
+/// What the last handled request did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct Stats {
+    /// LP solves of the episode.
+    pub lp_solves: u32,
+    /// Actuators chosen.
+    pub actuators: u8,
+    /// Clock ticks of the episode (policy and LP).
+    pub episode_ticks: u64,
+    /// Clock ticks of the whole request (validation, episode, checks, commands).
+    pub request_ticks: u64,
+}
+
+struct Failure(Status, u32);
+
+fn lp_code(e: LpError) -> u32 {
+    match e {
+        LpError::Plant(_) => 1,
+        LpError::BadActuator(_) => 2,
+        LpError::DuplicateActuator(_) => 3,
+        LpError::TooManyActuators => 4,
+        LpError::NotSolved => 5,
+        LpError::Singular => 6,
+        LpError::IterationLimit => 7,
+        #[allow(unreachable_patterns)]
+        _ => 0,
+    }
+}
+
+impl From<EpisodeError> for Failure {
+    fn from(e: EpisodeError) -> Self {
+        match e {
+            EpisodeError::Plant(_) => Failure(Status::BadMeasurement, 0),
+            EpisodeError::Lp(l) => Failure(Status::Lp, lp_code(l)),
+            EpisodeError::Policy(_) | EpisodeError::State(_) => Failure(Status::Policy, 0),
+            EpisodeError::BadStop | EpisodeError::NoCandidate => Failure(Status::BadRequest, 0),
+            #[allow(unreachable_patterns)]
+            _ => Failure(Status::Policy, 0),
+        }
+    }
+}
+
+/// The controller's large working memory: the episode workspace, the policy buffers and the
+/// frame buffers (~70 KB for f32). Kept apart from [`Controller`] so that it can be a
+/// `static`: [`ControllerMemory::new`] is `const` and all-zero, so the static sits in `.bss`
+/// (no flash image, no stack temporary).
+pub struct ControllerMemory {
+    ws: EpisodeWorkspace<f32>,
+    policy: QNetBuffers<f32>,
+    rx: FrameAccumulator<REQUEST_FRAME_LEN>,
+    tx: [u8; REPLY_FRAME_LEN],
+    enc: [u8; REPLY_MAX_SIZE],
+    delta: [f32; N_MAX],
+}
+
+impl fmt::Debug for ControllerMemory {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("ControllerMemory")
+            .field("bytes", &core::mem::size_of::<Self>())
+            .finish()
+    }
+}
+
+impl Default for ControllerMemory {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl ControllerMemory {
+    /// Zeroed memory.
+    pub const fn new() -> Self {
+        ControllerMemory {
+            ws: EpisodeWorkspace::new(),
+            policy: QNetBuffers::new(),
+            rx: FrameAccumulator::new(),
+            tx: [0; REPLY_FRAME_LEN],
+            enc: [0; REPLY_MAX_SIZE],
+            delta: [0.0; N_MAX],
+        }
+    }
+}
+
+/// The controller state machine (see the module docs).
+pub struct Controller<'m> {
+    plant: Plant<'m, f32>,
+    net: Option<QNet<'m>>,
+    mem: &'m mut ControllerMemory,
+    deadline_us: Option<u64>,
+    stats: Stats,
+}
+
+impl fmt::Debug for Controller<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Controller")
+            .field("n", &self.plant.n())
+            .field("m", &self.plant.m())
+            .field("qnet", &self.net.is_some())
+            .field("deadline_us", &self.deadline_us)
+            .finish()
+    }
+}
+
+impl<'m> Controller<'m> {
+    /// A controller for `plant`, with the int8 policy if `net` is given (it must have been
+    /// exported for this plant: same n, m and force bounds), else greedy, working in `mem`.
+    pub fn new(
+        plant: Plant<'m, f32>,
+        net: Option<QNet<'m>>,
+        mem: &'m mut ControllerMemory,
+    ) -> Result<Self, ControllerError> {
+        if let Some(q) = &net {
+            if q.n() != plant.n() {
+                return Err(ControllerError::Mismatch("n"));
+            }
+            if q.m() != plant.m() {
+                return Err(ControllerError::Mismatch("m"));
+            }
+            for j in 0..plant.m() {
+                if q.bounds(j) != plant.bounds(j) {
+                    return Err(ControllerError::Mismatch("force bounds"));
+                }
+            }
+        }
+        Ok(Controller {
+            plant,
+            net,
+            mem,
+            deadline_us: None,
+            stats: Stats::default(),
+        })
+    }
+
+    /// Sets (or clears) the episode deadline in microseconds of the [`Clock`].
+    pub fn set_deadline_us(&mut self, d: Option<u64>) {
+        self.deadline_us = d;
+    }
+
+    /// The plant.
+    pub fn plant(&self) -> &Plant<'m, f32> {
+        &self.plant
+    }
+
+    /// The int8 network, if the controller has one.
+    pub fn qnet(&self) -> Option<&QNet<'m>> {
+        self.net.as_ref()
+    }
+
+    /// Whether the int8 policy is in use (else greedy).
+    pub fn has_qnet(&self) -> bool {
+        self.net.is_some()
+    }
+
+    /// Figures of the last handled request.
+    pub fn stats(&self) -> Stats {
+        self.stats
+    }
+
+    /// Reads every available byte from `link`, handles each complete frame and writes a reply
+    /// frame per frame; `on_reply` sees every reply, the request's [`Stats`] and the bank
+    /// before the reply is sent. Returns the number of replies sent.
+    pub fn poll<L: Link, B: ActuatorBank, C: Clock, F: FnMut(&PlanReply, Stats, &mut B)>(
+        &mut self,
+        link: &mut L,
+        bank: &mut B,
+        clock: &mut C,
+        mut on_reply: F,
+    ) -> Result<usize, LinkError> {
+        let mut chunk = [0u8; 64];
+        let mut replies = 0;
+        loop {
+            let got = link.read(&mut chunk);
+            if got == 0 {
+                return Ok(replies);
+            }
+            let mut rest = &chunk[..got.min(chunk.len())];
+            while !rest.is_empty() {
+                let (consumed, decoded) = match self.mem.rx.feed(rest) {
+                    Feed::Pending => (rest.len(), None),
+                    Feed::Frame { consumed, frame } => {
+                        (consumed, Some(decode_msg::<PlanRequest>(frame)))
+                    }
+                    Feed::Oversize { consumed } => (consumed, Some(Err(FrameError::Oversize))),
+                };
+                rest = &rest[consumed.min(rest.len())..];
+                if let Some(d) = decoded {
+                    let reply = match d {
+                        Ok(req) => self.handle_request(&req, bank, clock),
+                        Err(_) => {
+                            self.stats = Stats::default();
+                            bank.zero_all();
+                            PlanReply::error(0, Status::BadFrame, 0)
+                        }
+                    };
+                    on_reply(&reply, self.stats, bank);
+                    self.send(&reply, link)?;
+                    replies += 1;
+                }
+            }
+        }
+    }
+
+    /// Handles one frame (its bytes before the delimiter) and returns the reply.
+    pub fn handle_frame<B: ActuatorBank, C: Clock>(
+        &mut self,
+        frame: &mut [u8],
+        bank: &mut B,
+        clock: &mut C,
+    ) -> PlanReply {
+        match decode_msg::<PlanRequest>(frame) {
+            Ok(req) => self.handle_request(&req, bank, clock),
+            Err(_) => {
+                self.stats = Stats::default();
+                bank.zero_all();
+                PlanReply::error(0, Status::BadFrame, 0)
+            }
+        }
+    }
+
+    /// Encodes `reply` as a frame into the controller's buffer and returns it.
+    pub fn encode_reply(&mut self, reply: &PlanReply) -> &[u8] {
+        let ControllerMemory { enc, tx, .. } = &mut *self.mem;
+        match encode_msg(reply, enc, tx) {
+            Ok(n) => &tx[..n],
+            // Cannot happen: both buffers are sized from PlanReply's POSTCARD_MAX_SIZE.
+            Err(_) => &[],
+        }
+    }
+
+    fn send<L: Link>(&mut self, reply: &PlanReply, link: &mut L) -> Result<(), LinkError> {
+        let frame = self.encode_reply(reply);
+        if frame.is_empty() {
+            return Err(LinkError);
+        }
+        link.write(frame)
+    }
+
+    /// Handles one decoded request: validate, plan, check, command, reply.
+    pub fn handle_request<B: ActuatorBank, C: Clock>(
+        &mut self,
+        req: &PlanRequest,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> PlanReply {
+        self.stats = Stats::default();
+        let t0 = clock.now();
+        let reply = match self.plan_and_command(req, bank, clock) {
+            Ok(reply) => reply,
+            Err(Failure(status, detail)) => {
+                bank.zero_all();
+                PlanReply::error(req.id, status, detail)
+            }
+        };
+        self.stats.request_ticks = clock.now().saturating_sub(t0);
+        reply
+    }
+
+    fn plan_and_command<B: ActuatorBank, C: Clock>(
+        &mut self,
+        req: &PlanRequest,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> Result<PlanReply, Failure> {
+        let (n, m) = (self.plant.n(), self.plant.m());
+        // The request.
+        let stop = match req.stop {
+            StopRule::Count(c) if c >= 1 && (c as usize) <= m => Stop::Count(c),
+            StopRule::Spec { mg, max }
+                if mg.is_finite() && mg >= 0.0 && max >= 1 && (max as usize) <= m =>
+            {
+                Stop::Spec { mg, max }
+            }
+            _ => return Err(Failure(Status::BadRequest, 0)),
+        };
+        if req.check_top as usize > K_MAX {
+            return Err(Failure(Status::BadRequest, 1));
+        }
+        // The measurement.
+        let psi = req.psi.as_slice();
+        if psi.len() != n {
+            return Err(Failure(Status::BadMeasurement, psi.len() as u32));
+        }
+        if let Some(i) = psi.iter().position(|v| !v.is_finite()) {
+            return Err(Failure(Status::BadMeasurement, i as u32));
+        }
+        // The episode, step by step so that the deadline is checked between steps.
+        let t0 = clock.now();
+        let deadline = self
+            .deadline_us
+            .map(|d| t0.saturating_add(d.saturating_mul(clock.ticks_per_us())));
+        let Controller {
+            plant, net, mem, ..
+        } = self;
+        let ControllerMemory {
+            ws,
+            policy: bufs,
+            delta,
+            ..
+        } = &mut **mem;
+        let mut qnet;
+        let mut greedy = Greedy;
+        let policy: &mut dyn Policy<f32> = match net {
+            Some(q) => {
+                qnet = QNetPolicy::new(*q, bufs);
+                &mut qnet
+            }
+            None => &mut greedy,
+        };
+        let k = if req.check_top == 0 {
+            policy.default_check_top()
+        } else {
+            req.check_top
+        };
+        ws.reset(plant, psi, policy.needs_state())?;
+        while !stop.done(ws.count(), ws.mg()) {
+            if let Some(d) = deadline {
+                if clock.now() >= d {
+                    return Err(Failure(Status::Deadline, ws.count() as u32));
+                }
+            }
+            ws.step(plant, psi, policy, k)?;
+        }
+        let t1 = clock.now();
+        let outcome = ws.outcome(true);
+        // Clamp to the bounds, then verify (a NaN survives a clamp and is caught here).
+        let mut forces = [0f32; M_MAX];
+        for &e in outcome.set.iter() {
+            let j = e as usize;
+            let (lo, hi) = plant.bounds(j);
+            let f = outcome.forces[j].max(lo).min(hi);
+            if !(f.is_finite() && lo <= f && f <= hi) {
+                return Err(Failure(Status::Bounds, j as u32));
+            }
+            forces[j] = f;
+        }
+        plant.apply(psi, &forces[..m], &mut delta[..n]);
+        let mg_after = delta[..n].iter().fold(0f32, |a, v| a.max(v.abs()));
+        let mg_before = psi.iter().fold(0f32, |a, v| a.max(v.abs()));
+        // Command every actuator: the chosen ones to their force, the others to zero.
+        for (j, &f) in forces.iter().enumerate().take(m) {
+            if let Err(fault) = bank.command(j, f) {
+                return Err(Failure(Status::Actuator, fault.actuator as u32));
+            }
+        }
+        let mut reply = PlanReply::error(req.id, Status::Ok, 0);
+        for &e in outcome.set.iter() {
+            // Both fit: at most m <= M_MAX entries.
+            let _ = reply.chosen.push(e);
+            let _ = reply.forces.push(forces[e as usize]);
+        }
+        reply.mg_before = mg_before;
+        reply.mg_after = mg_after;
+        self.stats = Stats {
+            lp_solves: outcome.lp_solves,
+            actuators: outcome.set.len() as u8,
+            episode_ticks: t1.saturating_sub(t0),
+            request_ticks: 0,
+        };
+        Ok(reply)
+    }
+}

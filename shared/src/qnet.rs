@@ -1,0 +1,1318 @@
+//! The int8 Q-network the controller runs: a per-candidate MLP scored row by row, with a
+//! masked argmax over the candidates.
+//!
+//! # The network
+//! For every unchosen actuator `e` the input row is `x_e = [u_e | psi | (delta)]`, blocks of `n`
+//! values each: `u_e` = the column of `U` projected off the chosen span and normalised, `psi` =
+//! the gap projected the same way and normalised, and in the `paper+delta` variant `delta` = the
+//! normalised current gap. The same encoder scores every row:
+//!
+//! ```text
+//!   h1 = ReLU(W1 x + b1)      W1: H1 x in_dim   (in_dim = blocks * n)
+//!   h2 = ReLU(W2 h1 + b2)     W2: H2 x H1
+//!   A  = w3 . h2 + b3         w3: 1 x H2        (the advantage head; argmax Q = argmax A)
+//! ```
+//!
+//! # Quantisation (TFLite's int8 scheme, see `docs/embedded-lp-and-int8.md` section 3)
+//! - Weights: symmetric int8 in `[-127, 127]` per output channel, `W = s_w[c] q_w`.
+//! - Inputs: symmetric int8 per block (`x_b = s_b q_b`, zero point 0): the blocks are unit
+//!   vectors but their entries are distributed differently (a projected actuator column is
+//!   peaked, the gap is spread), so each block gets its own calibrated scale.
+//! - Hidden activations: asymmetric int8 per tensor (`h = s_h (q_h - zp_h)`, `zp_h = -128`:
+//!   after ReLU only `[0, max]` is used, so the whole 8-bit range covers it). The zero point of
+//!   a layer's input is folded into its int32 bias offline (`b' = b - zp_in sum_j q_w[c, j]`).
+//! - Biases: int32 at the accumulator scale `s_in s_w[c]`.
+//! - Requantisation: `q_out = clamp(zp_out + MBQM(acc, M_c), zp_out, 127)` with
+//!   `M_c = s_in s_w[c] / s_out` as a Q31 multiplier and a shift ([`quantize_multiplier`],
+//!   [`multiply_by_quantized_multiplier`], bit-exact with TFLite's reference / gemmlowp); the
+//!   lower clamp at `zp_out` is the fused ReLU.
+//! - The head is not requantised: `A = out_scale * acc` with `out_scale = s_h2 s_w3` is the
+//!   same positive factor for every row, so the argmax is taken on exact integers.
+//!
+//! # The layer-1 split (why [`QNet::begin_step`] exists)
+//! Layer 1 is linear, so `W1 x_e = W1u u_e + W1p psi (+ W1d delta)`, and the `psi`/`delta`
+//! blocks are the same for every row of a step. [`QNet::begin_step`] computes
+//! `W1p psi + W1d delta` once per step (rescaled into the accumulator scale of the `u` block by
+//! a per-tensor Q31 multiplier `s_p / s_u`: the `s_w[c]` factor cancels) and
+//! [`QNet::row_advantage`] only does `W1u u_e`: at n = 354 this halves (thirds) layer 1.
+//! [`QNet::row_advantage_pair`] scores two candidates per pass over the weights.
+//!
+//! # Inner product
+//! The hot loop is `i8 x i8 -> i32`. The activation vector is packed once per row into the
+//! order of the Cortex-M4 `SXTB16` instruction (pairs `(x0, x2)`, `(x1, x3)` as 16-bit halves),
+//! and each 32-bit weight word is split with `SXTB16` / `SXTB16 ROR 8` and accumulated with two
+//! `SMLAD`s: 4 MACs in ~6 instructions. On `target_arch = "arm"` the three instructions are
+//! inline assembly (the target must be ARMv7E-M, i.e. have the DSP extension); elsewhere
+//! [`kernel`] emulates them bit for bit, so the host runs the same algorithm, and the firmware
+//! self-check compares the assembly against the portable [`kernel::dot_ref`].
+//!
+//! **Note:** a [`QNet`] borrows its weights (from flash on the controller, see
+//! [`crate::blob`]); it is validated once when parsed, so the forward pass indexes without
+//! checks that could fail. Inputs are checked: a NaN or infinite value is an error, never a
+//! panic or a silently saturated score.
+#![allow(non_snake_case)]
+
+use crate::{M_MAX, N_MAX};
+use core::fmt;
+
+/// Largest hidden width the scratch buffers are sized for.
+pub const H_MAX: usize = 128;
+/// Largest number of input blocks (`u`, `psi`, `delta`).
+pub const BLOCKS_MAX: usize = 3;
+
+/// Which input blocks the network reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Features {
+    /// `[u_e | psi]` (the paper's features, `in_dim = 2 n`).
+    Paper,
+    /// `[u_e | psi | delta]` (`in_dim = 3 n`).
+    PaperDelta,
+}
+
+impl Features {
+    /// Number of `n`-value blocks in a row.
+    pub const fn blocks(self) -> usize {
+        match self {
+            Features::Paper => 2,
+            Features::PaperDelta => 3,
+        }
+    }
+
+    /// The wire code (0 or 1).
+    pub const fn code(self) -> u8 {
+        match self {
+            Features::Paper => 0,
+            Features::PaperDelta => 1,
+        }
+    }
+
+    /// From the wire code.
+    pub const fn from_code(c: u8) -> Option<Features> {
+        match c {
+            0 => Some(Features::Paper),
+            1 => Some(Features::PaperDelta),
+            _ => None,
+        }
+    }
+}
+
+/// Why a forward pass was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum QNetError {
+    /// An input slice has the wrong length (`what`, expected, got).
+    Length(&'static str, usize, usize),
+    /// A NaN or infinite input value in `what` at this index.
+    NonFinite(&'static str, usize),
+    /// [`QNet::row_advantage`] before [`QNet::begin_step`].
+    NoStep,
+    /// The candidate mask selects no actuator (or only actuators `>= m`).
+    NoCandidate,
+}
+
+impl fmt::Display for QNetError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            QNetError::Length(w, e, g) => write!(f, "qnet: {w} has length {g}, expected {e}"),
+            QNetError::NonFinite(w, i) => write!(f, "qnet: {w}[{i}] is not finite"),
+            QNetError::NoStep => write!(f, "qnet: row scored before begin_step"),
+            QNetError::NoCandidate => write!(f, "qnet: no candidate actuator in the mask"),
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for QNetError {}
+
+// ------------------------------------------------------------------------------------------
+// Fixed-point helpers (TFLite / gemmlowp reference semantics).
+
+/// Splits a positive real multiplier into a Q31 mantissa and a power-of-two shift, as TFLite's
+/// `QuantizeMultiplier`: `m ~= q * 2^(shift - 31)` with `q` in `[2^30, 2^31)`. Returns `(0, 0)`
+/// for `m <= 0` or non-finite `m`, and for multipliers below `2^-31` (they round to zero).
+///
+/// ```
+/// use sapo_core::qnet::quantize_multiplier;
+/// assert_eq!(quantize_multiplier(0.5), (1 << 30, 0));
+/// assert_eq!(quantize_multiplier(1.0), (1 << 30, 1));
+/// let (q, s) = quantize_multiplier(0.0123);
+/// assert!((q as f64 * 2f64.powi(s - 31) - 0.0123).abs() < 1e-11);
+/// ```
+pub fn quantize_multiplier(m: f64) -> (i32, i32) {
+    if !(m > 0.0) || !m.is_finite() {
+        return (0, 0);
+    }
+    // frexp: m = frac * 2^exp, frac in [0.5, 1).
+    let mut exp = 0i32;
+    let mut frac = m;
+    while frac >= 1.0 {
+        frac *= 0.5;
+        exp += 1;
+    }
+    while frac < 0.5 {
+        frac *= 2.0;
+        exp -= 1;
+    }
+    // frac * 2^31, rounded half away from zero like TfLiteRound.
+    let mut q = libm::round(frac * (1u64 << 31) as f64) as i64;
+    if q == 1i64 << 31 {
+        q /= 2;
+        exp += 1;
+    }
+    if exp < -31 {
+        return (0, 0);
+    }
+    if exp > 30 {
+        // TFLite caps the left shift at 30; a multiplier that large is a broken calibration.
+        return (i32::MAX, 30);
+    }
+    (q as i32, exp)
+}
+
+/// `round(a * b / 2^31)` with gemmlowp's saturation of the single overflow case.
+#[inline]
+pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
+    if a == i32::MIN && b == i32::MIN {
+        return i32::MAX;
+    }
+    let ab = a as i64 * b as i64;
+    let nudge: i64 = if ab >= 0 { 1 << 30 } else { 1 - (1 << 30) };
+    // Division truncating toward zero, as in gemmlowp (not an arithmetic shift).
+    ((ab + nudge) / (1i64 << 31)) as i32
+}
+
+/// `x / 2^exponent` rounded half away from zero (gemmlowp `RoundingDivideByPOT`).
+#[inline]
+pub fn rounding_divide_by_pot(x: i32, exponent: i32) -> i32 {
+    if exponent <= 0 {
+        return x;
+    }
+    let e = exponent.min(31) as u32;
+    let mask: i32 = ((1i64 << e) - 1) as i32;
+    let remainder = x & mask;
+    let threshold = (mask >> 1) + (x < 0) as i32;
+    (x >> e) + (remainder > threshold) as i32
+}
+
+/// TFLite's `MultiplyByQuantizedMultiplier`: `x * q * 2^(shift - 31)` with round-to-nearest.
+/// A positive shift is applied (saturating) before the high multiply, a negative one after.
+#[inline]
+pub fn multiply_by_quantized_multiplier(x: i32, q: i32, shift: i32) -> i32 {
+    let left = if shift > 0 { shift.min(30) } else { 0 };
+    let right = if shift > 0 { 0 } else { -shift };
+    let xs = x.saturating_mul(1i32 << left);
+    rounding_divide_by_pot(saturating_rounding_doubling_high_mul(xs, q), right)
+}
+
+/// Symmetric int8 quantisation of one input value (`inv_scale = 1 / s`), rounding half away
+/// from zero and saturating at `+-127`. The host exporter and the tests use this very function,
+/// so the two sides cannot round differently. The caller guarantees `v` is finite.
+#[inline]
+pub fn quantize_symmetric(v: f32, inv_scale: f32) -> i8 {
+    let t = v * inv_scale;
+    let r = if t >= 0.0 { t + 0.5 } else { t - 0.5 };
+    // `as` saturates (and maps NaN to 0); the clamp keeps the range symmetric.
+    (r as i32).clamp(-127, 127) as i8
+}
+
+// ------------------------------------------------------------------------------------------
+
+/// The int8 inner-product kernels (see the module docs for the packing).
+pub mod kernel {
+    /// Bit-exact software versions of `SXTB16`, `SXTB16 ROR #8` and `SMLAD`, used on every
+    /// target that is not ARM and by the tests that check the packing on the host.
+    pub mod emulated {
+        /// `SXTB16`: sign-extends bytes 0 and 2 into the low and high halfwords.
+        #[inline(always)]
+        pub fn sxtb16(x: u32) -> u32 {
+            let lo = (x as u8 as i8 as i16) as u16 as u32;
+            let hi = ((x >> 16) as u8 as i8 as i16) as u16 as u32;
+            lo | (hi << 16)
+        }
+
+        /// `SXTB16 ..., ROR #8`: sign-extends bytes 1 and 3.
+        #[inline(always)]
+        pub fn sxtb16_ror8(x: u32) -> u32 {
+            sxtb16(x.rotate_right(8))
+        }
+
+        /// `SMLAD`: `acc + lo(a) lo(b) + hi(a) hi(b)` on signed halfwords, wrapping.
+        #[inline(always)]
+        pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+            let p0 = (a as u16 as i16 as i32) * (b as u16 as i16 as i32);
+            let p1 = ((a >> 16) as u16 as i16 as i32) * ((b >> 16) as u16 as i16 as i32);
+            acc.wrapping_add(p0).wrapping_add(p1)
+        }
+    }
+
+    #[cfg(target_arch = "arm")]
+    mod isa {
+        use core::arch::asm;
+
+        #[inline(always)]
+        pub fn sxtb16(x: u32) -> u32 {
+            let r: u32;
+            // SAFETY: a pure register-to-register instruction of ARMv7E-M (DSP extension).
+            unsafe {
+                asm!("sxtb16 {0}, {1}", out(reg) r, in(reg) x, options(pure, nomem, nostack, preserves_flags))
+            };
+            r
+        }
+
+        #[inline(always)]
+        pub fn sxtb16_ror8(x: u32) -> u32 {
+            let r: u32;
+            // SAFETY: as above.
+            unsafe {
+                asm!("sxtb16 {0}, {1}, ror #8", out(reg) r, in(reg) x, options(pure, nomem, nostack, preserves_flags))
+            };
+            r
+        }
+
+        #[inline(always)]
+        pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+            let r: i32;
+            // SAFETY: register-only; it may set the sticky Q flag, which nothing reads (so the
+            // asm does not claim to preserve flags).
+            unsafe {
+                asm!("smlad {0}, {1}, {2}, {3}", out(reg) r, in(reg) a, in(reg) b, in(reg) acc, options(pure, nomem, nostack))
+            };
+            r
+        }
+    }
+
+    #[cfg(not(target_arch = "arm"))]
+    use emulated as isa;
+
+    /// Whether the kernels use the real DSP instructions (`true` on ARM).
+    pub const NATIVE_DSP: bool = cfg!(target_arch = "arm");
+
+    /// Words needed to pack `len` values (two per group of four; the tail stays `i8`).
+    #[inline]
+    pub const fn packed_words(len: usize) -> usize {
+        (len / 4) * 2
+    }
+
+    /// Packs `x` into SXTB16 order: for group `g`, `out[2g] = (x[4g], x[4g+2])` and
+    /// `out[2g+1] = (x[4g+1], x[4g+3])` as signed 16-bit halves (low, high). The last
+    /// `len % 4` values are not packed (the kernels read them from `x`).
+    ///
+    /// Returns the number of words written; `out` must hold [`packed_words`]`(x.len())`
+    /// (extra values of `x` are not packed if it is shorter).
+    pub fn pack(x: &[i8], out: &mut [u32]) -> usize {
+        let mut w = 0;
+        for (g, o) in x.chunks_exact(4).zip(out.chunks_exact_mut(2)) {
+            o[0] = pair(g[0], g[2]);
+            o[1] = pair(g[1], g[3]);
+            w += 2;
+        }
+        w
+    }
+
+    /// Packs two vectors of equal length interleaved for [`dot_pair_packed`]: group `g` is
+    /// `[a02, a13, b02, b13]` (four words). Returns the words written.
+    pub fn pack_pair(xa: &[i8], xb: &[i8], out: &mut [u32]) -> usize {
+        let mut w = 0;
+        for ((ga, gb), o) in xa
+            .chunks_exact(4)
+            .zip(xb.chunks_exact(4))
+            .zip(out.chunks_exact_mut(4))
+        {
+            o[0] = pair(ga[0], ga[2]);
+            o[1] = pair(ga[1], ga[3]);
+            o[2] = pair(gb[0], gb[2]);
+            o[3] = pair(gb[1], gb[3]);
+            w += 4;
+        }
+        w
+    }
+
+    #[inline(always)]
+    pub(crate) fn pair(lo: i8, hi: i8) -> u32 {
+        (lo as i16 as u16 as u32) | ((hi as i16 as u16 as u32) << 16)
+    }
+
+    #[inline(always)]
+    fn word(w: &[i8]) -> u32 {
+        // Four weights as one little-endian word (one LDR on ARMv7E-M, which allows unaligned
+        // word loads from normal memory).
+        u32::from_le_bytes([w[0] as u8, w[1] as u8, w[2] as u8, w[3] as u8])
+    }
+
+    /// The portable reference `sum_i w_i x_i` (four independent accumulators).
+    pub fn dot_ref(w: &[i8], x: &[i8]) -> i32 {
+        let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
+        let mut wc = w.chunks_exact(4);
+        let mut xc = x.chunks_exact(4);
+        for (a, b) in (&mut wc).zip(&mut xc) {
+            a0 += a[0] as i32 * b[0] as i32;
+            a1 += a[1] as i32 * b[1] as i32;
+            a2 += a[2] as i32 * b[2] as i32;
+            a3 += a[3] as i32 * b[3] as i32;
+        }
+        let tail: i32 = wc
+            .remainder()
+            .iter()
+            .zip(xc.remainder())
+            .map(|(&a, &b)| a as i32 * b as i32)
+            .sum();
+        a0 + a1 + a2 + a3 + tail
+    }
+
+    /// `(wa . x, wb . x)` with `x` given packed (`xp`, from [`pack`]) plus its unpacked tail
+    /// values (`xt = &x[4 * (len / 4)..]`). `wa`, `wb` have the length of `x`.
+    #[inline]
+    pub fn dot2_packed(wa: &[i8], wb: &[i8], xp: &[u32], xt: &[i8]) -> (i32, i32) {
+        // One index over slices cut to a common length, so that the bounds checks fold away
+        // and the loop keeps its two accumulators and three pointers in registers.
+        let groups = (wa.len() / 4).min(wb.len() / 4).min(xp.len() / 2);
+        let (a4, at) = wa.split_at(4 * groups);
+        let (b4, bt) = wb.split_at(4 * groups);
+        let x2 = &xp[..2 * groups];
+        let (mut sa, mut sb) = (0i32, 0i32);
+        for g in 0..groups {
+            let (x02, x13) = (x2[2 * g], x2[2 * g + 1]);
+            let wa = word(&a4[4 * g..4 * g + 4]);
+            let wb = word(&b4[4 * g..4 * g + 4]);
+            sa = isa::smlad(isa::sxtb16(wa), x02, sa);
+            sa = isa::smlad(isa::sxtb16_ror8(wa), x13, sa);
+            sb = isa::smlad(isa::sxtb16(wb), x02, sb);
+            sb = isa::smlad(isa::sxtb16_ror8(wb), x13, sb);
+        }
+        for ((&a, &b), &x) in at.iter().zip(bt).zip(xt) {
+            sa += a as i32 * x as i32;
+            sb += b as i32 * x as i32;
+        }
+        (sa, sb)
+    }
+
+    /// `(w . xa, w . xb)`: one weight row against two inputs packed by [`pack_pair`] (tails
+    /// `ta`, `tb` unpacked). Each weight word is loaded and split once for both inputs, which
+    /// is what makes scoring two candidates together cheaper than one at a time.
+    #[inline]
+    pub fn dot_pair_packed(w: &[i8], xp: &[u32], ta: &[i8], tb: &[i8]) -> (i32, i32) {
+        let groups = (w.len() / 4).min(xp.len() / 4);
+        let (w4, wt) = w.split_at(4 * groups);
+        let x4 = &xp[..4 * groups];
+        let (mut sa, mut sb) = (0i32, 0i32);
+        for g in 0..groups {
+            let ww = word(&w4[4 * g..4 * g + 4]);
+            let (lo, hi) = (isa::sxtb16(ww), isa::sxtb16_ror8(ww));
+            sa = isa::smlad(lo, x4[4 * g], sa);
+            sa = isa::smlad(hi, x4[4 * g + 1], sa);
+            sb = isa::smlad(lo, x4[4 * g + 2], sb);
+            sb = isa::smlad(hi, x4[4 * g + 3], sb);
+        }
+        for ((&a, &x), &y) in wt.iter().zip(ta).zip(tb) {
+            sa += a as i32 * x as i32;
+            sb += a as i32 * y as i32;
+        }
+        (sa, sb)
+    }
+
+    /// `w . x` with `x` packed as for [`dot2_packed`].
+    #[inline]
+    pub fn dot1_packed(w: &[i8], xp: &[u32], xt: &[i8]) -> i32 {
+        let mut s = 0i32;
+        let mut c = w.chunks_exact(4);
+        for (a, x) in (&mut c).zip(xp.chunks_exact(2)) {
+            let wa = word(a);
+            s = isa::smlad(isa::sxtb16(wa), x[0], s);
+            s = isa::smlad(isa::sxtb16_ror8(wa), x[1], s);
+        }
+        for (&a, &x) in c.remainder().iter().zip(xt) {
+            s += a as i32 * x as i32;
+        }
+        s
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+
+/// One quantised linear layer, borrowed from a weight blob.
+#[derive(Clone, Copy, Debug)]
+pub struct QLayer<'a> {
+    pub(crate) out_dim: usize,
+    pub(crate) in_dim: usize,
+    /// Row-major `out_dim x in_dim`.
+    pub(crate) w: &'a [i8],
+    /// Per-channel weight scale, f32 little-endian (for the dequantised reference only).
+    pub(crate) w_scale: &'a [u8],
+    /// Per-channel int32 bias, little-endian, input zero point folded in.
+    pub(crate) bias: &'a [u8],
+    /// Per-channel Q31 multiplier (i32 LE) and shift (i8); empty for the head.
+    pub(crate) mult: &'a [u8],
+    pub(crate) shift: &'a [u8],
+    pub(crate) s_in: f32,
+    pub(crate) s_out: f32,
+    pub(crate) zp_in: i32,
+    pub(crate) zp_out: i32,
+}
+
+impl<'a> QLayer<'a> {
+    /// Output channels.
+    pub fn out_dim(&self) -> usize {
+        self.out_dim
+    }
+    /// Inputs per channel.
+    pub fn in_dim(&self) -> usize {
+        self.in_dim
+    }
+    /// The int8 weights, row-major.
+    pub fn weights(&self) -> &'a [i8] {
+        self.w
+    }
+    /// Input scale (for layer 1: the scale of the `u` block).
+    pub fn input_scale(&self) -> f32 {
+        self.s_in
+    }
+    /// Output activation scale and zero point (the head: `(0, 0)`, not requantised).
+    pub fn output_quant(&self) -> (f32, i32) {
+        (self.s_out, self.zp_out)
+    }
+    /// Input zero point (folded into the bias).
+    pub fn input_zero_point(&self) -> i32 {
+        self.zp_in
+    }
+    /// Weight scale of channel `c` (`c < out_dim`).
+    pub fn weight_scale(&self, c: usize) -> f32 {
+        le_f32(self.w_scale, c)
+    }
+    /// Folded int32 bias of channel `c`.
+    pub fn bias(&self, c: usize) -> i32 {
+        le_i32(self.bias, c)
+    }
+    /// Requantisation `(multiplier, shift)` of channel `c` (the head: `(0, 0)`).
+    pub fn requant(&self, c: usize) -> (i32, i32) {
+        if self.mult.is_empty() {
+            (0, 0)
+        } else {
+            (
+                le_i32(self.mult, c),
+                self.shift.get(c).map_or(0, |&s| s as i8 as i32),
+            )
+        }
+    }
+    /// Row `c` of the weights.
+    #[inline]
+    fn row(&self, c: usize) -> &'a [i8] {
+        &self.w[c * self.in_dim..(c + 1) * self.in_dim]
+    }
+}
+
+#[inline]
+fn le_i32(b: &[u8], i: usize) -> i32 {
+    match b.get(4 * i..4 * i + 4) {
+        Some(s) => i32::from_le_bytes([s[0], s[1], s[2], s[3]]),
+        None => 0,
+    }
+}
+
+#[inline]
+fn le_f32(b: &[u8], i: usize) -> f32 {
+    f32::from_bits(le_i32(b, i) as u32)
+}
+
+/// The int8 network, borrowed from a weight blob ([`crate::blob::parse_qnet`]).
+#[derive(Clone, Copy, Debug)]
+pub struct QNet<'a> {
+    pub(crate) n: usize,
+    pub(crate) m: usize,
+    pub(crate) features: Features,
+    pub(crate) lo: [f32; M_MAX],
+    pub(crate) hi: [f32; M_MAX],
+    /// Per-block input scale `s_b` and its inverse.
+    pub(crate) in_scale: [f32; BLOCKS_MAX],
+    pub(crate) in_inv: [f32; BLOCKS_MAX],
+    /// Per-block `(q, shift)` of `s_b / s_0` (block 0: unused).
+    pub(crate) block_mult: [(i32, i32); BLOCKS_MAX],
+    pub(crate) l1: QLayer<'a>,
+    pub(crate) l2: QLayer<'a>,
+    pub(crate) head: QLayer<'a>,
+    /// Real advantage per unit of the head accumulator (`s_h2 s_w3`).
+    pub(crate) out_scale: f32,
+}
+
+/// One channel's folded bias, Q31 multiplier and shift.
+#[derive(Clone, Copy, Debug, Default)]
+struct Requant {
+    bias: i32,
+    mult: i32,
+    shift: i32,
+}
+
+impl Requant {
+    const ZERO: Requant = Requant {
+        bias: 0,
+        mult: 0,
+        shift: 0,
+    };
+}
+
+/// Working memory of the int8 forward pass (no heap; ~8 KB at the default capacities).
+#[derive(Clone, Debug)]
+pub struct QScratch {
+    /// Packed `u` block (or hidden activations), SXTB16 order.
+    packed: [u32; kernel::packed_words(N_MAX)],
+    /// Unpacked quantised values of the current input (the tail is read from here).
+    q: [i8; N_MAX],
+    /// The second candidate of a pair ([`QNet::row_advantage_pair`]).
+    q2: [i8; N_MAX],
+    /// Two inputs packed together ([`kernel::pack_pair`]).
+    packed2: [u32; 2 * kernel::packed_words(N_MAX)],
+    h1b: [i8; H_MAX],
+    h2b: [i8; H_MAX],
+    /// `W1p psi + W1d delta` in the accumulator scale of the `u` block, per channel.
+    shared: [i32; H_MAX],
+    h1: [i8; H_MAX],
+    h2: [i8; H_MAX],
+    /// Per-channel requantisation of layers 1 and 2, decoded from the blob once per step so
+    /// that the per-row loops read plain arrays.
+    p1: [Requant; H_MAX],
+    p2: [Requant; H_MAX],
+    head_acc: i32,
+    step_ready: bool,
+}
+
+impl Default for QScratch {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl QScratch {
+    /// Zeroed scratch.
+    pub const fn new() -> Self {
+        QScratch {
+            packed: [0; kernel::packed_words(N_MAX)],
+            q: [0; N_MAX],
+            q2: [0; N_MAX],
+            packed2: [0; 2 * kernel::packed_words(N_MAX)],
+            h1b: [0; H_MAX],
+            h2b: [0; H_MAX],
+            shared: [0; H_MAX],
+            h1: [0; H_MAX],
+            h2: [0; H_MAX],
+            p1: [Requant::ZERO; H_MAX],
+            p2: [Requant::ZERO; H_MAX],
+            head_acc: 0,
+            step_ready: false,
+        }
+    }
+
+    /// Layer-1 outputs (int8, zero point `-128`) of the last row scored alone.
+    pub fn h1(&self, len: usize) -> &[i8] {
+        &self.h1[..len.min(H_MAX)]
+    }
+
+    /// Layer-2 outputs of the last row scored alone.
+    pub fn h2(&self, len: usize) -> &[i8] {
+        &self.h2[..len.min(H_MAX)]
+    }
+
+    /// The head's int32 accumulator of the last scored row (`A = out_scale * acc`).
+    pub fn head_acc(&self) -> i32 {
+        self.head_acc
+    }
+}
+
+/// The masked argmax: the index `< len` with a set bit in `mask` and the largest score; ties
+/// go to the lowest index. `None` if no index qualifies.
+///
+/// ```
+/// use sapo_core::qnet::masked_argmax;
+/// let s = [0.5f32, 3.0, 2.0, 9.0];
+/// assert_eq!(masked_argmax(&s, 0b0111), Some(1));
+/// assert_eq!(masked_argmax(&s, 0), None);
+/// ```
+pub fn masked_argmax(scores: &[f32], mask: u32) -> Option<usize> {
+    let mut best: Option<(usize, f32)> = None;
+    for (e, &s) in scores.iter().enumerate().take(32) {
+        // NaN scores cannot occur for finite inputs and weights; never let one win.
+        if mask & (1 << e) == 0 || s.is_nan() {
+            continue;
+        }
+        match best {
+            Some((_, b)) if !(s > b) => {}
+            _ => best = Some((e, s)),
+        }
+    }
+    best.map(|(e, _)| e)
+}
+
+fn check_finite(what: &'static str, x: &[f32]) -> Result<(), QNetError> {
+    match x.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(QNetError::NonFinite(what, i)),
+        None => Ok(()),
+    }
+}
+
+impl<'a> QNet<'a> {
+    /// Gap components per block.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+    /// Candidate actuators the network was exported for.
+    pub fn m(&self) -> usize {
+        self.m
+    }
+    /// The feature variant.
+    pub fn features(&self) -> Features {
+        self.features
+    }
+    /// Row length `blocks * n`.
+    pub fn in_dim(&self) -> usize {
+        self.features.blocks() * self.n
+    }
+    /// Hidden widths `(H1, H2)`.
+    pub fn hidden(&self) -> (usize, usize) {
+        (self.l1.out_dim, self.l2.out_dim)
+    }
+    /// Force bounds `(lo, hi)` of actuator `j` stored with the weights (`j < m`).
+    pub fn bounds(&self, j: usize) -> (f32, f32) {
+        (self.lo[j.min(M_MAX - 1)], self.hi[j.min(M_MAX - 1)])
+    }
+    /// Input scale of block `b` (0 = `u`, 1 = `psi`, 2 = `delta`).
+    pub fn input_scale(&self, b: usize) -> f32 {
+        self.in_scale[b.min(BLOCKS_MAX - 1)]
+    }
+    /// The three layers.
+    pub fn layers(&self) -> [&QLayer<'a>; 3] {
+        [&self.l1, &self.l2, &self.head]
+    }
+    /// Real advantage per unit of the head accumulator.
+    pub fn out_scale(&self) -> f32 {
+        self.out_scale
+    }
+
+    /// Prepares a step: quantises the shared blocks (`psi`, then `delta` in the `paper+delta`
+    /// variant; `shared.len() = (blocks - 1) n`) and computes their layer-1 contribution once.
+    pub fn begin_step(&self, shared: &[f32], s: &mut QScratch) -> Result<(), QNetError> {
+        let n = self.n;
+        let nb = self.features.blocks() - 1;
+        s.step_ready = false;
+        if shared.len() != nb * n {
+            return Err(QNetError::Length("shared blocks", nb * n, shared.len()));
+        }
+        check_finite("shared blocks", shared)?;
+        for (l, p) in [(&self.l1, &mut s.p1), (&self.l2, &mut s.p2)] {
+            for (c, r) in p.iter_mut().enumerate().take(l.out_dim) {
+                let (mult, shift) = l.requant(c);
+                *r = Requant {
+                    bias: l.bias(c),
+                    mult,
+                    shift,
+                };
+            }
+        }
+        let h1 = self.l1.out_dim;
+        for v in s.shared[..h1].iter_mut() {
+            *v = 0;
+        }
+        let full = 4 * (n / 4);
+        for b in 0..nb {
+            let blk = &shared[b * n..(b + 1) * n];
+            let inv = self.in_inv[b + 1];
+            for (q, &v) in s.q[..n].iter_mut().zip(blk) {
+                *q = quantize_symmetric(v, inv);
+            }
+            let words = kernel::pack(&s.q[..n], &mut s.packed);
+            let (xp, xt) = (&s.packed[..words], &s.q[full..n]);
+            let (bq, bs) = self.block_mult[b + 1];
+            let off = (b + 1) * n;
+            let mut c = 0;
+            while c + 1 < h1 {
+                let ra = &self.l1.row(c)[off..off + n];
+                let rb = &self.l1.row(c + 1)[off..off + n];
+                let (a, bb) = kernel::dot2_packed(ra, rb, xp, xt);
+                s.shared[c] += multiply_by_quantized_multiplier(a, bq, bs);
+                s.shared[c + 1] += multiply_by_quantized_multiplier(bb, bq, bs);
+                c += 2;
+            }
+            if c < h1 {
+                let a = kernel::dot1_packed(&self.l1.row(c)[off..off + n], xp, xt);
+                s.shared[c] += multiply_by_quantized_multiplier(a, bq, bs);
+            }
+        }
+        s.step_ready = true;
+        Ok(())
+    }
+
+    /// The advantage of one row of the current step, given its `u` block (length n).
+    /// The int8 activations stay readable in the scratch ([`QScratch::h1`], [`QScratch::h2`]).
+    pub fn row_advantage(&self, u: &[f32], s: &mut QScratch) -> Result<f32, QNetError> {
+        if !s.step_ready {
+            return Err(QNetError::NoStep);
+        }
+        let n = self.n;
+        if u.len() != n {
+            return Err(QNetError::Length("u block", n, u.len()));
+        }
+        check_finite("u block", u)?;
+        let inv = self.in_inv[0];
+        for (q, &v) in s.q[..n].iter_mut().zip(u) {
+            *q = quantize_symmetric(v, inv);
+        }
+        let acc = self.forward_from_quantised_u(s);
+        Ok(self.out_scale * acc as f32)
+    }
+
+    /// Layers 1 (u block only, shared part from the step), 2 and the head on `s.q[..n]`.
+    fn forward_from_quantised_u(&self, s: &mut QScratch) -> i32 {
+        let n = self.n;
+        let full = 4 * (n / 4);
+        let words = kernel::pack(&s.q[..n], &mut s.packed);
+        // Layer 1.
+        {
+            let l = &self.l1;
+            let (xp, xt) = (&s.packed[..words], &s.q[full..n]);
+            let h = l.out_dim;
+            let mut c = 0;
+            while c + 1 < h {
+                let (a, b) = kernel::dot2_packed(&l.row(c)[..n], &l.row(c + 1)[..n], xp, xt);
+                s.h1[c] = requant(&s.p1[c], l.zp_out, a.wrapping_add(s.shared[c]));
+                s.h1[c + 1] = requant(&s.p1[c + 1], l.zp_out, b.wrapping_add(s.shared[c + 1]));
+                c += 2;
+            }
+            if c < h {
+                let a = kernel::dot1_packed(&l.row(c)[..n], xp, xt);
+                s.h1[c] = requant(&s.p1[c], l.zp_out, a.wrapping_add(s.shared[c]));
+            }
+        }
+        // Layer 2.
+        let h1 = self.l1.out_dim;
+        let words = kernel::pack(&s.h1[..h1], &mut s.packed);
+        {
+            let l = &self.l2;
+            let full = 4 * (h1 / 4);
+            let (xp, xt) = (&s.packed[..words], &s.h1[full..h1]);
+            let h = l.out_dim;
+            let mut c = 0;
+            while c + 1 < h {
+                let (a, b) = kernel::dot2_packed(l.row(c), l.row(c + 1), xp, xt);
+                s.h2[c] = requant(&s.p2[c], l.zp_out, a);
+                s.h2[c + 1] = requant(&s.p2[c + 1], l.zp_out, b);
+                c += 2;
+            }
+            if c < h {
+                let a = kernel::dot1_packed(l.row(c), xp, xt);
+                s.h2[c] = requant(&s.p2[c], l.zp_out, a);
+            }
+        }
+        // Head (one channel, not requantised).
+        let h2 = self.l2.out_dim;
+        let words = kernel::pack(&s.h2[..h2], &mut s.packed);
+        let full = 4 * (h2 / 4);
+        let acc = kernel::dot1_packed(self.head.row(0), &s.packed[..words], &s.h2[full..h2]);
+        s.head_acc = acc.wrapping_add(self.head.bias(0));
+        s.head_acc
+    }
+
+    /// The advantages of two rows of the current step at once, bit-identical to two calls of
+    /// [`QNet::row_advantage`] but cheaper: each weight word is read once for both rows.
+    /// The scratch's single-row activations ([`QScratch::h1`]) are not updated; the head
+    /// accumulator is `ub`'s.
+    pub fn row_advantage_pair(
+        &self,
+        ua: &[f32],
+        ub: &[f32],
+        s: &mut QScratch,
+    ) -> Result<(f32, f32), QNetError> {
+        if !s.step_ready {
+            return Err(QNetError::NoStep);
+        }
+        let n = self.n;
+        if ua.len() != n || ub.len() != n {
+            return Err(QNetError::Length(
+                "u block",
+                n,
+                if ua.len() != n { ua.len() } else { ub.len() },
+            ));
+        }
+        check_finite("u block", ua)?;
+        check_finite("u block", ub)?;
+        let inv = self.in_inv[0];
+        for ((qa, qb), (&va, &vb)) in s.q[..n]
+            .iter_mut()
+            .zip(s.q2[..n].iter_mut())
+            .zip(ua.iter().zip(ub))
+        {
+            *qa = quantize_symmetric(va, inv);
+            *qb = quantize_symmetric(vb, inv);
+        }
+        let full = 4 * (n / 4);
+        // Layer 1 (u block; the shared blocks' part comes from begin_step).
+        let words = kernel::pack_pair(&s.q[..n], &s.q2[..n], &mut s.packed2);
+        {
+            let l = &self.l1;
+            let (xp, ta, tb) = (&s.packed2[..words], &s.q[full..n], &s.q2[full..n]);
+            for c in 0..l.out_dim {
+                let (a, b) = kernel::dot_pair_packed(&l.row(c)[..n], xp, ta, tb);
+                s.h1[c] = requant(&s.p1[c], l.zp_out, a.wrapping_add(s.shared[c]));
+                s.h1b[c] = requant(&s.p1[c], l.zp_out, b.wrapping_add(s.shared[c]));
+            }
+        }
+        // Layer 2.
+        let h1 = self.l1.out_dim;
+        let full1 = 4 * (h1 / 4);
+        let words = kernel::pack_pair(&s.h1[..h1], &s.h1b[..h1], &mut s.packed2);
+        {
+            let l = &self.l2;
+            let (xp, ta, tb) = (&s.packed2[..words], &s.h1[full1..h1], &s.h1b[full1..h1]);
+            for c in 0..l.out_dim {
+                let (a, b) = kernel::dot_pair_packed(l.row(c), xp, ta, tb);
+                s.h2[c] = requant(&s.p2[c], l.zp_out, a);
+                s.h2b[c] = requant(&s.p2[c], l.zp_out, b);
+            }
+        }
+        // Head.
+        let h2 = self.l2.out_dim;
+        let full2 = 4 * (h2 / 4);
+        let words = kernel::pack_pair(&s.h2[..h2], &s.h2b[..h2], &mut s.packed2);
+        let (a, b) = kernel::dot_pair_packed(
+            self.head.row(0),
+            &s.packed2[..words],
+            &s.h2[full2..h2],
+            &s.h2b[full2..h2],
+        );
+        let bias = self.head.bias(0);
+        s.head_acc = b.wrapping_add(bias);
+        Ok((
+            self.out_scale * a.wrapping_add(bias) as f32,
+            self.out_scale * b.wrapping_add(bias) as f32,
+        ))
+    }
+
+    /// Scores every candidate of a step: `shared` = the `psi` (and `delta`) blocks, `u_block(e,
+    /// buf)` writes the `u` block of actuator `e` into `buf` (length n). Bits of `candidates`
+    /// select the actuators to score (`e < m`); the others get `-inf`. Returns the masked
+    /// argmax.
+    pub fn advantages<F>(
+        &self,
+        shared: &[f32],
+        candidates: u32,
+        mut u_block: F,
+        buf: &mut [f32],
+        s: &mut QScratch,
+        out: &mut [f32; M_MAX],
+    ) -> Result<usize, QNetError>
+    where
+        F: FnMut(usize, &mut [f32]),
+    {
+        if buf.len() < self.n {
+            return Err(QNetError::Length("row buffer", self.n, buf.len()));
+        }
+        self.begin_step(shared, s)?;
+        for o in out.iter_mut() {
+            *o = f32::NEG_INFINITY;
+        }
+        for e in 0..self.m {
+            if candidates & (1 << e) != 0 {
+                u_block(e, &mut buf[..self.n]);
+                out[e] = self.row_advantage(&buf[..self.n], s)?;
+            }
+        }
+        masked_argmax(&out[..self.m], candidates).ok_or(QNetError::NoCandidate)
+    }
+
+    /// Scores full rows (`rows[e * in_dim..]` = `x_e`, `m` rows, the unselected ones ignored)
+    /// without assuming the shared blocks are equal across rows: every row gets its own
+    /// [`QNet::begin_step`]. Slower than [`QNet::advantages`] and meant for the host and tests;
+    /// the numbers are identical when the rows do share their blocks.
+    pub fn advantages_rows(
+        &self,
+        rows: &[f32],
+        candidates: u32,
+        s: &mut QScratch,
+        out: &mut [f32; M_MAX],
+    ) -> Result<usize, QNetError> {
+        let d = self.in_dim();
+        if rows.len() != self.m * d {
+            return Err(QNetError::Length("rows", self.m * d, rows.len()));
+        }
+        for o in out.iter_mut() {
+            *o = f32::NEG_INFINITY;
+        }
+        for e in 0..self.m {
+            if candidates & (1 << e) != 0 {
+                out[e] = self.score_row(&rows[e * d..(e + 1) * d], s)?;
+            }
+        }
+        masked_argmax(&out[..self.m], candidates).ok_or(QNetError::NoCandidate)
+    }
+
+    /// The int8 advantage of one full row `x` (length `in_dim`).
+    pub fn score_row(&self, x: &[f32], s: &mut QScratch) -> Result<f32, QNetError> {
+        let d = self.in_dim();
+        if x.len() != d {
+            return Err(QNetError::Length("row", d, x.len()));
+        }
+        self.begin_step(&x[self.n..], s)?;
+        self.row_advantage(&x[..self.n], s)
+    }
+
+    /// The f32 reference forward pass over the dequantised weights and biases (`W = s_w q_w`,
+    /// `b = s_in s_w b'` with the zero-point fold undone), with unquantised f32 activations.
+    /// Also writes the hidden activations (real values) into `h1`, `h2` if given.
+    pub fn forward_dequantised(
+        &self,
+        x: &[f32],
+        mut h1_out: Option<&mut [f32]>,
+        mut h2_out: Option<&mut [f32]>,
+    ) -> Result<f32, QNetError> {
+        let d = self.in_dim();
+        if x.len() != d {
+            return Err(QNetError::Length("row", d, x.len()));
+        }
+        check_finite("row", x)?;
+        let mut a1 = [0f32; H_MAX];
+        let mut a2 = [0f32; H_MAX];
+        dequant_layer(&self.l1, x, &mut a1, true);
+        dequant_layer(&self.l2, &a1[..self.l1.out_dim], &mut a2, true);
+        let mut a3 = [0f32; 1];
+        dequant_layer(&self.head, &a2[..self.l2.out_dim], &mut a3, false);
+        if let Some(h) = h1_out.as_deref_mut() {
+            for (o, &v) in h.iter_mut().zip(&a1[..self.l1.out_dim]) {
+                *o = v;
+            }
+        }
+        if let Some(h) = h2_out.as_deref_mut() {
+            for (o, &v) in h.iter_mut().zip(&a2[..self.l2.out_dim]) {
+                *o = v;
+            }
+        }
+        Ok(a3[0])
+    }
+
+    /// Dequantises the input blocks the way the int8 pass sees them (`s_b q_b`), for the
+    /// per-layer tolerance tests. `x` and `out` have length `in_dim`.
+    pub fn fake_quantise_input(&self, x: &[f32], out: &mut [f32]) -> Result<(), QNetError> {
+        let d = self.in_dim();
+        if x.len() != d || out.len() != d {
+            return Err(QNetError::Length("row", d, x.len().min(out.len())));
+        }
+        check_finite("row", x)?;
+        for (i, (o, &v)) in out.iter_mut().zip(x).enumerate() {
+            let b = i / self.n;
+            *o = quantize_symmetric(v, self.in_inv[b]) as f32 * self.in_scale[b];
+        }
+        Ok(())
+    }
+
+    /// The real-valued layer `l` (0, 1, 2) on a real input, over dequantised weights, expressed
+    /// in the output's quantised units (`y / s_out + zp_out`, clamped to `[zp_out, 127]` for the
+    /// hidden layers; the head in accumulator units `y / out_scale`). The int8 result of the
+    /// same layer on the same (quantised) input must be within 1 LSB of this.
+    pub fn layer_reference_lsb(&self, l: usize, x: &[f32], out: &mut [f32]) {
+        let layer = match l {
+            0 => &self.l1,
+            1 => &self.l2,
+            _ => &self.head,
+        };
+        let mut y = [0f32; H_MAX];
+        let hidden = l < 2;
+        dequant_layer(layer, x, &mut y, hidden);
+        for (c, o) in out.iter_mut().enumerate().take(layer.out_dim) {
+            *o = if hidden {
+                (y[c] / layer.s_out + layer.zp_out as f32).clamp(layer.zp_out as f32, 127.0)
+            } else {
+                y[c] / self.out_scale
+            };
+        }
+    }
+}
+
+/// `clamp(zp + MBQM(acc + bias), zp, 127)`: requantisation with the fused ReLU.
+#[inline(always)]
+fn requant(p: &Requant, zp: i32, acc: i32) -> i8 {
+    let v = multiply_by_quantized_multiplier(acc.wrapping_add(p.bias), p.mult, p.shift)
+        .saturating_add(zp);
+    v.max(zp).min(127) as i8
+}
+
+/// `y = W_deq x + b_deq` (ReLU if `relu`), f32, for the reference pass.
+fn dequant_layer(l: &QLayer<'_>, x: &[f32], y: &mut [f32], relu: bool) {
+    for c in 0..l.out_dim {
+        let sw = l.weight_scale(c);
+        let row = l.row(c);
+        let mut acc = 0f32;
+        let mut wsum = 0i64;
+        for (&w, &v) in row.iter().zip(x) {
+            acc += w as f32 * v;
+            wsum += w as i64;
+        }
+        // Undo the fold b' = b - zp_in sum w.
+        let b = (l.bias(c) as i64 + l.zp_in as i64 * wsum) as f32 * l.s_in * sw;
+        let v = acc * sw + b;
+        y[c] = if relu && v < 0.0 { 0.0 } else { v };
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+
+/// The same network with f32 weights (the host's reference and the exporter's calibration),
+/// borrowing PyTorch-convention row-major (`out x in`) weights.
+#[derive(Clone, Copy, Debug)]
+pub struct F32Net<'a> {
+    in_dim: usize,
+    h1: usize,
+    h2: usize,
+    w1: &'a [f32],
+    b1: &'a [f32],
+    w2: &'a [f32],
+    b2: &'a [f32],
+    w3: &'a [f32],
+    b3: f32,
+}
+
+impl<'a> F32Net<'a> {
+    /// Checks shapes: `w1: h1 x in_dim`, `b1: h1`, `w2: h2 x h1`, `b2: h2`, `w3: h2`, and that
+    /// the hidden widths fit [`H_MAX`]; weights must be finite.
+    pub fn new(
+        in_dim: usize,
+        w1: &'a [f32],
+        b1: &'a [f32],
+        w2: &'a [f32],
+        b2: &'a [f32],
+        w3: &'a [f32],
+        b3: f32,
+    ) -> Result<Self, QNetError> {
+        let h1 = b1.len();
+        let h2 = b2.len();
+        if h1 == 0 || h1 > H_MAX {
+            return Err(QNetError::Length("enc1.bias", H_MAX, h1));
+        }
+        if h2 == 0 || h2 > H_MAX {
+            return Err(QNetError::Length("enc2.bias", H_MAX, h2));
+        }
+        if w1.len() != h1 * in_dim {
+            return Err(QNetError::Length("enc1.weight", h1 * in_dim, w1.len()));
+        }
+        if w2.len() != h2 * h1 {
+            return Err(QNetError::Length("enc2.weight", h2 * h1, w2.len()));
+        }
+        if w3.len() != h2 {
+            return Err(QNetError::Length("adv.weight", h2, w3.len()));
+        }
+        for (what, v) in [
+            ("enc1.weight", w1),
+            ("enc1.bias", b1),
+            ("enc2.weight", w2),
+            ("enc2.bias", b2),
+            ("adv.weight", w3),
+        ] {
+            check_finite(what, v)?;
+        }
+        if !b3.is_finite() {
+            return Err(QNetError::NonFinite("adv.bias", 0));
+        }
+        Ok(F32Net {
+            in_dim,
+            h1,
+            h2,
+            w1,
+            b1,
+            w2,
+            b2,
+            w3,
+            b3,
+        })
+    }
+
+    /// Row length.
+    pub fn in_dim(&self) -> usize {
+        self.in_dim
+    }
+    /// Hidden widths.
+    pub fn hidden(&self) -> (usize, usize) {
+        (self.h1, self.h2)
+    }
+    /// The weights: `(w1, b1, w2, b2, w3, b3)`.
+    pub fn params(&self) -> (&'a [f32], &'a [f32], &'a [f32], &'a [f32], &'a [f32], f32) {
+        (self.w1, self.b1, self.w2, self.b2, self.w3, self.b3)
+    }
+
+    /// The advantage of one row, writing the hidden activations if asked.
+    pub fn forward(
+        &self,
+        x: &[f32],
+        h1_out: Option<&mut [f32]>,
+        h2_out: Option<&mut [f32]>,
+    ) -> Result<f32, QNetError> {
+        if x.len() != self.in_dim {
+            return Err(QNetError::Length("row", self.in_dim, x.len()));
+        }
+        check_finite("row", x)?;
+        let mut a1 = [0f32; H_MAX];
+        let mut a2 = [0f32; H_MAX];
+        for c in 0..self.h1 {
+            let row = &self.w1[c * self.in_dim..(c + 1) * self.in_dim];
+            let v = dot_f32(row, x) + self.b1[c];
+            a1[c] = v.max(0.0);
+        }
+        for c in 0..self.h2 {
+            let row = &self.w2[c * self.h1..(c + 1) * self.h1];
+            let v = dot_f32(row, &a1[..self.h1]) + self.b2[c];
+            a2[c] = v.max(0.0);
+        }
+        let a = dot_f32(self.w3, &a2[..self.h2]) + self.b3;
+        if let Some(h) = h1_out {
+            for (o, &v) in h.iter_mut().zip(&a1[..self.h1]) {
+                *o = v;
+            }
+        }
+        if let Some(h) = h2_out {
+            for (o, &v) in h.iter_mut().zip(&a2[..self.h2]) {
+                *o = v;
+            }
+        }
+        Ok(a)
+    }
+}
+
+#[inline]
+fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
+    let mut s = [0f32; 4];
+    let mut ca = a.chunks_exact(4);
+    let mut cb = b.chunks_exact(4);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        s[0] += x[0] * y[0];
+        s[1] += x[1] * y[1];
+        s[2] += x[2] * y[2];
+        s[3] += x[3] * y[3];
+    }
+    let t: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    (s[0] + s[1]) + (s[2] + s[3]) + t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::kernel::*;
+    use super::*;
+
+    #[test]
+    fn emulated_intrinsics_match_definitions() {
+        use super::kernel::emulated::*;
+        assert_eq!(sxtb16(0x80_7F_01_FF), 0x007F_FFFF);
+        assert_eq!(sxtb16(0x00_80_00_7F), 0xFF80_007F);
+        assert_eq!(sxtb16_ror8(0x80_00_7F_00), 0xFF80_007F);
+        // (-2)(3) + (4)(-5) = -26
+        let a = pair(-2, 4);
+        let b = pair(3, -5);
+        assert_eq!(smlad(a, b, 100), 74);
+    }
+
+    #[test]
+    fn packed_kernels_equal_reference_for_all_tail_lengths() {
+        let mut seed = 0x1234_5678u32;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            (seed >> 24) as u8 as i8
+        };
+        for len in 0..40 {
+            let x: [i8; 40] = core::array::from_fn(|_| next());
+            let y: [i8; 40] = core::array::from_fn(|_| next());
+            let wa: [i8; 40] = core::array::from_fn(|_| next());
+            let wb: [i8; 40] = core::array::from_fn(|_| next());
+            let mut p = [0u32; 20];
+            let words = pack(&x[..len], &mut p);
+            assert_eq!(words, packed_words(len));
+            let xt = &x[4 * (len / 4)..len];
+            let (a, b) = dot2_packed(&wa[..len], &wb[..len], &p[..words], xt);
+            assert_eq!(a, dot_ref(&wa[..len], &x[..len]), "len {len}");
+            assert_eq!(b, dot_ref(&wb[..len], &x[..len]), "len {len}");
+            assert_eq!(dot1_packed(&wa[..len], &p[..words], xt), a);
+            let mut p2 = [0u32; 40];
+            let w2 = pack_pair(&x[..len], &y[..len], &mut p2);
+            assert_eq!(w2, 2 * packed_words(len));
+            let yt = &y[4 * (len / 4)..len];
+            let (c, d) = dot_pair_packed(&wa[..len], &p2[..w2], xt, yt);
+            assert_eq!(c, a, "len {len}");
+            assert_eq!(d, dot_ref(&wa[..len], &y[..len]), "len {len}");
+        }
+        // Extremes: -128 everywhere, longest row.
+        let x = [-128i8; N_MAX];
+        let w = [-128i8; N_MAX];
+        let mut p = [0u32; packed_words(N_MAX)];
+        let words = pack(&x, &mut p);
+        assert_eq!(dot1_packed(&w, &p[..words], &[]), 128 * 128 * N_MAX as i32);
+    }
+
+    #[test]
+    fn fixed_point_matches_tflite_reference_values() {
+        // Values worked by hand from gemmlowp's definitions.
+        assert_eq!(
+            saturating_rounding_doubling_high_mul(1 << 30, 1 << 30),
+            1 << 29
+        );
+        assert_eq!(
+            saturating_rounding_doubling_high_mul(i32::MIN, i32::MIN),
+            i32::MAX
+        );
+        // -1.5 -> -1: gemmlowp's nudge for negative products, then truncation toward zero.
+        assert_eq!(saturating_rounding_doubling_high_mul(-3, 1 << 30), -1);
+        assert_eq!(saturating_rounding_doubling_high_mul(3, 1 << 30), 2);
+        assert_eq!(rounding_divide_by_pot(5, 1), 3);
+        assert_eq!(rounding_divide_by_pot(-5, 1), -3);
+        assert_eq!(rounding_divide_by_pot(4, 1), 2);
+        assert_eq!(rounding_divide_by_pot(-6, 2), -2);
+        // MBQM(x, M) ~= x * M: the reference rounds twice (the high multiply, then the
+        // power-of-two division), so the error is below 1 output LSB (0.5 + 0.5 * 2^-right),
+        // e.g. 1 * 0.25 -> 1. This is the "<= 1 LSB" of the layer tests.
+        assert_eq!(multiply_by_quantized_multiplier(1, 1 << 30, -1), 1);
+        for &m in &[0.9999, 0.5, 0.25, 0.0123, 3.2e-5, 1.7, 3.9] {
+            let (q, s) = quantize_multiplier(m);
+            for &x in &[
+                0,
+                1,
+                -1,
+                2,
+                -2,
+                77,
+                -77,
+                12_345,
+                -99_999,
+                1 << 20,
+                -(1 << 22),
+            ] {
+                let got = multiply_by_quantized_multiplier(x, q, s) as f64;
+                let want = x as f64 * m;
+                assert!(
+                    (got - want).abs() < 1.0 + 1e-6 * want.abs(),
+                    "x {x} m {m}: {got} vs {want}"
+                );
+                // With no right shift there is a single rounding.
+                if s >= 0 {
+                    assert!((got - want).abs() <= 0.5 + 1e-6 * want.abs(), "x {x} m {m}");
+                }
+            }
+        }
+        assert_eq!(quantize_multiplier(0.0), (0, 0));
+        assert_eq!(quantize_multiplier(f64::NAN), (0, 0));
+        assert_eq!(quantize_multiplier(1e-12), (0, 0));
+    }
+
+    #[test]
+    fn symmetric_quantisation_rounds_half_away_and_saturates() {
+        assert_eq!(quantize_symmetric(0.5, 1.0), 1);
+        assert_eq!(quantize_symmetric(-0.5, 1.0), -1);
+        assert_eq!(quantize_symmetric(0.49, 1.0), 0);
+        assert_eq!(quantize_symmetric(1e9, 1.0), 127);
+        assert_eq!(quantize_symmetric(-1e9, 1.0), -127);
+    }
+
+    #[test]
+    fn masked_argmax_ties_and_nan() {
+        assert_eq!(masked_argmax(&[1.0, 1.0, 0.0], 0b111), Some(0));
+        assert_eq!(masked_argmax(&[1.0, 2.0, 2.0], 0b110), Some(1));
+        // A NaN score never wins against a number.
+        assert_eq!(masked_argmax(&[f32::NAN, 0.0], 0b11), Some(1));
+    }
+}
