@@ -252,8 +252,16 @@ mod app {
             let tail = &x[4 * (len / 4)..len];
             let (a, b) = kernel::dot2_packed(&wa[..len], &wb[..len], &packed[..words], tail);
             let c = kernel::dot1_packed(&wa[..len], &packed[..words], tail);
+            // The two-candidate kernel (assembly group loop) on (x, wb) as inputs.
+            let mut packed2 = [0u32; 2 * kernel::packed_words(360)];
+            let w2 = kernel::pack_pair(&x[..len], &wb[..len], &mut packed2);
+            let (p, q) =
+                kernel::dot_pair_packed(&wa[..len], &packed2[..w2], tail, &wb[4 * (len / 4)..len]);
+            let pair_ok = p == kernel::dot_ref(&wa[..len], &x[..len])
+                && q == kernel::dot_ref(&wa[..len], &wb[..len]);
             cases += 1;
-            if a != kernel::dot_ref(&wa[..len], &x[..len])
+            if !pair_ok
+                || a != kernel::dot_ref(&wa[..len], &x[..len])
                 || b != kernel::dot_ref(&wb[..len], &x[..len])
                 || c != a
             {
@@ -291,12 +299,15 @@ mod app {
             let t1 = counter.now();
             let r1 = q.row_advantage(&x[..n], &mut scratch);
             let t2 = counter.now();
-            ok &= r0.is_ok() && r1.is_ok();
+            let r2 = q.row_advantage_pair(&x[..n], &x[n..2 * n], &mut scratch);
+            let t3 = counter.now();
+            ok &= r0.is_ok() && r1.is_ok() && r2.is_ok();
             let _ = writeln!(
                 out,
-                "int8: begin_step {} instructions, one candidate row {} instructions",
+                "int8: begin_step {} instructions, one candidate row {}, a pair of rows {}",
                 t1 - t0,
-                t2 - t1
+                t2 - t1,
+                t3 - t2
             );
         }
         // A gap the actuators can mostly remove: psi = -U F* plus a ripple they cannot.

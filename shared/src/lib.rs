@@ -17,6 +17,8 @@
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(missing_docs)]
 #![warn(clippy::unwrap_used)]
+// `!(a < b)` is deliberate throughout: it is true for NaN, which must take the error path.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod blob;
 pub mod cert;

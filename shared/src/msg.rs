@@ -169,7 +169,7 @@ mod tests {
         // Reply: id 5 + status 1 + detail 5 + chosen 1 + 18 + forces 1 + 72 + 2 f32.
         assert_eq!(REPLY_MAX_SIZE, 5 + 1 + 5 + 1 + M_MAX + 1 + 4 * M_MAX + 8);
         let mut rep = PlanReply::error(u32::MAX, Status::NoModel, u32::MAX);
-        for j in 0..M_MAX {
+        for _ in 0..M_MAX {
             rep.chosen.push(255).unwrap();
             rep.forces.push(-1000.0).unwrap();
         }

@@ -389,11 +389,29 @@ pub mod kernel {
     /// `(w . xa, w . xb)`: one weight row against two inputs packed by [`pack_pair`] (tails
     /// `ta`, `tb` unpacked). Each weight word is loaded and split once for both inputs, which
     /// is what makes scoring two candidates together cheaper than one at a time.
-    #[inline]
+    #[inline(always)]
     pub fn dot_pair_packed(w: &[i8], xp: &[u32], ta: &[i8], tb: &[i8]) -> (i32, i32) {
         let groups = (w.len() / 4).min(xp.len() / 4);
         let (w4, wt) = w.split_at(4 * groups);
         let x4 = &xp[..4 * groups];
+        let (mut sa, mut sb) = pair_groups(w4, x4);
+        for ((&a, &x), &y) in wt.iter().zip(ta).zip(tb) {
+            sa += a as i32 * x as i32;
+            sb += a as i32 * y as i32;
+        }
+        (sa, sb)
+    }
+
+    /// The group loop of [`dot_pair_packed`] (`w.len() = 4 g`, `x.len() = 4 g`), portable.
+    #[cfg(not(target_arch = "arm"))]
+    #[inline(always)]
+    fn pair_groups(w4: &[i8], x4: &[u32]) -> (i32, i32) {
+        pair_groups_portable(w4, x4)
+    }
+
+    #[inline(always)]
+    fn pair_groups_portable(w4: &[i8], x4: &[u32]) -> (i32, i32) {
+        let groups = (w4.len() / 4).min(x4.len() / 4);
         let (mut sa, mut sb) = (0i32, 0i32);
         for g in 0..groups {
             let ww = word(&w4[4 * g..4 * g + 4]);
@@ -403,9 +421,63 @@ pub mod kernel {
             sb = isa::smlad(lo, x4[4 * g + 2], sb);
             sb = isa::smlad(hi, x4[4 * g + 3], sb);
         }
-        for ((&a, &x), &y) in wt.iter().zip(ta).zip(tb) {
-            sa += a as i32 * x as i32;
-            sb += a as i32 * y as i32;
+        (sa, sb)
+    }
+
+    /// The group loop of [`dot_pair_packed`] on the Cortex-M4: two groups (16 MACs) in 18
+    /// instructions. `LDR` may read the weights unaligned (allowed on ARMv7-M); `LDM` reads the
+    /// word-aligned packed inputs; the odd last group runs in the portable loop.
+    #[cfg(target_arch = "arm")]
+    #[inline(always)]
+    fn pair_groups(w4: &[i8], x4: &[u32]) -> (i32, i32) {
+        let groups = (w4.len() / 4).min(x4.len() / 4);
+        let pairs = groups / 2;
+        let (mut sa, mut sb) = (0i32, 0i32);
+        if pairs > 0 {
+            // SAFETY: the loop reads 8 * pairs bytes of `w4` and 8 * pairs words of `x4`, both
+            // within the slices (pairs <= groups / 2); it writes only registers. `subs` sets
+            // the flags, so they are not declared preserved.
+            unsafe {
+                core::arch::asm!(
+                    "2:",
+                    "ldr {w}, [{wp}], #4",
+                    "ldm {xp}!, {{r0, r1, r2, r3}}",
+                    "sxtb16 {lo}, {w}",
+                    "sxtb16 {w}, {w}, ror #8",
+                    "smlad {sa}, {lo}, r0, {sa}",
+                    "smlad {sa}, {w}, r1, {sa}",
+                    "smlad {sb}, {lo}, r2, {sb}",
+                    "smlad {sb}, {w}, r3, {sb}",
+                    "ldr {w}, [{wp}], #4",
+                    "ldm {xp}!, {{r0, r1, r2, r3}}",
+                    "sxtb16 {lo}, {w}",
+                    "sxtb16 {w}, {w}, ror #8",
+                    "smlad {sa}, {lo}, r0, {sa}",
+                    "smlad {sa}, {w}, r1, {sa}",
+                    "smlad {sb}, {lo}, r2, {sb}",
+                    "smlad {sb}, {w}, r3, {sb}",
+                    "subs {cnt}, {cnt}, #1",
+                    "bne 2b",
+                    wp = inout(reg) w4.as_ptr() => _,
+                    xp = inout(reg) x4.as_ptr() => _,
+                    cnt = inout(reg) pairs => _,
+                    w = out(reg) _,
+                    lo = out(reg) _,
+                    sa = inout(reg) sa,
+                    sb = inout(reg) sb,
+                    out("r0") _,
+                    out("r1") _,
+                    out("r2") _,
+                    out("r3") _,
+                    options(nostack, readonly),
+                );
+            }
+        }
+        if groups % 2 == 1 {
+            let g = groups - 1;
+            let (a, b) = pair_groups_portable(&w4[4 * g..4 * g + 4], &x4[4 * g..4 * g + 4]);
+            sa = sa.wrapping_add(a);
+            sb = sb.wrapping_add(b);
         }
         (sa, sb)
     }
@@ -971,12 +1043,12 @@ impl<'a> QNet<'a> {
         dequant_layer(&self.l2, &a1[..self.l1.out_dim], &mut a2, true);
         let mut a3 = [0f32; 1];
         dequant_layer(&self.head, &a2[..self.l2.out_dim], &mut a3, false);
-        if let Some(h) = h1_out.as_deref_mut() {
+        if let Some(h) = h1_out.as_mut() {
             for (o, &v) in h.iter_mut().zip(&a1[..self.l1.out_dim]) {
                 *o = v;
             }
         }
-        if let Some(h) = h2_out.as_deref_mut() {
+        if let Some(h) = h2_out.as_mut() {
             for (o, &v) in h.iter_mut().zip(&a2[..self.l2.out_dim]) {
                 *o = v;
             }
@@ -1127,6 +1199,7 @@ impl<'a> F32Net<'a> {
     pub fn hidden(&self) -> (usize, usize) {
         (self.h1, self.h2)
     }
+    #[allow(clippy::type_complexity)]
     /// The weights: `(w1, b1, w2, b2, w3, b3)`.
     pub fn params(&self) -> (&'a [f32], &'a [f32], &'a [f32], &'a [f32], &'a [f32], f32) {
         (self.w1, self.b1, self.w2, self.b2, self.w3, self.b3)

@@ -6,7 +6,9 @@ mod qnet_util;
 
 use qnet_util::fixture;
 use sapo_core::blob::parse_qnet;
-use sapo_core::controller::{ActuatorBank, ActuatorFault, Clock, Controller, ControllerMemory, Link, LinkError, NoClock};
+use sapo_core::controller::{
+    ActuatorBank, ActuatorFault, Clock, Controller, ControllerMemory, Link, LinkError, NoClock,
+};
 use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
 use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
 use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
@@ -33,8 +35,15 @@ fn plant_data() -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     (u, lo, hi)
 }
 
+/// A gap three actuators can mostly close: `-U F*` for three non-zero forces plus a ripple.
 fn psi() -> Vec<f32> {
-    (0..N).map(|i| 0.6 * ((i as f32) * 0.21).sin() + 0.2).collect()
+    let (u, _, _) = plant_data();
+    let f = [0.0f32, 400.0, 0.0, -350.0, 250.0, 0.0];
+    (0..N)
+        .map(|i| {
+            -(0..M).map(|j| u[j * N + i] * f[j]).sum::<f32>() + 0.01 * ((i as f32) * 0.9).sin()
+        })
+        .collect()
 }
 
 /// Records commands; optionally refuses one actuator.
@@ -88,9 +97,16 @@ fn greedy_controller_plans_checks_and_commands_every_actuator() {
     let mut mem = Box::new(ControllerMemory::new());
     let mut c = Controller::new(plant, None, &mut mem).unwrap();
     assert!(!c.has_qnet());
-    let mut bank = Bank { forces: [123.0; M_MAX], ..Bank::default() };
+    let mut bank = Bank {
+        forces: [123.0; M_MAX],
+        ..Bank::default()
+    };
     let psi = psi();
-    let reply = c.handle_request(&request(5, StopRule::Count(3), 0, &psi), &mut bank, &mut NoClock);
+    let reply = c.handle_request(
+        &request(5, StopRule::Count(3), 0, &psi),
+        &mut bank,
+        &mut NoClock,
+    );
     assert_eq!(reply.status, Status::Ok);
     assert_eq!(reply.id, 5);
     assert_eq!(reply.chosen.len(), 3);
@@ -117,7 +133,10 @@ fn greedy_controller_plans_checks_and_commands_every_actuator() {
     assert_eq!(mg, reply.mg_after);
     assert!((mg - out.mg).abs() <= 1e-5 * out.mg.max(1e-3));
     assert!(reply.mg_after < 0.5 * reply.mg_before);
-    assert_eq!(reply.mg_before, psi.iter().fold(0f32, |a, v| a.max(v.abs())));
+    assert_eq!(
+        reply.mg_before,
+        psi.iter().fold(0f32, |a, v| a.max(v.abs()))
+    );
     assert_eq!(c.stats().actuators, 3);
     assert!(c.stats().lp_solves >= 3);
 }
@@ -130,12 +149,44 @@ fn every_failure_zeroes_every_actuator() {
     let mut c = Controller::new(plant, None, &mut mem).unwrap();
     let good = psi();
     let cases: Vec<(PlanRequest, Status, u32)> = vec![
-        (request(1, StopRule::Count(0), 0, &good), Status::BadRequest, 0),
-        (request(2, StopRule::Count(M as u8 + 1), 0, &good), Status::BadRequest, 0),
-        (request(3, StopRule::Spec { mg: f32::NAN, max: 2 }, 0, &good), Status::BadRequest, 0),
-        (request(4, StopRule::Spec { mg: 0.1, max: 0 }, 0, &good), Status::BadRequest, 0),
-        (request(5, StopRule::Count(2), 20, &good), Status::BadRequest, 1),
-        (request(6, StopRule::Count(2), 0, &good[..N - 1]), Status::BadMeasurement, N as u32 - 1),
+        (
+            request(1, StopRule::Count(0), 0, &good),
+            Status::BadRequest,
+            0,
+        ),
+        (
+            request(2, StopRule::Count(M as u8 + 1), 0, &good),
+            Status::BadRequest,
+            0,
+        ),
+        (
+            request(
+                3,
+                StopRule::Spec {
+                    mg: f32::NAN,
+                    max: 2,
+                },
+                0,
+                &good,
+            ),
+            Status::BadRequest,
+            0,
+        ),
+        (
+            request(4, StopRule::Spec { mg: 0.1, max: 0 }, 0, &good),
+            Status::BadRequest,
+            0,
+        ),
+        (
+            request(5, StopRule::Count(2), 20, &good),
+            Status::BadRequest,
+            1,
+        ),
+        (
+            request(6, StopRule::Count(2), 0, &good[..N - 1]),
+            Status::BadMeasurement,
+            N as u32 - 1,
+        ),
         (
             {
                 let mut p = good.clone();
@@ -147,17 +198,32 @@ fn every_failure_zeroes_every_actuator() {
         ),
     ];
     for (req, status, detail) in cases {
-        let mut bank = Bank { forces: [55.0; M_MAX], ..Bank::default() };
+        let mut bank = Bank {
+            forces: [55.0; M_MAX],
+            ..Bank::default()
+        };
         let reply = c.handle_request(&req, &mut bank, &mut NoClock);
-        assert_eq!((reply.status, reply.detail, reply.id), (status, detail, req.id), "request {}", req.id);
+        assert_eq!(
+            (reply.status, reply.detail, reply.id),
+            (status, detail, req.id),
+            "request {}",
+            req.id
+        );
         assert!(reply.chosen.is_empty() && reply.forces.is_empty());
         assert_eq!(bank.zeroed, 1, "request {}", req.id);
         assert_eq!(bank.commands, 0);
         assert!(bank.forces.iter().all(|&f| f == 0.0));
     }
     // An actuator fault part-way through the commands.
-    let mut bank = Bank { faulty: Some(3), ..Bank::default() };
-    let reply = c.handle_request(&request(8, StopRule::Count(3), 0, &good), &mut bank, &mut NoClock);
+    let mut bank = Bank {
+        faulty: Some(3),
+        ..Bank::default()
+    };
+    let reply = c.handle_request(
+        &request(8, StopRule::Count(3), 0, &good),
+        &mut bank,
+        &mut NoClock,
+    );
     assert_eq!((reply.status, reply.detail), (Status::Actuator, 3));
     assert_eq!(bank.zeroed, 1);
     assert!(bank.forces.iter().all(|&f| f == 0.0));
@@ -165,13 +231,21 @@ fn every_failure_zeroes_every_actuator() {
     c.set_deadline_us(Some(1500));
     let mut bank = Bank::default();
     let mut clock = Ticker { t: 0, step: 1000 };
-    let reply = c.handle_request(&request(9, StopRule::Count(4), 0, &good), &mut bank, &mut clock);
+    let reply = c.handle_request(
+        &request(9, StopRule::Count(4), 0, &good),
+        &mut bank,
+        &mut clock,
+    );
     assert_eq!(reply.status, Status::Deadline);
     assert_eq!(bank.zeroed, 1);
     assert!(bank.forces.iter().all(|&f| f == 0.0));
     // A generous deadline is met.
     c.set_deadline_us(Some(1_000_000));
-    let reply = c.handle_request(&request(10, StopRule::Count(4), 0, &good), &mut bank, &mut clock);
+    let reply = c.handle_request(
+        &request(10, StopRule::Count(4), 0, &good),
+        &mut bank,
+        &mut clock,
+    );
     assert_eq!(reply.status, Status::Ok);
     assert!(c.stats().episode_ticks > 0 && c.stats().request_ticks >= c.stats().episode_ticks);
 }
@@ -184,10 +258,30 @@ fn spec_mode_stops_at_the_first_count_meeting_the_spec() {
     let mut c = Controller::new(plant, None, &mut mem).unwrap();
     let psi = psi();
     let mut bank = Bank::default();
-    let full = c.handle_request(&request(1, StopRule::Count(M as u8), 0, &psi), &mut bank, &mut NoClock);
-    let two = c.handle_request(&request(2, StopRule::Count(2), 0, &psi), &mut bank, &mut NoClock);
+    let full = c.handle_request(
+        &request(1, StopRule::Count(M as u8), 0, &psi),
+        &mut bank,
+        &mut NoClock,
+    );
+    let two = c.handle_request(
+        &request(2, StopRule::Count(2), 0, &psi),
+        &mut bank,
+        &mut NoClock,
+    );
     let spec = (two.mg_after + full.mg_after) / 2.0;
-    let r = c.handle_request(&request(3, StopRule::Spec { mg: spec, max: M as u8 }, 0, &psi), &mut bank, &mut NoClock);
+    let r = c.handle_request(
+        &request(
+            3,
+            StopRule::Spec {
+                mg: spec,
+                max: M as u8,
+            },
+            0,
+            &psi,
+        ),
+        &mut bank,
+        &mut NoClock,
+    );
     assert_eq!(r.status, Status::Ok);
     assert!(r.mg_after <= spec);
     assert!(r.chosen.len() > 2 && r.chosen.len() <= M);
@@ -252,16 +346,31 @@ fn the_link_loop_answers_every_frame_in_order() {
     bad[10] ^= 0x01;
     input.extend(bad);
     input.extend(frame_of(&request(4, StopRule::Count(9), 1, &psi)));
-    let mut link = MemLink { input, pos: 0, chunk: 7, output: Vec::new() };
+    let mut link = MemLink {
+        input,
+        pos: 0,
+        chunk: 7,
+        output: Vec::new(),
+    };
     let mut bank = Bank::default();
     let mut seen = Vec::new();
-    let n = c.poll(&mut link, &mut bank, &mut NoClock, |r, _, b| seen.push((r.id, r.status, b.zeroed))).unwrap();
+    let n = c
+        .poll(&mut link, &mut bank, &mut NoClock, |r, _, b| {
+            seen.push((r.id, r.status, b.zeroed))
+        })
+        .unwrap();
     assert_eq!(n, 5);
     let replies = replies_of(&link.output);
     let got: Vec<(u32, Status)> = replies.iter().map(|r| (r.id, r.status)).collect();
     assert_eq!(
         got,
-        vec![(1, Status::Ok), (0, Status::BadFrame), (2, Status::Ok), (0, Status::BadFrame), (4, Status::BadRequest)]
+        vec![
+            (1, Status::Ok),
+            (0, Status::BadFrame),
+            (2, Status::Ok),
+            (0, Status::BadFrame),
+            (4, Status::BadRequest)
+        ]
     );
     assert_eq!(seen.len(), 5);
     assert_eq!(seen[1].2, 1, "a bad frame zeroes the bank");
@@ -284,6 +393,13 @@ fn weights_for_another_plant_are_refused() {
     let mut mem = Box::new(ControllerMemory::new());
     // The fixture's bounds are +-1000, this plant's lower bounds differ.
     assert!(Controller::new(plant, Some(q), &mut mem).is_err());
-    let plant5 = Plant::new(N, M - 1, &u[..N * (M - 1)], &[-1000.0; M - 1], &[1000.0; M - 1]).unwrap();
+    let plant5 = Plant::new(
+        N,
+        M - 1,
+        &u[..N * (M - 1)],
+        &[-1000.0; M - 1],
+        &[1000.0; M - 1],
+    )
+    .unwrap();
     assert!(Controller::new(plant5, Some(q), &mut mem).is_err());
 }

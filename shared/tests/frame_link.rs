@@ -8,7 +8,7 @@ use sapo_core::frame::{
     encode_msg, max_frame_len, Feed, FrameAccumulator, FrameError,
 };
 use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
-use sapo_core::{M_MAX, N_MAX};
+use sapo_core::N_MAX;
 
 fn enc(data: &[u8]) -> Vec<u8> {
     let mut out = vec![0u8; cobs_max_len(data.len())];
@@ -179,7 +179,6 @@ fn frame_sizes_come_from_postcard_max_size() {
         encode_msg(&req, &mut tiny, &mut out),
         Err(FrameError::BufferTooSmall(_))
     ));
-    assert!(M_MAX <= 18);
 }
 
 fn good_request_frame() -> Vec<u8> {

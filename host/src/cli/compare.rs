@@ -16,6 +16,7 @@
 //! - the trained agents (`ppo.safetensors` + `.json`, `sapo_rl.safetensors` + `.json`).
 
 use crate::plot::curves::{plot_curves, CurvesFigure, LogRow, Run, XAxis};
+use crate::ppo::clock::{Stopwatch, TimeBase};
 use crate::ppo::{self, PpoConfig};
 use crate::problem::{Instance, Metrics, Split};
 use crate::rl::{self, env::StopRule, Features, Hyper, Method, TrainConfig};
@@ -23,7 +24,6 @@ use anyhow::Context;
 use sapo_core::episode::{run_episode, EpisodeWorkspace};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// A method `compare` can train.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -86,6 +86,10 @@ pub struct Args {
     /// PPO settings as JSON (any fields of `PpoConfig`; the rest come from the preset).
     #[arg(long)]
     pub ppo_config: Option<PathBuf>,
+    /// What the budget measures: wall-clock time (the paper's setting, for a dedicated
+    /// machine) or the process's CPU time (fair when other jobs share the machine).
+    #[arg(long, value_enum, default_value = "wall")]
+    pub clock: TimeBase,
     /// Evaluate every this many seconds of training (both methods; default budget / 40).
     /// PPO checks between updates, SAPO-RL converts it to episodes with the calibrated rate.
     #[arg(long)]
@@ -198,6 +202,7 @@ pub fn ppo_config(args: &Args) -> anyhow::Result<PpoConfig> {
     cfg.n_actuators = args.actuators;
     cfg.seed = args.seed;
     cfg.budget_secs = Some(args.budget_secs);
+    cfg.time_base = args.clock;
     // The budget, not a step count, ends the run; the annealing follows the clock.
     cfg.total_steps = 0;
     // Evaluate by training time, like the SAPO-RL side (default: 40 points over the budget).
@@ -271,10 +276,12 @@ fn run_ppo(instance: &Instance, cfg: &PpoConfig, out_dir: &Path) -> anyhow::Resu
 
 /// Times a SAPO-RL run through its progress callbacks: training time is the time between
 /// episode ends, minus the evaluations (which run between an episode's end and the `eval`
-/// callback), so it is comparable with PPO's `wall_s`.
+/// callback), on the chosen time base, so it is comparable with PPO's `wall_s`.
 struct RlClock {
     verbose: bool,
-    last: Option<Instant>,
+    base: TimeBase,
+    watch: Option<Stopwatch>,
+    last: f64,
     train_s: f64,
     /// Training time at the end of each episode (index = episode - 1).
     at_episode: Vec<f64>,
@@ -283,28 +290,33 @@ struct RlClock {
 }
 
 impl RlClock {
-    fn new(verbose: bool) -> RlClock {
+    fn new(base: TimeBase, verbose: bool) -> RlClock {
         RlClock {
             verbose,
-            last: None,
+            base,
+            watch: None,
+            last: 0.0,
             train_s: 0.0,
             at_episode: Vec::new(),
             points: Vec::new(),
         }
+    }
+
+    fn now(&self) -> f64 {
+        self.watch.as_ref().map_or(0.0, Stopwatch::secs)
     }
 }
 
 impl rl::Progress for RlClock {
     fn start(&mut self, episodes: usize) {
         self.at_episode.reserve(episodes);
-        self.last = Some(Instant::now());
+        self.watch = Stopwatch::started(self.base);
+        self.last = self.now();
     }
     fn episode(&mut self, _done: usize, _recent_mg: f64) {
-        let now = Instant::now();
-        if let Some(t) = self.last {
-            self.train_s += (now - t).as_secs_f64();
-        }
-        self.last = Some(now);
+        let now = self.now();
+        self.train_s += now - self.last;
+        self.last = now;
         self.at_episode.push(self.train_s);
     }
     fn eval(&mut self, p: &rl::EvalPoint, best: bool) {
@@ -322,7 +334,7 @@ impl rl::Progress for RlClock {
                 p.test_rmsg
             );
         }
-        self.last = Some(Instant::now());
+        self.last = self.now();
     }
     fn message(&mut self, msg: &str) {
         if self.verbose {
@@ -355,7 +367,7 @@ fn run_sapo_rl(instance: &Instance, args: &Args, out_dir: &Path) -> anyhow::Resu
     // `rl::train` runs a fixed number of episodes (its epsilon schedule is set by it), so the
     // budget is turned into episodes from the rate of a short calibration run, measured after
     // the replay warm-up.
-    let mut cal = RlClock::new(false);
+    let mut cal = RlClock::new(args.clock, false);
     rl::train(
         instance,
         &rl_config(args, RL_CALIBRATION_EPISODES, 0),
@@ -386,7 +398,7 @@ fn run_sapo_rl(instance: &Instance, args: &Args, out_dir: &Path) -> anyhow::Resu
         "  SAPO-RL: {:.1} ms per episode in calibration -> {episodes} episodes, evaluation every {eval_every}",
         per_episode * 1e3
     );
-    let mut clock = RlClock::new(true);
+    let mut clock = RlClock::new(args.clock, true);
     let outcome = rl::train(instance, &rl_config(args, episodes, eval_every), &mut clock)?;
     rl::checkpoint::save(
         &out_dir.join("sapo_rl.safetensors"),
@@ -555,6 +567,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
+    if args.eval_every_secs.is_some_and(|s| !(s > 0.0 && s.is_finite())) {
+        return Err(crate::InputError("--eval-every-secs must be positive".into()).into());
+    }
     if args.methods.is_empty() {
         return Err(crate::InputError("--methods is empty".into()).into());
     }
@@ -573,9 +588,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(d) => d.display().to_string(),
         None => "builtin".to_string(),
     };
+    if args.clock == TimeBase::Cpu && crate::ppo::clock::process_cpu_s().is_none() {
+        return Err(crate::InputError("--clock cpu needs /proc/self/stat (Linux)".into()).into());
+    }
     println!(
-        "compare: budget {} s per method, M = {}, seed {}, data {}, {} training pairings, {} test pairs",
+        "compare: budget {} s ({} time) per method, M = {}, seed {}, data {}, {} training pairings, {} test pairs",
         args.budget_secs,
+        match args.clock {
+            TimeBase::Wall => "wall-clock",
+            TimeBase::Cpu => "CPU",
+        },
         args.actuators,
         args.seed,
         source,
@@ -621,6 +643,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     write_table_csv(&args.out_dir.join("compare.csv"), &summaries)?;
     let json = serde_json::json!({
         "budget_secs": args.budget_secs,
+        "clock": args.clock,
         "actuators": args.actuators,
         "seed": args.seed,
         "data": source,
@@ -645,14 +668,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         fig.x = XAxis::Wall;
         fig.log_y = true;
         fig.title = Some(format!(
-            "{} pairs, M = {}, equal budget {} s",
+            "{} pairs, M = {}, equal budget {} s{}",
             if split == Split::Test {
                 "Test"
             } else {
                 "Training"
             },
             args.actuators,
-            args.budget_secs
+            args.budget_secs,
+            match args.clock {
+                TimeBase::Wall => "",
+                TimeBase::Cpu => " of CPU time (x axis: CPU time)",
+            }
         ));
         let written = plot_curves(&fig, &args.out_dir.join(stem))?;
         println!(

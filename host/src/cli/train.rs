@@ -87,7 +87,14 @@ pub struct Args {
     /// Hidden width.
     #[arg(long, default_value_t = 64)]
     pub hidden: usize,
-    /// Fraction of the episodes over which epsilon decays from 1 to 0.1.
+    /// Initial exploration rate (default: 1, or the final rate with --demos, whose pre-trained
+    /// policy needs no random start).
+    #[arg(long)]
+    pub eps_start: Option<f64>,
+    /// Final exploration rate (the paper's 0.1).
+    #[arg(long, default_value_t = 0.1)]
+    pub eps_end: f64,
+    /// Fraction of the episodes over which epsilon decays from its initial to its final rate.
     #[arg(long, default_value_t = 0.3)]
     pub eps_fraction: f64,
     /// Training pairings held out for checkpoint selection.
@@ -241,6 +248,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         n_step: args.n_step,
         gamma: args.gamma,
         eps_fraction: args.eps_fraction,
+        eps_start: args
+            .eps_start
+            .unwrap_or(if args.demos > 0 { args.eps_end } else { 1.0 }),
+        eps_end: args.eps_end,
         val_pairings: args.val_pairings,
         margin: args.margin,
         margin_weight: args.margin_weight,

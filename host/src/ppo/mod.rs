@@ -20,12 +20,25 @@
 //! - [`PpoAgent::save`] / [`PpoAgent::load`]: `FILE` (safetensors) + `FILE.json` (format,
 //!   architecture, force map, observation scale, the full [`PpoConfig`], training statistics).
 //!
+//! Settings: [`PpoConfig::lutz2024`] is their script verbatim (learning rate 1e-5 over 8.2 M
+//! steps, fixed `log_std` -5 annealed with the learning rate, 12 x 128 rollouts, 64
+//! minibatches, 4 epochs); [`PpoConfig::default`] keeps their algorithm, network and step count
+//! and changes only the schedule (learning rate 2e-4, learned `log_std` from -5, minibatches of
+//! 64) so that it converges in minutes. The observation is the raw gap vector in inches
+//! (`obs_scale` 1, as theirs; the entries are of order 0.5).
+//!
+//! Speed: one CPU thread runs about 20 k environment steps per second (rollouts and four
+//! epochs of updates) thanks to three host-side shortcuts that leave the mathematics unchanged:
+//! Adam and the gradient-norm clip as plain loops ([`adam`]), a rational `tanh`
+//! ([`policy::fast_tanh`]) and a first-layer matmul that skips the unused input gradient.
+//!
 //! **Note:** a run is deterministic for a seed (ChaCha8 for every random number; candle's CPU
 //! kernels are deterministic) as long as no wall-clock budget binds: with
 //! [`PpoConfig::budget_secs`] the number of updates, and the annealing schedule, follow the
 //! clock. `wall_s` counts training only, not the periodic evaluations.
 
 pub mod adam;
+pub mod clock;
 pub mod env;
 pub mod gae;
 pub mod policy;
@@ -33,6 +46,7 @@ pub mod policy;
 use crate::problem::{Instance, Metrics, Pair, Source, Split};
 use adam::HostAdam;
 use candle_core::Tensor;
+use clock::{Stopwatch, TimeBase};
 use env::{ForceEnv, ForceMap};
 use nalgebra::DMatrix;
 use policy::{ActorCritic, Architecture, HALF_LN_2PI};
@@ -42,7 +56,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 /// Why PPO training, acting or checkpoint I/O failed.
 #[derive(Debug, thiserror::Error)]
@@ -107,10 +121,13 @@ pub struct PpoConfig {
     /// Environment steps (= episodes) to train for; the LR/std annealing runs over these.
     /// 0 = no step limit (then [`PpoConfig::budget_secs`] is required and alone ends the run).
     pub total_steps: u64,
-    /// Optional wall-clock budget of training (seconds, evaluations excluded). When set the
-    /// annealing fraction is the smaller of the step and the time fractions, and training stops
-    /// when either runs out.
+    /// Optional time budget of training (seconds on [`PpoConfig::time_base`], evaluations
+    /// excluded). When set the annealing fraction is the smaller of the step and the time
+    /// fractions, and training stops when either runs out.
     pub budget_secs: Option<f64>,
+    /// What the budget and the curve's `wall_s` measure: wall-clock time (default) or the
+    /// process's CPU time (fair on a shared machine, see [`clock`]).
+    pub time_base: TimeBase,
     /// Parallel environments per rollout (theirs: 12).
     pub n_envs: usize,
     /// Steps per environment per rollout (theirs: 128); a rollout is `n_envs * n_steps`.
@@ -169,6 +186,7 @@ impl PpoConfig {
             seed: 1,
             total_steps: 8_192_000,
             budget_secs: None,
+            time_base: TimeBase::Wall,
             n_envs: 12,
             n_steps: 128,
             minibatch_size: 24,
@@ -258,6 +276,9 @@ impl PpoConfig {
         if self.eval_every_secs.is_some_and(|s| !positive(s)) {
             return bad("eval_every_secs", "must be positive");
         }
+        if self.time_base == TimeBase::Cpu && clock::process_cpu_s().is_none() {
+            return bad("time_base", "CPU time needs /proc/self/stat (Linux)");
+        }
         Ok(())
     }
 }
@@ -309,7 +330,7 @@ pub struct EvalPoint {
     /// Mean RMSG over the test-split pairs.
     #[serde(deserialize_with = "nan_if_null")]
     pub test_rmsg: f64,
-    /// Training wall time so far (s), evaluations excluded.
+    /// Training time so far (s, on the run's [`TimeBase`]), evaluations excluded.
     pub wall_s: f64,
     /// Environment steps so far.
     pub steps: u64,
@@ -328,9 +349,9 @@ pub struct TrainStats {
     pub steps: u64,
     /// PPO updates (rollouts).
     pub updates: u64,
-    /// Training wall time (s), evaluations excluded.
+    /// Training time (s, on the run's [`TimeBase`]), evaluations excluded.
     pub wall_s: f64,
-    /// Time spent in the periodic evaluations (s).
+    /// Time spent in the periodic evaluations (s, wall clock).
     pub eval_s: f64,
     /// Of the training time: collecting rollouts (forward pass, sampling, environment, GAE).
     pub rollout_s: f64,
@@ -603,34 +624,6 @@ pub fn write_curve_csv(path: &Path, curve: &[EvalPoint]) -> Result<(), PpoError>
     })
 }
 
-/// A stopwatch that can be paused (the evaluations do not count as training time).
-struct Clock {
-    acc: Duration,
-    since: Option<Instant>,
-}
-
-impl Clock {
-    fn started() -> Clock {
-        Clock {
-            acc: Duration::ZERO,
-            since: Some(Instant::now()),
-        }
-    }
-    fn pause(&mut self) {
-        if let Some(t) = self.since.take() {
-            self.acc += t.elapsed();
-        }
-    }
-    fn resume(&mut self) {
-        if self.since.is_none() {
-            self.since = Some(Instant::now());
-        }
-    }
-    fn secs(&self) -> f64 {
-        (self.acc + self.since.map_or(Duration::ZERO, |t| t.elapsed())).as_secs_f64()
-    }
-}
-
 /// One rollout, episode-major, kept on the host for minibatch gathering.
 struct Rollout {
     obs: Vec<f32>,
@@ -708,12 +701,15 @@ pub fn train(
     } else {
         (cfg.total_steps / batch as u64).max(1)
     };
-    let mut clock = Clock::started();
+    let mut clock = Stopwatch::started(cfg.time_base).ok_or(PpoError::Config {
+        field: "time_base",
+        reason: "the clock cannot be read".to_string(),
+    })?;
     let mut stats = TrainStats::default();
     let mut last_reward = None;
 
     let mut evaluate =
-        |agent: &PpoAgent, stats: &mut TrainStats, clock: &mut Clock, reward: Option<f64>| {
+        |agent: &PpoAgent, stats: &mut TrainStats, clock: &mut Stopwatch, reward: Option<f64>| {
             clock.pause();
             let t0 = Instant::now();
             let (train_mg, train_rmsg) = mean_metrics(&eval_pairs(agent, instance, &train_eval)?);

@@ -35,7 +35,7 @@ pub struct EvalPoint {
     pub test_rmsg: f64,
     /// Mean actuator count on the test pairs (equals M in count mode).
     pub test_count: f64,
-    /// Seconds since the start of training.
+    /// Seconds since the start of training, evaluations excluded.
     pub wall_s: f64,
 }
 

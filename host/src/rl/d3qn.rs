@@ -96,6 +96,42 @@ impl D3qn {
         Ok(())
     }
 
+    /// Fraction of the demonstration transitions whose expert action is the network's greedy
+    /// choice (how well pre-training fits the demonstrations).
+    pub fn demo_agreement(
+        &mut self,
+        replay: &Replay,
+        env: &mut PlacementEnv,
+    ) -> Result<f64, RlError> {
+        let total = replay.demo_len();
+        if total == 0 {
+            return Ok(0.0);
+        }
+        let m = env.m();
+        let mut hits = 0usize;
+        let mut start = 0;
+        while start < total {
+            let end = (start + self.hyper.batch).min(total);
+            self.s.clear();
+            for k in start..end {
+                let t = *replay
+                    .get(k)
+                    .ok_or_else(|| RlError::Config("replay index out of range".into()))?;
+                env.write_snapshot(t.pair as usize, &t.state, None, &mut self.s)?;
+            }
+            let q = self.view.scores(&self.s)?;
+            for (i, k) in (start..end).enumerate() {
+                let mask = &self.s.mask[i * m..(i + 1) * m];
+                let a = replay.get(k).map(|t| t.action as usize);
+                if masked_argmax(&q[i], mask) == a {
+                    hits += 1;
+                }
+            }
+            start = end;
+        }
+        Ok(hits as f64 / total as f64)
+    }
+
     /// One gradient step on a minibatch; `demos_only` samples demonstrations only (DQfD
     /// pre-training). Returns the loss, or `None` when there is nothing to sample.
     pub fn update<R: Rng>(

@@ -248,11 +248,28 @@ pub fn train(
             replay.demo_len(),
             h.pretrain_updates
         ));
-        for _ in 0..h.pretrain_updates {
-            learner.update(&replay, &mut env, &mut rng, true)?;
+        // The target network follows at the same rate in updates as during the episodes.
+        let sync = (h.target_every / h.update_every).max(1);
+        let mut loss_sum = 0.0f64;
+        for u in 0..h.pretrain_updates {
+            loss_sum += learner.update(&replay, &mut env, &mut rng, true)?.unwrap_or(0.0) as f64;
+            if (u + 1) % 250 == 0 {
+                progress.message(&format!("pre-training update {}: mean loss {:.6}", u + 1, loss_sum / 250.0));
+                loss_sum = 0.0;
+            }
+            if (u + 1) % sync == 0 {
+                if let Learner::D3qn(l) = &mut learner {
+                    l.sync_target()?;
+                }
+            }
         }
         if let Learner::D3qn(l) = &mut learner {
             l.sync_target()?;
+            let agree = l.demo_agreement(&replay, &mut env)?;
+            progress.message(&format!(
+                "pre-trained network picks the demonstrated action in {:.1} % of the demonstrations",
+                100.0 * agree
+            ));
         }
     }
 
@@ -281,9 +298,42 @@ pub fn train(
         train_pairs.len(),
         val_pairs.len()
     ));
-    progress.start(cfg.episodes);
     let mut history = Vec::new();
     let mut best: Option<(f64, usize, Weights)> = None;
+    let mut eval_clock = 0.0f64;
+    let mut eval_point = |episode: usize,
+                          learner: &Learner,
+                          best: &mut Option<(f64, usize, Weights)>,
+                          history: &mut Vec<EvalPoint>,
+                          progress: &mut dyn Progress|
+     -> Result<(), RlError> {
+        let te0 = Instant::now();
+        let [v, tr, te] = eval_all(learner.weights())?;
+        eval_clock += te0.elapsed().as_secs_f64();
+        let point = EvalPoint {
+            episode,
+            train_mg: tr.mg,
+            train_rmsg: tr.rmsg,
+            val_mg: v.mg,
+            test_mg: te.mg,
+            test_rmsg: te.rmsg,
+            test_count: te.count,
+            // Training time: evaluations excluded (as the PPO curves count it).
+            wall_s: t0.elapsed().as_secs_f64() - eval_clock,
+        };
+        let improved = best.as_ref().is_none_or(|(b, _, _)| v.mg < *b);
+        if improved {
+            *best = Some((v.mg, episode, learner.weights().frozen_copy()?));
+        }
+        progress.eval(&point, improved);
+        history.push(point);
+        Ok(())
+    };
+    if cfg.demos > 0 {
+        // The pre-trained network, before any episode of its own.
+        eval_point(0, &learner, &mut best, &mut history, progress)?;
+    }
+    progress.start(cfg.episodes);
     let mut recent: Vec<f64> = Vec::with_capacity(100);
     let mut env_steps = 0usize;
     let mut act = StateBatch::new(arch.m);
@@ -353,23 +403,7 @@ pub fn train(
 
         let last = ep + 1 == cfg.episodes;
         if last || (cfg.eval_every > 0 && (ep + 1) % cfg.eval_every == 0) {
-            let [v, tr, te] = eval_all(learner.weights())?;
-            let point = EvalPoint {
-                episode: ep + 1,
-                train_mg: tr.mg,
-                train_rmsg: tr.rmsg,
-                val_mg: v.mg,
-                test_mg: te.mg,
-                test_rmsg: te.rmsg,
-                test_count: te.count,
-                wall_s: t0.elapsed().as_secs_f64(),
-            };
-            let improved = best.as_ref().is_none_or(|(b, _, _)| v.mg < *b);
-            if improved {
-                best = Some((v.mg, ep + 1, learner.weights().frozen_copy()?));
-            }
-            progress.eval(&point, improved);
-            history.push(point);
+            eval_point(ep + 1, &learner, &mut best, &mut history, progress)?;
         }
     }
     let (best_val_mg, best_episode, weights) =

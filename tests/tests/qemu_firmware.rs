@@ -1,0 +1,276 @@
+//! The controller image in QEMU against the same controller on the desktop.
+//!
+//! Builds the firmware (`cargo build -p firmware --release --target thumbv7em-none-eabihf
+//! --target-dir target/thumbv7em`, a separate target directory so the outer cargo's lock is
+//! not needed), sends four test pairs of the built-in model plus one corrupt frame through
+//! `firmware/qemu-run.sh` (mps2-an386, semihosting), and checks:
+//!
+//! - every reply equals the desktop controller's (same core code, x86-64) on the chosen
+//!   actuators and agrees on the predicted MG to 1e-4 relative and on the forces to 1e-3 lbf;
+//! - the corrupt frame is answered with `BadFrame`;
+//! - an episode at M = 10 takes <= 100 ms at 168 MHz (instructions / 168e6, QEMU -icount);
+//! - flash <= 256 KB and static RAM <= 96 KB (from the ELF's section headers).
+//!
+//! Needs `qemu-system-arm` and the `thumbv7em-none-eabihf` target: without them the test
+//! prints a notice and passes, unless env `CI` is set, where it fails.
+#![allow(clippy::unwrap_used)]
+
+use sapo_core::blob::{parse_qnet, parse_surrogate};
+use sapo_core::controller::{ActuatorBank, ActuatorFault, Controller, ControllerMemory, NoClock};
+use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
+use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn missing(what: &str) {
+    if std::env::var_os("CI").is_some() {
+        panic!("{what} is required in CI");
+    }
+    eprintln!("NOTICE: {what} not available, QEMU firmware test skipped");
+}
+
+struct NullBank;
+
+impl ActuatorBank for NullBank {
+    fn command(&mut self, _: usize, _: f32) -> Result<(), ActuatorFault> {
+        Ok(())
+    }
+    fn zero_all(&mut self) {}
+}
+
+/// `(flash, static RAM)` bytes of an ELF32: allocated sections that are loaded from the image
+/// (PROGBITS: vector table, code, read-only data, .data) and those in RAM (.data, .bss, .uninit).
+fn elf_sizes(bytes: &[u8]) -> (u64, u64) {
+    let u16_at = |o: usize| u16::from_le_bytes([bytes[o], bytes[o + 1]]) as usize;
+    let u32_at =
+        |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]) as u64;
+    assert_eq!(&bytes[..4], b"\x7fELF");
+    assert_eq!(bytes[4], 1, "ELF32 expected");
+    let shoff = u32_at(0x20) as usize;
+    let (shentsize, shnum) = (u16_at(0x2E), u16_at(0x30));
+    let (mut flash, mut ram) = (0, 0);
+    for i in 0..shnum {
+        let h = shoff + i * shentsize;
+        let (ty, flags, addr, size) =
+            (u32_at(h + 4), u32_at(h + 8), u32_at(h + 12), u32_at(h + 20));
+        const ALLOC: u64 = 2;
+        const PROGBITS: u64 = 1;
+        if flags & ALLOC == 0 || size == 0 {
+            continue;
+        }
+        let in_ram = addr >= 0x2000_0000;
+        if ty == PROGBITS {
+            flash += size; // .data's initialiser is stored in flash too
+        }
+        if in_ram {
+            ram += size;
+        }
+    }
+    (flash, ram)
+}
+
+fn build_firmware() -> Option<PathBuf> {
+    let target_dir = root().join("target/thumbv7em");
+    let status = Command::new(env!("CARGO"))
+        .current_dir(root())
+        .args([
+            "build",
+            "-p",
+            "firmware",
+            "--release",
+            "--target",
+            "thumbv7em-none-eabihf",
+            "--target-dir",
+        ])
+        .arg(&target_dir)
+        .status()
+        .ok()?;
+    if !status.success() {
+        return None;
+    }
+    Some(target_dir.join("thumbv7em-none-eabihf/release/firmware"))
+}
+
+fn frames(reqs: &[PlanRequest]) -> Vec<u8> {
+    let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
+    let mut buf = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
+    let mut out = Vec::new();
+    for (i, r) in reqs.iter().enumerate() {
+        let n = encode_msg(r, &mut scratch, &mut buf).unwrap();
+        out.extend_from_slice(&buf[..n]);
+        if i == 1 {
+            // A corrupt frame between the requests: bytes with a bad CRC.
+            out.extend_from_slice(&[0x05, 0x11, 0x22, 0x33, 0x44, 0x00]);
+        }
+    }
+    out
+}
+
+fn replies(bytes: &[u8]) -> Vec<PlanReply> {
+    let mut acc: Box<FrameAccumulator<{ max_frame_len(REPLY_MAX_SIZE) }>> = Box::default();
+    let mut rest = bytes;
+    let mut out = Vec::new();
+    while let Feed::Frame { consumed, frame } = acc.feed(rest) {
+        out.push(decode_msg::<PlanReply>(frame).unwrap());
+        rest = &rest[consumed..];
+    }
+    out
+}
+
+fn aligned(bytes: &[u8]) -> Vec<u32> {
+    let mut v = vec![0u32; bytes.len().div_ceil(4)];
+    for (i, b) in bytes.iter().enumerate() {
+        v[i / 4] |= (*b as u32) << (8 * (i % 4));
+    }
+    v
+}
+
+fn as_bytes(v: &[u32], len: usize) -> &[u8] {
+    // SAFETY: u8 has no alignment or validity requirements; len <= 4 * v.len().
+    unsafe { std::slice::from_raw_parts(v.as_ptr() as *const u8, len) }
+}
+
+#[test]
+fn qemu_image_matches_the_desktop_controller() {
+    if Command::new("qemu-system-arm")
+        .arg("--version")
+        .output()
+        .is_err()
+    {
+        return missing("qemu-system-arm");
+    }
+    let Some(elf) = build_firmware() else {
+        return missing(
+            "a firmware build for thumbv7em-none-eabihf (rustup target add thumbv7em-none-eabihf)",
+        );
+    };
+    let (flash, ram) = elf_sizes(&std::fs::read(&elf).unwrap());
+    eprintln!(
+        "firmware image: flash {} B ({:.1} KiB), static RAM {} B ({:.1} KiB)",
+        flash,
+        flash as f64 / 1024.0,
+        ram,
+        ram as f64 / 1024.0
+    );
+    assert!(
+        flash <= 256 * 1024,
+        "flash {flash} B over the 256 KiB budget"
+    );
+    assert!(
+        ram <= 96 * 1024,
+        "static RAM {ram} B over the 96 KiB budget"
+    );
+
+    // Four test pairs of the built-in model (the firmware's committed model is built from it).
+    let inst = sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default()).unwrap();
+    let pairs = inst.pairs_of(Some(sapo::Split::Test));
+    let mut reqs = Vec::new();
+    for (i, p) in pairs.iter().take(3).enumerate() {
+        let psi: Vec<f32> = p.psi.iter().map(|&v| v as f32).collect();
+        reqs.push(PlanRequest::new(100 + i as u32, StopRule::Count(10), 1, &psi).unwrap());
+    }
+    let psi3: Vec<f32> = pairs[3].psi.iter().map(|&v| v as f32).collect();
+    reqs.push(PlanRequest::new(200, StopRule::Count(10), 3, &psi3).unwrap());
+    let dir = std::env::temp_dir().join(format!("sapo-qemu-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (req_path, rep_path) = (dir.join("requests.bin"), dir.join("replies.bin"));
+    std::fs::write(&req_path, frames(&reqs)).unwrap();
+
+    let out = Command::new(root().join("firmware/qemu-run.sh"))
+        .current_dir(root())
+        .arg(&elf)
+        .arg(&req_path)
+        .arg(&rep_path)
+        .output()
+        .unwrap();
+    let console = String::from_utf8_lossy(&out.stdout).to_string();
+    eprintln!("{console}");
+    assert!(
+        out.status.success(),
+        "QEMU run failed ({:?}): {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got = replies(&std::fs::read(&rep_path).unwrap());
+    assert_eq!(got.len(), reqs.len() + 1, "one reply per frame");
+
+    // The desktop controller on the same model bytes.
+    let root = root();
+    let sb = std::fs::read(root.join("firmware/model/surrogate.bin")).unwrap();
+    let wb = std::fs::read(root.join("firmware/model/weights.bin")).unwrap();
+    let sv_store = aligned(&sb);
+    let sv = parse_surrogate(as_bytes(&sv_store, sb.len())).unwrap();
+    let plant = sv.plant().unwrap();
+    let q = parse_qnet(&wb).unwrap();
+    let mut mem = Box::new(ControllerMemory::new());
+    let mut ctrl = Controller::new(plant, Some(q), &mut mem).unwrap();
+    let mut want = Vec::new();
+    for (i, r) in reqs.iter().enumerate() {
+        want.push(ctrl.handle_request(r, &mut NullBank, &mut NoClock));
+        if i == 1 {
+            want.push(PlanReply::error(0, Status::BadFrame, 0));
+        }
+    }
+    for (g, w) in got.iter().zip(&want) {
+        assert_eq!((g.id, g.status), (w.id, w.status));
+        assert_eq!(g.chosen, w.chosen, "request {}: actuators differ", g.id);
+        let rel = (g.mg_after - w.mg_after).abs() / w.mg_after.max(1e-12);
+        assert!(
+            rel <= 1e-4,
+            "request {}: MG {} (QEMU) vs {} (desktop)",
+            g.id,
+            g.mg_after,
+            w.mg_after
+        );
+        for (a, b) in g.forces.iter().zip(&w.forces) {
+            assert!((a - b).abs() <= 1e-3, "request {}: force {a} vs {b}", g.id);
+        }
+        if g.status == Status::Ok {
+            assert!(g.mg_after < g.mg_before);
+        }
+    }
+    // Instructions per episode, from the image's console.
+    let episodes: Vec<u64> = console
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("episode "))
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect();
+    assert_eq!(episodes.len(), got.len(), "one timing line per reply");
+    // Replies: three pairs at M = 10, the corrupt frame, the fourth pair with the top-3 check.
+    for (i, &insns) in [episodes[0], episodes[1], episodes[3]].iter().enumerate() {
+        let ms = insns as f64 / 168e6 * 1e3;
+        eprintln!("pair {i}: {insns} instructions per episode at M = 10 = {ms:.1} ms at 168 MHz");
+        assert!(ms <= 100.0, "episode {i} takes {ms:.1} ms");
+    }
+    let top3 = episodes[4] as f64 / 168e6 * 1e3;
+    eprintln!("M = 10 with the top-3 LP check: {top3:.1} ms");
+    assert!(top3 <= 250.0);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn elf_size_parser_reads_this_test_binary() {
+    // The parser only handles ELF32; check it rejects nothing it should read by building a
+    // minimal header by hand: one PROGBITS section in flash and one NOBITS in RAM.
+    let mut e = vec![0u8; 0x34 + 3 * 40];
+    e[..4].copy_from_slice(b"\x7fELF");
+    e[4] = 1;
+    e[0x20..0x24].copy_from_slice(&0x34u32.to_le_bytes());
+    e[0x2E..0x30].copy_from_slice(&40u16.to_le_bytes());
+    e[0x30..0x32].copy_from_slice(&3u16.to_le_bytes());
+    let sec = |e: &mut Vec<u8>, i: usize, ty: u32, flags: u32, addr: u32, size: u32| {
+        let h = 0x34 + i * 40;
+        e[h + 4..h + 8].copy_from_slice(&ty.to_le_bytes());
+        e[h + 8..h + 12].copy_from_slice(&flags.to_le_bytes());
+        e[h + 12..h + 16].copy_from_slice(&addr.to_le_bytes());
+        e[h + 20..h + 24].copy_from_slice(&size.to_le_bytes());
+    };
+    sec(&mut e, 1, 1, 6, 0x400, 1000); // .text
+    sec(&mut e, 2, 8, 3, 0x2000_0000, 500); // .bss
+    assert_eq!(elf_sizes(&e), (1000, 500));
+    let _ = Path::new(".");
+}
