@@ -567,7 +567,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
-    if args.eval_every_secs.is_some_and(|s| !(s > 0.0 && s.is_finite())) {
+    if args
+        .eval_every_secs
+        .is_some_and(|s| !(s > 0.0 && s.is_finite()))
+    {
         return Err(crate::InputError("--eval-every-secs must be positive".into()).into());
     }
     if args.methods.is_empty() {

@@ -252,9 +252,15 @@ pub fn train(
         let sync = (h.target_every / h.update_every).max(1);
         let mut loss_sum = 0.0f64;
         for u in 0..h.pretrain_updates {
-            loss_sum += learner.update(&replay, &mut env, &mut rng, true)?.unwrap_or(0.0) as f64;
+            loss_sum += learner
+                .update(&replay, &mut env, &mut rng, true)?
+                .unwrap_or(0.0) as f64;
             if (u + 1) % 250 == 0 {
-                progress.message(&format!("pre-training update {}: mean loss {:.6}", u + 1, loss_sum / 250.0));
+                progress.message(&format!(
+                    "pre-training update {}: mean loss {:.6}",
+                    u + 1,
+                    loss_sum / 250.0
+                ));
                 loss_sum = 0.0;
             }
             if (u + 1) % sync == 0 {
