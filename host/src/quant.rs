@@ -292,7 +292,7 @@ fn check_fits(net: &FloatNet, s: &Surrogate) -> anyhow::Result<()> {
 }
 
 /// `count` pairings spread evenly over `pairs` (all of them if fewer).
-fn spread<'p>(pairs: &'p [Pair], count: usize) -> Vec<&'p Pair> {
+fn spread(pairs: &[Pair], count: usize) -> Vec<&Pair> {
     if pairs.is_empty() || count == 0 {
         return Vec::new();
     }

@@ -1,1 +1,362 @@
+//! # sim
+//!
+//! The firmware's controller ([`sapo_core::controller::Controller`], the very code the
+//! Cortex-M4 image runs, in f32) against the linear plant on the desktop, with the faults a
+//! shop floor has:
+//!
+//! - **measurement noise**: the controller sees `psi + N(0, noise^2)`, the plant responds to the
+//!   true `psi`;
+//! - **a dead actuator** (commands accepted, no force delivered) or **a stuck one** (delivers a
+//!   fixed force whatever it is told);
+//! - **a lossy link**: every `k`-th request frame has one byte flipped on the way; the host
+//!   resends after a `BadFrame` reply, as a real planner would.
+//!
+//! Each test pair is planned through request/reply frames ([`sapo_core::frame`]), the forces
+//! the bank actually delivered are applied to the true plant (f64), and the result is compared
+//! with the controller's own prediction and with the host's f32 policy of the same network
+//! ([`sapo_core::qpolicy::F32NetPolicy`], f64 episode).
+//!
+//! **Note:** deterministic for a seed (one ChaCha8 stream for noise, then one for the link).
 
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use sapo::problem::{Metrics, Pair, Surrogate};
+use sapo::quant::FloatNet;
+use sapo_core::blob::{parse_qnet, parse_surrogate};
+use sapo_core::controller::{
+    ActuatorBank, ActuatorFault, Controller, ControllerMemory, Link, LinkError, NoClock,
+};
+use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
+use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
+use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use sapo_core::qpolicy::F32NetPolicy;
+use sapo_core::M_MAX;
+
+/// What can go wrong in a simulation run.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// A model blob or the configuration is unusable.
+    #[error("sim: {0}")]
+    Setup(String),
+    /// The link or the frames misbehaved beyond the configured faults.
+    #[error("sim: link: {0}")]
+    Link(String),
+}
+
+/// An actuator fault.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Fault {
+    /// Actuator `j` delivers no force.
+    Dead(usize),
+    /// Actuator `j` delivers `f` lbf whatever it is commanded.
+    Stuck(usize, f32),
+}
+
+/// The simulation settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimConfig {
+    /// Standard deviation of the measurement noise on every gap component (length units).
+    pub noise_std: f64,
+    /// An actuator fault, if any.
+    pub fault: Option<Fault>,
+    /// Flip one byte of every `k`-th request frame (0 = never).
+    pub corrupt_every: usize,
+    /// The stop rule of every request.
+    pub stop: StopRule,
+    /// LP-check the top K candidates (0 = the policy's default).
+    pub check_top: u8,
+    /// Seed of the noise and the link.
+    pub seed: u64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            noise_std: 0.0,
+            fault: None,
+            corrupt_every: 0,
+            stop: StopRule::Count(10),
+            check_top: 1,
+            seed: 1,
+        }
+    }
+}
+
+/// The actuator bank wired to the simulated plant.
+#[derive(Debug)]
+pub struct PlantBank {
+    /// Commanded forces.
+    pub commanded: [f32; M_MAX],
+    /// Delivered forces (after the fault).
+    pub delivered: [f32; M_MAX],
+    /// `zero_all` calls.
+    pub zeroed: usize,
+    fault: Option<Fault>,
+}
+
+impl PlantBank {
+    /// A bank with an optional fault.
+    pub fn new(fault: Option<Fault>) -> Self {
+        let mut b = PlantBank {
+            commanded: [0.0; M_MAX],
+            delivered: [0.0; M_MAX],
+            zeroed: 0,
+            fault,
+        };
+        b.zero_all();
+        b.zeroed = 0;
+        b
+    }
+
+    fn deliver(&mut self, j: usize) {
+        self.delivered[j] = match self.fault {
+            Some(Fault::Dead(d)) if d == j => 0.0,
+            Some(Fault::Stuck(s, f)) if s == j => f,
+            _ => self.commanded[j],
+        };
+    }
+}
+
+impl ActuatorBank for PlantBank {
+    fn command(&mut self, j: usize, force: f32) -> Result<(), ActuatorFault> {
+        if j >= M_MAX {
+            return Err(ActuatorFault { actuator: j as u8 });
+        }
+        self.commanded[j] = force;
+        self.deliver(j);
+        Ok(())
+    }
+    fn zero_all(&mut self) {
+        self.commanded = [0.0; M_MAX];
+        for j in 0..M_MAX {
+            self.deliver(j);
+        }
+        self.zeroed += 1;
+    }
+}
+
+/// A link over in-memory buffers that corrupts every `k`-th frame sent to the controller.
+#[derive(Debug, Default)]
+pub struct LossyLink {
+    to_controller: Vec<u8>,
+    pos: usize,
+    from_controller: Vec<u8>,
+    frames_sent: usize,
+    corrupt_every: usize,
+    /// Frames corrupted so far.
+    pub corrupted: usize,
+    rng_state: u64,
+}
+
+impl LossyLink {
+    /// A link corrupting every `k`-th frame (0 = never).
+    pub fn new(corrupt_every: usize, seed: u64) -> Self {
+        LossyLink {
+            corrupt_every,
+            rng_state: seed | 1,
+            ..Default::default()
+        }
+    }
+
+    /// The host sends a frame.
+    pub fn send(&mut self, frame: &[u8]) {
+        self.frames_sent += 1;
+        let start = self.to_controller.len();
+        self.to_controller.extend_from_slice(frame);
+        if self.corrupt_every > 0
+            && self.frames_sent.is_multiple_of(self.corrupt_every)
+            && frame.len() > 2
+        {
+            // xorshift: which byte (not the delimiter) and which bit.
+            self.rng_state ^= self.rng_state << 13;
+            self.rng_state ^= self.rng_state >> 7;
+            self.rng_state ^= self.rng_state << 17;
+            let i = start + (self.rng_state as usize) % (frame.len() - 1);
+            let bit = 1u8 << ((self.rng_state >> 32) % 8);
+            // A flip that would create or destroy a delimiter is still a corruption: keep it.
+            self.to_controller[i] ^= bit;
+            self.corrupted += 1;
+        }
+    }
+
+    /// The host reads the controller's reply bytes.
+    pub fn take_replies(&mut self) -> Vec<u8> {
+        std::mem::take(&mut self.from_controller)
+    }
+}
+
+impl Link for LossyLink {
+    fn read(&mut self, buf: &mut [u8]) -> usize {
+        let n = buf.len().min(self.to_controller.len() - self.pos);
+        buf[..n].copy_from_slice(&self.to_controller[self.pos..self.pos + n]);
+        self.pos += n;
+        n
+    }
+    fn write(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
+        self.from_controller.extend_from_slice(bytes);
+        Ok(())
+    }
+}
+
+/// One row of the result table.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct PairResult {
+    /// The pair.
+    pub name: String,
+    /// The final reply status.
+    pub status: String,
+    /// Request frames sent (1 + resends after `BadFrame`).
+    pub attempts: usize,
+    /// Max gap before any force.
+    pub mg0: f64,
+    /// The controller's predicted MG (from the measured gap and its commanded forces).
+    pub mg_predicted: f64,
+    /// The true plant's MG under the delivered forces.
+    pub mg_achieved: f64,
+    /// MG of the host f32 policy on the true gap (f64 episode), if a network is given.
+    pub mg_f32: Option<f64>,
+    /// Chosen actuators.
+    pub actuators: Vec<u8>,
+    /// Whether the f32 policy chose the same set of actuators (in any order).
+    pub same_as_f32: Option<bool>,
+}
+
+fn encode(req: &PlanRequest) -> Vec<u8> {
+    let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
+    let mut out = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
+    match encode_msg(req, &mut scratch, &mut out) {
+        Ok(n) => {
+            out.truncate(n);
+            out
+        }
+        Err(_) => Vec::new(),
+    }
+}
+
+fn decode_replies(bytes: &[u8]) -> Result<Vec<PlanReply>, SimError> {
+    let mut acc: Box<FrameAccumulator<{ max_frame_len(REPLY_MAX_SIZE) }>> = Box::default();
+    let mut rest = bytes;
+    let mut out = Vec::new();
+    loop {
+        match acc.feed(rest) {
+            Feed::Pending => return Ok(out),
+            Feed::Oversize { .. } => return Err(SimError::Link("oversize reply".into())),
+            Feed::Frame { consumed, frame } => {
+                out.push(
+                    decode_msg::<PlanReply>(frame).map_err(|e| SimError::Link(e.to_string()))?,
+                );
+                rest = &rest[consumed..];
+            }
+        }
+    }
+}
+
+/// Runs the controller on `pairs`. `weights` is a `SAPQ` blob for `surrogate` (None = greedy);
+/// `f32_net` the network it was exported from, for the comparison column.
+pub fn run(
+    surrogate: &Surrogate,
+    weights: Option<&[u8]>,
+    f32_net: Option<&FloatNet>,
+    pairs: &[&Pair],
+    cfg: &SimConfig,
+) -> Result<Vec<PairResult>, SimError> {
+    let sb =
+        sapo::quant::surrogate_blob(surrogate).map_err(|e| SimError::Setup(format!("{e:#}")))?;
+    // U is borrowed as f32 from the blob: give it 4-byte aligned storage.
+    let mut words = vec![0u32; sb.len().div_ceil(4)];
+    for (i, b) in sb.iter().enumerate() {
+        words[i / 4] |= (*b as u32) << (8 * (i % 4));
+    }
+    // SAFETY: u8 has no alignment or validity requirements; sb.len() <= 4 * words.len().
+    let aligned = unsafe { std::slice::from_raw_parts(words.as_ptr() as *const u8, sb.len()) };
+    let sv = parse_surrogate(aligned).map_err(|e| SimError::Setup(e.to_string()))?;
+    let plant = sv.plant().map_err(|e| SimError::Setup(e.to_string()))?;
+    let net = match weights {
+        Some(w) => Some(parse_qnet(w).map_err(|e| SimError::Setup(e.to_string()))?),
+        None => None,
+    };
+    let mut mem = Box::new(ControllerMemory::new());
+    let mut ctrl =
+        Controller::new(plant, net, &mut mem).map_err(|e| SimError::Setup(e.to_string()))?;
+    let mut link = LossyLink::new(cfg.corrupt_every, cfg.seed ^ 0x5EED);
+    let mut bank = PlantBank::new(cfg.fault);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let noise =
+        Normal::new(0.0, cfg.noise_std.max(0.0)).map_err(|e| SimError::Setup(e.to_string()))?;
+    let p64 = surrogate
+        .plant()
+        .map_err(|e| SimError::Setup(e.to_string()))?;
+    let mut ws = Box::new(EpisodeWorkspace::<f64>::new());
+    let mut out = Vec::with_capacity(pairs.len());
+    for (k, pair) in pairs.iter().enumerate() {
+        let measured: Vec<f32> = pair
+            .psi
+            .iter()
+            .map(|&v| {
+                (v + if cfg.noise_std > 0.0 {
+                    noise.sample(&mut rng)
+                } else {
+                    0.0
+                }) as f32
+            })
+            .collect();
+        let req = PlanRequest::new(k as u32 + 1, cfg.stop, cfg.check_top, &measured)
+            .ok_or_else(|| SimError::Setup("gap longer than N_MAX".into()))?;
+        let frame = encode(&req);
+        let mut attempts = 0;
+        let reply = loop {
+            attempts += 1;
+            link.send(&frame);
+            ctrl.poll(&mut link, &mut bank, &mut NoClock, |_, _, _| {})
+                .map_err(|_| SimError::Link("write".into()))?;
+            let replies = decode_replies(&link.take_replies())?;
+            let Some(last) = replies.into_iter().last() else {
+                return Err(SimError::Link("no reply".into()));
+            };
+            if last.status != Status::BadFrame || attempts >= 5 {
+                break last;
+            }
+        };
+        let forces: Vec<f64> = bank.delivered[..surrogate.m]
+            .iter()
+            .map(|&f| f as f64)
+            .collect();
+        let achieved = Metrics::of(&surrogate.apply(&pair.psi, &forces)).mg;
+        let (mg_f32, same) = match f32_net {
+            Some(fnet) => {
+                let n32 = fnet.net().map_err(|e| SimError::Setup(format!("{e:#}")))?;
+                let mut pol = Box::new(
+                    F32NetPolicy::<f64>::new(n32, fnet.n, fnet.m, fnet.features)
+                        .map_err(|e| SimError::Setup(e.to_string()))?,
+                );
+                let stop = match cfg.stop {
+                    StopRule::Count(c) => Stop::Count(c),
+                    StopRule::Spec { mg, max } => Stop::Spec { mg: mg as f64, max },
+                };
+                match run_episode(&p64, &pair.psi, stop, pol.as_mut(), cfg.check_top, &mut ws) {
+                    Ok(o) => {
+                        let (mut x, mut y) = (o.set.to_vec(), reply.chosen.to_vec());
+                        x.sort_unstable();
+                        y.sort_unstable();
+                        (Some(o.mg), Some(x == y))
+                    }
+                    Err(_) => (None, None),
+                }
+            }
+            None => (None, None),
+        };
+        out.push(PairResult {
+            name: pair.name.clone(),
+            status: reply.status.to_string(),
+            attempts,
+            mg0: Metrics::of(&pair.psi).mg,
+            mg_predicted: reply.mg_after as f64,
+            mg_achieved: achieved,
+            mg_f32,
+            actuators: reply.chosen.to_vec(),
+            same_as_f32: same,
+        });
+    }
+    Ok(out)
+}

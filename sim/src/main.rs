@@ -1,1 +1,140 @@
-fn main() {}
+//! `sim`: the controller (the firmware's code) against the desktop plant, per-pair table.
+//!
+//! ```text
+//! cargo run -p sim --release -- --seeded 1 --noise 0.0005 --dead 17 --corrupt-every 3
+//! ```
+
+use clap::Parser;
+use sapo::quant::{calibrate, weight_blob, FloatNet};
+use sapo_core::msg::StopRule;
+use sapo_core::qnet::Features;
+use sim::{run, Fault, SimConfig};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Run the actuator controller against the simulated plant.
+#[derive(Parser, Debug)]
+#[command(name = "sim", version, about)]
+struct Args {
+    /// Data set directory (default: the built-in fuselage model).
+    #[arg(long, value_name = "DIR")]
+    data: Option<PathBuf>,
+    /// Agent checkpoint to export and run (int8), compared with its f32 policy.
+    #[arg(long, value_name = "FILE", conflicts_with = "seeded")]
+    agent: Option<PathBuf>,
+    /// A seeded random network of the controller's architecture instead.
+    #[arg(long, value_name = "SEED")]
+    seeded: Option<u64>,
+    /// Actuators per episode.
+    #[arg(long, short = 'M', default_value_t = 10)]
+    actuators: u8,
+    /// LP-check the top K candidates per step.
+    #[arg(long, default_value_t = 1)]
+    check_top: u8,
+    /// Measurement noise (standard deviation per gap component).
+    #[arg(long, default_value_t = 0.0)]
+    noise: f64,
+    /// This actuator delivers no force.
+    #[arg(long, value_name = "J", conflicts_with = "stuck")]
+    dead: Option<usize>,
+    /// This actuator is stuck at FORCE lbf (`J:FORCE`).
+    #[arg(long, value_name = "J:FORCE")]
+    stuck: Option<String>,
+    /// Corrupt every K-th request frame on the link.
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    corrupt_every: usize,
+    /// Seed of the noise and the link.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Write the table as JSON.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+}
+
+fn main_inner(args: Args) -> anyhow::Result<()> {
+    let inst = match &args.data {
+        Some(d) => sapo::data::load_dataset(d, None)?,
+        None => sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default())?,
+    };
+    let s = &inst.surrogate;
+    let net = match (&args.agent, args.seeded) {
+        (Some(p), _) => Some(FloatNet::load(p)?),
+        (None, Some(seed)) => Some(FloatNet::seeded(s.n, s.m, Features::Paper, (64, 64), seed)),
+        (None, None) => None,
+    };
+    let blob = match &net {
+        Some(n) => Some(weight_blob(
+            n,
+            s,
+            &calibrate(n, s, &inst.training_pairings(), 200)?,
+        )?),
+        None => None,
+    };
+    let fault = match (args.dead, &args.stuck) {
+        (Some(j), _) => Some(Fault::Dead(j)),
+        (None, Some(spec)) => {
+            let (j, f) = spec
+                .split_once(':')
+                .ok_or_else(|| sapo::InputError("--stuck wants J:FORCE".into()))?;
+            Some(Fault::Stuck(j.parse()?, f.parse()?))
+        }
+        (None, None) => None,
+    };
+    let cfg = SimConfig {
+        noise_std: args.noise,
+        fault,
+        corrupt_every: args.corrupt_every,
+        stop: StopRule::Count(args.actuators),
+        check_top: args.check_top,
+        seed: args.seed,
+    };
+    let pairs = inst.pairs_of(Some(sapo::Split::Test));
+    let rows = run(s, blob.as_deref(), net.as_ref(), &pairs, &cfg)?;
+    println!(
+        "{:<12} {:>8} {:>3} {:>9} {:>10} {:>10} {:>10}  {:<5} actuators",
+        "pair", "status", "try", "MG0", "predicted", "achieved", "f32 agent", "same"
+    );
+    for r in &rows {
+        println!(
+            "{:<12} {:>8} {:>3} {:>9.5} {:>10.5} {:>10.5} {:>10}  {:<5} {:?}",
+            r.name,
+            r.status,
+            r.attempts,
+            r.mg0,
+            r.mg_predicted,
+            r.mg_achieved,
+            r.mg_f32.map_or("-".into(), |v| format!("{v:.5}")),
+            r.same_as_f32.map_or("-".into(), |b| b.to_string()),
+            r.actuators
+        );
+    }
+    let n = rows.len().max(1) as f64;
+    println!(
+        "mean: MG0 {:.5}, predicted {:.5}, achieved {:.5}{}",
+        rows.iter().map(|r| r.mg0).sum::<f64>() / n,
+        rows.iter().map(|r| r.mg_predicted).sum::<f64>() / n,
+        rows.iter().map(|r| r.mg_achieved).sum::<f64>() / n,
+        if rows.iter().all(|r| r.mg_f32.is_some()) {
+            format!(
+                ", f32 agent {:.5}",
+                rows.iter().filter_map(|r| r.mg_f32).sum::<f64>() / n
+            )
+        } else {
+            String::new()
+        }
+    );
+    if let Some(j) = &args.json {
+        std::fs::write(j, serde_json::to_string_pretty(&rows)? + "\n")?;
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match main_inner(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(sapo::cli::exit_code(&e))
+        }
+    }
+}
