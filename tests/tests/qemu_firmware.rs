@@ -16,123 +16,13 @@
 #![allow(clippy::unwrap_used)]
 
 use sapo_core::blob::{parse_qnet, parse_surrogate};
-use sapo_core::controller::{ActuatorBank, ActuatorFault, Controller, ControllerMemory, NoClock};
-use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
-use std::path::{Path, PathBuf};
+use sapo_core::controller::{Controller, ControllerMemory, NoClock};
+use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule};
+use sapo_tests::{
+    aligned, as_bytes, build_firmware, elf_sizes, frames, missing, replies, root, NullBank,
+};
+use std::path::Path;
 use std::process::Command;
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn missing(what: &str) {
-    if std::env::var_os("CI").is_some() {
-        panic!("{what} is required in CI");
-    }
-    eprintln!("NOTICE: {what} not available, QEMU firmware test skipped");
-}
-
-struct NullBank;
-
-impl ActuatorBank for NullBank {
-    fn command(&mut self, _: usize, _: f32) -> Result<(), ActuatorFault> {
-        Ok(())
-    }
-    fn zero_all(&mut self) {}
-}
-
-/// `(flash, static RAM)` bytes of an ELF32: allocated sections that are loaded from the image
-/// (PROGBITS: vector table, code, read-only data, .data) and those in RAM (.data, .bss, .uninit).
-fn elf_sizes(bytes: &[u8]) -> (u64, u64) {
-    let u16_at = |o: usize| u16::from_le_bytes([bytes[o], bytes[o + 1]]) as usize;
-    let u32_at =
-        |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]) as u64;
-    assert_eq!(&bytes[..4], b"\x7fELF");
-    assert_eq!(bytes[4], 1, "ELF32 expected");
-    let shoff = u32_at(0x20) as usize;
-    let (shentsize, shnum) = (u16_at(0x2E), u16_at(0x30));
-    let (mut flash, mut ram) = (0, 0);
-    for i in 0..shnum {
-        let h = shoff + i * shentsize;
-        let (ty, flags, addr, size) =
-            (u32_at(h + 4), u32_at(h + 8), u32_at(h + 12), u32_at(h + 20));
-        const ALLOC: u64 = 2;
-        const PROGBITS: u64 = 1;
-        if flags & ALLOC == 0 || size == 0 {
-            continue;
-        }
-        let in_ram = addr >= 0x2000_0000;
-        if ty == PROGBITS {
-            flash += size; // .data's initialiser is stored in flash too
-        }
-        if in_ram {
-            ram += size;
-        }
-    }
-    (flash, ram)
-}
-
-fn build_firmware() -> Option<PathBuf> {
-    let target_dir = root().join("target/thumbv7em");
-    let status = Command::new(env!("CARGO"))
-        .current_dir(root())
-        .args([
-            "build",
-            "-p",
-            "firmware",
-            "--release",
-            "--target",
-            "thumbv7em-none-eabihf",
-            "--target-dir",
-        ])
-        .arg(&target_dir)
-        .status()
-        .ok()?;
-    if !status.success() {
-        return None;
-    }
-    Some(target_dir.join("thumbv7em-none-eabihf/release/firmware"))
-}
-
-fn frames(reqs: &[PlanRequest]) -> Vec<u8> {
-    let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
-    let mut buf = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
-    let mut out = Vec::new();
-    for (i, r) in reqs.iter().enumerate() {
-        let n = encode_msg(r, &mut scratch, &mut buf).unwrap();
-        out.extend_from_slice(&buf[..n]);
-        if i == 1 {
-            // A corrupt frame between the requests: bytes with a bad CRC.
-            out.extend_from_slice(&[0x05, 0x11, 0x22, 0x33, 0x44, 0x00]);
-        }
-    }
-    out
-}
-
-fn replies(bytes: &[u8]) -> Vec<PlanReply> {
-    let mut acc: Box<FrameAccumulator<{ max_frame_len(REPLY_MAX_SIZE) }>> = Box::default();
-    let mut rest = bytes;
-    let mut out = Vec::new();
-    while let Feed::Frame { consumed, frame } = acc.feed(rest) {
-        out.push(decode_msg::<PlanReply>(frame).unwrap());
-        rest = &rest[consumed..];
-    }
-    out
-}
-
-fn aligned(bytes: &[u8]) -> Vec<u32> {
-    let mut v = vec![0u32; bytes.len().div_ceil(4)];
-    for (i, b) in bytes.iter().enumerate() {
-        v[i / 4] |= (*b as u32) << (8 * (i % 4));
-    }
-    v
-}
-
-fn as_bytes(v: &[u32], len: usize) -> &[u8] {
-    // SAFETY: u8 has no alignment or validity requirements; len <= 4 * v.len().
-    unsafe { std::slice::from_raw_parts(v.as_ptr() as *const u8, len) }
-}
 
 #[test]
 fn qemu_image_matches_the_desktop_controller() {
@@ -143,7 +33,7 @@ fn qemu_image_matches_the_desktop_controller() {
     {
         return missing("qemu-system-arm");
     }
-    let Some(elf) = build_firmware() else {
+    let Some(elf) = build_firmware(None, &root().join("target/thumbv7em")) else {
         return missing(
             "a firmware build for thumbv7em-none-eabihf (rustup target add thumbv7em-none-eabihf)",
         );

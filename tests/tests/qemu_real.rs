@@ -1,0 +1,130 @@
+//! Real test pairs through the real controller image in QEMU, checked against the same
+//! controller on the desktop.
+//!
+//! The image is built with the surrogate fitted from the real data set and an int8 network
+//! (`SAPO_AGENT=FILE.safetensors` to use a trained checkpoint; by default a seeded network of
+//! the controller's architecture, since this test is about the image, not the policy) through
+//! `SAPO_FIRMWARE_MODEL`, into its own target directory. Three real test pairs at M = 10 (the
+//! plain policy) and one with the top-3 LP check go through `firmware/qemu-run.sh`; each reply
+//! must equal the desktop controller's actuators, MG to 1e-4 relative and forces to 1e-3 lbf.
+//!
+//! Needs the data set (`SAPO_DATA`, default `../shared/data/lutz2024`), `qemu-system-arm` and the
+//! thumb target: without them the test prints a notice and passes, unless `CI` is set.
+#![allow(clippy::unwrap_used)]
+
+use sapo::quant::{calibrate, surrogate_blob, weight_blob, FloatNet};
+use sapo_core::blob::{parse_qnet, parse_surrogate};
+use sapo_core::controller::{Controller, ControllerMemory, NoClock};
+use sapo_core::msg::{PlanRequest, Status, StopRule};
+use sapo_core::qnet::Features;
+use sapo_tests::{aligned, as_bytes, build_firmware, missing, replies, root, NullBank};
+use std::path::PathBuf;
+use std::process::Command;
+
+fn data_dir() -> Option<PathBuf> {
+    let dir = std::env::var_os("SAPO_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("../shared/data/lutz2024"));
+    if dir.join("pairs.csv").is_file() {
+        Some(dir)
+    } else {
+        missing(&format!("the real data set at {}", dir.display()));
+        None
+    }
+}
+
+#[test]
+fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
+    let Some(data) = data_dir() else { return };
+    if Command::new("qemu-system-arm")
+        .arg("--version")
+        .output()
+        .is_err()
+    {
+        return missing("qemu-system-arm");
+    }
+    let inst = sapo::data::load_dataset(&data, None).unwrap();
+    let s = &inst.surrogate;
+    let net = match std::env::var_os("SAPO_AGENT") {
+        Some(p) => FloatNet::load(std::path::Path::new(&p)).unwrap(),
+        None => FloatNet::seeded(s.n, s.m, Features::Paper, (64, 64), 1),
+    };
+    let cal = calibrate(&net, s, &inst.training_pairings(), 200).unwrap();
+    let wb = weight_blob(&net, s, &cal).unwrap();
+    let sb = surrogate_blob(s).unwrap();
+    let model = std::env::temp_dir().join(format!("sapo-real-model-{}", std::process::id()));
+    std::fs::create_dir_all(&model).unwrap();
+    std::fs::write(model.join("weights.bin"), &wb).unwrap();
+    std::fs::write(model.join("surrogate.bin"), &sb).unwrap();
+    let Some(elf) = build_firmware(Some(&model), &root().join("target/thumbv7em-real")) else {
+        return missing("a firmware build for thumbv7em-none-eabihf");
+    };
+
+    let pairs = inst.pairs_of(Some(sapo::Split::Test));
+    let mut reqs = Vec::new();
+    for (i, p) in pairs.iter().take(4).enumerate() {
+        let psi: Vec<f32> = p.psi.iter().map(|&v| v as f32).collect();
+        let top = if i == 3 { 3 } else { 1 };
+        reqs.push(PlanRequest::new(300 + i as u32, StopRule::Count(10), top, &psi).unwrap());
+    }
+    let mut bytes = Vec::new();
+    {
+        use sapo_core::frame::{encode_msg, max_frame_len};
+        use sapo_core::msg::REQUEST_MAX_SIZE;
+        let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
+        let mut buf = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
+        for r in &reqs {
+            let n = encode_msg(r, &mut scratch, &mut buf).unwrap();
+            bytes.extend_from_slice(&buf[..n]);
+        }
+    }
+    let (req, rep) = (model.join("requests.bin"), model.join("replies.bin"));
+    std::fs::write(&req, bytes).unwrap();
+    let out = Command::new(root().join("firmware/qemu-run.sh"))
+        .current_dir(root())
+        .arg(&elf)
+        .arg(&req)
+        .arg(&rep)
+        .output()
+        .unwrap();
+    let console = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "QEMU run failed: {console}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got = replies(&std::fs::read(&rep).unwrap());
+    assert_eq!(got.len(), reqs.len());
+
+    let sv_store = aligned(&sb);
+    let sv = parse_surrogate(as_bytes(&sv_store, sb.len())).unwrap();
+    let plant = sv.plant().unwrap();
+    let q = parse_qnet(&wb).unwrap();
+    let mut mem = Box::new(ControllerMemory::new());
+    let mut ctrl = Controller::new(plant, Some(q), &mut mem).unwrap();
+    for (g, r) in got.iter().zip(&reqs) {
+        let w = ctrl.handle_request(r, &mut NullBank, &mut NoClock);
+        assert_eq!(g.status, Status::Ok, "request {}", g.id);
+        assert_eq!((g.id, g.status), (w.id, w.status));
+        assert_eq!(g.chosen, w.chosen, "request {}: actuators differ", g.id);
+        let rel = (g.mg_after - w.mg_after).abs() / w.mg_after.max(1e-12);
+        assert!(
+            rel <= 1e-4,
+            "request {}: MG {} (QEMU) vs {} (desktop)",
+            g.id,
+            g.mg_after,
+            w.mg_after
+        );
+        for (a, b) in g.forces.iter().zip(&w.forces) {
+            assert!((a - b).abs() <= 1e-3, "request {}: force {a} vs {b}", g.id);
+        }
+        eprintln!(
+            "real pair {}: QEMU MG {:.6} desktop {:.6} (rel {rel:.1e}), actuators {:?}",
+            g.id, g.mg_after, w.mg_after, g.chosen
+        );
+    }
+    for l in console.lines().filter(|l| l.trim().starts_with("episode ")) {
+        eprintln!("{}", l.trim());
+    }
+    std::fs::remove_dir_all(&model).unwrap();
+}
