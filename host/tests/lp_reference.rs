@@ -29,7 +29,7 @@ fn random_case(seed: u64, n: usize, m: usize, asym: bool) -> Case {
         let scale = 5e-5 * 100f64.powf(rng.gen::<f64>());
         let centre = rng.gen::<f64>() * n as f64;
         let width = 5.0 + rng.gen::<f64>() * n as f64 / 3.0;
-        let phase = rng.gen::<f64>() * 6.28;
+        let phase = rng.gen::<f64>() * std::f64::consts::TAU;
         for i in 0..n {
             let t = (i as f64 - centre) / width;
             u[j * n + i] = scale * ((-t * t).exp() + 0.3 * (i as f64 * 0.05 + phase).sin());
@@ -38,9 +38,9 @@ fn random_case(seed: u64, n: usize, m: usize, asym: bool) -> Case {
     let mut psi = vec![0.0; n];
     for k in 1..6 {
         let a = rng.gen::<f64>() - 0.5;
-        let ph = rng.gen::<f64>() * 6.28;
+        let ph = rng.gen::<f64>() * std::f64::consts::TAU;
         for (i, p) in psi.iter_mut().enumerate() {
-            *p += a * (k as f64 * i as f64 * 6.28 / n as f64 + ph).cos();
+            *p += a * (k as f64 * i as f64 * std::f64::consts::TAU / n as f64 + ph).cos();
         }
     }
     for p in psi.iter_mut() {

@@ -23,8 +23,8 @@ fn demonstrations_walk_the_optimal_sets() -> R {
     let mut env = PlacementEnv::new(&inst.surrogate, &pairs[..6], stop, Features::Paper)?;
     let plant = inst.surrogate.plant()?;
     let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let mut solve = |psi: &[f64]| demos::optimal_set(&plant, psi, stop);
-    let ts = demos::collect(&mut env, &[0, 3, 5], 2, 1, 1.0, &mut rng, &mut solve)?;
+    let solve = |psi: &[f64]| demos::optimal_set(&plant, psi, stop);
+    let ts = demos::collect(&mut env, &[0, 3, 5], 2, 1, 1.0, &mut rng, &solve)?;
     // 3 pairs x 2 orders x 4 steps, one-step transitions.
     assert_eq!(ts.len(), 24);
     for walk in ts.chunks(4) {

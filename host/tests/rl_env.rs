@@ -272,3 +272,96 @@ fn dueling_head_is_value_plus_centred_advantage() -> R {
     assert!(pick.is_some_and(|p| p != 4 && p != 10));
     Ok(())
 }
+
+#[test]
+fn training_gradients_match_finite_differences() -> R {
+    use rand::SeedableRng;
+    let inst = instance()?;
+    let pairs = inst.training_pairings();
+    for features in [Features::Paper, Features::Delta] {
+        let mut env = PlacementEnv::new(
+            &inst.surrogate,
+            &pairs[..3],
+            StopRule { max: 6, spec: None },
+            features,
+        )?;
+        let m = env.m();
+        let mut batch = StateBatch::new(m);
+        for (p, acts) in [(0usize, vec![3usize]), (1, vec![]), (2, vec![5, 11, 0])] {
+            env.reset(p)?;
+            for a in acts {
+                env.step(a)?;
+            }
+            env.write_state(&mut batch)?;
+        }
+        let a = Arch {
+            kind: NetKind::Dueling,
+            n: env.n(),
+            m,
+            features,
+            hidden: 8,
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let w = Weights::init(a, &candle_nn::VarMap::new(), &mut rng)?;
+        // A fixed random linear functional of the Q-values (chosen rows excluded).
+        let coef: Vec<f32> = (0..3 * m)
+            .map(|i| ((i * 37 % 11) as f32 - 5.0) * batch.mask[i])
+            .collect();
+        let coef_t = Tensor::from_vec(coef.clone(), (3, m), &candle_core::Device::Cpu)?;
+        let loss = (w.forward(&batch)? * &coef_t)?.sum_all()?;
+        let grads = loss.backward()?;
+        let w1 = w.tensor("enc1.weight").ok_or("no enc1.weight")?;
+        let g = grads
+            .get(w1)
+            .ok_or("no gradient for enc1.weight")?
+            .to_vec2::<f32>()?;
+        let named = w.named()?;
+        let n = env.n();
+        // The candidate block (custom op) carries a real gradient.
+        let u_block: f32 = g
+            .iter()
+            .map(|row| row[..n].iter().map(|x| x.abs()).sum::<f32>())
+            .sum();
+        assert!(
+            u_block > 1e-2,
+            "no gradient reaches the candidate block ({u_block})"
+        );
+        // Entries in the candidate block and in the context blocks.
+        for &(r, c) in &[
+            (0usize, 5usize),
+            (3, 200),
+            (7, n + 17),
+            (2, n + 300),
+            (5, a.in_dim() - 1),
+        ] {
+            let eps = 1e-2f64;
+            let value = |sign: f64| -> Result<f64, Box<dyn std::error::Error>> {
+                let get = |k: &str| -> Option<Tensor> {
+                    let t = named
+                        .iter()
+                        .find(|(nm, _)| nm == k)
+                        .map(|(_, t)| t.clone())?;
+                    if k != "enc1.weight" {
+                        return Some(t);
+                    }
+                    let mut v = t.to_vec2::<f32>().ok()?;
+                    v[r][c] += (sign * eps) as f32;
+                    Tensor::new(v, &candle_core::Device::Cpu).ok()
+                };
+                let q = Weights::from_named(a, &get)?.scores(&batch)?;
+                Ok(q.iter()
+                    .flatten()
+                    .zip(&coef)
+                    .map(|(&x, &k)| (x * k) as f64)
+                    .sum())
+            };
+            let fd = (value(1.0)? - value(-1.0)?) / (2.0 * eps);
+            let an = g[r][c] as f64;
+            assert!(
+                (fd - an).abs() <= 2e-3 * an.abs().max(1.0),
+                "{features:?} enc1[{r}][{c}]: fd {fd} vs backprop {an}"
+            );
+        }
+    }
+    Ok(())
+}

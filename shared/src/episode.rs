@@ -7,7 +7,7 @@
 //! ```
 //!
 //! The same code runs on the controller (f32, int8 Q-network policy), in the desktop sim and on
-//! the host (f64). The step-level API ([`EpisodeWorkspace::reset`], [`EpisodeWorkspace::choose`],
+//! the host (f64). The step-level API ([`EpisodeWorkspace::reset`], [`EpisodeWorkspace::step`],
 //! [`EpisodeWorkspace::push`]) serves training, where the agent's choice and the environment's
 //! step are separate; [`run_episode`] drives it for evaluation and control.
 //!

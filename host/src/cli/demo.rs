@@ -59,8 +59,8 @@ fn s(x: impl AsRef<std::ffi::OsStr>) -> String {
 
 fn read(path: &Path) -> anyhow::Result<EvalReport> {
     let f = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
-    Ok(serde_json::from_reader(std::io::BufReader::new(f))
-        .with_context(|| format!("reading {}", path.display()))?)
+    serde_json::from_reader(std::io::BufReader::new(f))
+        .with_context(|| format!("reading {}", path.display()))
 }
 
 /// Runs the demo.

@@ -104,13 +104,14 @@ pub struct Args {
     #[arg(long, default_value_t = 0.05)]
     pub margin: f64,
     /// Weight of the large-margin loss (with --demos; 0 = TD only).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 10.0)]
     pub margin_weight: f64,
     /// Updates on demonstrations alone before the first episode (with --demos).
-    #[arg(long, default_value_t = 2000)]
+    #[arg(long, default_value_t = 6000)]
     pub pretrain_updates: usize,
-    /// Orders in which each optimal set is demonstrated (the first is the greedy order).
-    #[arg(long, default_value_t = 3)]
+    /// Orders in which each optimal set is demonstrated (the first is the greedy order, the
+    /// others random).
+    #[arg(long, default_value_t = 1)]
     pub demo_orders: usize,
 }
 
@@ -146,7 +147,7 @@ impl rl::Progress for Bar {
     }
     fn episode(&mut self, done: usize, recent_mg: f64) {
         self.pb.set_position(done as u64);
-        if done % 20 == 0 {
+        if done.is_multiple_of(20) {
             let eval = match &self.last_eval {
                 Some(p) => format!(" | val {:.4} test {:.4}", p.val_mg, p.test_mg),
                 None => String::new(),

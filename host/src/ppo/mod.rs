@@ -3,7 +3,7 @@
 //!
 //! Their agent does not pick actuators one at a time: it maps the initial gap vector `psi`
 //! straight to an 18-value force vector, keeps the `n_actuators` largest, and is rewarded by
-//! the relative drop of the RMS gap in a one-step episode ([`env`]). It is trained with PPO
+//! the relative drop of the RMS gap in a one-step episode ([`mod@env`]). It is trained with PPO
 //! (clipped objective, GAE, minibatch epochs, advantage normalisation, a clipped value loss,
 //! gradient-norm clipping, Adam with linear learning-rate annealing) on a Gaussian policy
 //! with tanh MLPs ([`policy`]), after their cleanRL script

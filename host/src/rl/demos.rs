@@ -85,8 +85,15 @@ pub fn walk(
     Ok(out)
 }
 
+/// The exact solver as the demonstrations see it: `psi` to an optimal set (thread-safe).
+pub type SolveFn<'a> = dyn Fn(&[f64]) -> Result<Vec<u8>, RlError> + Sync + 'a;
+
 /// Demonstration transitions for `pairs` (indices into the environment's pairs): `solve` gives
 /// the optimal set of a pair's `psi`, walked in `orders` orders (greedy first, then random).
+///
+/// The exact solves dominate the cost (a branch and bound per pair) and are independent, so
+/// they run on every available core; the walks and the random orders then follow in `pairs`
+/// order, so the result does not depend on the thread count.
 pub fn collect<R: Rng>(
     env: &mut PlacementEnv,
     pairs: &[usize],
@@ -94,16 +101,19 @@ pub fn collect<R: Rng>(
     n_step: usize,
     gamma: f64,
     rng: &mut R,
-    solve: &mut dyn FnMut(&[f64]) -> Result<Vec<u8>, RlError>,
+    solve: &SolveFn<'_>,
 ) -> Result<Vec<Transition>, RlError> {
-    let mut out = Vec::new();
+    let mut psis = Vec::with_capacity(pairs.len());
     for &pair in pairs {
-        let psi = &env
+        let p = env
             .pairs()
             .get(pair)
-            .ok_or_else(|| RlError::Config(format!("pair {pair} out of range")))?
-            .psi;
-        let set = solve(psi)?;
+            .ok_or_else(|| RlError::Config(format!("pair {pair} out of range")))?;
+        psis.push(p.psi.as_slice());
+    }
+    let sets = solve_all(&psis, solve)?;
+    let mut out = Vec::new();
+    for (&pair, set) in pairs.iter().zip(sets) {
         if set.is_empty() {
             continue;
         }
@@ -119,6 +129,42 @@ pub fn collect<R: Rng>(
         }
     }
     Ok(out)
+}
+
+/// `solve` on every `psi`, split over the available cores; results in input order.
+fn solve_all(psis: &[&[f64]], solve: &SolveFn<'_>) -> Result<Vec<Vec<u8>>, RlError> {
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .clamp(1, psis.len().max(1));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut slots: Vec<Option<Result<Vec<u8>, RlError>>> = (0..psis.len()).map(|_| None).collect();
+    let results = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..threads)
+            .map(|_| {
+                s.spawn(|| {
+                    let mut done = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(psi) = psis.get(i) else { break };
+                        done.push((i, solve(psi)));
+                    }
+                    done
+                })
+            })
+            .collect();
+        workers.into_iter().map(|w| w.join()).collect::<Vec<_>>()
+    });
+    for r in results {
+        let done = r.map_err(|_| RlError::Exact("an exact-solve worker panicked".into()))?;
+        for (i, res) in done {
+            slots[i] = Some(res);
+        }
+    }
+    slots
+        .into_iter()
+        .map(|s| s.unwrap_or_else(|| Err(RlError::Exact("an exact solve did not run".into()))))
+        .collect()
 }
 
 /// The certified optimal set for `psi` under `stop` ([`crate::exact`]): the best set of

@@ -123,9 +123,11 @@ impl Default for Hyper {
             n_step: 1,
             huber_delta: 1.0,
             margin: 0.05,
-            margin_weight: 1.0,
-            pretrain_updates: 2000,
-            demo_orders: 3,
+            // Eq. 9 rewards are ~0.03 per step, so TD errors are small: the margin loss needs a
+            // large weight to be fitted within a few thousand updates (tuned on validation).
+            margin_weight: 10.0,
+            pretrain_updates: 6000,
+            demo_orders: 1,
             val_pairings: 60,
         }
     }

@@ -250,9 +250,10 @@ impl Weights {
         &self.arch
     }
 
-    /// Fresh trainable weights registered in `varmap` under the fixed names, initialised like
-    /// PyTorch's `nn.Linear` (uniform in `+-1/sqrt(fan_in)`) from `rng`, so that a seed fixes
-    /// them (candle's own CPU initialisers draw from an unseeded generator).
+    /// Fresh trainable weights registered in `varmap` under the fixed names, uniform like
+    /// PyTorch's `nn.Linear` (`+-1/sqrt(fan_in)`, biases too) except `enc1`'s weights (see
+    /// the comment inside), drawn from `rng` so that a seed fixes them (candle's own CPU
+    /// initialisers draw from an unseeded generator).
     pub fn init<R: Rng>(arch: Arch, varmap: &VarMap, rng: &mut R) -> Result<Weights, RlError> {
         arch.check()?;
         let dev = Device::Cpu;
@@ -260,24 +261,33 @@ impl Weights {
             .data()
             .lock()
             .map_err(|_| RlError::Config("variable map lock poisoned".into()))?;
-        let mut take =
-            |name: &str, rows: usize, cols: usize| -> Result<(Tensor, Tensor), RlError> {
-                let bound = 1.0 / (cols as f32).sqrt();
-                let w = Var::from_tensor(&uniform_tensor(rng, rows, cols, bound, &dev)?)?;
-                let bv: Vec<f32> = (0..rows).map(|_| rng.gen_range(-bound..=bound)).collect();
-                let b = Var::from_tensor(&Tensor::from_vec(bv, rows, &dev)?)?;
-                let (wt, bt) = (w.as_tensor().clone(), b.as_tensor().clone());
-                data.insert(format!("{name}.weight"), w);
-                data.insert(format!("{name}.bias"), b);
-                Ok((wt, bt))
-            };
+        let mut take = |name: &str,
+                        rows: usize,
+                        cols: usize,
+                        w_bound: f32|
+         -> Result<(Tensor, Tensor), RlError> {
+            let w = Var::from_tensor(&uniform_tensor(rng, rows, cols, w_bound, &dev)?)?;
+            let bb = 1.0 / (cols as f32).sqrt();
+            let bv: Vec<f32> = (0..rows).map(|_| rng.gen_range(-bb..=bb)).collect();
+            let b = Var::from_tensor(&Tensor::from_vec(bv, rows, &dev)?)?;
+            let (wt, bt) = (w.as_tensor().clone(), b.as_tensor().clone());
+            data.insert(format!("{name}.weight"), w);
+            data.insert(format!("{name}.bias"), b);
+            Ok((wt, bt))
+        };
         let h = arch.hidden;
-        let (enc1_w, enc1_b) = take("enc1", h, arch.in_dim())?;
-        let (enc2_w, enc2_b) = take("enc2", h, h)?;
-        let (adv_w, adv_b) = take("adv", 1, h)?;
+        let std = |fan_in: usize| 1.0 / (fan_in as f32).sqrt();
+        // The row is `blocks` unit-L2 vectors of length n (entries ~ 1/sqrt(n), not ~ 1), so the
+        // usual 1/sqrt(fan_in) would give pre-activations ~ 0.03 that a few Adam steps of 5e-4
+        // push below zero for good (dead units: DQfD pre-training collapsed that way). Sizing
+        // `enc1` for the actual input norm, 1/sqrt(blocks), gives the usual O(1) scale.
+        let enc1_bound = 1.0 / (arch.features.blocks() as f32).sqrt();
+        let (enc1_w, enc1_b) = take("enc1", h, arch.in_dim(), enc1_bound)?;
+        let (enc2_w, enc2_b) = take("enc2", h, h, std(h))?;
+        let (adv_w, adv_b) = take("adv", 1, h, std(h))?;
         let val = if arch.kind == NetKind::Dueling {
-            let (a, b) = take("val1", h, h)?;
-            let (c, d) = take("val2", 1, h)?;
+            let (a, b) = take("val1", h, h, std(h))?;
+            let (c, d) = take("val2", 1, h, std(h))?;
             Some((a, b, c, d))
         } else {
             None
@@ -363,6 +373,21 @@ impl Weights {
             adv_w: f(&self.adv_w)?,
             adv_b: f(&self.adv_b)?,
             val,
+        })
+    }
+
+    /// The tensor stored under `name` (`enc1.weight`, ..., as in the checkpoint).
+    pub fn tensor(&self, name: &str) -> Option<&Tensor> {
+        let layers = self.arch.layers();
+        let flat = self.tensors();
+        layers.iter().enumerate().find_map(|(i, (l, _, _))| {
+            if name == format!("{l}.weight") {
+                flat.get(2 * i).copied()
+            } else if name == format!("{l}.bias") {
+                flat.get(2 * i + 1).copied()
+            } else {
+                None
+            }
         })
     }
 

@@ -128,7 +128,7 @@ fn check_config(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
     if h.batch == 0 || h.update_every == 0 || h.target_every == 0 || h.n_step == 0 {
         return bad("batch, update interval, target interval and n-step must be positive".into());
     }
-    if !(h.lr.is_finite() && h.lr > 0.0) || !(0.0..=1.0).contains(&h.gamma) {
+    if !h.lr.is_finite() || h.lr <= 0.0 || !(0.0..=1.0).contains(&h.gamma) {
         return bad("learning rate must be positive and gamma in [0, 1]".into());
     }
     if !(0.0..=1.0).contains(&h.lr_end_factor) {
@@ -229,7 +229,7 @@ pub fn train(
             chosen.len()
         ));
         let plant = surrogate.plant()?;
-        let mut solve = |psi: &[f64]| demos::optimal_set(&plant, psi, stop);
+        let solve = |psi: &[f64]| demos::optimal_set(&plant, psi, stop);
         let ts = demos::collect(
             &mut env,
             &chosen,
@@ -237,7 +237,7 @@ pub fn train(
             n_step,
             h.gamma,
             &mut rng,
-            &mut solve,
+            &solve,
         )?;
         for t in ts {
             replay.push_demo(t);
@@ -255,11 +255,11 @@ pub fn train(
             loss_sum += learner
                 .update(&replay, &mut env, &mut rng, true)?
                 .unwrap_or(0.0) as f64;
-            if (u + 1) % 250 == 0 {
+            if (u + 1) % 1000 == 0 {
                 progress.message(&format!(
                     "pre-training update {}: mean loss {:.6}",
                     u + 1,
-                    loss_sum / 250.0
+                    loss_sum / 1000.0
                 ));
                 loss_sum = 0.0;
             }
@@ -392,10 +392,10 @@ pub fn train(
                     replay.push(make_transition(pair, &traj[s..], terminal, true, h.gamma));
                 }
             }
-            if env_steps % h.update_every == 0 && replay.agent_len() >= h.warmup {
+            if env_steps.is_multiple_of(h.update_every) && replay.agent_len() >= h.warmup {
                 learner.update(&replay, &mut env, &mut rng, false)?;
             }
-            if env_steps % h.target_every == 0 {
+            if env_steps.is_multiple_of(h.target_every) {
                 if let Learner::D3qn(l) = &mut learner {
                     l.sync_target()?;
                 }
