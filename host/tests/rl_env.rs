@@ -144,6 +144,7 @@ fn snapshots_rebuild_the_live_state() -> R {
                 next: snap,
                 done: false,
                 demo: false,
+                expert: 0,
             };
             let (mut s, mut s2) = (StateBatch::new(m), StateBatch::new(m));
             env.write_transition(&t, &mut s, &mut s2)?;

@@ -32,6 +32,10 @@ pub struct Args {
     /// Expert demonstrations from certified optima seeded into the replay (0 = pure RL).
     #[arg(long, default_value_t = 40)]
     demos: usize,
+    /// Updates on the demonstrations before the first episode (fewer than `sapo train`'s
+    /// default, to keep the demo short).
+    #[arg(long, default_value_t = 1500)]
+    pretrain_updates: usize,
     /// Training seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -88,6 +92,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             &a.seed.to_string(),
             "--demos",
             &a.demos.to_string(),
+            "--pretrain-updates",
+            &a.pretrain_updates.to_string(),
             "--out",
             &s(&agent),
             "--curves",

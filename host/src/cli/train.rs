@@ -113,6 +113,18 @@ pub struct Args {
     /// others random).
     #[arg(long, default_value_t = 1)]
     pub demo_orders: usize,
+    /// Large-margin target: every unchosen member of the optimal set, or the demonstrated action.
+    #[arg(long, value_enum, default_value = "set")]
+    pub demo_target: DemoTarget,
+}
+
+/// What the DQfD margin treats as expert in a demonstrated state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum DemoTarget {
+    /// Every unchosen member of the certified optimal set.
+    Set,
+    /// The demonstrated action only (DQfD as published).
+    Action,
 }
 
 fn load_instance(data: Option<&PathBuf>) -> anyhow::Result<Instance> {
@@ -258,6 +270,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         margin_weight: args.margin_weight,
         pretrain_updates: args.pretrain_updates,
         demo_orders: args.demo_orders,
+        set_margin: args.demo_target == DemoTarget::Set,
         ..Hyper::default()
     };
     let cfg = TrainConfig {

@@ -5,12 +5,14 @@
 //! a*  = argmax_{a unchosen in s'} Q_online(s', a)
 //! y   = R + gamma^k Q_target(s', a*)      (no bootstrap when s' is terminal)
 //! L   = Huber(Q_online(s, a) - y)  +  lambda_E * J_E
-//! J_E = max_{a unchosen} [Q(s, a) + l(a_E, a)] - Q(s, a_E)   (demonstration samples only)
+//! J_E = max_{a unchosen} [Q(s, a) + l(E, a)] - max_{a in E} Q(s, a)   (demonstrations only)
 //! ```
 //!
 //! `R` is the reward of eq. 9 summed over the `k` steps of an n-step transition (`k = 1` in the
 //! paper). `J_E` is the large-margin loss of DQfD (Hester et al. 2018) with `l = margin` for
-//! every non-expert action: it only acts on demonstration transitions, so without `--demos`
+//! every non-expert action, where the expert set `E` is the demonstrated action or, with
+//! `set_margin`, every unchosen member of the certified optimal set (a set has no order, so
+//! any of its members is an optimal next pick): it only acts on demonstration transitions, so without `--demos`
 //! this is exactly the paper's D3QN.
 //!
 //! The minibatch's states are rebuilt from the replay snapshots and scored in one forward pass
@@ -122,8 +124,13 @@ impl D3qn {
             let q = self.view.scores(&self.s)?;
             for (i, k) in (start..end).enumerate() {
                 let mask = &self.s.mask[i * m..(i + 1) * m];
-                let a = replay.get(k).map(|t| t.action as usize);
-                if masked_argmax(&q[i], mask) == a {
+                let Some(t) = replay.get(k) else { continue };
+                let bits = if self.hyper.set_margin && t.expert != 0 {
+                    t.expert
+                } else {
+                    1u32 << t.action
+                };
+                if masked_argmax(&q[i], mask).is_some_and(|a| (bits >> a) & 1 == 1) {
                     hits += 1;
                 }
             }
@@ -158,6 +165,7 @@ impl D3qn {
         let mut done = Vec::with_capacity(b);
         let mut discount = Vec::with_capacity(b);
         let mut demo = Vec::with_capacity(b);
+        let mut expert = vec![0f32; b * m];
         for (i, &k) in self.idx.iter().enumerate() {
             let t = *replay
                 .get(k)
@@ -168,6 +176,14 @@ impl D3qn {
             done.push(t.done);
             discount.push(self.hyper.gamma.powi(t.steps as i32) as f32);
             demo.push(if t.demo { 1f32 } else { 0.0 });
+            let bits = if self.hyper.set_margin && t.expert != 0 {
+                t.expert
+            } else {
+                1u32 << t.action
+            };
+            for (j, e) in expert[i * m..(i + 1) * m].iter_mut().enumerate() {
+                *e = ((bits >> j) & 1) as f32;
+            }
         }
         let s2 = BatchTensors::new(self.online.arch(), &self.s2)?;
         let q2_online = self.view.forward_t(&s2)?.to_vec2::<f32>()?;
@@ -192,12 +208,17 @@ impl D3qn {
         let n_demo: f32 = demo.iter().sum();
         if n_demo > 0.0 && self.hyper.margin_weight > 0.0 {
             let mask = Tensor::from_slice(&self.s.mask, (b, m), &dev)?;
-            // margin for every action but the expert's, MASKED for chosen ones.
-            let bonus = ((onehot_t.ones_like()? - &onehot_t)? * self.hyper.margin)?;
+            // margin for every non-expert action, MASKED for chosen ones; the expert value is
+            // the best Q among the expert actions (the demonstrated one, or with
+            // `set_margin` every unchosen member of the optimal set).
+            let expert_t = Tensor::from_vec(expert, (b, m), &dev)?;
+            let non_expert = (expert_t.ones_like()? - &expert_t)?;
+            let bonus = (&non_expert * self.hyper.margin)?;
             let penalty = ((mask.ones_like()? - &mask)? * MASKED as f64)?;
             let best = ((&q + bonus)? + penalty)?.max(1)?; // (b,)
+            let q_expert = (&q + (non_expert * MASKED as f64)?)?.max(1)?; // (b,)
             let demo_t = Tensor::from_vec(demo, b, &dev)?;
-            let je = ((best - &qsa)? * demo_t)?.sum_all()?;
+            let je = ((best - q_expert)? * demo_t)?.sum_all()?;
             let je = (je * (self.hyper.margin_weight / n_demo as f64))?;
             loss = (loss + je)?;
         }

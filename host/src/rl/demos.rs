@@ -55,7 +55,8 @@ pub fn walk(
     n_step: usize,
     gamma: f64,
 ) -> Result<Vec<Transition>, RlError> {
-    let mut out = Vec::new();
+    let mut out: Vec<Transition> = Vec::new();
+    let optimal = order.iter().fold(0u32, |s, &e| s | (1 << e));
     let mut traj: Vec<(Snapshot, u8, f64)> = Vec::new();
     if env.reset(pair)? {
         return Ok(out);
@@ -81,6 +82,10 @@ pub fn walk(
             }
             break;
         }
+    }
+    // Every unchosen member of the optimal set is an expert action in that state.
+    for t in &mut out {
+        t.expert = optimal & !t.state.set;
     }
     Ok(out)
 }

@@ -101,6 +101,9 @@ pub struct Hyper {
     pub pretrain_updates: usize,
     /// Orders in which each optimal set is demonstrated (the first is the greedy order).
     pub demo_orders: usize,
+    /// DQfD margin towards every unchosen member of the optimal set (true) or towards the
+    /// demonstrated action only (false, Hester et al.).
+    pub set_margin: bool,
     /// Training pairings held out for checkpoint selection.
     pub val_pairings: usize,
 }
@@ -128,6 +131,7 @@ impl Default for Hyper {
             margin_weight: 10.0,
             pretrain_updates: 6000,
             demo_orders: 1,
+            set_margin: true,
             val_pairings: 60,
         }
     }

@@ -62,6 +62,9 @@ pub struct Transition {
     pub done: bool,
     /// True for a demonstration (expert) transition.
     pub demo: bool,
+    /// Demonstrations: bit `j` set for every action the demonstration counts as expert in
+    /// `state` (the unchosen members of the optimal set; 0 = `action` alone).
+    pub expert: u32,
 }
 
 /// Ring buffer of agent transitions plus a permanent demonstration buffer.
@@ -163,6 +166,7 @@ mod tests {
             next: Snapshot::empty(),
             done: false,
             demo: false,
+            expert: 0,
         }
     }
 

@@ -478,5 +478,6 @@ pub fn make_transition(
         next,
         done,
         demo: false,
+        expert: 0,
     }
 }
