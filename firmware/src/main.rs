@@ -96,7 +96,7 @@ mod app {
                 let (h1, h2) = q.hidden();
                 let _ = writeln!(
                     out,
-                    "model: n = {}, m = {}, int8 Q-network {} -> {h1} -> {h2} -> 1 ({} B weights, {} B surrogate)",
+                    "model: n = {}, m = {}, Q-network (int8 weights, int16 activations) {} -> {h1} -> {h2} -> 1 ({} B weights, {} B surrogate)",
                     plant.n(),
                     plant.m(),
                     q.in_dim(),
@@ -226,39 +226,40 @@ mod app {
     }
 
     /// The DSP kernel (SMLAD) against the portable one on pseudo-random vectors of every tail
-    /// length; returns the number of mismatches.
+    /// length: int8 weights, int16 activations over their whole range (the second input `y`
+    /// of the two-candidate kernel as well); returns the number of cases and of mismatches.
     fn kernel_check() -> (u32, u32) {
         let mut seed = 0x2545_F491u32;
         let mut next = || {
             seed ^= seed << 13;
             seed ^= seed >> 17;
             seed ^= seed << 5;
-            (seed >> 24) as u8 as i8
+            seed
         };
-        let mut x = [0i8; 360];
+        let mut x = [0i16; 360];
+        let mut y = [0i16; 360];
         let mut wa = [0i8; 360];
         let mut wb = [0i8; 360];
         let mut packed = [0u32; kernel::packed_words(360)];
         let (mut cases, mut bad) = (0, 0);
         for len in (0..=40).chain([354, 355, 357, 360]) {
-            for v in x[..len]
-                .iter_mut()
-                .chain(wa[..len].iter_mut())
-                .chain(wb[..len].iter_mut())
-            {
-                *v = next();
+            for v in x[..len].iter_mut().chain(y[..len].iter_mut()) {
+                *v = (next() >> 16) as u16 as i16;
+            }
+            for v in wa[..len].iter_mut().chain(wb[..len].iter_mut()) {
+                *v = (next() >> 24) as u8 as i8;
             }
             let words = kernel::pack(&x[..len], &mut packed);
             let tail = &x[4 * (len / 4)..len];
             let (a, b) = kernel::dot2_packed(&wa[..len], &wb[..len], &packed[..words], tail);
             let c = kernel::dot1_packed(&wa[..len], &packed[..words], tail);
-            // The two-candidate kernel (assembly group loop) on (x, wb) as inputs.
+            // The two-candidate kernel (assembly group loop) on (x, y) as inputs.
             let mut packed2 = [0u32; 2 * kernel::packed_words(360)];
-            let w2 = kernel::pack_pair(&x[..len], &wb[..len], &mut packed2);
+            let w2 = kernel::pack_pair(&x[..len], &y[..len], &mut packed2);
             let (p, q) =
-                kernel::dot_pair_packed(&wa[..len], &packed2[..w2], tail, &wb[4 * (len / 4)..len]);
+                kernel::dot_pair_packed(&wa[..len], &packed2[..w2], tail, &y[4 * (len / 4)..len]);
             let pair_ok = p == kernel::dot_ref(&wa[..len], &x[..len])
-                && q == kernel::dot_ref(&wa[..len], &wb[..len]);
+                && q == kernel::dot_ref(&wa[..len], &y[..len]);
             cases += 1;
             if !pair_ok
                 || a != kernel::dot_ref(&wa[..len], &x[..len])
@@ -287,7 +288,7 @@ mod app {
         );
         let mut ok = bad == 0;
         if let Some(q) = ctrl.qnet() {
-            // The int8 pass alone: one step's shared blocks and one candidate row.
+            // The quantised pass alone: one step's shared blocks and one candidate row.
             let mut scratch = QScratch::new();
             let n = q.n();
             let mut x = [0f32; 2 * N_MAX];
@@ -304,7 +305,7 @@ mod app {
             ok &= r0.is_ok() && r1.is_ok() && r2.is_ok();
             let _ = writeln!(
                 out,
-                "int8: begin_step {} instructions, one candidate row {}, a pair of rows {}",
+                "quantised pass: begin_step {} instructions, one candidate row {}, a pair of rows {}",
                 t1 - t0,
                 t2 - t1,
                 t3 - t2

@@ -1,5 +1,5 @@
-//! The model built into the image: the surrogate `U` with its force bounds and the int8 weight
-//! blob, copied into `OUT_DIR` by `build.rs` (from `SAPO_FIRMWARE_MODEL` or `firmware/model/`)
+//! The model built into the image: the surrogate `U` with its force bounds and the quantised
+//! weight blob, copied into `OUT_DIR` by `build.rs` (from `SAPO_FIRMWARE_MODEL` or `firmware/model/`)
 //! and parsed in place from flash (nothing is copied to RAM).
 
 /// `include_bytes!` with 4-byte alignment, so that `U` can be borrowed as `&[f32]`.

@@ -1,4 +1,5 @@
-//! The host side of int8 export: load a trained agent (safetensors + JSON sidecar) or make a
+//! The host side of the quantised export (int8 weights, int16 activations; the scheme is
+//! [`sapo_core::qnet`]'s): load a trained agent (safetensors + JSON sidecar) or make a
 //! seeded one, calibrate activation scales on states of training pairs, quantise with the
 //! core's quantiser ([`sapo_core::quantise`]) into a `SAPQ` weight blob, write the `SAPU`
 //! surrogate blob, and measure what quantisation costs.
@@ -417,7 +418,7 @@ pub fn surrogate_blob(s: &Surrogate) -> anyhow::Result<Vec<u8>> {
     Ok(out)
 }
 
-/// What int8 quantisation costs on a set of pairs (episodes in f64 with each policy).
+/// What quantisation costs on a set of pairs (episodes in f64 with each policy).
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct QuantCost {
     /// Pairs evaluated.
@@ -426,26 +427,34 @@ pub struct QuantCost {
     pub actuators: u8,
     /// Decision steps compared (along the f32 agent's trajectory).
     pub steps: usize,
-    /// Steps where the int8 argmax equals the f32 argmax.
+    /// Steps where the quantised argmax equals the f32 argmax.
     pub argmax_agree: usize,
-    /// Pairs whose chosen set (in order) is identical.
+    /// LP check of the top K candidates per step (1 = the plain policy).
+    pub check_top: u8,
+    /// Pairs whose chosen actuators are identical in the same order.
     pub identical_sets: usize,
+    /// Pairs whose chosen actuator sets are equal (order aside; the forces depend only on it).
+    pub same_sets: usize,
     /// Mean final MG with the f32 agent.
     pub mean_mg_f32: f64,
-    /// Mean final MG with the int8 agent.
+    /// Mean final MG with the quantised agent (the field keeps its name for the JSON).
     pub mean_mg_int8: f64,
-    /// Largest `|MG_int8 - MG_f32| / MG_f32` over the pairs.
+    /// Largest `|MG_quant - MG_f32| / MG_f32` over the pairs.
     pub max_rel_mg_diff: f64,
 }
 
-/// Compares the int8 blob with the f32 network on `pairs` (count stop at `actuators`).
+/// Compares the quantised blob with the f32 network on `pairs` (count stop at `actuators`), both
+/// with the LP check of their `check_top` best candidates per step (1 = plain policy; the
+/// argmax agreement is always that of the plain scores).
 pub fn quant_cost(
     net: &FloatNet,
     blob: &[u8],
     s: &Surrogate,
     pairs: &[&Pair],
     actuators: u8,
+    check_top: u8,
 ) -> anyhow::Result<QuantCost> {
+    let k = check_top.max(1);
     check_fits(net, s)?;
     let p = plant(s)?;
     let f32net = net.net()?;
@@ -466,7 +475,9 @@ pub fn quant_cost(
         actuators,
         steps: 0,
         argmax_agree: 0,
+        check_top: k,
         identical_sets: 0,
+        same_sets: 0,
         mean_mg_f32: 0.0,
         mean_mg_int8: 0.0,
         max_rel_mg_diff: 0.0,
@@ -503,13 +514,17 @@ pub fn quant_cost(
             if masked_argmax(&fs, candidates) == masked_argmax(&qs, candidates) {
                 c.argmax_agree += 1;
             }
-            ws.step(&p, &pair.psi, fp.as_mut(), 1)?;
+            ws.step(&p, &pair.psi, fp.as_mut(), k)?;
         }
         let mg_f = ws.mg();
         let set_f: Vec<u8> = ws.lp().set().to_vec();
-        let out_q = sapo_core::episode::run_episode(&p, &pair.psi, stop, &mut qp, 1, &mut ws_q)?;
+        let out_q = sapo_core::episode::run_episode(&p, &pair.psi, stop, &mut qp, k, &mut ws_q)?;
         if out_q.set.as_slice() == set_f.as_slice() {
             c.identical_sets += 1;
+        }
+        let bits = |s: &[u8]| s.iter().fold(0u32, |b, &e| b | (1 << e));
+        if bits(out_q.set.as_slice()) == bits(&set_f) {
+            c.same_sets += 1;
         }
         c.mean_mg_f32 += mg_f;
         c.mean_mg_int8 += out_q.mg;

@@ -38,7 +38,7 @@ fn checkpoint_round_trip_and_export() {
         (s.n, s.m, (32, 24), Features::PaperDelta)
     );
     let pairs = inst.pairs_of(Some(sapo::Split::Test));
-    let c = quant_cost(&net, &blob, s, &pairs[..5], 5).unwrap();
+    let c = quant_cost(&net, &blob, s, &pairs[..5], 5, 1).unwrap();
     assert_eq!(c.steps, 25);
     assert!(c.argmax_agree <= c.steps && c.mean_mg_f32 > 0.0 && c.mean_mg_int8 > 0.0);
     eprintln!(

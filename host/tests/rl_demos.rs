@@ -36,6 +36,12 @@ fn demonstrations_walk_the_optimal_sets() -> R {
             .iter()
             .all(|t| mask & (1 << t.action) != 0 && t.pair as usize == pair));
         assert_eq!(walk[3].next.set, mask);
+        // The margin's expert actions: the optimal members not yet chosen (4, 3, 2, 1 of them).
+        for (k, t) in walk.iter().enumerate() {
+            assert_eq!(t.expert, mask & !t.state.set);
+            assert_eq!(t.expert.count_ones() as usize, 4 - k);
+            assert!(t.expert & (1 << t.action) != 0);
+        }
         assert!(walk[3].done && walk[..3].iter().all(|t| !t.done));
         // Rewards telescope to the optimum: sum r_t ||delta_t|| = f(0) - f(S*).
         env.reset(pair)?;

@@ -1,5 +1,5 @@
-//! The two artefacts the host bakes into the controller image, as wire formats: the int8
-//! weight blob (`weights.bin`, magic `SAPQ`) and the surrogate blob (`surrogate.bin`, magic
+//! The two artefacts the host bakes into the controller image, as wire formats: the quantised
+//! (int8 weights, int16 activations) weight blob (`weights.bin`, magic `SAPQ`) and the surrogate blob (`surrogate.bin`, magic
 //! `SAPU`). Both are parsed **in place**: the parsed views borrow the weights and `U` from the
 //! byte slice (flash on the controller), nothing is copied.
 //!
@@ -16,7 +16,13 @@
 //! Checks run in this order and the first failure is reported: length >= 16, magic, version,
 //! reserved, `payload_len` against the actual length, CRC, payload decode, payload semantics.
 //!
-//! # Weight payload (`SAPQ` v1): postcard
+//! # Weight payload (`SAPQ` v2): postcard
+//!
+//! Version history: v1 had int8 activations (inputs symmetric int8, hidden activations
+//! asymmetric int8 with zero point `-128`); v2 (this build) has int16 activations (inputs and
+//! hidden activations symmetric int16, every activation zero point 0). The field layout is the
+//! same, but the scales and multipliers of a v1 blob mean something else, so a v1 blob is
+//! rejected with [`BlobError::UnsupportedVersion`]`(1)`; re-export it.
 //!
 //! The payload is one [`QNetWire`] in postcard's wire format (postcard 1.x spec: unsigned
 //! integers `> u8` as LEB128 varints, signed ones zigzag + varint, `u8`/`i8` as one byte, `f32`
@@ -30,20 +36,22 @@
 //! | `features`     | `u8`                 | 0 = `paper` (`[u, psi]`), 1 = `paper+delta`       |
 //! | `in_dim`       | `u16`                | `blocks * n`                                     |
 //! | `lo`, `hi`     | `[f32]` (len `m`)    | force bounds per actuator (lbf), `lo <= 0 <= hi`, `lo < hi` |
-//! | `input_scale`  | `[f32]` (len blocks) | symmetric input scale per block, `> 0`           |
+//! | `input_scale`  | `[f32]` (len blocks) | symmetric int16 input scale per block, `> 0`     |
 //! | `block_mult`   | `[(i32, i8)]` (len blocks) | Q31 multiplier and shift of `s_b / s_0`; entry 0 is `(1<<30, 1)` |
 //! | `enc1`, `enc2`, `adv` | [`LayerWire`] | the three layers                                 |
 //! | `out_scale`    | `f32`                | advantage per unit of the head accumulator, `> 0` |
 //!
 //! A [`LayerWire`] is `out_dim: u16, in_dim: u16, s_in: f32, zp_in: i8, s_out: f32, zp_out: i8`,
 //! then five byte strings: `weights` (`out_dim * in_dim` int8, row-major `out x in`, in
-//! `[-127, 127]`), `w_scale` (`f32` LE per channel, `> 0`), `bias` (`i32` LE per channel, the
-//! input zero point folded in), `mult` (`i32` LE per channel, in `[2^30, 2^31)` or 0) and
-//! `shift` (`i8` per channel, in `[-31, 30]`). The head (`adv`) has `out_dim = 1`, empty
-//! `mult` and `shift`, and `s_out = 0`, `zp_out = 0` (it is not requantised). Shapes chain:
-//! `enc1.in_dim = in_dim`, `enc2.in_dim = enc1.out_dim`, `adv.in_dim = enc2.out_dim`; hidden
-//! widths are `<= H_MAX`; `enc1.zp_in = 0`, `enc1.s_in = input_scale[0]`, and each later
-//! layer's `(s_in, zp_in)` equals the previous layer's `(s_out, zp_out)`.
+//! `[-127, 127]`), `w_scale` (`f32` LE per channel, `> 0`), `bias` (`i32` LE per channel, at
+//! the accumulator scale `s_in w_scale[c]`), `mult` (`i32` LE per channel, in `[2^30, 2^31)`
+//! or 0) and `shift` (`i8` per channel, in `[-31, 30]`). `s_out` is the scale of the layer's
+//! int16 output (`h = s_out q`, `q` in `[0, 32767]`). The zero points must be 0 in v2 (the
+//! fields are kept so that an asymmetric variant needs no layout change). The head (`adv`) has
+//! `out_dim = 1`, empty `mult` and `shift`, and `s_out = 0`, `zp_out = 0` (it is not
+//! requantised). Shapes chain: `enc1.in_dim = in_dim`, `enc2.in_dim = enc1.out_dim`,
+//! `adv.in_dim = enc2.out_dim`; hidden widths are `<= H_MAX`; `enc1.s_in = input_scale[0]`,
+//! and each later layer's `s_in` equals the previous layer's `s_out`.
 //!
 //! The byte strings are borrowed: int8 weights need no alignment, and the per-channel `i32`/`f32`
 //! values are read with `from_le_bytes` (a handful per output channel, off the hot loop).
@@ -84,8 +92,8 @@ use serde::{Deserialize, Serialize};
 pub const QNET_MAGIC: [u8; 4] = *b"SAPQ";
 /// Magic of the surrogate blob.
 pub const SURROGATE_MAGIC: [u8; 4] = *b"SAPU";
-/// Current weight-blob format version.
-pub const QNET_VERSION: u16 = 1;
+/// Current weight-blob format version (2: int16 activations; 1 had int8 ones, rejected).
+pub const QNET_VERSION: u16 = 2;
 /// Current surrogate-blob format version.
 pub const SURROGATE_VERSION: u16 = 1;
 /// Size of the common header.
@@ -180,11 +188,11 @@ pub struct LayerWire<'a> {
     pub in_dim: u16,
     /// Input scale.
     pub s_in: f32,
-    /// Input zero point (folded into `bias`).
+    /// Input zero point (0: symmetric int16 activations).
     pub zp_in: i8,
     /// Output scale (0 for the head).
     pub s_out: f32,
-    /// Output zero point (0 for the head).
+    /// Output zero point (0).
     pub zp_out: i8,
     /// int8 weights, row-major `out x in`.
     #[serde(borrow)]
@@ -192,7 +200,7 @@ pub struct LayerWire<'a> {
     /// f32 LE weight scale per channel.
     #[serde(borrow)]
     pub w_scale: Bytes<'a>,
-    /// i32 LE folded bias per channel.
+    /// i32 LE bias per channel (accumulator scale).
     #[serde(borrow)]
     pub bias: Bytes<'a>,
     /// i32 LE Q31 multiplier per channel (empty for the head).
@@ -438,6 +446,11 @@ fn layer<'a>(w: &LayerWire<'a>, in_dim: usize, hidden: bool) -> Result<QLayer<'a
         }
     } else if !w.mult.0.is_empty() || !w.shift.0.is_empty() || w.s_out != 0.0 || w.zp_out != 0 {
         return Err(BlobError::Shape("the head is not requantised"));
+    }
+    if w.zp_in != 0 || w.zp_out != 0 {
+        return Err(BlobError::Value(
+            "activation zero point (int16 activations are symmetric)",
+        ));
     }
     Ok(QLayer {
         out_dim: out,

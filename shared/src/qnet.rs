@@ -1,5 +1,6 @@
-//! The int8 Q-network the controller runs: a per-candidate MLP scored row by row, with a
-//! masked argmax over the candidates.
+//! The quantised Q-network the controller runs (int8 weights, int16 activations, int32
+//! accumulators): a per-candidate MLP scored row by row, with a masked argmax over the
+//! candidates.
 //!
 //! # The network
 //! For every unchosen actuator `e` the input row is `x_e = [u_e | psi | (delta)]`, blocks of `n`
@@ -13,38 +14,61 @@
 //!   A  = w3 . h2 + b3         w3: 1 x H2        (the advantage head; argmax Q = argmax A)
 //! ```
 //!
-//! # Quantisation (TFLite's int8 scheme, see `docs/embedded-lp-and-int8.md` section 3)
+//! # Quantisation (TFLite's 16x8 scheme: int8 weights, int16 activations)
 //! - Weights: symmetric int8 in `[-127, 127]` per output channel, `W = s_w[c] q_w`.
-//! - Inputs: symmetric int8 per block (`x_b = s_b q_b`, zero point 0): the blocks are unit
-//!   vectors but their entries are distributed differently (a projected actuator column is
-//!   peaked, the gap is spread), so each block gets its own calibrated scale.
-//! - Hidden activations: asymmetric int8 per tensor (`h = s_h (q_h - zp_h)`, `zp_h = -128`:
-//!   after ReLU only `[0, max]` is used, so the whole 8-bit range covers it). The zero point of
-//!   a layer's input is folded into its int32 bias offline (`b' = b - zp_in sum_j q_w[c, j]`).
+//! - Inputs: symmetric int16 in `[-32767, 32767]` per block (`x_b = s_b q_b`, zero point 0,
+//!   [`quantize_symmetric_i16`]): the blocks are unit vectors but their entries are
+//!   distributed differently (a projected actuator column is peaked, the gap is spread), so
+//!   each block gets its own calibrated scale.
+//! - Hidden activations: symmetric int16 per tensor with zero point 0 (`h = s_h q_h`): after
+//!   the ReLU only `[0, max]` is used, so the codes are `[0, 32767]` (15 bits; an asymmetric
+//!   zero point `-32768` would add one bit, which is worth nothing at this resolution and
+//!   would need a zero-point fold into the bias; TFLite's 16x8 scheme is symmetric too).
 //! - Biases: int32 at the accumulator scale `s_in s_w[c]`.
-//! - Requantisation: `q_out = clamp(zp_out + MBQM(acc, M_c), zp_out, 127)` with
-//!   `M_c = s_in s_w[c] / s_out` as a Q31 multiplier and a shift ([`quantize_multiplier`],
+//! - Requantisation: `q_out = clamp(MBQM(acc, M_c), 0, 32767)` with `M_c = s_in s_w[c] /
+//!   s_out` as a Q31 multiplier and a shift ([`quantize_multiplier`],
 //!   [`multiply_by_quantized_multiplier`], bit-exact with TFLite's reference / gemmlowp); the
-//!   lower clamp at `zp_out` is the fused ReLU.
+//!   lower clamp at 0 is the fused ReLU.
 //! - The head is not requantised: `A = out_scale * acc` with `out_scale = s_h2 s_w3` is the
 //!   same positive factor for every row, so the argmax is taken on exact integers.
+//!
+//! Why int16 activations: with int8 activations (format v1) the per-step argmax of a trained
+//! agent agreed with the f32 network on only ~85 % of steps; quantising only the weights kept
+//! ~96 %, so the activations were the loss. On the Cortex-M4 kernel below int16 activations
+//! cost nothing: the activations were already widened to 16-bit halves for `SMLAD`.
+//!
+//! # Accumulator bounds (no overflow in the dot products)
+//! Every block dot product is exact in `i32`: it has at most `N_MAX = 512` terms (a layer-1
+//! block has `n <= N_MAX`, hidden layers `<= H_MAX = 128`), `|q_w| <= 127` and `|q_x| <=
+//! 32767` (the input quantiser saturates at `+-32767`, never `-32768`; hidden codes are in
+//! `[0, 32767]`), so `|acc| <= 512 * 127 * 32767 = 2,130,641,408 < 2^31 - 1` (only just: `|x|`
+//! must stay below `2^31 / (512 * 127) ~ 33,025`). Hidden layers and the head stay below
+//! `128 * 127 * 32767 ~ 2^29`. The sums that follow are saturating, not wrapping: layer 1's
+//! block dots (the shared ones rescaled, see below) plus the bias, and the head's bias.
+//! Saturation can only happen for a pre-activation beyond `2^31` accumulator LSBs; towards
+//! `-inf` it gives the exact result (the ReLU clamps to 0), towards `+inf` it gives
+//! `min(32767, MBQM(2^31 - 1, M_c))`, which is the exact 32767 unless `M_c < 2^-16`, i.e.
+//! unless the calibrated output range itself exceeds the accumulator.
 //!
 //! # The layer-1 split (why [`QNet::begin_step`] exists)
 //! Layer 1 is linear, so `W1 x_e = W1u u_e + W1p psi (+ W1d delta)`, and the `psi`/`delta`
 //! blocks are the same for every row of a step. [`QNet::begin_step`] computes
 //! `W1p psi + W1d delta` once per step (rescaled into the accumulator scale of the `u` block by
 //! a per-tensor Q31 multiplier `s_p / s_u`: the `s_w[c]` factor cancels) and
-//! [`QNet::row_advantage`] only does `W1u u_e`: at n = 354 this halves (thirds) layer 1.
+//! [`QNet::row_advantage`] only does `W1u u_e`: at n = 354 this halves (thirds) layer 1. Each
+//! shared block's dot product is exact (bound above) before it is rescaled.
 //! [`QNet::row_advantage_pair`] scores two candidates per pass over the weights.
 //!
 //! # Inner product
-//! The hot loop is `i8 x i8 -> i32`. The activation vector is packed once per row into the
-//! order of the Cortex-M4 `SXTB16` instruction (pairs `(x0, x2)`, `(x1, x3)` as 16-bit halves),
-//! and each 32-bit weight word is split with `SXTB16` / `SXTB16 ROR 8` and accumulated with two
-//! `SMLAD`s: 4 MACs in ~6 instructions. On `target_arch = "arm"` the three instructions are
-//! inline assembly (the target must be ARMv7E-M, i.e. have the DSP extension); elsewhere
-//! [`kernel`] emulates them bit for bit, so the host runs the same algorithm, and the firmware
-//! self-check compares the assembly against the portable [`kernel::dot_ref`].
+//! The hot loop is `i8 x i16 -> i32`. The int16 activation vector is packed once per row into
+//! the order of the Cortex-M4 `SXTB16` instruction (pairs `(x0, x2)`, `(x1, x3)` as 16-bit
+//! halves), and each 32-bit word of four int8 weights is split with `SXTB16` / `SXTB16 ROR 8`
+//! into the matching halfword pairs and accumulated with two `SMLAD`s (signed 16 x 16
+//! products): 4 MACs in ~6 instructions, the same as with int8 activations. On `target_arch =
+//! "arm"` the three instructions are inline assembly (the target must be ARMv7E-M, i.e. have
+//! the DSP extension); elsewhere [`kernel`] emulates them bit for bit, so the host runs the
+//! same algorithm, and the firmware self-check compares the assembly against the portable
+//! [`kernel::dot_ref`].
 //!
 //! **Note:** a [`QNet`] borrows its weights (from flash on the controller, see
 //! [`crate::blob`]); it is validated once when parsed, so the forward pass indexes without
@@ -204,9 +228,9 @@ pub fn multiply_by_quantized_multiplier(x: i32, q: i32, shift: i32) -> i32 {
     rounding_divide_by_pot(saturating_rounding_doubling_high_mul(xs, q), right)
 }
 
-/// Symmetric int8 quantisation of one input value (`inv_scale = 1 / s`), rounding half away
-/// from zero and saturating at `+-127`. The host exporter and the tests use this very function,
-/// so the two sides cannot round differently. The caller guarantees `v` is finite.
+/// Symmetric int8 quantisation of one weight (`inv_scale = 1 / s`), rounding half away from
+/// zero and saturating at `+-127`. The offline quantiser ([`crate::quantise`]) uses it for the
+/// weights. The caller guarantees `v` is finite.
 #[inline]
 pub fn quantize_symmetric(v: f32, inv_scale: f32) -> i8 {
     let t = v * inv_scale;
@@ -215,9 +239,25 @@ pub fn quantize_symmetric(v: f32, inv_scale: f32) -> i8 {
     (r as i32).clamp(-127, 127) as i8
 }
 
+/// Largest int16 activation code: inputs are symmetric in `[-ACT_MAX, ACT_MAX]`, hidden
+/// activations (after the fused ReLU) in `[0, ACT_MAX]`.
+pub const ACT_MAX: i16 = 32767;
+
+/// Symmetric int16 quantisation of one activation (`inv_scale = 1 / s`), rounding half away
+/// from zero and saturating at `+-32767` (never `-32768`, so the range stays symmetric and the
+/// accumulator bound of the module docs holds). The host exporter and the tests use this very
+/// function. The caller guarantees `v` is finite (a NaN would map to 0).
+#[inline]
+pub fn quantize_symmetric_i16(v: f32, inv_scale: f32) -> i16 {
+    let t = v * inv_scale;
+    let r = if t >= 0.0 { t + 0.5 } else { t - 0.5 };
+    // `as` saturates (and maps NaN to 0); the clamp keeps the range symmetric.
+    (r as i32).clamp(-(ACT_MAX as i32), ACT_MAX as i32) as i16
+}
+
 // ------------------------------------------------------------------------------------------
 
-/// The int8 inner-product kernels (see the module docs for the packing).
+/// The int8-weight x int16-activation inner-product kernels (see the module docs for the packing).
 pub mod kernel {
     /// Bit-exact software versions of `SXTB16`, `SXTB16 ROR #8` and `SMLAD`, used on every
     /// target that is not ARM and by the tests that check the packing on the host.
@@ -287,7 +327,7 @@ pub mod kernel {
     /// Whether the kernels use the real DSP instructions (`true` on ARM).
     pub const NATIVE_DSP: bool = cfg!(target_arch = "arm");
 
-    /// Words needed to pack `len` values (two per group of four; the tail stays `i8`).
+    /// Words needed to pack `len` values (two per group of four; the tail stays `i16`).
     #[inline]
     pub const fn packed_words(len: usize) -> usize {
         (len / 4) * 2
@@ -299,7 +339,7 @@ pub mod kernel {
     ///
     /// Returns the number of words written; `out` must hold [`packed_words`]`(x.len())`
     /// (extra values of `x` are not packed if it is shorter).
-    pub fn pack(x: &[i8], out: &mut [u32]) -> usize {
+    pub fn pack(x: &[i16], out: &mut [u32]) -> usize {
         let mut w = 0;
         for (g, o) in x.chunks_exact(4).zip(out.chunks_exact_mut(2)) {
             o[0] = pair(g[0], g[2]);
@@ -311,7 +351,7 @@ pub mod kernel {
 
     /// Packs two vectors of equal length interleaved for [`dot_pair_packed`]: group `g` is
     /// `[a02, a13, b02, b13]` (four words). Returns the words written.
-    pub fn pack_pair(xa: &[i8], xb: &[i8], out: &mut [u32]) -> usize {
+    pub fn pack_pair(xa: &[i16], xb: &[i16], out: &mut [u32]) -> usize {
         let mut w = 0;
         for ((ga, gb), o) in xa
             .chunks_exact(4)
@@ -328,8 +368,8 @@ pub mod kernel {
     }
 
     #[inline(always)]
-    pub(crate) fn pair(lo: i8, hi: i8) -> u32 {
-        (lo as i16 as u16 as u32) | ((hi as i16 as u16 as u32) << 16)
+    pub(crate) fn pair(lo: i16, hi: i16) -> u32 {
+        (lo as u16 as u32) | ((hi as u16 as u32) << 16)
     }
 
     #[inline(always)]
@@ -339,30 +379,34 @@ pub mod kernel {
         u32::from_le_bytes([w[0] as u8, w[1] as u8, w[2] as u8, w[3] as u8])
     }
 
-    /// The portable reference `sum_i w_i x_i` (four independent accumulators).
-    pub fn dot_ref(w: &[i8], x: &[i8]) -> i32 {
+    /// The portable reference `sum_i w_i x_i` of int8 weights and int16 activations (four
+    /// independent accumulators; exact, i.e. no overflow, while `len * 127 * 32768 < 2^31`,
+    /// which holds for `len <= N_MAX`, see the module docs).
+    pub fn dot_ref(w: &[i8], x: &[i16]) -> i32 {
         let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
         let mut wc = w.chunks_exact(4);
         let mut xc = x.chunks_exact(4);
         for (a, b) in (&mut wc).zip(&mut xc) {
-            a0 += a[0] as i32 * b[0] as i32;
-            a1 += a[1] as i32 * b[1] as i32;
-            a2 += a[2] as i32 * b[2] as i32;
-            a3 += a[3] as i32 * b[3] as i32;
+            a0 = a0.wrapping_add(a[0] as i32 * b[0] as i32);
+            a1 = a1.wrapping_add(a[1] as i32 * b[1] as i32);
+            a2 = a2.wrapping_add(a[2] as i32 * b[2] as i32);
+            a3 = a3.wrapping_add(a[3] as i32 * b[3] as i32);
         }
-        let tail: i32 = wc
+        let tail = wc
             .remainder()
             .iter()
             .zip(xc.remainder())
-            .map(|(&a, &b)| a as i32 * b as i32)
-            .sum();
-        a0 + a1 + a2 + a3 + tail
+            .fold(0i32, |s, (&a, &b)| s.wrapping_add(a as i32 * b as i32));
+        a0.wrapping_add(a1)
+            .wrapping_add(a2)
+            .wrapping_add(a3)
+            .wrapping_add(tail)
     }
 
     /// `(wa . x, wb . x)` with `x` given packed (`xp`, from [`pack`]) plus its unpacked tail
     /// values (`xt = &x[4 * (len / 4)..]`). `wa`, `wb` have the length of `x`.
     #[inline]
-    pub fn dot2_packed(wa: &[i8], wb: &[i8], xp: &[u32], xt: &[i8]) -> (i32, i32) {
+    pub fn dot2_packed(wa: &[i8], wb: &[i8], xp: &[u32], xt: &[i16]) -> (i32, i32) {
         // One index over slices cut to a common length, so that the bounds checks fold away
         // and the loop keeps its two accumulators and three pointers in registers.
         let groups = (wa.len() / 4).min(wb.len() / 4).min(xp.len() / 2);
@@ -380,8 +424,8 @@ pub mod kernel {
             sb = isa::smlad(isa::sxtb16_ror8(wb), x13, sb);
         }
         for ((&a, &b), &x) in at.iter().zip(bt).zip(xt) {
-            sa += a as i32 * x as i32;
-            sb += b as i32 * x as i32;
+            sa = sa.wrapping_add(a as i32 * x as i32);
+            sb = sb.wrapping_add(b as i32 * x as i32);
         }
         (sa, sb)
     }
@@ -390,14 +434,14 @@ pub mod kernel {
     /// `ta`, `tb` unpacked). Each weight word is loaded and split once for both inputs, which
     /// is what makes scoring two candidates together cheaper than one at a time.
     #[inline(always)]
-    pub fn dot_pair_packed(w: &[i8], xp: &[u32], ta: &[i8], tb: &[i8]) -> (i32, i32) {
+    pub fn dot_pair_packed(w: &[i8], xp: &[u32], ta: &[i16], tb: &[i16]) -> (i32, i32) {
         let groups = (w.len() / 4).min(xp.len() / 4);
         let (w4, wt) = w.split_at(4 * groups);
         let x4 = &xp[..4 * groups];
         let (mut sa, mut sb) = pair_groups(w4, x4);
         for ((&a, &x), &y) in wt.iter().zip(ta).zip(tb) {
-            sa += a as i32 * x as i32;
-            sb += a as i32 * y as i32;
+            sa = sa.wrapping_add(a as i32 * x as i32);
+            sb = sb.wrapping_add(a as i32 * y as i32);
         }
         (sa, sb)
     }
@@ -484,7 +528,7 @@ pub mod kernel {
 
     /// `w . x` with `x` packed as for [`dot2_packed`].
     #[inline]
-    pub fn dot1_packed(w: &[i8], xp: &[u32], xt: &[i8]) -> i32 {
+    pub fn dot1_packed(w: &[i8], xp: &[u32], xt: &[i16]) -> i32 {
         let mut s = 0i32;
         let mut c = w.chunks_exact(4);
         for (a, x) in (&mut c).zip(xp.chunks_exact(2)) {
@@ -493,7 +537,7 @@ pub mod kernel {
             s = isa::smlad(isa::sxtb16_ror8(wa), x[1], s);
         }
         for (&a, &x) in c.remainder().iter().zip(xt) {
-            s += a as i32 * x as i32;
+            s = s.wrapping_add(a as i32 * x as i32);
         }
         s
     }
@@ -510,7 +554,7 @@ pub struct QLayer<'a> {
     pub(crate) w: &'a [i8],
     /// Per-channel weight scale, f32 little-endian (for the dequantised reference only).
     pub(crate) w_scale: &'a [u8],
-    /// Per-channel int32 bias, little-endian, input zero point folded in.
+    /// Per-channel int32 bias, little-endian, at the accumulator scale `s_in s_w[c]`.
     pub(crate) bias: &'a [u8],
     /// Per-channel Q31 multiplier (i32 LE) and shift (i8); empty for the head.
     pub(crate) mult: &'a [u8],
@@ -542,7 +586,7 @@ impl<'a> QLayer<'a> {
     pub fn output_quant(&self) -> (f32, i32) {
         (self.s_out, self.zp_out)
     }
-    /// Input zero point (folded into the bias).
+    /// Input zero point (0 in the current format; would be folded into the bias).
     pub fn input_zero_point(&self) -> i32 {
         self.zp_in
     }
@@ -585,7 +629,7 @@ fn le_f32(b: &[u8], i: usize) -> f32 {
     f32::from_bits(le_i32(b, i) as u32)
 }
 
-/// The int8 network, borrowed from a weight blob ([`crate::blob::parse_qnet`]).
+/// The quantised network, borrowed from a weight blob ([`crate::blob::parse_qnet`]).
 #[derive(Clone, Copy, Debug)]
 pub struct QNet<'a> {
     pub(crate) n: usize,
@@ -621,23 +665,23 @@ impl Requant {
     };
 }
 
-/// Working memory of the int8 forward pass (no heap; ~8 KB at the default capacities).
+/// Working memory of the quantised forward pass (no heap; ~10 KB at the default capacities).
 #[derive(Clone, Debug)]
 pub struct QScratch {
     /// Packed `u` block (or hidden activations), SXTB16 order.
     packed: [u32; kernel::packed_words(N_MAX)],
     /// Unpacked quantised values of the current input (the tail is read from here).
-    q: [i8; N_MAX],
+    q: [i16; N_MAX],
     /// The second candidate of a pair ([`QNet::row_advantage_pair`]).
-    q2: [i8; N_MAX],
+    q2: [i16; N_MAX],
     /// Two inputs packed together ([`kernel::pack_pair`]).
     packed2: [u32; 2 * kernel::packed_words(N_MAX)],
-    h1b: [i8; H_MAX],
-    h2b: [i8; H_MAX],
+    h1b: [i16; H_MAX],
+    h2b: [i16; H_MAX],
     /// `W1p psi + W1d delta` in the accumulator scale of the `u` block, per channel.
     shared: [i32; H_MAX],
-    h1: [i8; H_MAX],
-    h2: [i8; H_MAX],
+    h1: [i16; H_MAX],
+    h2: [i16; H_MAX],
     /// Per-channel requantisation of layers 1 and 2, decoded from the blob once per step so
     /// that the per-row loops read plain arrays.
     p1: [Requant; H_MAX],
@@ -672,13 +716,13 @@ impl QScratch {
         }
     }
 
-    /// Layer-1 outputs (int8, zero point `-128`) of the last row scored alone.
-    pub fn h1(&self, len: usize) -> &[i8] {
+    /// Layer-1 outputs (int16 in `[0, 32767]`, zero point 0) of the last row scored alone.
+    pub fn h1(&self, len: usize) -> &[i16] {
         &self.h1[..len.min(H_MAX)]
     }
 
     /// Layer-2 outputs of the last row scored alone.
-    pub fn h2(&self, len: usize) -> &[i8] {
+    pub fn h2(&self, len: usize) -> &[i16] {
         &self.h2[..len.min(H_MAX)]
     }
 
@@ -786,7 +830,7 @@ impl<'a> QNet<'a> {
             let blk = &shared[b * n..(b + 1) * n];
             let inv = self.in_inv[b + 1];
             for (q, &v) in s.q[..n].iter_mut().zip(blk) {
-                *q = quantize_symmetric(v, inv);
+                *q = quantize_symmetric_i16(v, inv);
             }
             let words = kernel::pack(&s.q[..n], &mut s.packed);
             let (xp, xt) = (&s.packed[..words], &s.q[full..n]);
@@ -797,13 +841,16 @@ impl<'a> QNet<'a> {
                 let ra = &self.l1.row(c)[off..off + n];
                 let rb = &self.l1.row(c + 1)[off..off + n];
                 let (a, bb) = kernel::dot2_packed(ra, rb, xp, xt);
-                s.shared[c] += multiply_by_quantized_multiplier(a, bq, bs);
-                s.shared[c + 1] += multiply_by_quantized_multiplier(bb, bq, bs);
+                s.shared[c] =
+                    s.shared[c].saturating_add(multiply_by_quantized_multiplier(a, bq, bs));
+                s.shared[c + 1] =
+                    s.shared[c + 1].saturating_add(multiply_by_quantized_multiplier(bb, bq, bs));
                 c += 2;
             }
             if c < h1 {
                 let a = kernel::dot1_packed(&self.l1.row(c)[off..off + n], xp, xt);
-                s.shared[c] += multiply_by_quantized_multiplier(a, bq, bs);
+                s.shared[c] =
+                    s.shared[c].saturating_add(multiply_by_quantized_multiplier(a, bq, bs));
             }
         }
         s.step_ready = true;
@@ -811,7 +858,7 @@ impl<'a> QNet<'a> {
     }
 
     /// The advantage of one row of the current step, given its `u` block (length n).
-    /// The int8 activations stay readable in the scratch ([`QScratch::h1`], [`QScratch::h2`]).
+    /// The int16 activations stay readable in the scratch ([`QScratch::h1`], [`QScratch::h2`]).
     pub fn row_advantage(&self, u: &[f32], s: &mut QScratch) -> Result<f32, QNetError> {
         if !s.step_ready {
             return Err(QNetError::NoStep);
@@ -823,7 +870,7 @@ impl<'a> QNet<'a> {
         check_finite("u block", u)?;
         let inv = self.in_inv[0];
         for (q, &v) in s.q[..n].iter_mut().zip(u) {
-            *q = quantize_symmetric(v, inv);
+            *q = quantize_symmetric_i16(v, inv);
         }
         let acc = self.forward_from_quantised_u(s);
         Ok(self.out_scale * acc as f32)
@@ -842,13 +889,13 @@ impl<'a> QNet<'a> {
             let mut c = 0;
             while c + 1 < h {
                 let (a, b) = kernel::dot2_packed(&l.row(c)[..n], &l.row(c + 1)[..n], xp, xt);
-                s.h1[c] = requant(&s.p1[c], l.zp_out, a.wrapping_add(s.shared[c]));
-                s.h1[c + 1] = requant(&s.p1[c + 1], l.zp_out, b.wrapping_add(s.shared[c + 1]));
+                s.h1[c] = requant(&s.p1[c], a.saturating_add(s.shared[c]));
+                s.h1[c + 1] = requant(&s.p1[c + 1], b.saturating_add(s.shared[c + 1]));
                 c += 2;
             }
             if c < h {
                 let a = kernel::dot1_packed(&l.row(c)[..n], xp, xt);
-                s.h1[c] = requant(&s.p1[c], l.zp_out, a.wrapping_add(s.shared[c]));
+                s.h1[c] = requant(&s.p1[c], a.saturating_add(s.shared[c]));
             }
         }
         // Layer 2.
@@ -862,13 +909,13 @@ impl<'a> QNet<'a> {
             let mut c = 0;
             while c + 1 < h {
                 let (a, b) = kernel::dot2_packed(l.row(c), l.row(c + 1), xp, xt);
-                s.h2[c] = requant(&s.p2[c], l.zp_out, a);
-                s.h2[c + 1] = requant(&s.p2[c + 1], l.zp_out, b);
+                s.h2[c] = requant(&s.p2[c], a);
+                s.h2[c + 1] = requant(&s.p2[c + 1], b);
                 c += 2;
             }
             if c < h {
                 let a = kernel::dot1_packed(l.row(c), xp, xt);
-                s.h2[c] = requant(&s.p2[c], l.zp_out, a);
+                s.h2[c] = requant(&s.p2[c], a);
             }
         }
         // Head (one channel, not requantised).
@@ -876,7 +923,7 @@ impl<'a> QNet<'a> {
         let words = kernel::pack(&s.h2[..h2], &mut s.packed);
         let full = 4 * (h2 / 4);
         let acc = kernel::dot1_packed(self.head.row(0), &s.packed[..words], &s.h2[full..h2]);
-        s.head_acc = acc.wrapping_add(self.head.bias(0));
+        s.head_acc = acc.saturating_add(self.head.bias(0));
         s.head_acc
     }
 
@@ -909,8 +956,8 @@ impl<'a> QNet<'a> {
             .zip(s.q2[..n].iter_mut())
             .zip(ua.iter().zip(ub))
         {
-            *qa = quantize_symmetric(va, inv);
-            *qb = quantize_symmetric(vb, inv);
+            *qa = quantize_symmetric_i16(va, inv);
+            *qb = quantize_symmetric_i16(vb, inv);
         }
         let full = 4 * (n / 4);
         // Layer 1 (u block; the shared blocks' part comes from begin_step).
@@ -920,8 +967,8 @@ impl<'a> QNet<'a> {
             let (xp, ta, tb) = (&s.packed2[..words], &s.q[full..n], &s.q2[full..n]);
             for c in 0..l.out_dim {
                 let (a, b) = kernel::dot_pair_packed(&l.row(c)[..n], xp, ta, tb);
-                s.h1[c] = requant(&s.p1[c], l.zp_out, a.wrapping_add(s.shared[c]));
-                s.h1b[c] = requant(&s.p1[c], l.zp_out, b.wrapping_add(s.shared[c]));
+                s.h1[c] = requant(&s.p1[c], a.saturating_add(s.shared[c]));
+                s.h1b[c] = requant(&s.p1[c], b.saturating_add(s.shared[c]));
             }
         }
         // Layer 2.
@@ -933,8 +980,8 @@ impl<'a> QNet<'a> {
             let (xp, ta, tb) = (&s.packed2[..words], &s.h1[full1..h1], &s.h1b[full1..h1]);
             for c in 0..l.out_dim {
                 let (a, b) = kernel::dot_pair_packed(l.row(c), xp, ta, tb);
-                s.h2[c] = requant(&s.p2[c], l.zp_out, a);
-                s.h2b[c] = requant(&s.p2[c], l.zp_out, b);
+                s.h2[c] = requant(&s.p2[c], a);
+                s.h2b[c] = requant(&s.p2[c], b);
             }
         }
         // Head.
@@ -948,10 +995,10 @@ impl<'a> QNet<'a> {
             &s.h2b[full2..h2],
         );
         let bias = self.head.bias(0);
-        s.head_acc = b.wrapping_add(bias);
+        s.head_acc = b.saturating_add(bias);
         Ok((
-            self.out_scale * a.wrapping_add(bias) as f32,
-            self.out_scale * b.wrapping_add(bias) as f32,
+            self.out_scale * a.saturating_add(bias) as f32,
+            self.out_scale * b.saturating_add(bias) as f32,
         ))
     }
 
@@ -1013,7 +1060,7 @@ impl<'a> QNet<'a> {
         masked_argmax(&out[..self.m], candidates).ok_or(QNetError::NoCandidate)
     }
 
-    /// The int8 advantage of one full row `x` (length `in_dim`).
+    /// The quantised advantage of one full row `x` (length `in_dim`).
     pub fn score_row(&self, x: &[f32], s: &mut QScratch) -> Result<f32, QNetError> {
         let d = self.in_dim();
         if x.len() != d {
@@ -1056,7 +1103,7 @@ impl<'a> QNet<'a> {
         Ok(a3[0])
     }
 
-    /// Dequantises the input blocks the way the int8 pass sees them (`s_b q_b`), for the
+    /// Dequantises the input blocks the way the quantised pass sees them (`s_b q_b`), for the
     /// per-layer tolerance tests. `x` and `out` have length `in_dim`.
     pub fn fake_quantise_input(&self, x: &[f32], out: &mut [f32]) -> Result<(), QNetError> {
         let d = self.in_dim();
@@ -1066,15 +1113,15 @@ impl<'a> QNet<'a> {
         check_finite("row", x)?;
         for (i, (o, &v)) in out.iter_mut().zip(x).enumerate() {
             let b = i / self.n;
-            *o = quantize_symmetric(v, self.in_inv[b]) as f32 * self.in_scale[b];
+            *o = quantize_symmetric_i16(v, self.in_inv[b]) as f32 * self.in_scale[b];
         }
         Ok(())
     }
 
     /// The real-valued layer `l` (0, 1, 2) on a real input, over dequantised weights, expressed
-    /// in the output's quantised units (`y / s_out + zp_out`, clamped to `[zp_out, 127]` for the
-    /// hidden layers; the head in accumulator units `y / out_scale`). The int8 result of the
-    /// same layer on the same (quantised) input must be within 1 LSB of this.
+    /// in the output's quantised units (`y / s_out`, clamped to `[0, 32767]` for the hidden
+    /// layers; the head in accumulator units `y / out_scale`). The quantised result of the same
+    /// layer on the same (quantised) input must be within 1 LSB of this.
     pub fn layer_reference_lsb(&self, l: usize, x: &[f32], out: &mut [f32]) {
         let layer = match l {
             0 => &self.l1,
@@ -1086,7 +1133,7 @@ impl<'a> QNet<'a> {
         dequant_layer(layer, x, &mut y, hidden);
         for (c, o) in out.iter_mut().enumerate().take(layer.out_dim) {
             *o = if hidden {
-                (y[c] / layer.s_out + layer.zp_out as f32).clamp(layer.zp_out as f32, 127.0)
+                (y[c] / layer.s_out).clamp(0.0, ACT_MAX as f32)
             } else {
                 y[c] / self.out_scale
             };
@@ -1094,12 +1141,13 @@ impl<'a> QNet<'a> {
     }
 }
 
-/// `clamp(zp + MBQM(acc + bias), zp, 127)`: requantisation with the fused ReLU.
+/// `clamp(MBQM(acc + bias), 0, 32767)`: requantisation to int16 with the fused ReLU (the
+/// output zero point is 0). The bias is added saturating (see the accumulator bounds in the
+/// module docs for when that differs from exact arithmetic).
 #[inline(always)]
-fn requant(p: &Requant, zp: i32, acc: i32) -> i8 {
-    let v = multiply_by_quantized_multiplier(acc.wrapping_add(p.bias), p.mult, p.shift)
-        .saturating_add(zp);
-    v.max(zp).min(127) as i8
+fn requant(p: &Requant, acc: i32) -> i16 {
+    let v = multiply_by_quantized_multiplier(acc.saturating_add(p.bias), p.mult, p.shift);
+    v.clamp(0, ACT_MAX as i32) as i16
 }
 
 /// `y = W_deq x + b_deq` (ReLU if `relu`), f32, for the reference pass.
@@ -1113,7 +1161,7 @@ fn dequant_layer(l: &QLayer<'_>, x: &[f32], y: &mut [f32], relu: bool) {
             acc += w as f32 * v;
             wsum += w as i64;
         }
-        // Undo the fold b' = b - zp_in sum w.
+        // Undo the fold b' = b - zp_in sum w (a no-op with the current zero point 0).
         let b = (l.bias(c) as i64 + l.zp_in as i64 * wsum) as f32 * l.s_in * sw;
         let v = acc * sw + b;
         y[c] = if relu && v < 0.0 { 0.0 } else { v };
@@ -1287,13 +1335,14 @@ mod tests {
             seed ^= seed << 13;
             seed ^= seed >> 17;
             seed ^= seed << 5;
-            (seed >> 24) as u8 as i8
+            seed
         };
         for len in 0..40 {
-            let x: [i8; 40] = core::array::from_fn(|_| next());
-            let y: [i8; 40] = core::array::from_fn(|_| next());
-            let wa: [i8; 40] = core::array::from_fn(|_| next());
-            let wb: [i8; 40] = core::array::from_fn(|_| next());
+            // Activations over the whole int16 range, weights over int8.
+            let x: [i16; 40] = core::array::from_fn(|_| (next() >> 16) as u16 as i16);
+            let y: [i16; 40] = core::array::from_fn(|_| (next() >> 16) as u16 as i16);
+            let wa: [i8; 40] = core::array::from_fn(|_| (next() >> 24) as u8 as i8);
+            let wb: [i8; 40] = core::array::from_fn(|_| (next() >> 24) as u8 as i8);
             let mut p = [0u32; 20];
             let words = pack(&x[..len], &mut p);
             assert_eq!(words, packed_words(len));
@@ -1310,12 +1359,20 @@ mod tests {
             assert_eq!(c, a, "len {len}");
             assert_eq!(d, dot_ref(&wa[..len], &y[..len]), "len {len}");
         }
-        // Extremes: -128 everywhere, longest row.
-        let x = [-128i8; N_MAX];
-        let w = [-128i8; N_MAX];
+        // Extremes of the documented bound: |x| = 32767, |w| = 127, the longest row: the
+        // accumulator is exact (no wrap) and just below 2^31.
+        let x = [-ACT_MAX; N_MAX];
+        let w = [127i8; N_MAX];
         let mut p = [0u32; packed_words(N_MAX)];
         let words = pack(&x, &mut p);
-        assert_eq!(dot1_packed(&w, &p[..words], &[]), 128 * 128 * N_MAX as i32);
+        let want = -(127 * 32767 * N_MAX as i64);
+        assert!(want > i32::MIN as i64);
+        assert_eq!(dot1_packed(&w, &p[..words], &[]) as i64, want);
+        assert_eq!(dot_ref(&w, &x) as i64, want);
+        let mut p2 = [0u32; 2 * packed_words(N_MAX)];
+        let w2 = pack_pair(&x, &x, &mut p2);
+        let (a, b) = dot_pair_packed(&w, &p2[..w2], &[], &[]);
+        assert_eq!((a as i64, b as i64), (want, want));
     }
 
     #[test]
@@ -1379,6 +1436,12 @@ mod tests {
         assert_eq!(quantize_symmetric(0.49, 1.0), 0);
         assert_eq!(quantize_symmetric(1e9, 1.0), 127);
         assert_eq!(quantize_symmetric(-1e9, 1.0), -127);
+        assert_eq!(quantize_symmetric_i16(0.5, 1.0), 1);
+        assert_eq!(quantize_symmetric_i16(-2.5, 1.0), -3);
+        assert_eq!(quantize_symmetric_i16(0.25, 32767.0 / 0.5), 16384);
+        assert_eq!(quantize_symmetric_i16(1e9, 1.0), 32767);
+        assert_eq!(quantize_symmetric_i16(-1e9, 1.0), -32767);
+        assert_eq!(quantize_symmetric_i16(f32::INFINITY, 1.0), 32767);
     }
 
     #[test]

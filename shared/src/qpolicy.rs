@@ -1,4 +1,4 @@
-//! The learned placement policies as [`Policy`]s of the episode: the int8 Q-network the
+//! The learned placement policies as [`Policy`]s of the episode: the quantised Q-network (int8 weights, int16 activations) the
 //! controller runs ([`QNetPolicy`]) and the same network with f32 weights ([`F32NetPolicy`],
 //! the host's reference and the exporter's calibration driver).
 //!
@@ -7,7 +7,7 @@
 //! `delta` the gap of the current LP solution in the `paper+delta` variant. The score of `e` is
 //! its advantage (argmax Q = argmax A), so with `check_top = 1` the episode takes the argmax.
 //!
-//! **Note:** the int8 policy computes the shared blocks' layer-1 product once per step
+//! **Note:** the quantised policy computes the shared blocks' layer-1 product once per step
 //! ([`QNet::begin_step`]) and only the `u` block per candidate. Its buffers
 //! ([`QNetBuffers`], ~12 KB for f32) are borrowed, so that on the controller they live in a
 //! `static`; the f32 policy keeps its own (it runs on the host).
@@ -52,7 +52,7 @@ fn prepare<'c, T: Real>(
     Ok((candidates, delta))
 }
 
-/// The working memory of [`QNetPolicy`] (`(3 T + 4 f32) x N_MAX` bytes plus the int8
+/// The working memory of [`QNetPolicy`] (`(3 T + 4 f32) x N_MAX` bytes plus the quantised
 /// scratch), separate from the policy so that the controller can keep it in a `static`:
 /// [`QNetBuffers::new`] is `const` and all-zero, so such a static costs no flash.
 #[derive(Clone, Debug)]
@@ -83,7 +83,7 @@ impl<T: Real> QNetBuffers<T> {
     }
 }
 
-/// The int8 Q-network as a policy (the controller's), working in borrowed buffers.
+/// The quantised Q-network as a policy (the controller's), working in borrowed buffers.
 #[derive(Debug)]
 pub struct QNetPolicy<'a, 'b, T: Real> {
     net: QNet<'a>,

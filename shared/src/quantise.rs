@@ -1,11 +1,15 @@
-//! Post-training int8 quantisation of the per-candidate MLP: calibration of the activation
-//! scales and conversion of f32 weights into a [`QNetWire`] (the payload of `weights.bin`).
+//! Post-training quantisation of the per-candidate MLP (int8 weights, int16 activations):
+//! calibration of the activation scales and conversion of f32 weights into a [`QNetWire`] (the
+//! payload of `weights.bin`).
 //!
-//! The scheme is the one [`crate::qnet`] documents (TFLite's int8 spec): weights symmetric per
-//! output channel, inputs symmetric per block, hidden activations asymmetric per tensor with
-//! zero point `-128`, int32 biases with the input zero point folded in, Q31 requantisation
-//! multipliers. Scales come from the largest magnitude seen on calibration rows
-//! ([`Calibrator`]; the host feeds it rows of states from training pairs).
+//! The scheme is the one [`crate::qnet`] documents (TFLite's 16x8 scheme): weights symmetric
+//! int8 per output channel, inputs symmetric int16 per block, hidden activations symmetric
+//! int16 per tensor (zero point 0, ReLU outputs in `[0, 32767]`), int32 biases, Q31
+//! requantisation multipliers. Scales come from the largest magnitude seen on calibration rows
+//! ([`Calibrator`]; the host feeds it rows of states from training pairs): with 32767 levels
+//! the max calibration leaves a resolution of `max / 32767`, so clipping calibration
+//! (percentiles) buys nothing, while an outlier row beyond the calibrated range saturates
+//! instead of wrapping.
 //!
 //! **Why this lives in the core and not only in the host exporter:** it is pure arithmetic,
 //! and the core's own tests (int8 against the f32 reference) need exactly the quantiser the
@@ -14,13 +18,17 @@
 
 use crate::blob::{Bytes, LayerWire, QNetWire};
 use crate::qnet::{
-    quantize_multiplier, quantize_symmetric, F32Net, Features, QNetError, BLOCKS_MAX, H_MAX,
+    quantize_multiplier, quantize_symmetric, F32Net, Features, QNetError, ACT_MAX, BLOCKS_MAX,
+    H_MAX,
 };
 use crate::{M_MAX, N_MAX};
 use core::fmt;
 
-/// Zero point of the hidden activations (ReLU outputs use `[-128, 127]` for `[0, max]`).
-pub const HIDDEN_ZERO_POINT: i8 = -128;
+/// Zero point of the hidden activations: 0 (symmetric int16; ReLU outputs use `[0, 32767]`).
+pub const HIDDEN_ZERO_POINT: i8 = 0;
+
+/// Activation levels per sign (`i16` symmetric: `[-32767, 32767]`).
+const LEVELS: f32 = ACT_MAX as f32;
 
 /// Why quantisation was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -233,14 +241,14 @@ pub fn quantise<'s>(
         }
     };
     for b in 0..blocks {
-        let _ = input_scale.push(s_of(cal.max_in[b], 127.0));
+        let _ = input_scale.push(s_of(cal.max_in[b], LEVELS));
     }
     for b in 0..blocks {
         let (q, s) = quantize_multiplier(input_scale[b] as f64 / input_scale[0] as f64);
         let _ = block_mult.push((q, s as i8));
     }
-    let s_h1 = s_of(cal.max_h1, 255.0);
-    let s_h2 = s_of(cal.max_h2, 255.0);
+    let s_h1 = s_of(cal.max_h1, LEVELS);
+    let s_h2 = s_of(cal.max_h2, LEVELS);
     let [st1, st2, st3] = store.layers;
     let enc1 = layer(w1, b1, h1, in_dim, input_scale[0], 0, Some(s_h1), st1);
     let enc2 = layer(w2, b2, h2, h1, s_h1, HIDDEN_ZERO_POINT, Some(s_h2), st2);

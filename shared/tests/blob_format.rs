@@ -81,9 +81,9 @@ fn tiny_wire(t: &Tiny) -> QNetWire<'_> {
         hi: heapless::Vec::from_slice(&[1000.0]).unwrap(),
         input_scale: heapless::Vec::from_slice(&[0.01, 0.02]).unwrap(),
         block_mult: heapless::Vec::from_slice(&[(1 << 30, 1), (1 << 30, 2)]).unwrap(),
-        enc1: mk(2, 4, 0.01, 0, 0.1, -128, l(&t.l1)),
-        enc2: mk(1, 2, 0.1, -128, 0.2, -128, l(&t.l2)),
-        adv: mk(1, 1, 0.2, -128, 0.0, 0, l(&t.l3)),
+        enc1: mk(2, 4, 0.01, 0, 0.1, 0, l(&t.l1)),
+        enc2: mk(1, 2, 0.1, 0, 0.2, 0, l(&t.l2)),
+        adv: mk(1, 1, 0.2, 0, 0.0, 0, l(&t.l3)),
         out_scale: 0.4,
     }
 }
@@ -126,9 +126,9 @@ fn tiny_payload_by_hand(t: &Tiny) -> Vec<u8> {
             p.extend(s);
         }
     };
-    layer(&mut p, 2, 4, 0.01, 0, 0.1, -128, &t.l1);
-    layer(&mut p, 1, 2, 0.1, -128, 0.2, -128, &t.l2);
-    layer(&mut p, 1, 1, 0.2, -128, 0.0, 0, &t.l3);
+    layer(&mut p, 2, 4, 0.01, 0, 0.1, 0, &t.l1);
+    layer(&mut p, 1, 2, 0.1, 0, 0.2, 0, &t.l2);
+    layer(&mut p, 1, 1, 0.2, 0, 0.0, 0, &t.l3);
     p.extend(0.4f32.to_le_bytes());
     p
 }
@@ -142,7 +142,7 @@ fn tiny_blob_has_the_specified_bytes() {
     let payload = tiny_payload_by_hand(&t);
     assert_eq!(&buf[HEADER_LEN..len], &payload[..]);
     assert_eq!(&buf[0..4], b"SAPQ");
-    assert_eq!(&buf[4..6], &[1, 0]);
+    assert_eq!(&buf[4..6], &[2, 0]);
     assert_eq!(&buf[6..8], &[0, 0]);
     assert_eq!(&buf[8..12], &(payload.len() as u32).to_le_bytes());
     assert_eq!(&buf[12..16], &crc32(&payload).to_le_bytes());
@@ -164,11 +164,12 @@ fn tiny_blob_has_the_specified_bytes() {
 
 #[test]
 fn tiny_blob_computes_by_hand() {
+    // int16 activations, every zero point 0, the ReLU is the clamp to [0, 32767].
     // x = [u | psi] = [1, 0 | 0, 0], s_u = 0.01 -> q_u = [100, 0], q_psi = [0, 0].
-    // h1[0] = MBQM(10 + 1*100, 2^30, 0) = 55 -> 55 - 128 = -73
-    // h1[1] = MBQM(-10 - 100, 0x5000_0000, -1): -110 * 0.625 -> -69, / 2 -> -35 -> -163 -> clamp -128
-    // h2 = MBQM(300 + 7*(-73) - 7*(-128), 2^30, -2): 685 * 0.5 -> 343, / 4 -> 86 -> -42
-    // head = -5 + 100 * -42 = -4205 -> A = 0.4 * -4205 = -1682
+    // h1[0] = MBQM(10 + 1*100, 2^30, 0) = 55
+    // h1[1] = MBQM(-10 - 100, 0x5000_0000, -1): -110 * 0.625 -> -69, / 2 -> -35 -> clamp 0
+    // h2 = MBQM(300 + 7*55 - 7*0, 2^30, -2): 685 * 0.5 -> 343, / 4 -> 86
+    // head = -5 + 100 * 86 = 8595 -> A = 0.4 * 8595
     let t = tiny();
     let wire = tiny_wire(&t);
     let mut buf = [0u8; 512];
@@ -176,10 +177,33 @@ fn tiny_blob_computes_by_hand() {
     let q = parse_qnet(&buf[..len]).unwrap();
     let mut s = QScratch::new();
     let a = q.score_row(&[1.0, 0.0, 0.0, 0.0], &mut s).unwrap();
-    assert_eq!(s.h1(2), &[-73, -128]);
-    assert_eq!(s.h2(1), &[-42]);
-    assert_eq!(s.head_acc(), -4205);
-    assert_eq!(a, 0.4f32 * -4205.0);
+    assert_eq!(s.h1(2), &[55, 0]);
+    assert_eq!(s.h2(1), &[86]);
+    assert_eq!(s.head_acc(), 8595);
+    assert_eq!(a, 0.4f32 * 8595.0);
+    // Beyond the int8 range: u = 300 -> q_u = 30000 (an int8 input would have saturated).
+    // h1[0] = MBQM(10 + 30000, 2^30, 0) = 15005, h1[1] = clamp(<0) = 0
+    // h2 = MBQM(300 + 7*15005, 2^30, -2): 105335 * 0.5 -> 52668, / 4 -> 13167
+    // head = -5 + 100 * 13167 = 1316695
+    let a = q.score_row(&[300.0, 0.0, 0.0, 0.0], &mut s).unwrap();
+    assert_eq!(s.h1(2), &[15005, 0]);
+    assert_eq!(s.h2(1), &[13167]);
+    assert_eq!(s.head_acc(), 1_316_695);
+    assert_eq!(a, 0.4f32 * 1_316_695.0);
+    // Saturation: u = 400 -> q_u = 40000 clamps to 32767 (never -32768 on the other side).
+    // h1[0] = MBQM(10 + 32767, 2^30, 0) = 16388.5 -> 16389; h2: 300 + 7*16389 = 115023
+    // -> 57511.5 -> 57512, / 4 -> 14378 -> head -5 + 1437800 = 1437795
+    q.score_row(&[400.0, 0.0, 0.0, 0.0], &mut s).unwrap();
+    assert_eq!(s.h1(2), &[16389, 0]);
+    assert_eq!(s.h2(1), &[14378]);
+    assert_eq!(s.head_acc(), 1_437_795);
+    q.score_row(&[-400.0, 0.0, 0.0, 0.0], &mut s).unwrap();
+    // h1[0] = clamp(MBQM(10 - 32767) < 0) = 0; h1[1] = MBQM(-10 + 32767, 0x5000_0000, -1):
+    // 32757 * 0.625 = 20473.1 -> 20473, / 2 = 10236.5 -> 10237; h2 = MBQM(300 - 7*10237)
+    // < 0 -> 0; head = -5.
+    assert_eq!(s.h1(2), &[0, 10237]);
+    assert_eq!(s.h2(1), &[0]);
+    assert_eq!(s.head_acc(), -5);
 }
 
 #[test]
@@ -214,10 +238,18 @@ fn header_rejections_are_typed() {
     b[0] = b'X';
     assert_eq!(parse_qnet(&b).unwrap_err(), BlobError::BadMagic(*b"XAPQ"));
     let mut b = good.clone();
-    b[4] = 2;
+    b[4] = 3;
     assert_eq!(
         parse_qnet(&b).unwrap_err(),
-        BlobError::UnsupportedVersion(2)
+        BlobError::UnsupportedVersion(3)
+    );
+    // A blob of the old format (v1: int8 activations) is refused, not misread.
+    assert_eq!(sapo_core::blob::QNET_VERSION, 2);
+    let mut b = good.clone();
+    b[4] = 1;
+    assert_eq!(
+        parse_qnet(&b).unwrap_err(),
+        BlobError::UnsupportedVersion(1)
     );
     let mut b = good.clone();
     b[7] = 1;
@@ -346,6 +378,17 @@ fn semantic_rejections_are_typed() {
     );
     assert_eq!(
         reject(&t, |w| w.enc1.zp_in = 3),
+        BlobError::Value("activation zero point (int16 activations are symmetric)")
+    );
+    assert_eq!(
+        reject(&t, |w| {
+            w.enc1.zp_out = -128;
+            w.enc2.zp_in = -128
+        }),
+        BlobError::Value("activation zero point (int16 activations are symmetric)")
+    );
+    assert_eq!(
+        reject(&t, |w| w.enc1.s_in = 0.02),
         BlobError::Value("enc1 input quantisation")
     );
     assert_eq!(

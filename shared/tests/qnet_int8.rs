@@ -1,17 +1,19 @@
-//! The int8 forward pass against its f32 references.
+//! The quantised forward pass (int8 weights, int16 activations) against its f32 references.
+//! (The file keeps its historical name.)
 //!
 //! Tolerances (stated, and asserted):
-//! - **per layer:** each hidden int8 output is within 1 LSB of the real-valued layer computed
+//! - **per layer:** each hidden int16 output is within 1 LSB of the real-valued layer computed
 //!   over the dequantised weights on the same (dequantised) input. The requantisation rounds
 //!   twice (TFLite's reference), so the guaranteed bound is `< 1`, not 0.5; with the small
 //!   multipliers of these layers the first rounding is negligible and the measured worst case
-//!   is 0.50x, which is asserted (`< 0.6`).
+//!   is ~0.52 (f32 round-off of the reference at codes up to 32767 adds a little), which is
+//!   asserted (`< 0.6`).
 //! - **head:** the int32 accumulator equals the dequantised head to 0.5 + 1e-4 relative (no
 //!   requantisation; only f32 round-off in the reference).
-//! - **end to end:** against the f32 network (float weights), the int8 advantage has a
-//!   relative RMS error below 3 % of the advantage spread, the argmax agrees on >= 90 % of
-//!   random 18-candidate steps, and when it does not, the int8 pick is within 5 % of the
-//!   spread of the f32 best.
+//! - **end to end:** against the f32 network (float weights), the quantised advantage has a
+//!   relative RMS error below 1.5 % of the advantage spread (measured 0.3-0.8 %), the argmax
+//!   agrees on >= 95 % of random 18-candidate steps (measured 97-100 %), and when it does
+//!   not, the quantised pick is within 2 % of the spread of the f32 best (measured 0.8 %).
 #![allow(clippy::unwrap_used)]
 
 mod qnet_util;
@@ -160,9 +162,9 @@ fn int8_tracks_the_f32_network() {
             "{features:?} seed {seed}: relative RMS error {:.4}, argmax agreement {:.2}, worst regret {:.4} of spread",
             rel_rms, agreement, regret
         );
-        assert!(rel_rms < 0.03, "relative RMS {rel_rms}");
-        assert!(agreement >= 0.90, "argmax agreement {agreement}");
-        assert!(regret <= 0.05, "worst regret {regret}");
+        assert!(rel_rms < 0.015, "relative RMS {rel_rms}");
+        assert!(agreement >= 0.95, "argmax agreement {agreement}");
+        assert!(regret <= 0.02, "worst regret {regret}");
     }
 }
 
@@ -288,7 +290,7 @@ fn non_finite_and_malformed_inputs_are_errors() {
 
 #[test]
 fn saturating_inputs_do_not_overflow() {
-    // Inputs far beyond the calibrated range clamp at +-127 instead of wrapping.
+    // Inputs far beyond the calibrated range clamp at +-32767 instead of wrapping.
     let fx = fixture(N, M, 64, 64, Features::Paper, 4);
     let q = parse_qnet(&fx.blob).unwrap();
     let mut s = QScratch::new();
@@ -299,7 +301,14 @@ fn saturating_inputs_do_not_overflow() {
     assert!(a.is_finite() && b.is_finite());
     let mut clamp = vec![0f32; 2 * N];
     q.fake_quantise_input(&big, &mut clamp).unwrap();
-    assert!((clamp[0] - 127.0 * q.input_scale(0)).abs() < 1e-9);
+    assert!((clamp[0] - 32767.0 * q.input_scale(0)).abs() < 1e-6 * clamp[0].abs());
+    q.fake_quantise_input(&neg, &mut clamp).unwrap();
+    assert!((clamp[0] + 32767.0 * q.input_scale(0)).abs() < 1e-6 * clamp[0].abs());
+    // Every hidden code stays in the ReLU range [0, 32767] and the extremes are reached.
+    let _ = q.score_row(&big, &mut s).unwrap();
+    let (h1, _) = q.hidden();
+    assert!(s.h1(h1).iter().all(|&v| v >= 0));
+    assert!(s.h1(h1).contains(&32767) && s.h1(h1).contains(&0));
 }
 
 #[test]

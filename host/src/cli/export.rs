@@ -1,6 +1,7 @@
-//! `sapo export`: a trained agent (or a seeded stand-in) as the controller's int8 weight blob
-//! (`weights.bin`, format `SAPQ` in `sapo_core::blob`), optionally with the surrogate blob
-//! (`surrogate.bin`, `SAPU`) and the quantisation cost on the test pairs.
+//! `sapo export`: a trained agent (or a seeded stand-in) as the controller's quantised weight
+//! blob (int8 weights, int16 activations; `weights.bin`, format `SAPQ` in `sapo_core::blob`),
+//! optionally with the surrogate blob (`surrogate.bin`, `SAPU`) and the quantisation cost on
+//! the test pairs.
 //!
 //! ```text
 //! sapo export --agent runs/agent.safetensors --out weights.bin --report
@@ -52,12 +53,15 @@ pub struct Args {
     /// Calibration states (episodes of the f32 agent on training pairings).
     #[arg(long, value_name = "N", default_value_t = 200)]
     calib_states: usize,
-    /// Report the quantisation cost (int8 vs f32 agent) on the test pairs.
+    /// Report the quantisation cost (quantised vs f32 agent) on the test pairs.
     #[arg(long)]
     report: bool,
     /// Actuators per episode for the report (default: the agent's).
     #[arg(long, short = 'M', value_name = "M")]
     actuators: Option<u8>,
+    /// Also report with the LP check of the K best candidates per step (both agents).
+    #[arg(long, value_name = "K", default_value_t = 3, requires = "report")]
+    check_top: u8,
     /// Write the report as JSON.
     #[arg(long, value_name = "FILE", requires = "report")]
     json: Option<PathBuf>,
@@ -130,26 +134,38 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if m == 0 || m as usize > s.m {
             return Err(crate::InputError(format!("--actuators must be in 1..={}", s.m)).into());
         }
-        let c = quant_cost(&net, &blob, s, &pairs, m)?;
-        println!(
-            "quantisation cost on {} test pairs at M = {}: argmax agreement {}/{} steps ({:.1} %), identical sets {}/{}",
-            c.pairs,
-            c.actuators,
-            c.argmax_agree,
-            c.steps,
-            100.0 * c.argmax_agree as f64 / c.steps.max(1) as f64,
-            c.identical_sets,
-            c.pairs
-        );
-        println!(
-            "mean MG f32 {:.5}, int8 {:.5} ({:+.2} %), largest per-pair difference {:.2} %",
-            c.mean_mg_f32,
-            c.mean_mg_int8,
-            100.0 * (c.mean_mg_int8 - c.mean_mg_f32) / c.mean_mg_f32.max(f64::MIN_POSITIVE),
-            100.0 * c.max_rel_mg_diff
-        );
+        let mut reports = Vec::new();
+        let ks: &[u8] = if args.check_top > 1 {
+            &[1, args.check_top]
+        } else {
+            &[1]
+        };
+        for &k in ks {
+            let c = quant_cost(&net, &blob, s, &pairs, m, k)?;
+            println!(
+                "quantisation cost on {} test pairs at M = {}, top-{}: argmax agreement {}/{} steps ({:.1} %), same sets {}/{}, same order {}/{}",
+                c.pairs,
+                c.actuators,
+                c.check_top,
+                c.argmax_agree,
+                c.steps,
+                100.0 * c.argmax_agree as f64 / c.steps.max(1) as f64,
+                c.same_sets,
+                c.pairs,
+                c.identical_sets,
+                c.pairs
+            );
+            println!(
+                "  mean MG f32 {:.5}, quantised {:.5} ({:+.2} %), largest per-pair difference {:.2} %",
+                c.mean_mg_f32,
+                c.mean_mg_int8,
+                100.0 * (c.mean_mg_int8 - c.mean_mg_f32) / c.mean_mg_f32.max(f64::MIN_POSITIVE),
+                100.0 * c.max_rel_mg_diff
+            );
+            reports.push(c);
+        }
         if let Some(j) = &args.json {
-            std::fs::write(j, serde_json::to_string_pretty(&c)? + "\n")
+            std::fs::write(j, serde_json::to_string_pretty(&reports)? + "\n")
                 .with_context(|| format!("writing {}", j.display()))?;
         }
     }
