@@ -1,9 +1,9 @@
 //! Real test pairs through the real controller image in QEMU, checked against the same
 //! controller on the desktop.
 //!
-//! The image is built with the surrogate fitted from the real data set and an int8 network
-//! (`SAPO_AGENT=FILE.safetensors` to use a trained checkpoint; by default a seeded network of
-//! the controller's architecture, since this test is about the image, not the policy) through
+//! The image is built with the surrogate fitted from the real data set and the trained M = 10
+//! SAPO-RL agent committed in `models/` (delta features), quantised by the exporter
+//! (`SAPO_AGENT=FILE.safetensors` picks another checkpoint), through
 //! `SAPO_FIRMWARE_MODEL`, into its own target directory. Three real test pairs at M = 10 (the
 //! plain policy) and one with the top-3 LP check go through `firmware/qemu-run.sh`; each reply
 //! must equal the desktop controller's actuators, MG to 1e-4 relative and forces to 1e-3 lbf.
@@ -16,7 +16,6 @@ use sapo::quant::{calibrate, surrogate_blob, weight_blob, FloatNet};
 use sapo_core::blob::{parse_qnet, parse_surrogate};
 use sapo_core::controller::{Controller, ControllerMemory, NoClock};
 use sapo_core::msg::{PlanRequest, Status, StopRule};
-use sapo_core::qnet::Features;
 use sapo_tests::{aligned, as_bytes, build_firmware, missing, replies, root, NullBank};
 use std::path::PathBuf;
 use std::process::Command;
@@ -45,10 +44,10 @@ fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
     }
     let inst = sapo::data::load_dataset(&data, None).unwrap();
     let s = &inst.surrogate;
-    let net = match std::env::var_os("SAPO_AGENT") {
-        Some(p) => FloatNet::load(std::path::Path::new(&p)).unwrap(),
-        None => FloatNet::seeded(s.n, s.m, Features::Paper, (64, 64), 1),
-    };
+    let agent = std::env::var_os("SAPO_AGENT")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("models/sapo-rl-m10.safetensors"));
+    let net = FloatNet::load(&agent).unwrap();
     let cal = calibrate(&net, s, &inst.training_pairings(), 200).unwrap();
     let wb = weight_blob(&net, s, &cal).unwrap();
     let sb = surrogate_blob(s).unwrap();

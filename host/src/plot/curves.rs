@@ -419,7 +419,7 @@ impl Figure for CurvesFigure {
         let (unit, _) = self.x_unit();
         let x_desc = match self.x {
             XAxis::Episode => "episode".to_string(),
-            XAxis::Wall => format!("wall-clock time ({unit})"),
+            XAxis::Wall => format!("training time ({unit})"),
         };
         let mut mg_panel = Panel {
             caption: "Maximum gap (MG)",

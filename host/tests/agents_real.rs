@@ -1,0 +1,103 @@
+//! The trained agents committed in `models/` (see `models/README.md` for the commands that
+//! produced them), measured on the 30 real test pairs: the SAPO-RL issue's figures and the
+//! controller issue's quantisation cost. The thresholds are the issue's targets where the
+//! agents meet them and the measured figures (with a small margin) where they do not, so a
+//! regression in the core's episode, projection state, LP or int8 path fails here.
+
+mod common;
+
+use sapo::eval::{evaluate, EpisodePlanner};
+use sapo::problem::Split;
+use sapo::quant::{calibrate, quant_cost, weight_blob, FloatNet};
+use sapo_core::episode::Stop;
+use std::path::PathBuf;
+
+type R = Result<(), Box<dyn std::error::Error>>;
+
+fn model(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../models")
+        .join(name)
+}
+
+fn mean_mg(
+    inst: &sapo::Instance,
+    agent: &str,
+    stop: Stop<f64>,
+    check_top: u8,
+) -> Result<(f64, f64), Box<dyn std::error::Error>> {
+    let a = sapo::rl::load_agent(model(agent))?;
+    let mut planner = EpisodePlanner::new(a, "sapo-rl", check_top);
+    let pairs = inst.pairs_of(Some(Split::Test));
+    assert_eq!(pairs.len(), 30);
+    let r = evaluate(&mut planner, &inst.surrogate, &pairs, stop)?;
+    Ok((r.mean.mg, r.mean.actuators))
+}
+
+#[test]
+fn sapo_rl_m5_meets_the_issue_targets() -> R {
+    let Some(dir) = common::data_dir() else {
+        return Ok(());
+    };
+    let inst = sapo::data::load_dataset(&dir, None)?;
+    // Greedy 0.041457, best fixed layout 0.034165, exact 0.016579; target <= 0.030.
+    let (mg, _) = mean_mg(&inst, "sapo-rl-m5.safetensors", Stop::Count(5), 1)?;
+    assert!(mg <= 0.030, "SAPO-RL M = 5 mean MG {mg}");
+    let (mg3, _) = mean_mg(&inst, "sapo-rl-m5.safetensors", Stop::Count(5), 3)?;
+    assert!(mg3 <= mg + 1e-12, "top-3 {mg3} worse than plain {mg}");
+    // Spec mode: fewer actuators than greedy's 5.40 (exact 3.67), every spec met.
+    let (_, count) = mean_mg(
+        &inst,
+        "sapo-rl-m5.safetensors",
+        Stop::Spec { mg: 0.03, max: 18 },
+        1,
+    )?;
+    assert!(count < 5.40, "spec 0.03: mean count {count}");
+    Ok(())
+}
+
+#[test]
+fn sapo_rl_m10_meets_the_issue_targets() -> R {
+    let Some(dir) = common::data_dir() else {
+        return Ok(());
+    };
+    let inst = sapo::data::load_dataset(&dir, None)?;
+    // Greedy 0.011191, uniform 0.012468, exact 0.008404; targets 0.0140 and 0.0115 (top-3).
+    let (mg, _) = mean_mg(&inst, "sapo-rl-m10.safetensors", Stop::Count(10), 1)?;
+    assert!(mg <= 0.0140, "SAPO-RL M = 10 mean MG {mg}");
+    let (mg3, _) = mean_mg(&inst, "sapo-rl-m10.safetensors", Stop::Count(10), 3)?;
+    assert!(mg3 <= 0.0115, "SAPO-RL M = 10 top-3 mean MG {mg3}");
+    Ok(())
+}
+
+#[test]
+fn int8_export_of_the_m10_agent_keeps_its_sets() -> R {
+    let Some(dir) = common::data_dir() else {
+        return Ok(());
+    };
+    let inst = sapo::data::load_dataset(&dir, None)?;
+    let s = &inst.surrogate;
+    let net = FloatNet::load(&model("sapo-rl-m10.safetensors"))?;
+    let cal = calibrate(&net, s, &inst.training_pairings(), 200)?;
+    let blob = weight_blob(&net, s, &cal)?;
+    let pairs = inst.pairs_of(Some(Split::Test));
+    // Measured: top-1 22/30 same sets, +2.56 % MG; top-3 29/30, -0.08 %. The controller's
+    // issue asks >= 95 % (28.5/30) and 2 %: met with the top-3 LP check, not by the plain argmax.
+    for (k, min_sets, max_rel) in [(1u8, 22, 0.03), (3, 29, 0.02)] {
+        let c = quant_cost(&net, &blob, s, &pairs, 10, k)?;
+        let rel = (c.mean_mg_int8 - c.mean_mg_f32).abs() / c.mean_mg_f32;
+        assert!(
+            c.same_sets >= min_sets,
+            "top-{k}: same sets {}/30",
+            c.same_sets
+        );
+        assert!(rel <= max_rel, "top-{k}: mean MG differs by {rel}");
+        assert!(
+            c.argmax_agree * 100 >= 95 * c.steps,
+            "top-{k}: argmax {}/{}",
+            c.argmax_agree,
+            c.steps
+        );
+    }
+    Ok(())
+}
