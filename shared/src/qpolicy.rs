@@ -150,8 +150,9 @@ impl<T: Real> Policy<T> for QNetPolicy<'_, '_, T> {
                 u2,
                 ..
             } = &mut *self.buf;
+            // Only the candidate block differs between the rows of a step.
             state
-                .features_row(e, delta, &mut row[..d])
+                .candidate_block(e, &mut row[..n])
                 .map_err(|_| PolicyError::Mismatch("state row"))?;
             let dst = if pending.is_none() {
                 &mut u[..n]

@@ -248,6 +248,27 @@ impl<T: Real> ProjectionState<T> {
         Ok(())
     }
 
+    /// The candidate block alone, `u_o,norm^e` (zero for a chosen actuator), into `out`
+    /// (length n): the first block of [`Self::features_row`], for callers whose other blocks
+    /// are the same for every candidate of a step (the int8 policy scores them once per step).
+    pub fn candidate_block(&self, e: usize, out: &mut [T]) -> Result<(), StateError> {
+        let n = self.n;
+        if out.len() != n {
+            return Err(StateError::Length(n, out.len()));
+        }
+        if e >= self.m {
+            return Err(StateError::BadActuator(e as u8));
+        }
+        if self.chosen & (1 << e) != 0 {
+            for o in out.iter_mut() {
+                *o = T::ZERO;
+            }
+        } else {
+            Self::write_normalised(self.column(e), self.u_norm2[e], out);
+        }
+        Ok(())
+    }
+
     /// The normalised projected gap `psi_o,norm` into `out` (length n).
     pub fn psi_o_norm(&self, out: &mut [T]) {
         Self::write_normalised(self.psi_o(), self.psi_norm2, &mut out[..self.n]);
@@ -271,4 +292,35 @@ pub fn dot<T: Real>(a: &[T], b: &[T]) -> T {
         s0 += a[i] * b[i];
     }
     (s0 + s1) + (s2 + s3)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn candidate_block_is_the_first_block_of_the_row() {
+        let (n, m) = (7usize, 4usize);
+        let u: [f64; 28] = core::array::from_fn(|i| ((i * 37 % 11) as f64 - 5.0) * 1e-3);
+        let psi: [f64; 7] = core::array::from_fn(|i| (i as f64 * 0.7).sin());
+        let lo = [-1000.0; 4];
+        let hi = [1000.0; 4];
+        let plant = Plant::new(n, m, &u, &lo, &hi).unwrap();
+        let mut st = ProjectionState::<f64>::new();
+        st.reset(&plant, &psi).unwrap();
+        st.push(2).unwrap();
+        let delta = [0.5f64; 7];
+        let mut row = [0.0; 21];
+        let mut blk = [1.0; 7];
+        for e in 0..m {
+            st.features_row(e, Some(&delta), &mut row).unwrap();
+            st.candidate_block(e, &mut blk).unwrap();
+            assert_eq!(&row[..n], &blk[..], "actuator {e}");
+        }
+        assert!(blk.iter().any(|&x| x != 0.0));
+        st.candidate_block(2, &mut blk).unwrap();
+        assert!(blk.iter().all(|&x| x == 0.0), "a chosen actuator has a zero block");
+        assert_eq!(st.candidate_block(9, &mut blk), Err(StateError::BadActuator(9)));
+        assert_eq!(st.candidate_block(0, &mut row), Err(StateError::Length(7, 21)));
+    }
 }

@@ -293,7 +293,9 @@ impl Default for PpoConfig {
     /// minutes instead of hours: a 20x larger learning rate (2e-4, annealed), `log_std`
     /// learned from their -5 instead of fixed and annealed, minibatches of 64.
     ///
-    /// Chosen on the real data (test mean RMSG at M = 10 after 120-300 s, seed 1): learning
+    /// Chosen on the real data by the test mean RMSG at M = 10 after 120-300 s, seed 1 (a
+    /// baseline tuned on the test pairs: it flatters PPO, not SAPO-RL; re-selecting on held-out
+    /// training pairings is open): learning
     /// `log_std` from -2 or -4 learned more slowly (0.057 / 0.039 at 120 s against 0.032 from
     /// -5), -6 or a learning rate of 1e-3 diverged to the reward floor, and at 300 s a
     /// learning rate of 1.5e-4 / 2e-4 / 3e-4 gave 0.0233 / 0.0229 / 0.0276.
