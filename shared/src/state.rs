@@ -319,8 +319,17 @@ mod tests {
         }
         assert!(blk.iter().any(|&x| x != 0.0));
         st.candidate_block(2, &mut blk).unwrap();
-        assert!(blk.iter().all(|&x| x == 0.0), "a chosen actuator has a zero block");
-        assert_eq!(st.candidate_block(9, &mut blk), Err(StateError::BadActuator(9)));
-        assert_eq!(st.candidate_block(0, &mut row), Err(StateError::Length(7, 21)));
+        assert!(
+            blk.iter().all(|&x| x == 0.0),
+            "a chosen actuator has a zero block"
+        );
+        assert_eq!(
+            st.candidate_block(9, &mut blk),
+            Err(StateError::BadActuator(9))
+        );
+        assert_eq!(
+            st.candidate_block(0, &mut row),
+            Err(StateError::Length(7, 21))
+        );
     }
 }
