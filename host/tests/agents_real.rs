@@ -20,6 +20,14 @@ fn model(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// The real data set (`None` outside CI when it is missing; see `common::data_dir`).
+fn real_instance() -> Result<Option<sapo::Instance>, Box<dyn std::error::Error>> {
+    match common::data_dir() {
+        Some(dir) => Ok(Some(sapo::data::load_dataset(&dir, None)?)),
+        None => Ok(None),
+    }
+}
+
 fn mean_mg(
     inst: &sapo::Instance,
     agent: &str,
@@ -36,10 +44,9 @@ fn mean_mg(
 
 #[test]
 fn sapo_rl_m5_meets_the_issue_targets() -> R {
-    let Some(dir) = common::data_dir() else {
+    let Some(inst) = real_instance()? else {
         return Ok(());
     };
-    let inst = sapo::data::load_dataset(&dir, None)?;
     // Greedy 0.041457, best fixed layout 0.034165, exact 0.016579; target <= 0.030.
     let (mg, _) = mean_mg(&inst, "sapo-rl-m5.safetensors", Stop::Count(5), 1)?;
     assert!(mg <= 0.030, "SAPO-RL M = 5 mean MG {mg}");
@@ -58,10 +65,9 @@ fn sapo_rl_m5_meets_the_issue_targets() -> R {
 
 #[test]
 fn sapo_rl_m10_meets_the_issue_targets() -> R {
-    let Some(dir) = common::data_dir() else {
+    let Some(inst) = real_instance()? else {
         return Ok(());
     };
-    let inst = sapo::data::load_dataset(&dir, None)?;
     // Greedy 0.011191, uniform 0.012468, exact 0.008404; targets 0.0140 and 0.0115 (top-3).
     let (mg, _) = mean_mg(&inst, "sapo-rl-m10.safetensors", Stop::Count(10), 1)?;
     assert!(mg <= 0.0140, "SAPO-RL M = 10 mean MG {mg}");
@@ -72,10 +78,9 @@ fn sapo_rl_m10_meets_the_issue_targets() -> R {
 
 #[test]
 fn int8_export_of_the_m10_agent_keeps_its_sets() -> R {
-    let Some(dir) = common::data_dir() else {
+    let Some(inst) = real_instance()? else {
         return Ok(());
     };
-    let inst = sapo::data::load_dataset(&dir, None)?;
     let s = &inst.surrogate;
     let net = FloatNet::load(&model("sapo-rl-m10.safetensors"))?;
     let cal = calibrate(&net, s, &inst.training_pairings(), 200)?;

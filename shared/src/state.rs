@@ -226,16 +226,7 @@ impl<T: Real> ProjectionState<T> {
         if out.len() != want {
             return Err(StateError::Length(want, out.len()));
         }
-        if e >= self.m {
-            return Err(StateError::BadActuator(e as u8));
-        }
-        if self.chosen & (1 << e) != 0 {
-            for o in out[..n].iter_mut() {
-                *o = T::ZERO;
-            }
-        } else {
-            Self::write_normalised(self.column(e), self.u_norm2[e], &mut out[..n]);
-        }
+        self.candidate_block(e, &mut out[..n])?;
         Self::write_normalised(self.psi_o(), self.psi_norm2, &mut out[n..2 * n]);
         if let Some(d) = delta {
             if d.len() != n {

@@ -12,8 +12,8 @@
 //! paper). `J_E` is the large-margin loss of DQfD (Hester et al. 2018) with `l = margin` for
 //! every non-expert action, where the expert set `E` is the demonstrated action or, with
 //! `set_margin`, every unchosen member of the certified optimal set (a set has no order, so
-//! any of its members is an optimal next pick): it only acts on demonstration transitions, so without `--demos`
-//! this is exactly the paper's D3QN.
+//! any of its members is an optimal next pick): it only acts on demonstration transitions, so
+//! without `--demos` this is exactly the paper's D3QN.
 //!
 //! The minibatch's states are rebuilt from the replay snapshots and scored in one forward pass
 //! over `batch x m` rows (see [`super::net`] for the split first layer).
@@ -24,7 +24,7 @@ use rand::Rng;
 
 use super::env::PlacementEnv;
 use super::net::{masked_argmax, Arch, BatchTensors, StateBatch, Weights};
-use super::replay::Replay;
+use super::replay::{Replay, Transition};
 use super::{Hyper, RlError};
 
 /// Additive penalty that removes chosen actuators from the margin maximum.
@@ -98,8 +98,18 @@ impl D3qn {
         Ok(())
     }
 
-    /// Fraction of the demonstration transitions whose expert action is the network's greedy
-    /// choice (how well pre-training fits the demonstrations).
+    /// The actions the margin loss counts as expert in `t`'s state: every unchosen member of
+    /// the optimal set with `set_margin` (for demonstrations that record it), else `t.action`.
+    fn expert_bits(&self, t: &Transition) -> u32 {
+        if self.hyper.set_margin && t.expert != 0 {
+            t.expert
+        } else {
+            1u32 << t.action
+        }
+    }
+
+    /// Fraction of the demonstration transitions whose expert actions ([`Self::expert_bits`])
+    /// include the network's greedy choice (how well pre-training fits the demonstrations).
     pub fn demo_agreement(
         &mut self,
         replay: &Replay,
@@ -125,11 +135,7 @@ impl D3qn {
             for (i, k) in (start..end).enumerate() {
                 let mask = &self.s.mask[i * m..(i + 1) * m];
                 let Some(t) = replay.get(k) else { continue };
-                let bits = if self.hyper.set_margin && t.expert != 0 {
-                    t.expert
-                } else {
-                    1u32 << t.action
-                };
+                let bits = self.expert_bits(t);
                 if masked_argmax(&q[i], mask).is_some_and(|a| (bits >> a) & 1 == 1) {
                     hits += 1;
                 }
@@ -176,11 +182,7 @@ impl D3qn {
             done.push(t.done);
             discount.push(self.hyper.gamma.powi(t.steps as i32) as f32);
             demo.push(if t.demo { 1f32 } else { 0.0 });
-            let bits = if self.hyper.set_margin && t.expert != 0 {
-                t.expert
-            } else {
-                1u32 << t.action
-            };
+            let bits = self.expert_bits(&t);
             for (j, e) in expert[i * m..(i + 1) * m].iter_mut().enumerate() {
                 *e = ((bits >> j) & 1) as f32;
             }
