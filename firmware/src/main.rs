@@ -166,9 +166,11 @@ mod app {
         );
         let _ = writeln!(
             out,
-            "  episode {} instructions ({:.1} ms at 168 MHz), request {} instructions ({:.1} ms)",
+            "  episode {} instructions ({:.1} ms at 168 MHz; policy {:.1} ms, LP and state {:.1} ms), request {} instructions ({:.1} ms)",
             st.episode_ticks,
             st.episode_ticks as f64 / CORE_HZ * 1e3,
+            st.policy_ticks as f64 / CORE_HZ * 1e3,
+            st.episode_ticks.saturating_sub(st.policy_ticks) as f64 / CORE_HZ * 1e3,
             st.request_ticks,
             st.request_ticks as f64 / CORE_HZ * 1e3
         );
@@ -302,13 +304,20 @@ mod app {
             let t2 = counter.now();
             let r2 = q.row_advantage_pair(&x[..n], &x[n..2 * n], &mut scratch);
             let t3 = counter.now();
-            ok &= r0.is_ok() && r1.is_ok() && r2.is_ok();
+            // The controller's path: layer 1's u block folded through U (accumulators given).
+            let acc = [1000i32; sapo_core::qnet::H_MAX];
+            let h1 = q.hidden().0;
+            let t4 = counter.now();
+            let r3 = q.advantage_pair_from_u_acc(&acc[..h1], &acc[..h1], &mut scratch);
+            let t5 = counter.now();
+            ok &= r0.is_ok() && r1.is_ok() && r2.is_ok() && r3.is_ok();
             let _ = writeln!(
                 out,
-                "quantised pass: begin_step {} instructions, one candidate row {}, a pair of rows {}",
+                "quantised pass: begin_step {} instructions, one candidate row {}, a pair of rows {}, a pair from folded layer-1 accumulators {}",
                 t1 - t0,
                 t2 - t1,
-                t3 - t2
+                t3 - t2,
+                t5 - t4
             );
         }
         // A gap the actuators can mostly remove: psi = -U F* plus a ripple they cannot.

@@ -13,6 +13,7 @@ pub mod exact;
 pub mod plot;
 pub mod ppo;
 pub mod problem;
+pub mod ptq;
 pub mod quant;
 pub mod reference;
 pub mod rl;

@@ -32,9 +32,12 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sapo_core::blob::{encode_qnet, encode_surrogate, parse_qnet, surrogate_blob_len};
 use sapo_core::episode::{EpisodeWorkspace, StepContext, Stop};
-use sapo_core::qnet::{masked_argmax, F32Net, Features, QScratch};
+use sapo_core::policy::Policy;
+use sapo_core::qnet::{masked_argmax, F32Net, Features};
 use sapo_core::qpolicy::{F32NetPolicy, QNetBuffers, QNetPolicy};
-use sapo_core::quantise::{quantise, Calibrator, LayerStore, QuantSpec, QuantStore, StoreSizes};
+use sapo_core::quantise::{
+    quantise_rounded, Calibrator, LayerStore, QuantSpec, QuantStore, StoreSizes,
+};
 use sapo_core::M_MAX;
 use std::collections::HashMap;
 use std::path::Path;
@@ -310,6 +313,46 @@ pub fn calibrate(
     pairs: &[Pair],
     states: usize,
 ) -> anyhow::Result<Calibrator> {
+    let f32net = net.net()?;
+    let mut cal = Calibrator::new(net.n, net.features);
+    for_calibration_rows(net, s, pairs, states, |row| {
+        cal.observe(&f32net, row)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    })?;
+    if cal.rows() == 0 {
+        return Err(bad(
+            "no calibration states: the instance has no training pairs".into(),
+        ));
+    }
+    Ok(cal)
+}
+
+/// The calibration rows themselves (`in_dim` values each, concatenated): every candidate's
+/// row at about `states` states of f32-agent episodes on `pairs` (the rows [`calibrate`]
+/// observes), for the GPTQ rounding ([`crate::gptq`]).
+pub fn calibration_rows(
+    net: &FloatNet,
+    s: &Surrogate,
+    pairs: &[Pair],
+    states: usize,
+) -> anyhow::Result<Vec<f32>> {
+    let mut rows = Vec::new();
+    for_calibration_rows(net, s, pairs, states, |row| {
+        rows.extend_from_slice(row);
+        Ok(())
+    })?;
+    Ok(rows)
+}
+
+/// Calls `f` with every candidate's row at about `states` states of f32-agent episodes on
+/// `pairs` (spread over the pairs).
+fn for_calibration_rows(
+    net: &FloatNet,
+    s: &Surrogate,
+    pairs: &[Pair],
+    states: usize,
+    mut f: impl FnMut(&[f32]) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
     check_fits(net, s)?;
     let p = plant(s)?;
     let f32net = net.net()?;
@@ -318,7 +361,6 @@ pub fn calibrate(
             .map_err(|e| bad(format!("{e}")))?,
     );
     let mut ws = Box::new(EpisodeWorkspace::<f64>::new());
-    let mut cal = Calibrator::new(net.n, net.features);
     let steps = net.actuators.max(1) as usize;
     let mut seen = 0usize;
     for pair in spread(pairs, states.div_ceil(steps)) {
@@ -344,24 +386,30 @@ pub fn calibrate(
                     let row = policy
                         .row_of(&ctx, e)
                         .map_err(|e| anyhow::anyhow!("calibration row: {e}"))?;
-                    cal.observe(&f32net, row)
-                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    f(row)?;
                 }
             }
             seen += 1;
             ws.step(&p, &pair.psi, policy.as_mut(), 1)?;
         }
     }
-    if cal.rows() == 0 {
-        return Err(bad(
-            "no calibration states: the instance has no training pairs".into(),
-        ));
-    }
-    Ok(cal)
+    Ok(())
 }
 
-/// Quantises `net` with `cal` into a weight blob for the force bounds of `s`.
+/// Quantises `net` with `cal` into a weight blob for the force bounds of `s` (nearest
+/// rounding).
 pub fn weight_blob(net: &FloatNet, s: &Surrogate, cal: &Calibrator) -> anyhow::Result<Vec<u8>> {
+    weight_blob_rounded(net, net, s, cal)
+}
+
+/// [`weight_blob`] with the codes and biases of `rounded` (`net` rounded onto its own int8
+/// grid, e.g. by [`crate::ptq::round_net`]); the scales are `net`'s.
+pub fn weight_blob_rounded(
+    net: &FloatNet,
+    rounded: &FloatNet,
+    s: &Surrogate,
+    cal: &Calibrator,
+) -> anyhow::Result<Vec<u8>> {
     check_fits(net, s)?;
     let (h1, h2) = net.hidden();
     let sizes = StoreSizes::new(net.in_dim(), h1, h2);
@@ -398,14 +446,90 @@ pub fn weight_blob(net: &FloatNet, s: &Surrogate, cal: &Calibrator) -> anyhow::R
         lo: &lo,
         hi: &hi,
     };
-    let wire = quantise(&net.net()?, cal, &spec, QuantStore { layers: [a, b, c] })
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let wire = quantise_rounded(
+        &net.net()?,
+        &rounded.net()?,
+        cal,
+        &spec,
+        QuantStore { layers: [a, b, c] },
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut out = vec![0u8; net.in_dim() * h1 + h1 * h2 + 16 * (h1 + h2) + 4096];
     let len = encode_qnet(&wire, &mut out).map_err(|e| anyhow::anyhow!("{e}"))?;
     out.truncate(len);
     // The blob must parse back: the exporter never writes what the controller would reject.
     parse_qnet(&out).map_err(|e| anyhow::anyhow!("exported blob does not parse: {e}"))?;
     Ok(out)
+}
+
+/// How the exporter picks the int8 codes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Rounding {
+    /// Every weight to its nearest code.
+    Nearest,
+    /// The head folded into layer 2, then GPTQ codes with bias correction
+    /// ([`crate::ptq`]): the default, it keeps more of the f32 agent's decisions.
+    #[default]
+    Gptq,
+}
+
+/// Default calibration states of the exporter (each gives one row per candidate).
+pub const CALIBRATION_STATES: usize = 1000;
+
+/// A quantised agent and how it was made.
+#[derive(Clone, Debug)]
+pub struct Exported {
+    /// The `SAPQ` weight blob.
+    pub blob: Vec<u8>,
+    /// Calibration rows observed.
+    pub rows: usize,
+    /// Per-layer output errors of nearest and GPTQ rounding (`Rounding::Gptq` only).
+    pub gains: Option<[crate::ptq::LayerGain; 3]>,
+}
+
+/// The exporter's pipeline: calibration on about `states` states of f32-agent episodes on
+/// the (training) `pairs`, then the blob with the chosen rounding. With [`Rounding::Gptq`]
+/// the network is first rescaled ([`crate::ptq::equalise`], the same function), calibrated,
+/// and its codes chosen by [`crate::ptq::round_net`] on the same rows.
+pub fn export_blob(
+    net: &FloatNet,
+    s: &Surrogate,
+    pairs: &[Pair],
+    states: usize,
+    rounding: Rounding,
+) -> anyhow::Result<Exported> {
+    match rounding {
+        Rounding::Nearest => {
+            let cal = calibrate(net, s, pairs, states)?;
+            Ok(Exported {
+                blob: weight_blob(net, s, &cal)?,
+                rows: cal.rows(),
+                gains: None,
+            })
+        }
+        Rounding::Gptq => {
+            let eq = crate::ptq::equalise(net);
+            let rows = calibration_rows(&eq, s, pairs, states)?;
+            let f32net = eq.net()?;
+            let mut cal = Calibrator::new(eq.n, eq.features);
+            for row in rows.chunks(eq.in_dim()) {
+                cal.observe(&f32net, row)
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+            }
+            if cal.rows() == 0 {
+                return Err(bad(
+                    "no calibration states: the instance has no training pairs".into(),
+                ));
+            }
+            let (rounded, gains) = crate::ptq::round_net(&eq, &rows)?;
+            Ok(Exported {
+                blob: weight_blob_rounded(&eq, &rounded, s, &cal)?,
+                rows: cal.rows(),
+                gains: Some(gains),
+            })
+        }
+    }
 }
 
 /// The `SAPU` surrogate blob of `s` (U rounded to f32).
@@ -464,10 +588,9 @@ pub fn quant_cost(
             .map_err(|e| bad(format!("{e}")))?,
     );
     let mut qbufs = Box::new(QNetBuffers::<f64>::new());
-    let mut qp = QNetPolicy::new(q, &mut qbufs);
+    let mut qp = QNetPolicy::new(q, &p, &mut qbufs).map_err(|e| bad(format!("{e}")))?;
     let mut ws = Box::new(EpisodeWorkspace::<f64>::new());
     let mut ws_q = Box::new(EpisodeWorkspace::<f64>::new());
-    let mut scratch = Box::new(QScratch::new());
     let mut rowbuf = vec![0f32; net.in_dim()];
     let stop = Stop::Count(actuators);
     let mut c = QuantCost {
@@ -496,7 +619,6 @@ pub fn quant_cost(
                 step: ws.count(),
             };
             let mut fs = [f32::NEG_INFINITY; M_MAX];
-            let mut qs = [f32::NEG_INFINITY; M_MAX];
             for e in 0..net.m {
                 if candidates & (1 << e) != 0 {
                     let row = fp.row_of(&ctx, e).map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -504,10 +626,16 @@ pub fn quant_cost(
                     fs[e] = f32net
                         .forward(&rowbuf, None, None)
                         .map_err(|e| anyhow::anyhow!("{e}"))?;
-                    qs[e] = qp
-                        .net()
-                        .score_row(&rowbuf, &mut scratch)
-                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                }
+            }
+            // The quantised scores exactly as the controller computes them.
+            let mut q64 = [f64::NEG_INFINITY; M_MAX];
+            qp.rank(&ctx, &mut q64)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let mut qs = [f32::NEG_INFINITY; M_MAX];
+            for e in 0..net.m {
+                if candidates & (1 << e) != 0 {
+                    qs[e] = q64[e] as f32;
                 }
             }
             c.steps += 1;

@@ -8,7 +8,7 @@ mod common;
 
 use sapo::eval::{evaluate, EpisodePlanner};
 use sapo::problem::Split;
-use sapo::quant::{calibrate, quant_cost, weight_blob, FloatNet};
+use sapo::quant::{export_blob, quant_cost, FloatNet, Rounding, CALIBRATION_STATES};
 use sapo_core::episode::Stop;
 use std::path::PathBuf;
 
@@ -83,12 +83,20 @@ fn int8_export_of_the_m10_agent_keeps_its_sets() -> R {
     };
     let s = &inst.surrogate;
     let net = FloatNet::load(&model("sapo-rl-m10.safetensors"))?;
-    let cal = calibrate(&net, s, &inst.training_pairings(), 200)?;
-    let blob = weight_blob(&net, s, &cal)?;
+    let blob = export_blob(
+        &net,
+        s,
+        &inst.training_pairings(),
+        CALIBRATION_STATES,
+        Rounding::default(),
+    )?
+    .blob;
     let pairs = inst.pairs_of(Some(Split::Test));
-    // Measured: top-1 22/30 same sets, +2.56 % MG; top-3 29/30, -0.08 %. The controller's
-    // issue asks >= 95 % (28.5/30) and 2 %: met with the top-3 LP check, not by the plain argmax.
-    for (k, min_sets, max_rel) in [(1u8, 22, 0.03), (3, 29, 0.02)] {
+    // Measured with GPTQ rounding (the exporter's default): top-1 297/300 steps, 28/30 same
+    // sets, +1.34 % MG; top-3 29/30, -0.08 % (nearest rounding: 22/30, +2.56 %). The
+    // controller's issue asks >= 95 % (28.5/30) and 2 %: met with the top-3 LP check; the
+    // plain argmax keeps 28 of 30 and the MG bound.
+    for (k, min_sets, max_rel) in [(1u8, 28, 0.02), (3, 29, 0.02)] {
         let c = quant_cost(&net, &blob, s, &pairs, 10, k)?;
         let rel = (c.mean_mg_int8 - c.mean_mg_f32).abs() / c.mean_mg_f32;
         assert!(
@@ -98,7 +106,7 @@ fn int8_export_of_the_m10_agent_keeps_its_sets() -> R {
         );
         assert!(rel <= max_rel, "top-{k}: mean MG differs by {rel}");
         assert!(
-            c.argmax_agree * 100 >= 95 * c.steps,
+            c.argmax_agree * 100 >= 98 * c.steps,
             "top-{k}: argmax {}/{}",
             c.argmax_agree,
             c.steps

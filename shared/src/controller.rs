@@ -122,6 +122,9 @@ pub struct Stats {
     pub actuators: u8,
     /// Clock ticks of the episode (policy and LP).
     pub episode_ticks: u64,
+    /// Of those, the ticks in the policy's scoring (the rest: LP solves and the projection
+    /// state update).
+    pub policy_ticks: u64,
     /// Clock ticks of the whole request (validation, episode, checks, commands).
     pub request_ticks: u64,
 }
@@ -236,6 +239,10 @@ impl<'m> Controller<'m> {
                     return Err(ControllerError::Mismatch("force bounds"));
                 }
             }
+            // Fold layer 1 through U once; every request reuses it (plant and net are fixed
+            // for the controller's lifetime, and `mem` is private to it).
+            QNetPolicy::new(*q, &plant, &mut mem.policy)
+                .map_err(|_| ControllerError::Mismatch("layer-1 fold"))?;
         }
         Ok(Controller {
             plant,
@@ -416,7 +423,7 @@ impl<'m> Controller<'m> {
         let mut greedy = Greedy;
         let policy: &mut dyn Policy<f32> = match net {
             Some(q) => {
-                qnet = QNetPolicy::new(*q, bufs);
+                qnet = QNetPolicy::prepared(*q, bufs).map_err(EpisodeError::from)?;
                 &mut qnet
             }
             None => &mut greedy,
@@ -427,13 +434,17 @@ impl<'m> Controller<'m> {
             req.check_top
         };
         ws.reset(plant, psi, policy.needs_state())?;
+        let mut policy_ticks = 0u64;
         while !stop.done(ws.count(), ws.mg()) {
             if let Some(d) = deadline {
                 if clock.now() >= d {
                     return Err(Failure(Status::Deadline, ws.count() as u32));
                 }
             }
-            ws.step(plant, psi, policy, k)?;
+            let ts = clock.now();
+            let scores = ws.scores(plant, psi, policy)?;
+            policy_ticks += clock.now().saturating_sub(ts);
+            ws.step_with_scores(plant, psi, &scores, k)?;
         }
         let t1 = clock.now();
         let outcome = ws.outcome(true);
@@ -469,6 +480,7 @@ impl<'m> Controller<'m> {
             lp_solves: outcome.lp_solves,
             actuators: outcome.set.len() as u8,
             episode_ticks: t1.saturating_sub(t0),
+            policy_ticks,
             request_ticks: 0,
         };
         Ok(reply)

@@ -304,6 +304,19 @@ impl<T: Real> EpisodeWorkspace<T> {
         check_top: u8,
     ) -> Result<u8, EpisodeError> {
         let scores = self.scores(plant, psi, policy)?;
+        self.step_with_scores(plant, psi, &scores, check_top)
+    }
+
+    /// The second half of [`Self::step`]: chooses and applies the next actuator from scores
+    /// the policy already gave for this step ([`Self::scores`]); callers that time the policy
+    /// and the LP apart (the controller's statistics) call the two halves themselves.
+    pub fn step_with_scores(
+        &mut self,
+        plant: &Plant<T>,
+        psi: &[T],
+        scores: &[T; M_MAX],
+        check_top: u8,
+    ) -> Result<u8, EpisodeError> {
         let mut order = [0u8; M_MAX];
         let mut len = 0;
         for e in 0..self.m {

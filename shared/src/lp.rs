@@ -88,6 +88,54 @@ impl From<PlantError> for LpError {
     }
 }
 
+/// Length of the ratio test's short list (see `iterate`); longer lists fall back to a scan.
+const RATIO_LIST: usize = 32;
+
+/// `out[i] += sum_j s[j] U[i, set[j]]` (the columns with `s[j] = 0` skipped), four columns per
+/// pass over `out`: the loads and stores of `out` are shared by four columns, which halves
+/// the instructions of the O(nk) products of a pivot on a single-issue core. The summation
+/// order is fixed, so every target computes the same bits.
+fn add_columns<T: Real>(plant: &Plant<T>, set: &[u8], s: &[T], out: &mut [T]) {
+    let mut cols = [0usize; M_MAX];
+    let mut sc = [T::ZERO; M_MAX];
+    let mut cnt = 0;
+    for (&e, &v) in set.iter().zip(s) {
+        if v != T::ZERO {
+            cols[cnt] = e as usize;
+            sc[cnt] = v;
+            cnt += 1;
+        }
+    }
+    let mut j = 0;
+    while j + 4 <= cnt {
+        let (a, b, c, d) = (
+            plant.column(cols[j]),
+            plant.column(cols[j + 1]),
+            plant.column(cols[j + 2]),
+            plant.column(cols[j + 3]),
+        );
+        let (sa, sb, scc, sd) = (sc[j], sc[j + 1], sc[j + 2], sc[j + 3]);
+        for ((((o, &ua), &ub), &uc), &ud) in out.iter_mut().zip(a).zip(b).zip(c).zip(d) {
+            *o += (sa * ua + sb * ub) + (scc * uc + sd * ud);
+        }
+        j += 4;
+    }
+    if j + 2 <= cnt {
+        let (a, b) = (plant.column(cols[j]), plant.column(cols[j + 1]));
+        let (sa, sb) = (sc[j], sc[j + 1]);
+        for ((o, &ua), &ub) in out.iter_mut().zip(a).zip(b) {
+            *o += sa * ua + sb * ub;
+        }
+        j += 2;
+    }
+    if j < cnt {
+        let (a, sa) = (plant.column(cols[j]), sc[j]);
+        for (o, &ua) in out.iter_mut().zip(a) {
+            *o += sa * ua;
+        }
+    }
+}
+
 /// One member of the working set. Variable indices are positions in the chosen set.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Active {
@@ -439,17 +487,11 @@ impl<T: Real> LpSolver<T> {
     fn recompute_residual(&mut self, plant: &Plant<T>, psi: &[T]) {
         let n = self.n;
         self.r[..n].copy_from_slice(&psi[..n]);
-        for j in 0..self.k {
-            let fj = self.force(j);
-            if fj != T::ZERO {
-                for (r, &u) in self.r[..n]
-                    .iter_mut()
-                    .zip(plant.column(self.set[j] as usize))
-                {
-                    *r += u * fj;
-                }
-            }
+        let mut f = [T::ZERO; M_MAX];
+        for (j, fj) in f.iter_mut().enumerate().take(self.k) {
+            *fj = self.force(j);
         }
+        add_columns(plant, &self.set[..self.k], &f[..self.k], &mut self.r[..n]);
     }
 
     fn max_abs_residual(&self) -> T {
@@ -655,14 +697,11 @@ impl<T: Real> LpSolver<T> {
             for v in w[..n].iter_mut() {
                 *v = T::ZERO;
             }
+            let mut sc = [T::ZERO; M_MAX];
             for j in 0..k {
-                let s = p[j] * self.h[j];
-                if s != T::ZERO {
-                    for (wi, &u) in w[..n].iter_mut().zip(plant.column(self.set[j] as usize)) {
-                        *wi += s * u;
-                    }
-                }
+                sc[j] = p[j] * self.h[j];
             }
+            add_columns(plant, &self.set[..k], &sc[..k], &mut w[..n]);
             // Ratio test (two-pass Harris; Bland: smallest ratio, ties by key).
             let feas = tol.feas * self.d.max(T::ONE);
             let mut wmax = pd.abs();
@@ -673,35 +712,57 @@ impl<T: Real> LpSolver<T> {
                 wmax = wmax.max(v.abs());
             }
             let piv_tol = tol.pivot * wmax;
+            // Pass 1: the relaxed step bound `tmax` (Harris). It also notes, in order, every
+            // item whose exact ratio is within the running bound (a superset of those within
+            // the final one), so that pass 2 reads that short list instead of all 2n rows;
+            // a list that overflows falls back to the full scan (the same choice either way).
             let mut tmax = T::ZERO;
             let mut have = false;
-            // Pass 1: the relaxed step bound.
-            let consider = |slack: T, rate: T, tmax: &mut T, have: &mut bool| {
+            let loose = T::ONE + T::from_f64(16.0) * T::EPSILON;
+            let mut cand = [(Active::Free(0), T::ZERO, T::ZERO); RATIO_LIST];
+            let mut nc = 0usize;
+            let mut overflow = false;
+            // `(s + feas) / rate < tmax` is tested as `s + feas < tmax * rate` (rate > 0), so
+            // the division runs only when the bound improves (a few times per pass).
+            let mut consider = |item: &dyn Fn() -> Active, slack: T, rate: T| {
                 if rate > piv_tol {
                     let s = slack.max(T::ZERO);
-                    let t = (s + feas) / rate;
-                    if !*have || t < *tmax {
-                        *tmax = t;
-                        *have = true;
+                    let lhs = s + feas;
+                    let tr = tmax * rate;
+                    let note = if !have || lhs < tr {
+                        tmax = lhs / rate;
+                        have = true;
+                        true
+                    } else {
+                        s <= tr * loose
+                    };
+                    if note {
+                        if nc < RATIO_LIST {
+                            cand[nc] = (item(), s, rate);
+                            nc += 1;
+                        } else {
+                            overflow = true;
+                        }
                     }
                 }
             };
             for i in 0..n {
                 let fl = self.row_flags[i];
-                let up = self.d - self.r[i];
-                let dn = self.d + self.r[i];
+                let (ri, wi) = (self.r[i], w[i]);
+                let iu = i as u16;
                 if fl & 1 == 0 {
-                    consider(up, w[i] - pd, &mut tmax, &mut have);
+                    consider(&|| Active::Row { i: iu, neg: false }, self.d - ri, wi - pd);
                 }
                 if fl & 2 == 0 {
-                    consider(dn, -w[i] - pd, &mut tmax, &mut have);
+                    consider(&|| Active::Row { i: iu, neg: true }, self.d + ri, -wi - pd);
                 }
             }
             // Bounds in the working set have p_j = 0 (or -1 for the leaving one), so the rate
             // test alone excludes them.
             for j in 0..k {
-                consider(T::ONE - self.x[j], p[j], &mut tmax, &mut have);
-                consider(T::ONE + self.x[j], -p[j], &mut tmax, &mut have);
+                let ju = j as u8;
+                consider(&|| Active::Upper(ju), T::ONE - self.x[j], p[j]);
+                consider(&|| Active::Lower(ju), T::ONE + self.x[j], -p[j]);
             }
             if !have {
                 // Cannot happen for n >= 1 (d decreases, some row side must block); treat as a
@@ -732,39 +793,45 @@ impl<T: Real> LpSolver<T> {
                     }
                 }
             };
-            for i in 0..n {
-                let fl = self.row_flags[i];
-                if fl & 1 == 0 {
+            if !overflow {
+                for &(item, slack, rate) in &cand[..nc] {
+                    pick(item, slack, rate, &mut enter);
+                }
+            } else {
+                for i in 0..n {
+                    let fl = self.row_flags[i];
+                    if fl & 1 == 0 {
+                        pick(
+                            Active::Row {
+                                i: i as u16,
+                                neg: false,
+                            },
+                            self.d - self.r[i],
+                            w[i] - pd,
+                            &mut enter,
+                        );
+                    }
+                    if fl & 2 == 0 {
+                        pick(
+                            Active::Row {
+                                i: i as u16,
+                                neg: true,
+                            },
+                            self.d + self.r[i],
+                            -w[i] - pd,
+                            &mut enter,
+                        );
+                    }
+                }
+                for j in 0..k {
+                    pick(Active::Upper(j as u8), T::ONE - self.x[j], p[j], &mut enter);
                     pick(
-                        Active::Row {
-                            i: i as u16,
-                            neg: false,
-                        },
-                        self.d - self.r[i],
-                        w[i] - pd,
+                        Active::Lower(j as u8),
+                        T::ONE + self.x[j],
+                        -p[j],
                         &mut enter,
                     );
                 }
-                if fl & 2 == 0 {
-                    pick(
-                        Active::Row {
-                            i: i as u16,
-                            neg: true,
-                        },
-                        self.d + self.r[i],
-                        -w[i] - pd,
-                        &mut enter,
-                    );
-                }
-            }
-            for j in 0..k {
-                pick(Active::Upper(j as u8), T::ONE - self.x[j], p[j], &mut enter);
-                pick(
-                    Active::Lower(j as u8),
-                    T::ONE + self.x[j],
-                    -p[j],
-                    &mut enter,
-                );
             }
             let Some((item, t, _rate)) = enter else {
                 return Err(LpError::Singular);

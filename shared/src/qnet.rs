@@ -57,7 +57,12 @@
 //! a per-tensor Q31 multiplier `s_p / s_u`: the `s_w[c]` factor cancels) and
 //! [`QNet::row_advantage`] only does `W1u u_e`: at n = 354 this halves (thirds) layer 1. Each
 //! shared block's dot product is exact (bound above) before it is rescaled.
-//! [`QNet::row_advantage_pair`] scores two candidates per pass over the weights.
+//! [`QNet::row_advantage_pair`] scores two candidates per pass over the weights. The
+//! controller goes further: `W1u u_e` is linear in the projected column, so its policy
+//! ([`crate::qpolicy::QNetPolicy`]) folds it through `U` once and updates it with the
+//! state's Gram-Schmidt coefficients, and hands the accumulators to
+//! [`QNet::advantage_from_u_acc`] / [`QNet::advantage_pair_from_u_acc`] (the same integer
+//! tail; the `u` block is then not rounded to int16 at all).
 //!
 //! # Inner product
 //! The hot loop is `i8 x i16 -> i32`. The int16 activation vector is packed once per row into
@@ -680,6 +685,9 @@ pub struct QScratch {
     h2b: [i16; H_MAX],
     /// `W1p psi + W1d delta` in the accumulator scale of the `u` block, per channel.
     shared: [i32; H_MAX],
+    /// Layer 1's `u`-block accumulators of the current row (and of the second of a pair).
+    acc: [i32; H_MAX],
+    acc2: [i32; H_MAX],
     h1: [i16; H_MAX],
     h2: [i16; H_MAX],
     /// Per-channel requantisation of layers 1 and 2, decoded from the blob once per step so
@@ -707,6 +715,8 @@ impl QScratch {
             h1b: [0; H_MAX],
             h2b: [0; H_MAX],
             shared: [0; H_MAX],
+            acc: [0; H_MAX],
+            acc2: [0; H_MAX],
             h1: [0; H_MAX],
             h2: [0; H_MAX],
             p1: [Requant::ZERO; H_MAX],
@@ -881,25 +891,110 @@ impl<'a> QNet<'a> {
         let n = self.n;
         let full = 4 * (n / 4);
         let words = kernel::pack(&s.q[..n], &mut s.packed);
-        // Layer 1.
-        {
-            let l = &self.l1;
-            let (xp, xt) = (&s.packed[..words], &s.q[full..n]);
-            let h = l.out_dim;
-            let mut c = 0;
-            while c + 1 < h {
-                let (a, b) = kernel::dot2_packed(&l.row(c)[..n], &l.row(c + 1)[..n], xp, xt);
-                s.h1[c] = requant(&s.p1[c], a.saturating_add(s.shared[c]));
-                s.h1[c + 1] = requant(&s.p1[c + 1], b.saturating_add(s.shared[c + 1]));
-                c += 2;
+        let l = &self.l1;
+        let (xp, xt) = (&s.packed[..words], &s.q[full..n]);
+        let h = l.out_dim;
+        let mut c = 0;
+        while c + 1 < h {
+            let (a, b) = kernel::dot2_packed(&l.row(c)[..n], &l.row(c + 1)[..n], xp, xt);
+            s.acc[c] = a;
+            s.acc[c + 1] = b;
+            c += 2;
+        }
+        if c < h {
+            s.acc[c] = kernel::dot1_packed(&l.row(c)[..n], xp, xt);
+        }
+        self.tail(s)
+    }
+
+    /// The advantage of one row of the current step from its layer-1 `u`-block accumulators
+    /// (`acc[c]` = `W1u[c] . u` in the integer scale `s_u s_w[c]` of [`QNet::row_advantage`],
+    /// length H1), computed by the caller, e.g. folded through `U` ([`crate::qpolicy`]): the
+    /// shared blocks' part (from [`QNet::begin_step`]), the bias, the requantisation, layer 2
+    /// and the head are exactly those of [`QNet::row_advantage`].
+    pub fn advantage_from_u_acc(&self, acc: &[i32], s: &mut QScratch) -> Result<f32, QNetError> {
+        if !s.step_ready {
+            return Err(QNetError::NoStep);
+        }
+        let h = self.l1.out_dim;
+        if acc.len() != h {
+            return Err(QNetError::Length("u accumulators", h, acc.len()));
+        }
+        s.acc[..h].copy_from_slice(acc);
+        let a = self.tail(s);
+        Ok(self.out_scale * a as f32)
+    }
+
+    /// [`QNet::advantage_from_u_acc`] for two rows at once (one pass over layer 2's weights),
+    /// bit-identical to two single calls.
+    pub fn advantage_pair_from_u_acc(
+        &self,
+        acc_a: &[i32],
+        acc_b: &[i32],
+        s: &mut QScratch,
+    ) -> Result<(f32, f32), QNetError> {
+        if !s.step_ready {
+            return Err(QNetError::NoStep);
+        }
+        let h = self.l1.out_dim;
+        if acc_a.len() != h || acc_b.len() != h {
+            return Err(QNetError::Length(
+                "u accumulators",
+                h,
+                if acc_a.len() != h {
+                    acc_a.len()
+                } else {
+                    acc_b.len()
+                },
+            ));
+        }
+        s.acc[..h].copy_from_slice(acc_a);
+        s.acc2[..h].copy_from_slice(acc_b);
+        Ok(self.tail_pair(s))
+    }
+
+    /// `sum_i W1u[c, i] x_i / s_u` for every channel `c` (length H1): the layer-1 `u`-block
+    /// accumulator of an unquantised input `x` (length n), in the same scale as the integer
+    /// dot of [`QNet::row_advantage`] but without rounding `x` to int16. Linear in `x`, so a
+    /// caller may fold it through a fixed matrix (the controller folds it through `U` once).
+    pub fn u_block_real_acc(&self, x: &[f32], out: &mut [f32]) -> Result<(), QNetError> {
+        let (n, h) = (self.n, self.l1.out_dim);
+        if x.len() != n {
+            return Err(QNetError::Length("u block", n, x.len()));
+        }
+        if out.len() != h {
+            return Err(QNetError::Length("u accumulators", h, out.len()));
+        }
+        check_finite("u block", x)?;
+        let inv = self.in_inv[0];
+        for (c, o) in out.iter_mut().enumerate() {
+            let row = &self.l1.row(c)[..n];
+            // Four partial sums (the order is fixed, so every target gets the same bits).
+            let mut p = [0f32; 4];
+            let mut i = 0;
+            while i + 4 <= n {
+                p[0] += row[i] as f32 * x[i];
+                p[1] += row[i + 1] as f32 * x[i + 1];
+                p[2] += row[i + 2] as f32 * x[i + 2];
+                p[3] += row[i + 3] as f32 * x[i + 3];
+                i += 4;
             }
-            if c < h {
-                let a = kernel::dot1_packed(&l.row(c)[..n], xp, xt);
-                s.h1[c] = requant(&s.p1[c], a.saturating_add(s.shared[c]));
+            while i < n {
+                p[0] += row[i] as f32 * x[i];
+                i += 1;
             }
+            *o = ((p[0] + p[1]) + (p[2] + p[3])) * inv;
+        }
+        Ok(())
+    }
+
+    /// Layer 1's requantisation of `s.acc` (plus the shared part), layer 2 and the head.
+    fn tail(&self, s: &mut QScratch) -> i32 {
+        let h1 = self.l1.out_dim;
+        for c in 0..h1 {
+            s.h1[c] = requant(&s.p1[c], s.acc[c].saturating_add(s.shared[c]));
         }
         // Layer 2.
-        let h1 = self.l1.out_dim;
         let words = kernel::pack(&s.h1[..h1], &mut s.packed);
         {
             let l = &self.l2;
@@ -925,6 +1020,44 @@ impl<'a> QNet<'a> {
         let acc = kernel::dot1_packed(self.head.row(0), &s.packed[..words], &s.h2[full..h2]);
         s.head_acc = acc.saturating_add(self.head.bias(0));
         s.head_acc
+    }
+
+    /// [`QNet::tail`] for the two rows `s.acc`, `s.acc2`; the head accumulator left in the
+    /// scratch is the second row's.
+    fn tail_pair(&self, s: &mut QScratch) -> (f32, f32) {
+        let h1 = self.l1.out_dim;
+        for c in 0..h1 {
+            s.h1[c] = requant(&s.p1[c], s.acc[c].saturating_add(s.shared[c]));
+            s.h1b[c] = requant(&s.p1[c], s.acc2[c].saturating_add(s.shared[c]));
+        }
+        // Layer 2.
+        let full1 = 4 * (h1 / 4);
+        let words = kernel::pack_pair(&s.h1[..h1], &s.h1b[..h1], &mut s.packed2);
+        {
+            let l = &self.l2;
+            let (xp, ta, tb) = (&s.packed2[..words], &s.h1[full1..h1], &s.h1b[full1..h1]);
+            for c in 0..l.out_dim {
+                let (a, b) = kernel::dot_pair_packed(l.row(c), xp, ta, tb);
+                s.h2[c] = requant(&s.p2[c], a);
+                s.h2b[c] = requant(&s.p2[c], b);
+            }
+        }
+        // Head.
+        let h2 = self.l2.out_dim;
+        let full2 = 4 * (h2 / 4);
+        let words = kernel::pack_pair(&s.h2[..h2], &s.h2b[..h2], &mut s.packed2);
+        let (a, b) = kernel::dot_pair_packed(
+            self.head.row(0),
+            &s.packed2[..words],
+            &s.h2[full2..h2],
+            &s.h2b[full2..h2],
+        );
+        let bias = self.head.bias(0);
+        s.head_acc = b.saturating_add(bias);
+        (
+            self.out_scale * a.saturating_add(bias) as f32,
+            self.out_scale * b.saturating_add(bias) as f32,
+        )
     }
 
     /// The advantages of two rows of the current step at once, bit-identical to two calls of
@@ -967,39 +1100,11 @@ impl<'a> QNet<'a> {
             let (xp, ta, tb) = (&s.packed2[..words], &s.q[full..n], &s.q2[full..n]);
             for c in 0..l.out_dim {
                 let (a, b) = kernel::dot_pair_packed(&l.row(c)[..n], xp, ta, tb);
-                s.h1[c] = requant(&s.p1[c], a.saturating_add(s.shared[c]));
-                s.h1b[c] = requant(&s.p1[c], b.saturating_add(s.shared[c]));
+                s.acc[c] = a;
+                s.acc2[c] = b;
             }
         }
-        // Layer 2.
-        let h1 = self.l1.out_dim;
-        let full1 = 4 * (h1 / 4);
-        let words = kernel::pack_pair(&s.h1[..h1], &s.h1b[..h1], &mut s.packed2);
-        {
-            let l = &self.l2;
-            let (xp, ta, tb) = (&s.packed2[..words], &s.h1[full1..h1], &s.h1b[full1..h1]);
-            for c in 0..l.out_dim {
-                let (a, b) = kernel::dot_pair_packed(l.row(c), xp, ta, tb);
-                s.h2[c] = requant(&s.p2[c], a);
-                s.h2b[c] = requant(&s.p2[c], b);
-            }
-        }
-        // Head.
-        let h2 = self.l2.out_dim;
-        let full2 = 4 * (h2 / 4);
-        let words = kernel::pack_pair(&s.h2[..h2], &s.h2b[..h2], &mut s.packed2);
-        let (a, b) = kernel::dot_pair_packed(
-            self.head.row(0),
-            &s.packed2[..words],
-            &s.h2[full2..h2],
-            &s.h2b[full2..h2],
-        );
-        let bias = self.head.bias(0);
-        s.head_acc = b.saturating_add(bias);
-        Ok((
-            self.out_scale * a.saturating_add(bias) as f32,
-            self.out_scale * b.saturating_add(bias) as f32,
-        ))
+        Ok(self.tail_pair(s))
     }
 
     /// Scores every candidate of a step: `shared` = the `psi` (and `delta`) blocks, `u_block(e,

@@ -8,15 +8,20 @@
 //! its advantage (argmax Q = argmax A), so with `check_top = 1` the episode takes the argmax.
 //!
 //! **Note:** the quantised policy computes the shared blocks' layer-1 product once per step
-//! ([`QNet::begin_step`]) and only the `u` block per candidate. Its buffers
-//! ([`QNetBuffers`], ~12 KB for f32) are borrowed, so that on the controller they live in a
-//! `static`; the f32 policy keeps its own (it runs on the host).
+//! ([`QNet::begin_step`]) and gets the `u` block's through a fold of layer 1 with `U` and the
+//! state's Gram-Schmidt history (see [`QNetPolicy`]): `O(H1 m k)` per step instead of `O(H1 n
+//! m)`, which took the policy from 54 to 24 ms of an M = 10 episode at 168 MHz. Its buffers
+//! ([`QNetBuffers`], ~31 KB) are borrowed, so that on the controller they live in a `static`;
+//! the f32 policy keeps its own (it runs on the host).
 
 use crate::episode::StepContext;
+use crate::plant::Plant;
 use crate::policy::{Policy, PolicyError};
-use crate::qnet::{F32Net, Features, QNet, QNetError, QScratch, BLOCKS_MAX};
+use crate::qnet::{F32Net, Features, QNet, QNetError, QScratch, BLOCKS_MAX, H_MAX};
 use crate::real::Real;
+use crate::state::ProjectionState;
 use crate::{M_MAX, N_MAX};
+use core::marker::PhantomData;
 
 fn model_error(e: QNetError) -> PolicyError {
     match e {
@@ -52,16 +57,25 @@ fn prepare<'c, T: Real>(
     Ok((candidates, delta))
 }
 
-/// The working memory of [`QNetPolicy`] (`(3 T + 4 f32) x N_MAX` bytes plus the quantised
-/// scratch), separate from the policy so that the controller can keep it in a `static`:
-/// [`QNetBuffers::new`] is `const` and all-zero, so such a static costs no flash.
+/// The working memory of [`QNetPolicy`], separate from the policy so that the controller can
+/// keep it in a `static`: [`QNetBuffers::new`] is `const` and all-zero, so such a static costs
+/// no flash. Besides the quantised scratch it holds the fold of layer 1's `u` block through
+/// `U` (`G`, computed once per network and plant by [`QNetPolicy::new`]) and its image of the
+/// basis (`Y`, recomputed every step), `2 M_MAX H_MAX` f32 each way.
 #[derive(Clone, Debug)]
 pub struct QNetBuffers<T: Real> {
     scratch: QScratch,
-    row: [T; BLOCKS_MAX * N_MAX],
     shared: [f32; (BLOCKS_MAX - 1) * N_MAX],
-    u: [f32; N_MAX],
-    u2: [f32; N_MAX],
+    /// `g[j h1 + c] = W1u[c] . u_j / s_u` (the `u`-block accumulator of the raw column `j`).
+    g: [f32; M_MAX * H_MAX],
+    /// `y[k h1 + c] = W1u[c] . q_k / s_u` for the basis vectors `q_k` of the step's state.
+    y: [f32; M_MAX * H_MAX],
+    z: [f32; H_MAX],
+    acc: [i32; H_MAX],
+    acc2: [i32; H_MAX],
+    /// `(n, m, H1)` of the network and plant `g` was folded for.
+    folded: Option<(usize, usize, usize)>,
+    _state: PhantomData<T>,
 }
 
 impl<T: Real> Default for QNetBuffers<T> {
@@ -71,19 +85,70 @@ impl<T: Real> Default for QNetBuffers<T> {
 }
 
 impl<T: Real> QNetBuffers<T> {
-    /// Zeroed buffers.
+    /// Zeroed buffers (not folded for any network).
     pub const fn new() -> Self {
         QNetBuffers {
             scratch: QScratch::new(),
-            row: [T::ZERO; BLOCKS_MAX * N_MAX],
             shared: [0.0; (BLOCKS_MAX - 1) * N_MAX],
-            u: [0.0; N_MAX],
-            u2: [0.0; N_MAX],
+            g: [0.0; M_MAX * H_MAX],
+            y: [0.0; M_MAX * H_MAX],
+            z: [0.0; H_MAX],
+            acc: [0; H_MAX],
+            acc2: [0; H_MAX],
+            folded: None,
+            _state: PhantomData,
+        }
+    }
+}
+
+/// `round(v)` half away from zero into `i32`, saturating (`as` saturates; NaN cannot occur for
+/// finite weights and inputs and would give 0).
+#[inline]
+fn round_acc(v: f32) -> i32 {
+    (if v >= 0.0 { v + 0.5 } else { v - 0.5 }) as i32
+}
+
+/// `z = G_e - sum_{k < kmax} coef_k[e] Y_k` (length `h`): layer 1's `u`-block accumulator of
+/// column `e` projected off the first `kmax` basis vectors, unnormalised (see [`QNetPolicy`]).
+fn fold_column<T: Real>(
+    state: &ProjectionState<T>,
+    g: &[f32],
+    y: &[f32],
+    e: usize,
+    kmax: usize,
+    h: usize,
+    z: &mut [f32],
+) {
+    z[..h].copy_from_slice(&g[e * h..(e + 1) * h]);
+    for k in 0..kmax {
+        if let Some((_, _, coef)) = state.basis(k) {
+            let c = coef[e].to_f32();
+            if c != 0.0 {
+                for (zc, &yc) in z[..h].iter_mut().zip(&y[k * h..(k + 1) * h]) {
+                    *zc -= c * yc;
+                }
+            }
         }
     }
 }
 
 /// The quantised Q-network as a policy (the controller's), working in borrowed buffers.
+///
+/// # Layer 1 folded through `U`
+/// The candidate block of a row is `P u_e / |P u_e|` (`P` = the projector off the chosen
+/// span), and layer 1 is linear, so its `u`-block accumulator is
+/// `W1u P u_e / (|P u_e| s_u) = (G_e - sum_k coef_k[e] Y_k) / |P u_e|` with `G = W1u U / s_u`
+/// (folded once for the plant: `H1 x m`), `Y_k = W1u q_k / s_u = (G_{e_k} - sum_{i<k}
+/// coef_i[e_k] Y_i) inv_k` from the Gram-Schmidt history of the state
+/// ([`ProjectionState::basis`]). Per step that is `O(H1 m k)` multiply-adds instead of the `H1
+/// n m` of multiplying every candidate's block: at n = 354, m = 18, H1 = 64 it removes ~90 %
+/// of the forward pass. The accumulators are exact sums of the int8 weights times the real
+/// inputs in f32 (rounded to the integer scale at the end), so the candidate block is not
+/// rounded to int16 first: this differs from [`QNet::row_advantage`] by that input rounding
+/// only (~1 LSB of the int16 code per term). The shared blocks (`psi`, `delta`), layer 2 and
+/// the head are the integer path of [`QNet`], unchanged.
+///
+/// [`ProjectionState::basis`]: crate::state::ProjectionState::basis
 #[derive(Debug)]
 pub struct QNetPolicy<'a, 'b, T: Real> {
     net: QNet<'a>,
@@ -91,9 +156,40 @@ pub struct QNetPolicy<'a, 'b, T: Real> {
 }
 
 impl<'a, 'b, T: Real> QNetPolicy<'a, 'b, T> {
-    /// Wraps a parsed network and its working memory.
-    pub fn new(net: QNet<'a>, buf: &'b mut QNetBuffers<T>) -> Self {
-        QNetPolicy { net, buf }
+    /// Wraps a parsed network and its working memory, folding layer 1 through the plant's
+    /// `U` (`H1 n m` multiply-adds; the controller does it once, at start-up).
+    pub fn new(
+        net: QNet<'a>,
+        plant: &Plant<'_, T>,
+        buf: &'b mut QNetBuffers<T>,
+    ) -> Result<Self, PolicyError> {
+        let (n, m, h) = (net.n(), net.m(), net.hidden().0);
+        if plant.n() != n {
+            return Err(PolicyError::Mismatch("n"));
+        }
+        if plant.m() != m {
+            return Err(PolicyError::Mismatch("m"));
+        }
+        buf.folded = None;
+        for j in 0..m {
+            for (o, &u) in buf.shared[..n].iter_mut().zip(plant.column(j)) {
+                *o = u.to_f32();
+            }
+            net.u_block_real_acc(&buf.shared[..n], &mut buf.g[j * h..(j + 1) * h])
+                .map_err(model_error)?;
+        }
+        buf.folded = Some((n, m, h));
+        Ok(QNetPolicy { net, buf })
+    }
+
+    /// Wraps buffers that [`QNetPolicy::new`] already folded for this network and the same
+    /// plant (the controller's per-request path: its network and plant never change). Only
+    /// the dimensions can be checked here.
+    pub fn prepared(net: QNet<'a>, buf: &'b mut QNetBuffers<T>) -> Result<Self, PolicyError> {
+        if buf.folded != Some((net.n(), net.m(), net.hidden().0)) {
+            return Err(PolicyError::Mismatch("layer-1 fold"));
+        }
+        Ok(QNetPolicy { net, buf })
     }
 
     /// The network.
@@ -120,54 +216,64 @@ impl<T: Real> Policy<T> for QNetPolicy<'_, '_, T> {
         if candidates == 0 {
             return Ok(());
         }
-        let d = features.blocks() * n;
-        let first = candidates.trailing_zeros() as usize;
+        let h = self.net.hidden().0;
         let QNetBuffers {
             scratch,
-            row,
             shared,
+            g,
+            y,
+            z,
+            acc,
+            acc2,
             ..
         } = &mut *self.buf;
+        // The shared blocks, once per step.
+        let ds = (features.blocks() - 1) * n;
         state
-            .features_row(first, delta, &mut row[..d])
+            .shared_blocks_f32(delta, &mut shared[..ds])
             .map_err(|_| PolicyError::Mismatch("state row"))?;
-        for (o, &v) in shared[..d - n].iter_mut().zip(&row[n..d]) {
-            *o = v.to_f32();
-        }
         self.net
-            .begin_step(&shared[..d - n], scratch)
+            .begin_step(&shared[..ds], scratch)
             .map_err(model_error)?;
-        // Candidates are scored two at a time (one pass over the weights for both).
+        // Y_k from the Gram-Schmidt history.
+        let kb = state.basis_len();
+        for k in 0..kb {
+            let Some((e, inv, _)) = state.basis(k) else {
+                break;
+            };
+            fold_column(state, g, y, e as usize, k, h, z);
+            let inv = inv.to_f32();
+            for (yc, &zc) in y[k * h..(k + 1) * h].iter_mut().zip(&z[..h]) {
+                *yc = zc * inv;
+            }
+        }
+        // Candidates, two at a time (one pass over layer 2's weights for both).
         let mut pending: Option<usize> = None;
         for e in 0..m {
             if candidates & (1 << e) == 0 {
                 continue;
             }
-            let QNetBuffers {
-                scratch,
-                row,
-                u,
-                u2,
-                ..
-            } = &mut *self.buf;
-            // Only the candidate block differs between the rows of a step.
-            state
-                .candidate_block(e, &mut row[..n])
-                .map_err(|_| PolicyError::Mismatch("state row"))?;
             let dst = if pending.is_none() {
-                &mut u[..n]
+                &mut acc[..h]
             } else {
-                &mut u2[..n]
+                &mut acc2[..h]
             };
-            for (o, &v) in dst.iter_mut().zip(&row[..n]) {
-                *o = v.to_f32();
+            match state.candidate_inv_norm(e) {
+                None => dst.iter_mut().for_each(|a| *a = 0),
+                Some(inv) => {
+                    fold_column(state, g, y, e, kb, h, z);
+                    let inv = inv.to_f32();
+                    for (a, &zc) in dst.iter_mut().zip(&z[..h]) {
+                        *a = round_acc(zc * inv);
+                    }
+                }
             }
             match pending.take() {
                 None => pending = Some(e),
                 Some(a) => {
                     let (sa, sb) = self
                         .net
-                        .row_advantage_pair(&u[..n], &u2[..n], scratch)
+                        .advantage_pair_from_u_acc(&acc[..h], &acc2[..h], scratch)
                         .map_err(model_error)?;
                     scores[a] = T::from_f32(sa);
                     scores[e] = T::from_f32(sb);
@@ -175,10 +281,9 @@ impl<T: Real> Policy<T> for QNetPolicy<'_, '_, T> {
             }
         }
         if let Some(a) = pending {
-            let QNetBuffers { scratch, u, .. } = &mut *self.buf;
             scores[a] = T::from_f32(
                 self.net
-                    .row_advantage(&u[..n], scratch)
+                    .advantage_from_u_acc(&acc[..h], scratch)
                     .map_err(model_error)?,
             );
         }

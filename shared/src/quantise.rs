@@ -193,13 +193,32 @@ pub struct QuantSpec<'a> {
 }
 
 /// Quantises `net` with the scales of `cal` into `store`; returns the blob payload borrowing
-/// it. Encode it with [`crate::blob::encode_qnet`].
+/// it. Encode it with [`crate::blob::encode_qnet`]. Weights are rounded to the nearest code.
 pub fn quantise<'s>(
     net: &F32Net<'_>,
     cal: &Calibrator,
     spec: &QuantSpec<'_>,
     store: QuantStore<'s>,
 ) -> Result<QNetWire<'s>, QuantError> {
+    quantise_rounded(net, net, cal, spec, store)
+}
+
+/// [`quantise`] with the weight scales of `net` (per output channel, `max |W[c]| / 127`) but
+/// the codes and biases of `rounded`, a network of the same shape whose weights the caller
+/// already rounded onto that grid (`W' = s_w[c] q`, e.g. by the host's GPTQ pass, which
+/// chooses the codes jointly instead of one at a time) and whose biases it may have
+/// corrected. Each code is `round(W' / s_w[c])` clamped to `[-127, 127]`, so weights off the
+/// grid still give a valid blob.
+pub fn quantise_rounded<'s>(
+    net: &F32Net<'_>,
+    rounded: &F32Net<'_>,
+    cal: &Calibrator,
+    spec: &QuantSpec<'_>,
+    store: QuantStore<'s>,
+) -> Result<QNetWire<'s>, QuantError> {
+    if rounded.in_dim() != net.in_dim() || rounded.hidden() != net.hidden() {
+        return Err(QuantError::Shape("rounded network shape != network shape"));
+    }
     let blocks = spec.features.blocks();
     let in_dim = blocks * spec.n;
     if spec.n == 0 || spec.m == 0 {
@@ -229,7 +248,8 @@ pub fn quantise<'s>(
             return Err(QuantError::Shape("store buffers do not match StoreSizes"));
         }
     }
-    let (w1, b1, w2, b2, w3, b3) = net.params();
+    let (w1, _, w2, _, w3, _) = net.params();
+    let (r1, b1, r2, b2, r3, b3) = rounded.params();
     // Input scales per block; a block never seen non-zero gets an arbitrary positive scale.
     let mut input_scale = heapless::Vec::<f32, BLOCKS_MAX>::new();
     let mut block_mult = heapless::Vec::<(i32, i8), BLOCKS_MAX>::new();
@@ -250,10 +270,19 @@ pub fn quantise<'s>(
     let s_h1 = s_of(cal.max_h1, LEVELS);
     let s_h2 = s_of(cal.max_h2, LEVELS);
     let [st1, st2, st3] = store.layers;
-    let enc1 = layer(w1, b1, h1, in_dim, input_scale[0], 0, Some(s_h1), st1);
-    let enc2 = layer(w2, b2, h2, h1, s_h1, HIDDEN_ZERO_POINT, Some(s_h2), st2);
+    let enc1 = layer((w1, r1), b1, h1, in_dim, input_scale[0], 0, Some(s_h1), st1);
+    let enc2 = layer(
+        (w2, r2),
+        b2,
+        h2,
+        h1,
+        s_h1,
+        HIDDEN_ZERO_POINT,
+        Some(s_h2),
+        st2,
+    );
     let b3s = [b3];
-    let adv = layer(w3, &b3s, 1, h2, s_h2, HIDDEN_ZERO_POINT, None, st3);
+    let adv = layer((w3, r3), &b3s, 1, h2, s_h2, HIDDEN_ZERO_POINT, None, st3);
     let out_scale = s_h2 * le_f32(adv.w_scale.0, 0);
     let mut lo = heapless::Vec::new();
     let mut hi = heapless::Vec::new();
@@ -292,9 +321,12 @@ fn round_i32(x: f64) -> i32 {
     }
 }
 
-/// Quantises one layer into its store. `s_out = None` marks the head (not requantised).
+/// Quantises one layer into its store: scales from `w.0`, codes from `w.1` (the same weights,
+/// or weights already rounded onto that grid). `s_out = None` marks the head (not
+/// requantised).
+#[allow(clippy::too_many_arguments)]
 fn layer<'s>(
-    w: &[f32],
+    (w, wr): (&[f32], &[f32]),
     b: &[f32],
     out: usize,
     inp: usize,
@@ -309,7 +341,8 @@ fn layer<'s>(
         let sw = if amax > 0.0 { amax / 127.0 } else { 1.0 };
         let inv = 1.0 / sw;
         let mut qsum: i64 = 0;
-        for (o, &v) in st.weights[c * inp..(c + 1) * inp].iter_mut().zip(row) {
+        let row_r = &wr[c * inp..(c + 1) * inp];
+        for (o, &v) in st.weights[c * inp..(c + 1) * inp].iter_mut().zip(row_r) {
             let q = quantize_symmetric(v, inv);
             qsum += q as i64;
             *o = q as u8;

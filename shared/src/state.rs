@@ -73,6 +73,13 @@ pub struct ProjectionState<T: Real> {
     psi_o: [T; N_MAX],
     psi_norm2: T,
     chosen: u32,
+    /// The Gram-Schmidt history (see [`ProjectionState::basis`]): basis vector `k` came from
+    /// actuator `basis_e[k]`, with `1 / |P u_e|` = `basis_inv[k]` and the coefficients
+    /// `basis_coef[k][j]` it took off every column `j` that was unchosen then (0 otherwise).
+    basis_e: [u8; M_MAX],
+    basis_inv: [T; M_MAX],
+    basis_coef: [[T; M_MAX]; M_MAX],
+    basis_len: usize,
 }
 
 impl<T: Real> Default for ProjectionState<T> {
@@ -92,6 +99,10 @@ impl<T: Real> ProjectionState<T> {
             psi_o: [T::ZERO; N_MAX],
             psi_norm2: T::ZERO,
             chosen: 0,
+            basis_e: [0; M_MAX],
+            basis_inv: [T::ZERO; M_MAX],
+            basis_coef: [[T::ZERO; M_MAX]; M_MAX],
+            basis_len: 0,
         }
     }
 
@@ -110,6 +121,7 @@ impl<T: Real> ProjectionState<T> {
         self.n = n;
         self.m = m;
         self.chosen = 0;
+        self.basis_len = 0;
         for j in 0..m {
             let col = plant.column(j);
             self.p[j * n..(j + 1) * n].copy_from_slice(col);
@@ -143,12 +155,19 @@ impl<T: Real> ProjectionState<T> {
         for v in q[..n].iter_mut() {
             *v *= inv;
         }
+        // At most m pushes grow the basis (each chosen actuator once), so k < M_MAX.
+        let k = self.basis_len;
+        self.basis_e[k] = e;
+        self.basis_inv[k] = inv;
+        self.basis_coef[k] = [T::ZERO; M_MAX];
+        self.basis_len += 1;
         for j in 0..self.m {
             if self.chosen & (1 << j) != 0 {
                 continue;
             }
             let col = &mut self.p[j * n..(j + 1) * n];
             let a = dot(&q[..n], col);
+            self.basis_coef[k][j] = a;
             for (c, &qi) in col.iter_mut().zip(&q[..n]) {
                 *c -= a * qi;
             }
@@ -175,6 +194,83 @@ impl<T: Real> ProjectionState<T> {
         &self.p[e * self.n..(e + 1) * self.n]
     }
 
+    /// Basis vectors of `span(U_S)` so far (chosen actuators whose column was not already
+    /// spanned).
+    pub fn basis_len(&self) -> usize {
+        self.basis_len
+    }
+
+    /// The `k`-th step of the modified Gram-Schmidt process behind the state (`k <
+    /// basis_len`): the actuator `e` it came from, `1 / |P u_e|` at that step (so `q_k = P u_e
+    /// / |P u_e|`), and the coefficient `q_k . P u_j` it took off every column `j` that was
+    /// unchosen then (0 for the others). In exact arithmetic the projected column is `P u_j =
+    /// u_j - sum_k coef_k[j] q_k`, so any linear map `W` gives `W P u_j = W u_j - sum_k
+    /// coef_k[j] W q_k` with `W q_k = inv_k (W P u_e)`: the controller's network folds its
+    /// first layer through `U` this way ([`crate::qpolicy`]) instead of multiplying every
+    /// projected column.
+    pub fn basis(&self, k: usize) -> Option<(u8, T, &[T; M_MAX])> {
+        if k < self.basis_len {
+            Some((self.basis_e[k], self.basis_inv[k], &self.basis_coef[k]))
+        } else {
+            None
+        }
+    }
+
+    /// `1 / |P u_e|` for an unchosen actuator whose projected column is not zero by the
+    /// relative test of [`Self::candidate_block`] (whose `u` block is `P u_e` times this);
+    /// `None` where that block is all zeros (chosen, spanned or out of range).
+    pub fn candidate_inv_norm(&self, e: usize) -> Option<T> {
+        if e >= self.m || self.chosen & (1 << e) != 0 {
+            return None;
+        }
+        let c = self.column(e);
+        let n2 = dot(c, c);
+        if n2 > Self::rel_zero() * self.u_norm2[e] && n2 > T::ZERO {
+            Some(T::ONE / n2.sqrt())
+        } else {
+            None
+        }
+    }
+
+    /// The blocks of a row after the candidate block (the same for every candidate of a
+    /// step): `psi_o,norm`, then with `delta = Some(..)` `delta / |delta|`; `out` has length
+    /// `n` or `2 n` accordingly.
+    pub fn shared_blocks(&self, delta: Option<&[T]>, out: &mut [T]) -> Result<(), StateError> {
+        self.shared_blocks_as(delta, out, |x| x)
+    }
+
+    /// [`Self::shared_blocks`] rounded to `f32` (the quantised network's input type).
+    pub fn shared_blocks_f32(
+        &self,
+        delta: Option<&[T]>,
+        out: &mut [f32],
+    ) -> Result<(), StateError> {
+        self.shared_blocks_as(delta, out, |x| x.to_f32())
+    }
+
+    fn shared_blocks_as<O: Copy>(
+        &self,
+        delta: Option<&[T]>,
+        out: &mut [O],
+        conv: impl Fn(T) -> O + Copy,
+    ) -> Result<(), StateError> {
+        let n = self.n;
+        let want = if delta.is_some() { 2 * n } else { n };
+        if out.len() != want {
+            return Err(StateError::Length(want, out.len()));
+        }
+        Self::write_normalised_as(self.psi_o(), self.psi_norm2, &mut out[..n], conv);
+        if let Some(d) = delta {
+            if d.len() != n {
+                return Err(StateError::Length(n, d.len()));
+            }
+            let d2 = dot(d, d);
+            // delta is compared with its own norm only (it never lies in a subspace).
+            Self::write_normalised_as(d, d2, &mut out[n..], conv);
+        }
+        Ok(())
+    }
+
     /// The projected gap `psi_o` (unnormalised).
     pub fn psi_o(&self) -> &[T] {
         &self.psi_o[..self.n]
@@ -199,15 +295,20 @@ impl<T: Real> ProjectionState<T> {
 
     /// Writes `v / |v|` into `out` (zeros when `v` is zero relative to `ref_norm2`).
     fn write_normalised(v: &[T], ref_norm2: T, out: &mut [T]) {
+        Self::write_normalised_as(v, ref_norm2, out, |x| x);
+    }
+
+    /// [`Self::write_normalised`] with a conversion of every value (`T` computes, `O` stores).
+    fn write_normalised_as<O: Copy>(v: &[T], ref_norm2: T, out: &mut [O], conv: impl Fn(T) -> O) {
         let n2 = dot(v, v);
         if n2 > Self::rel_zero() * ref_norm2 && n2 > T::ZERO {
             let inv = T::ONE / n2.sqrt();
             for (o, &x) in out.iter_mut().zip(v) {
-                *o = x * inv;
+                *o = conv(x * inv);
             }
         } else {
             for o in out.iter_mut() {
-                *o = T::ZERO;
+                *o = conv(T::ZERO);
             }
         }
     }
@@ -227,16 +328,7 @@ impl<T: Real> ProjectionState<T> {
             return Err(StateError::Length(want, out.len()));
         }
         self.candidate_block(e, &mut out[..n])?;
-        Self::write_normalised(self.psi_o(), self.psi_norm2, &mut out[n..2 * n]);
-        if let Some(d) = delta {
-            if d.len() != n {
-                return Err(StateError::Length(n, d.len()));
-            }
-            let d2 = dot(d, d);
-            // delta is compared with its own norm only (it never lies in a subspace).
-            Self::write_normalised(d, d2, &mut out[2 * n..]);
-        }
-        Ok(())
+        self.shared_blocks(delta, &mut out[n..])
     }
 
     /// The candidate block alone, `u_o,norm^e` (zero for a chosen actuator), into `out`

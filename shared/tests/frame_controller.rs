@@ -376,7 +376,7 @@ fn the_link_loop_answers_every_frame_in_order() {
     assert_eq!(seen[1].2, 1, "a bad frame zeroes the bank");
     // The int8 controller's plan is the int8 policy's episode.
     let mut bufs = Box::new(QNetBuffers::<f32>::new());
-    let mut policy = QNetPolicy::new(q, &mut bufs);
+    let mut policy = QNetPolicy::new(q, &plant, &mut bufs).unwrap();
     let mut ws = Box::new(EpisodeWorkspace::<f32>::new());
     let out = run_episode(&plant, &psi, Stop::Count(2), &mut policy, 1, &mut ws).unwrap();
     assert_eq!(out.set.as_slice(), replies[0].chosen.as_slice());

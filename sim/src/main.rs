@@ -5,7 +5,7 @@
 //! ```
 
 use clap::Parser;
-use sapo::quant::{calibrate, weight_blob, FloatNet};
+use sapo::quant::{export_blob, FloatNet, Rounding, CALIBRATION_STATES};
 use sapo_core::msg::StopRule;
 use sapo_core::qnet::Features;
 use sim::{run, Fault, SimConfig};
@@ -63,11 +63,16 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         (None, None) => None,
     };
     let blob = match &net {
-        Some(n) => Some(weight_blob(
-            n,
-            s,
-            &calibrate(n, s, &inst.training_pairings(), 200)?,
-        )?),
+        Some(n) => Some(
+            export_blob(
+                n,
+                s,
+                &inst.training_pairings(),
+                CALIBRATION_STATES,
+                Rounding::default(),
+            )?
+            .blob,
+        ),
         None => None,
     };
     let fault = match (args.dead, &args.stuck) {

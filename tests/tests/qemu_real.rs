@@ -4,15 +4,17 @@
 //! The image is built with the surrogate fitted from the real data set and the trained M = 10
 //! SAPO-RL agent committed in `models/` (delta features), quantised by the exporter
 //! (`SAPO_AGENT=FILE.safetensors` picks another checkpoint), through
-//! `SAPO_FIRMWARE_MODEL`, into its own target directory. Three real test pairs at M = 10 (the
-//! plain policy) and one with the top-3 LP check go through `firmware/qemu-run.sh`; each reply
-//! must equal the desktop controller's actuators, MG to 1e-4 relative and forces to 1e-3 lbf.
+//! `SAPO_FIRMWARE_MODEL`, into its own target directory. All 30 real test pairs at M = 10 (the
+//! plain policy) and three with the top-3 LP check go through `firmware/qemu-run.sh`; each
+//! reply must equal the desktop controller's actuators, MG to 1e-4 relative and forces to 1e-3
+//! lbf, and every episode must fit the budget by the image's instruction count (100 ms
+//! at 168 MHz plain, 250 ms with the top-3 check).
 //!
 //! Needs the data set (`SAPO_DATA`, default `../shared/data/lutz2024`), `qemu-system-arm` and the
 //! thumb target: without them the test prints a notice and passes, unless `CI` is set.
 #![allow(clippy::unwrap_used)]
 
-use sapo::quant::{calibrate, surrogate_blob, weight_blob, FloatNet};
+use sapo::quant::{export_blob, surrogate_blob, FloatNet, Rounding, CALIBRATION_STATES};
 use sapo_core::blob::{parse_qnet, parse_surrogate};
 use sapo_core::controller::{Controller, ControllerMemory, NoClock};
 use sapo_core::msg::{PlanRequest, Status, StopRule};
@@ -48,8 +50,15 @@ fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
         .map(PathBuf::from)
         .unwrap_or_else(|| root().join("models/sapo-rl-m10.safetensors"));
     let net = FloatNet::load(&agent).unwrap();
-    let cal = calibrate(&net, s, &inst.training_pairings(), 200).unwrap();
-    let wb = weight_blob(&net, s, &cal).unwrap();
+    let wb = export_blob(
+        &net,
+        s,
+        &inst.training_pairings(),
+        CALIBRATION_STATES,
+        Rounding::default(),
+    )
+    .unwrap()
+    .blob;
     let sb = surrogate_blob(s).unwrap();
     let model = std::env::temp_dir().join(format!("sapo-real-model-{}", std::process::id()));
     std::fs::create_dir_all(&model).unwrap();
@@ -59,11 +68,13 @@ fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
         return missing("a firmware build for thumbv7em-none-eabihf");
     };
 
+    // Every test pair with the plain policy, then three of them with the top-3 LP check.
     let pairs = inst.pairs_of(Some(sapo::Split::Test));
+    assert_eq!(pairs.len(), 30, "the data set's 30 test pairs");
     let mut reqs = Vec::new();
-    for (i, p) in pairs.iter().take(4).enumerate() {
+    for (i, p) in pairs.iter().chain(pairs.iter().take(3)).enumerate() {
         let psi: Vec<f32> = p.psi.iter().map(|&v| v as f32).collect();
-        let top = if i == 3 { 3 } else { 1 };
+        let top = if i >= pairs.len() { 3 } else { 1 };
         reqs.push(PlanRequest::new(300 + i as u32, StopRule::Count(10), top, &psi).unwrap());
     }
     let mut bytes = Vec::new();
@@ -117,13 +128,40 @@ fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
         for (a, b) in g.forces.iter().zip(&w.forces) {
             assert!((a - b).abs() <= 1e-3, "request {}: force {a} vs {b}", g.id);
         }
-        eprintln!(
-            "real pair {}: QEMU MG {:.6} desktop {:.6} (rel {rel:.1e}), actuators {:?}",
-            g.id, g.mg_after, w.mg_after, g.chosen
-        );
     }
-    for l in console.lines().filter(|l| l.trim().starts_with("episode ")) {
-        eprintln!("{}", l.trim());
-    }
+    // The instruction-count estimate per episode (168 MHz at one instruction per cycle),
+    // in request order: the budgets are 100 ms plain and 250 ms with the top-3 check.
+    let ms: Vec<f64> = console
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("episode "))
+        .filter_map(|l| l.split_whitespace().next()?.parse::<u64>().ok())
+        .map(|instr| instr as f64 / 168e3)
+        .collect();
+    assert_eq!(
+        ms.len(),
+        reqs.len(),
+        "one episode line per request:\n{console}"
+    );
+    let (plain, top3) = ms.split_at(pairs.len());
+    let stats = |v: &[f64]| {
+        let mut s = v.to_vec();
+        s.sort_by(f64::total_cmp);
+        (s[0], s[s.len() / 2], s[s.len() - 1])
+    };
+    let (lo, med, hi) = stats(plain);
+    eprintln!("episode at M = 10, {} pairs: min {lo:.1} ms, median {med:.1} ms, max {hi:.1} ms at 168 MHz", plain.len());
+    let (lo3, med3, hi3) = stats(top3);
+    eprintln!(
+        "with the top-3 check, {} pairs: min {lo3:.1} ms, median {med3:.1} ms, max {hi3:.1} ms",
+        top3.len()
+    );
+    assert!(
+        hi <= 100.0,
+        "an M = 10 episode took {hi:.1} ms at 168 MHz (budget 100)"
+    );
+    assert!(
+        hi3 <= 250.0,
+        "a top-3 episode took {hi3:.1} ms at 168 MHz (budget 250)"
+    );
     std::fs::remove_dir_all(&model).unwrap();
 }

@@ -14,7 +14,7 @@
 //! bytes.
 
 use super::DataArgs;
-use crate::quant::{calibrate, quant_cost, surrogate_blob, weight_blob, FloatNet};
+use crate::quant::{export_blob, quant_cost, surrogate_blob, FloatNet, Rounding};
 use crate::rl::net::Features as FeatureArg;
 use crate::Split;
 use anyhow::Context;
@@ -51,8 +51,12 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     surrogate_out: Option<PathBuf>,
     /// Calibration states (episodes of the f32 agent on training pairings).
-    #[arg(long, value_name = "N", default_value_t = 200)]
+    #[arg(long, value_name = "N", default_value_t = crate::quant::CALIBRATION_STATES)]
     calib_states: usize,
+    /// How the int8 codes are chosen: GPTQ with the head folded into layer 2 (default), or
+    /// each weight to its nearest code.
+    #[arg(long, value_enum, default_value_t = Rounding::Gptq)]
+    rounding: Rounding,
     /// Report the quantisation cost (quantised vs f32 agent) on the test pairs.
     #[arg(long)]
     report: bool,
@@ -98,8 +102,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     };
     let train = inst.training_pairings();
-    let cal = calibrate(&net, s, &train, args.calib_states)?;
-    let blob = weight_blob(&net, s, &cal)?;
+    let exported = export_blob(&net, s, &train, args.calib_states, args.rounding)?;
+    let blob = exported.blob;
     let q = parse_qnet(&blob).map_err(|e| anyhow::anyhow!("{e}"))?;
     let (h1, h2) = q.hidden();
     println!(
@@ -108,8 +112,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         q.m(),
         q.features(),
         q.in_dim(),
-        cal.rows()
+        exported.rows
     );
+    if let Some(g) = exported.gains {
+        println!(
+            "gptq rounding: layer output error {:.3}x (layer 1) and {:.3}x (layer 2) of nearest rounding's; head folded into layer 2 (weights +-1, exact)",
+            g[0].gptq / g[0].nearest.max(f64::MIN_POSITIVE),
+            g[1].gptq / g[1].nearest.max(f64::MIN_POSITIVE),
+        );
+    }
     let scales: Vec<String> = (0..q.features().blocks())
         .map(|b| format!("{:.3e}", q.input_scale(b)))
         .collect();
