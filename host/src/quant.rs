@@ -468,8 +468,8 @@ pub fn weight_blob_rounded(
 pub enum Rounding {
     /// Every weight to its nearest code.
     Nearest,
-    /// The head folded into layer 2, then GPTQ codes with bias correction
-    /// ([`crate::ptq`]): the default, it keeps more of the f32 agent's decisions.
+    /// The head folded into layer 2, then GPTQ codes with bias correction (the default: it
+    /// keeps more of the f32 agent's decisions; see `sapo::ptq`).
     #[default]
     Gptq,
 }
