@@ -724,7 +724,7 @@ impl<T: Real> LpSolver<T> {
             let mut overflow = false;
             // `(s + feas) / rate < tmax` is tested as `s + feas < tmax * rate` (rate > 0), so
             // the division runs only when the bound improves (a few times per pass).
-            let mut consider = |item: &dyn Fn() -> Active, slack: T, rate: T| {
+            let consider = |item: Active, slack: T, rate: T| {
                 if rate > piv_tol {
                     let s = slack.max(T::ZERO);
                     let lhs = s + feas;
@@ -738,7 +738,7 @@ impl<T: Real> LpSolver<T> {
                     };
                     if note {
                         if nc < RATIO_LIST {
-                            cand[nc] = (item(), s, rate);
+                            cand[nc] = (item, s, rate);
                             nc += 1;
                         } else {
                             overflow = true;
@@ -746,24 +746,7 @@ impl<T: Real> LpSolver<T> {
                     }
                 }
             };
-            for i in 0..n {
-                let fl = self.row_flags[i];
-                let (ri, wi) = (self.r[i], w[i]);
-                let iu = i as u16;
-                if fl & 1 == 0 {
-                    consider(&|| Active::Row { i: iu, neg: false }, self.d - ri, wi - pd);
-                }
-                if fl & 2 == 0 {
-                    consider(&|| Active::Row { i: iu, neg: true }, self.d + ri, -wi - pd);
-                }
-            }
-            // Bounds in the working set have p_j = 0 (or -1 for the leaving one), so the rate
-            // test alone excludes them.
-            for j in 0..k {
-                let ju = j as u8;
-                consider(&|| Active::Upper(ju), T::ONE - self.x[j], p[j]);
-                consider(&|| Active::Lower(ju), T::ONE + self.x[j], -p[j]);
-            }
+            self.ratio_items(&w[..n], pd, &p[..k], consider);
             if !have {
                 // Cannot happen for n >= 1 (d decreases, some row side must block); treat as a
                 // breakdown rather than trusting an unbounded step.
@@ -798,40 +781,9 @@ impl<T: Real> LpSolver<T> {
                     pick(item, slack, rate, &mut enter);
                 }
             } else {
-                for i in 0..n {
-                    let fl = self.row_flags[i];
-                    if fl & 1 == 0 {
-                        pick(
-                            Active::Row {
-                                i: i as u16,
-                                neg: false,
-                            },
-                            self.d - self.r[i],
-                            w[i] - pd,
-                            &mut enter,
-                        );
-                    }
-                    if fl & 2 == 0 {
-                        pick(
-                            Active::Row {
-                                i: i as u16,
-                                neg: true,
-                            },
-                            self.d + self.r[i],
-                            -w[i] - pd,
-                            &mut enter,
-                        );
-                    }
-                }
-                for j in 0..k {
-                    pick(Active::Upper(j as u8), T::ONE - self.x[j], p[j], &mut enter);
-                    pick(
-                        Active::Lower(j as u8),
-                        T::ONE + self.x[j],
-                        -p[j],
-                        &mut enter,
-                    );
-                }
+                self.ratio_items(&w[..n], pd, &p[..k], |item, slack, rate| {
+                    pick(item, slack, rate, &mut enter)
+                });
             }
             let Some((item, t, _rate)) = enter else {
                 return Err(LpError::Singular);
@@ -934,6 +886,30 @@ impl<T: Real> LpSolver<T> {
                     }
                 }
             }
+        }
+    }
+
+    /// Every item of the ratio test, in its fixed order, as `(item, slack, rate)`: each row not
+    /// fully in the working set by index, its `+` side then its `-` side (`delta_i = +-d`;
+    /// slack `d -+ r_i`, rate `+-w_i - p_d`), then every variable's upper and lower bound
+    /// (bounds in the working set have `p_j = 0`, or `-1` for the leaving one, so the rate
+    /// test alone excludes them). Pass 1 and the full scan of pass 2 both read this sequence,
+    /// which is what lets pass 2 read pass 1's short list instead.
+    #[inline(always)]
+    fn ratio_items(&self, w: &[T], pd: T, p: &[T], mut f: impl FnMut(Active, T, T)) {
+        for (i, (&fl, (&ri, &wi))) in self.row_flags.iter().zip(self.r.iter().zip(w)).enumerate() {
+            let i = i as u16;
+            if fl & 1 == 0 {
+                f(Active::Row { i, neg: false }, self.d - ri, wi - pd);
+            }
+            if fl & 2 == 0 {
+                f(Active::Row { i, neg: true }, self.d + ri, -wi - pd);
+            }
+        }
+        for (j, (&xj, &pj)) in self.x.iter().zip(p).enumerate() {
+            let j = j as u8;
+            f(Active::Upper(j), T::ONE - xj, pj);
+            f(Active::Lower(j), T::ONE + xj, -pj);
         }
     }
 

@@ -238,10 +238,16 @@ pub fn multiply_by_quantized_multiplier(x: i32, q: i32, shift: i32) -> i32 {
 /// weights. The caller guarantees `v` is finite.
 #[inline]
 pub fn quantize_symmetric(v: f32, inv_scale: f32) -> i8 {
-    let t = v * inv_scale;
-    let r = if t >= 0.0 { t + 0.5 } else { t - 0.5 };
-    // `as` saturates (and maps NaN to 0); the clamp keeps the range symmetric.
-    (r as i32).clamp(-127, 127) as i8
+    // The clamp keeps the range symmetric.
+    round_half_away(v * inv_scale).clamp(-127, 127) as i8
+}
+
+/// `t` rounded half away from zero to an `i32`, saturating (`as` saturates and maps NaN to 0):
+/// the rounding of every quantiser here (weights, activations, folded accumulators), as in
+/// TFLite's `TfLiteRound`.
+#[inline]
+pub fn round_half_away(t: f32) -> i32 {
+    (if t >= 0.0 { t + 0.5 } else { t - 0.5 }) as i32
 }
 
 /// Largest int16 activation code: inputs are symmetric in `[-ACT_MAX, ACT_MAX]`, hidden
@@ -254,10 +260,8 @@ pub const ACT_MAX: i16 = 32767;
 /// function. The caller guarantees `v` is finite (a NaN would map to 0).
 #[inline]
 pub fn quantize_symmetric_i16(v: f32, inv_scale: f32) -> i16 {
-    let t = v * inv_scale;
-    let r = if t >= 0.0 { t + 0.5 } else { t - 0.5 };
-    // `as` saturates (and maps NaN to 0); the clamp keeps the range symmetric.
-    (r as i32).clamp(-(ACT_MAX as i32), ACT_MAX as i32) as i16
+    // The clamp keeps the range symmetric.
+    round_half_away(v * inv_scale).clamp(-(ACT_MAX as i32), ACT_MAX as i32) as i16
 }
 
 // ------------------------------------------------------------------------------------------

@@ -17,7 +17,9 @@
 use crate::episode::StepContext;
 use crate::plant::Plant;
 use crate::policy::{Policy, PolicyError};
-use crate::qnet::{F32Net, Features, QNet, QNetError, QScratch, BLOCKS_MAX, H_MAX};
+use crate::qnet::{
+    round_half_away, F32Net, Features, QNet, QNetError, QScratch, BLOCKS_MAX, H_MAX,
+};
 use crate::real::Real;
 use crate::state::ProjectionState;
 use crate::{M_MAX, N_MAX};
@@ -99,13 +101,6 @@ impl<T: Real> QNetBuffers<T> {
             _state: PhantomData,
         }
     }
-}
-
-/// `round(v)` half away from zero into `i32`, saturating (`as` saturates; NaN cannot occur for
-/// finite weights and inputs and would give 0).
-#[inline]
-fn round_acc(v: f32) -> i32 {
-    (if v >= 0.0 { v + 0.5 } else { v - 0.5 }) as i32
 }
 
 /// `z = G_e - sum_{k < kmax} coef_k[e] Y_k` (length `h`): layer 1's `u`-block accumulator of
@@ -264,7 +259,7 @@ impl<T: Real> Policy<T> for QNetPolicy<'_, '_, T> {
                     fold_column(state, g, y, e, kb, h, z);
                     let inv = inv.to_f32();
                     for (a, &zc) in dst.iter_mut().zip(&z[..h]) {
-                        *a = round_acc(zc * inv);
+                        *a = round_half_away(zc * inv);
                     }
                 }
             }

@@ -321,6 +321,17 @@ fn round_i32(x: f64) -> i32 {
     }
 }
 
+/// The int8 step of one output channel's weights: `max |w| / 127` (1 for an all-zero row).
+/// Host-side rounding that must land on the exporter's grid (GPTQ) uses this very rule.
+pub fn weight_scale(row: &[f32]) -> f32 {
+    let amax = row.iter().fold(0f32, |a, v| a.max(v.abs()));
+    if amax > 0.0 {
+        amax / 127.0
+    } else {
+        1.0
+    }
+}
+
 /// Quantises one layer into its store: scales from `w.0`, codes from `w.1` (the same weights,
 /// or weights already rounded onto that grid). `s_out = None` marks the head (not
 /// requantised).
@@ -337,8 +348,7 @@ fn layer<'s>(
 ) -> LayerWire<'s> {
     for c in 0..out {
         let row = &w[c * inp..(c + 1) * inp];
-        let amax = row.iter().fold(0f32, |a, v| a.max(v.abs()));
-        let sw = if amax > 0.0 { amax / 127.0 } else { 1.0 };
+        let sw = weight_scale(row);
         let inv = 1.0 / sw;
         let mut qsum: i64 = 0;
         let row_r = &wr[c * inp..(c + 1) * inp];

@@ -223,13 +223,7 @@ impl<T: Real> ProjectionState<T> {
         if e >= self.m || self.chosen & (1 << e) != 0 {
             return None;
         }
-        let c = self.column(e);
-        let n2 = dot(c, c);
-        if n2 > Self::rel_zero() * self.u_norm2[e] && n2 > T::ZERO {
-            Some(T::ONE / n2.sqrt())
-        } else {
-            None
-        }
+        Self::inv_norm(self.column(e), self.u_norm2[e])
     }
 
     /// The blocks of a row after the candidate block (the same for every candidate of a
@@ -300,16 +294,28 @@ impl<T: Real> ProjectionState<T> {
 
     /// [`Self::write_normalised`] with a conversion of every value (`T` computes, `O` stores).
     fn write_normalised_as<O: Copy>(v: &[T], ref_norm2: T, out: &mut [O], conv: impl Fn(T) -> O) {
+        match Self::inv_norm(v, ref_norm2) {
+            Some(inv) => {
+                for (o, &x) in out.iter_mut().zip(v) {
+                    *o = conv(x * inv);
+                }
+            }
+            None => {
+                for o in out.iter_mut() {
+                    *o = conv(T::ZERO);
+                }
+            }
+        }
+    }
+
+    /// `1 / |v|`, or `None` when `v` is zero relative to `ref_norm2` (the one zero test of every
+    /// normalised block).
+    fn inv_norm(v: &[T], ref_norm2: T) -> Option<T> {
         let n2 = dot(v, v);
         if n2 > Self::rel_zero() * ref_norm2 && n2 > T::ZERO {
-            let inv = T::ONE / n2.sqrt();
-            for (o, &x) in out.iter_mut().zip(v) {
-                *o = conv(x * inv);
-            }
+            Some(T::ONE / n2.sqrt())
         } else {
-            for o in out.iter_mut() {
-                *o = conv(T::ZERO);
-            }
+            None
         }
     }
 
