@@ -36,6 +36,7 @@
 
 use crate::quant::FloatNet;
 use nalgebra::DMatrix;
+use sapo_core::quantise::weight_scale;
 
 /// The function-preserving rescaling of the module docs: the head's magnitudes moved into
 /// layer 2. Channels with a zero head weight are left as they are.
@@ -107,64 +108,46 @@ fn round_layer2(
     x2: &DMatrix<f64>,
 ) -> anyhow::Result<LayerGain> {
     let (h1, h2) = net.hidden();
-    let wm = DMatrix::<f64>::from_fn(h2, h1, |r, c| net.w2[r * h1 + c] as f64);
-    let z = x2 * wm.transpose();
+    let z = preact(x2, &net.w2, &net.b2, h2);
     let mut g = LayerGain {
         nearest: 0.0,
         gptq: 0.0,
     };
     for c in 0..h2 {
-        let active: Vec<usize> = (0..x2.nrows())
-            .filter(|&r| z[(r, c)] + net.b2[c] as f64 > 0.0)
-            .collect();
+        let active: Vec<usize> = (0..x2.nrows()).filter(|&r| z[(r, c)] > 0.0).collect();
+        let xa = (active.len() >= 2 * h1)
+            .then(|| DMatrix::<f64>::from_fn(active.len(), h1, |r, k| x2[(active[r], k)]));
         let rows = c * h1..(c + 1) * h1;
-        let gc = if active.len() < 2 * h1 {
-            round_layer(
-                &mut out.w2[rows.clone()],
-                &mut out.b2[c..c + 1],
-                &net.w2[rows],
-                1,
-                h1,
-                x2,
-            )?
-        } else {
-            let xa = DMatrix::<f64>::from_fn(active.len(), h1, |r, k| x2[(active[r], k)]);
-            round_layer(
-                &mut out.w2[rows.clone()],
-                &mut out.b2[c..c + 1],
-                &net.w2[rows],
-                1,
-                h1,
-                &xa,
-            )?
-        };
+        let gc = round_layer(
+            &mut out.w2[rows.clone()],
+            &mut out.b2[c..c + 1],
+            &net.w2[rows],
+            1,
+            h1,
+            xa.as_ref().unwrap_or(x2),
+        )?;
         g.nearest += gc.nearest;
         g.gptq += gc.gptq;
     }
     Ok(g)
 }
 
-/// `ReLU(X W^T + b)` (rows of `x` are inputs).
-fn forward_relu(x: &DMatrix<f64>, w: &[f32], b: &[f32], out: usize) -> DMatrix<f64> {
+/// `X W^T + b` (rows of `x` are inputs; `w` is `out x d`, row-major).
+fn preact(x: &DMatrix<f64>, w: &[f32], b: &[f32], out: usize) -> DMatrix<f64> {
     let d = x.ncols();
     let wm = DMatrix::<f64>::from_fn(out, d, |r, c| w[r * d + c] as f64);
     let mut y = x * wm.transpose();
     for r in 0..y.nrows() {
         for c in 0..out {
-            y[(r, c)] = (y[(r, c)] + b[c] as f64).max(0.0);
+            y[(r, c)] += b[c] as f64;
         }
     }
     y
 }
 
-/// The per-channel int8 step of `row` (as the core's quantiser computes it).
-fn scale_of(row: &[f32]) -> f32 {
-    let amax = row.iter().fold(0f32, |a, v| a.max(v.abs()));
-    if amax > 0.0 {
-        amax / 127.0
-    } else {
-        1.0
-    }
+/// `ReLU(X W^T + b)`.
+fn forward_relu(x: &DMatrix<f64>, w: &[f32], b: &[f32], out: usize) -> DMatrix<f64> {
+    preact(x, w, b, out).map(|v| v.max(0.0))
 }
 
 fn nearest(v: f64, s: f64) -> f64 {
@@ -182,21 +165,8 @@ fn round_layer(
     x: &DMatrix<f64>,
 ) -> anyhow::Result<LayerGain> {
     let n = x.nrows() as f64;
-    let h = (x.transpose() * x) / n;
+    let mut h = (x.transpose() * x) / n;
     let mean: Vec<f64> = (0..d).map(|c| x.column(c).sum() / n).collect();
-    round_layer_h(w, b, orig, out, d, h, &mean)
-}
-
-/// [`round_layer`] with the second moments `h` and the input mean given.
-fn round_layer_h(
-    w: &mut [f32],
-    b: &mut [f32],
-    orig: &[f32],
-    out: usize,
-    d: usize,
-    mut h: DMatrix<f64>,
-    mean: &[f64],
-) -> anyhow::Result<LayerGain> {
     // Inputs never seen non-zero: their weights do not matter; keep H invertible.
     let dead: Vec<bool> = (0..d).map(|i| h[(i, i)] <= 0.0).collect();
     for (i, &is_dead) in dead.iter().enumerate() {
@@ -227,7 +197,7 @@ fn round_layer_h(
     let mut dg = vec![0f64; d];
     for c in 0..out {
         let o = &orig[c * d..(c + 1) * d];
-        let s = scale_of(o) as f64;
+        let s = weight_scale(o) as f64;
         for (r, &v) in row.iter_mut().zip(o) {
             *r = v as f64;
         }
@@ -249,7 +219,7 @@ fn round_layer_h(
         err_nearest += quad(&h, &dn);
         err_gptq += quad(&h, &dg);
         // Bias correction: the rounding's mean output shift goes into the bias.
-        let shift: f64 = dg.iter().zip(mean).map(|(a, m)| a * m).sum();
+        let shift: f64 = dg.iter().zip(&mean).map(|(a, m)| a * m).sum();
         b[c] = (b[c] as f64 + shift) as f32;
     }
     Ok(LayerGain {

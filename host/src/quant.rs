@@ -319,6 +319,22 @@ pub fn calibrate(
         cal.observe(&f32net, row)
             .map_err(|e| anyhow::anyhow!("{e}"))
     })?;
+    nonempty(cal)
+}
+
+/// The calibrator of `net` over calibration rows already collected ([`calibration_rows`]).
+fn calibrator_on(net: &FloatNet, rows: &[f32]) -> anyhow::Result<Calibrator> {
+    let f32net = net.net()?;
+    let mut cal = Calibrator::new(net.n, net.features);
+    for row in rows.chunks(net.in_dim()) {
+        cal.observe(&f32net, row)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    nonempty(cal)
+}
+
+/// A calibrator that saw no row would quantise with arbitrary scales: refuse it.
+fn nonempty(cal: Calibrator) -> anyhow::Result<Calibrator> {
     if cal.rows() == 0 {
         return Err(bad(
             "no calibration states: the instance has no training pairs".into(),
@@ -329,7 +345,7 @@ pub fn calibrate(
 
 /// The calibration rows themselves (`in_dim` values each, concatenated): every candidate's
 /// row at about `states` states of f32-agent episodes on `pairs` (the rows [`calibrate`]
-/// observes), for the GPTQ rounding ([`crate::gptq`]).
+/// observes), for the GPTQ rounding ([`crate::ptq`]).
 pub fn calibration_rows(
     net: &FloatNet,
     s: &Surrogate,
@@ -511,17 +527,7 @@ pub fn export_blob(
         Rounding::Gptq => {
             let eq = crate::ptq::equalise(net);
             let rows = calibration_rows(&eq, s, pairs, states)?;
-            let f32net = eq.net()?;
-            let mut cal = Calibrator::new(eq.n, eq.features);
-            for row in rows.chunks(eq.in_dim()) {
-                cal.observe(&f32net, row)
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
-            }
-            if cal.rows() == 0 {
-                return Err(bad(
-                    "no calibration states: the instance has no training pairs".into(),
-                ));
-            }
+            let cal = calibrator_on(&eq, &rows)?;
             let (rounded, gains) = crate::ptq::round_net(&eq, &rows)?;
             Ok(Exported {
                 blob: weight_blob_rounded(&eq, &rounded, s, &cal)?,
