@@ -86,19 +86,35 @@ pub fn build_firmware(model: Option<&Path>, target_dir: &Path) -> Option<PathBuf
     Some(target_dir.join("thumbv7em-none-eabihf/release/firmware"))
 }
 
-pub fn frames(reqs: &[PlanRequest]) -> Vec<u8> {
+/// The request frames for the image's link, one per request; with `corrupt_after = Some(i)`
+/// a corrupt frame (bytes with a bad CRC) follows request `i`.
+pub fn frames(reqs: &[PlanRequest], corrupt_after: Option<usize>) -> Vec<u8> {
     let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
     let mut buf = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
     let mut out = Vec::new();
     for (i, r) in reqs.iter().enumerate() {
         let n = encode_msg(r, &mut scratch, &mut buf).unwrap();
         out.extend_from_slice(&buf[..n]);
-        if i == 1 {
-            // A corrupt frame between the requests: bytes with a bad CRC.
+        if corrupt_after == Some(i) {
             out.extend_from_slice(&[0x05, 0x11, 0x22, 0x33, 0x44, 0x00]);
         }
     }
     out
+}
+
+/// Instructions per episode, in reply order, from the image's console lines `episode N
+/// instructions ...`.
+pub fn episode_instructions(console: &str) -> Vec<u64> {
+    console
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("episode "))
+        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+        .collect()
+}
+
+/// Instructions as milliseconds on a 168 MHz core at one instruction per cycle.
+pub fn ms_at_168mhz(instructions: u64) -> f64 {
+    instructions as f64 / 168e6 * 1e3
 }
 
 pub fn replies(bytes: &[u8]) -> Vec<PlanReply> {

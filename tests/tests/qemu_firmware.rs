@@ -19,7 +19,8 @@ use sapo_core::blob::{parse_qnet, parse_surrogate};
 use sapo_core::controller::{Controller, ControllerMemory, NoClock};
 use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule};
 use sapo_tests::{
-    aligned, as_bytes, build_firmware, elf_sizes, frames, missing, replies, root, NullBank,
+    aligned, as_bytes, build_firmware, elf_sizes, episode_instructions, frames, missing,
+    ms_at_168mhz, replies, root, NullBank,
 };
 use std::path::Path;
 use std::process::Command;
@@ -68,7 +69,7 @@ fn qemu_image_matches_the_desktop_controller() {
     let dir = std::env::temp_dir().join(format!("sapo-qemu-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let (req_path, rep_path) = (dir.join("requests.bin"), dir.join("replies.bin"));
-    std::fs::write(&req_path, frames(&reqs)).unwrap();
+    std::fs::write(&req_path, frames(&reqs, Some(1))).unwrap();
 
     let out = Command::new(root().join("firmware/qemu-run.sh"))
         .current_dir(root())
@@ -124,19 +125,15 @@ fn qemu_image_matches_the_desktop_controller() {
         }
     }
     // Instructions per episode, from the image's console.
-    let episodes: Vec<u64> = console
-        .lines()
-        .filter_map(|l| l.trim().strip_prefix("episode "))
-        .filter_map(|l| l.split_whitespace().next()?.parse().ok())
-        .collect();
+    let episodes = episode_instructions(&console);
     assert_eq!(episodes.len(), got.len(), "one timing line per reply");
     // Replies: three pairs at M = 10, the corrupt frame, the fourth pair with the top-3 check.
     for (i, &insns) in [episodes[0], episodes[1], episodes[3]].iter().enumerate() {
-        let ms = insns as f64 / 168e6 * 1e3;
+        let ms = ms_at_168mhz(insns);
         eprintln!("pair {i}: {insns} instructions per episode at M = 10 = {ms:.1} ms at 168 MHz");
         assert!(ms <= 100.0, "episode {i} takes {ms:.1} ms");
     }
-    let top3 = episodes[4] as f64 / 168e6 * 1e3;
+    let top3 = ms_at_168mhz(episodes[4]);
     eprintln!("M = 10 with the top-3 LP check: {top3:.1} ms");
     assert!(top3 <= 250.0);
     std::fs::remove_dir_all(&dir).unwrap();

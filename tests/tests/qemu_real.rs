@@ -18,7 +18,10 @@ use sapo::quant::{export_blob, surrogate_blob, FloatNet, Rounding, CALIBRATION_S
 use sapo_core::blob::{parse_qnet, parse_surrogate};
 use sapo_core::controller::{Controller, ControllerMemory, NoClock};
 use sapo_core::msg::{PlanRequest, Status, StopRule};
-use sapo_tests::{aligned, as_bytes, build_firmware, missing, replies, root, NullBank};
+use sapo_tests::{
+    aligned, as_bytes, build_firmware, episode_instructions, frames, missing, ms_at_168mhz,
+    replies, root, NullBank,
+};
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -77,19 +80,8 @@ fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
         let top = if i >= pairs.len() { 3 } else { 1 };
         reqs.push(PlanRequest::new(300 + i as u32, StopRule::Count(10), top, &psi).unwrap());
     }
-    let mut bytes = Vec::new();
-    {
-        use sapo_core::frame::{encode_msg, max_frame_len};
-        use sapo_core::msg::REQUEST_MAX_SIZE;
-        let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
-        let mut buf = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
-        for r in &reqs {
-            let n = encode_msg(r, &mut scratch, &mut buf).unwrap();
-            bytes.extend_from_slice(&buf[..n]);
-        }
-    }
     let (req, rep) = (model.join("requests.bin"), model.join("replies.bin"));
-    std::fs::write(&req, bytes).unwrap();
+    std::fs::write(&req, frames(&reqs, None)).unwrap();
     let out = Command::new(root().join("firmware/qemu-run.sh"))
         .current_dir(root())
         .arg(&elf)
@@ -131,11 +123,9 @@ fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
     }
     // The instruction-count estimate per episode (168 MHz at one instruction per cycle),
     // in request order: the budgets are 100 ms plain and 250 ms with the top-3 check.
-    let ms: Vec<f64> = console
-        .lines()
-        .filter_map(|l| l.trim().strip_prefix("episode "))
-        .filter_map(|l| l.split_whitespace().next()?.parse::<u64>().ok())
-        .map(|instr| instr as f64 / 168e3)
+    let ms: Vec<f64> = episode_instructions(&console)
+        .into_iter()
+        .map(ms_at_168mhz)
         .collect();
     assert_eq!(
         ms.len(),
