@@ -484,10 +484,14 @@ pub fn weight_blob_rounded(
 pub enum Rounding {
     /// Every weight to its nearest code.
     Nearest,
-    /// The head folded into layer 2, then GPTQ codes with bias correction (the default: it
-    /// keeps more of the f32 agent's decisions; see `sapo::ptq`).
-    #[default]
+    /// The head folded into layer 2, then GPTQ codes with bias correction (see `sapo::ptq`).
     Gptq,
+    /// As `gptq`, with every layer-2 channel split into two int8 halves whose codes sum to
+    /// the whole on a grid twice as fine (the default: it keeps the most of the f32 agent's
+    /// decisions; see `sapo::ptq::round_net_split`). Layer 2 is exported `2 H2` wide when
+    /// that fits the controller's `H_MAX`, else as `gptq`.
+    #[default]
+    GptqSplit,
 }
 
 /// Default calibration states of the exporter (each gives one row per candidate).
@@ -500,14 +504,18 @@ pub struct Exported {
     pub blob: Vec<u8>,
     /// Calibration rows observed.
     pub rows: usize,
-    /// Per-layer output errors of nearest and GPTQ rounding (`Rounding::Gptq` only).
+    /// Per-layer output errors of nearest and GPTQ rounding (the GPTQ roundings only).
     pub gains: Option<[crate::ptq::LayerGain; 3]>,
+    /// Fineness of the layer-2 split ([`crate::ptq::round_net_split`]; 1 = not split, else
+    /// layer 2 is exported `2 H2` wide).
+    pub layer2_split: usize,
 }
 
 /// The exporter's pipeline: calibration on about `states` states of f32-agent episodes on
 /// the (training) `pairs`, then the blob with the chosen rounding. With [`Rounding::Gptq`]
 /// the network is first rescaled ([`crate::ptq::equalise`], the same function), calibrated,
-/// and its codes chosen by [`crate::ptq::round_net`] on the same rows.
+/// and its codes chosen by [`crate::ptq::round_net`] on the same rows; with
+/// [`Rounding::GptqSplit`] layer 2 is also split in two ([`crate::ptq::round_net_split`]).
 pub fn export_blob(
     net: &FloatNet,
     s: &Surrogate,
@@ -522,17 +530,26 @@ pub fn export_blob(
                 blob: weight_blob(net, s, &cal)?,
                 rows: cal.rows(),
                 gains: None,
+                layer2_split: 1,
             })
         }
-        Rounding::Gptq => {
+        Rounding::Gptq | Rounding::GptqSplit => {
             let eq = crate::ptq::equalise(net);
             let rows = calibration_rows(&eq, s, pairs, states)?;
-            let cal = calibrator_on(&eq, &rows)?;
-            let (rounded, gains) = crate::ptq::round_net(&eq, &rows)?;
+            let fits = 2 * net.hidden().1 <= sapo_core::qnet::H_MAX;
+            let parts = if rounding == Rounding::GptqSplit && fits {
+                crate::ptq::SPLIT
+            } else {
+                1
+            };
+            let (split, rounded, gains) = crate::ptq::round_net_split(&eq, &rows, parts)?;
+            // The split network computes the same function: the same rows calibrate it.
+            let cal = calibrator_on(&split, &rows)?;
             Ok(Exported {
-                blob: weight_blob_rounded(&eq, &rounded, s, &cal)?,
+                blob: weight_blob_rounded(&split, &rounded, s, &cal)?,
                 rows: cal.rows(),
                 gains: Some(gains),
+                layer2_split: parts,
             })
         }
     }

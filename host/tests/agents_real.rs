@@ -76,13 +76,15 @@ fn sapo_rl_m10_meets_the_issue_targets() -> R {
     Ok(())
 }
 
-#[test]
-fn int8_export_of_the_m10_agent_keeps_its_sets() -> R {
+/// Exports `agent` with the exporter's defaults and checks its quantisation cost on the test
+/// pairs at `m` actuators: for each `(K, sets, rel)`, with the top-K LP check, at least `sets`
+/// of 30 same actuator sets, mean MG within `rel`, and argmax agreement >= 98 %.
+fn int8_cost(agent: &str, m: u8, checks: &[(u8, usize, f64)]) -> R {
     let Some(inst) = real_instance()? else {
         return Ok(());
     };
     let s = &inst.surrogate;
-    let net = FloatNet::load(&model("sapo-rl-m10.safetensors"))?;
+    let net = FloatNet::load(&model(agent))?;
     let blob = export_blob(
         &net,
         s,
@@ -92,25 +94,40 @@ fn int8_export_of_the_m10_agent_keeps_its_sets() -> R {
     )?
     .blob;
     let pairs = inst.pairs_of(Some(Split::Test));
-    // Measured with GPTQ rounding (the exporter's default): top-1 297/300 steps, 28/30 same
-    // sets, +1.34 % MG; top-3 29/30, -0.08 % (nearest rounding: 22/30, +2.56 %). The
-    // controller's issue asks >= 95 % (28.5/30) and 2 %: met with the top-3 LP check; the
-    // plain argmax keeps 28 of 30 and the MG bound.
-    for (k, min_sets, max_rel) in [(1u8, 28, 0.02), (3, 29, 0.02)] {
-        let c = quant_cost(&net, &blob, s, &pairs, 10, k)?;
+    for &(k, min_sets, max_rel) in checks {
+        let c = quant_cost(&net, &blob, s, &pairs, m, k)?;
         let rel = (c.mean_mg_int8 - c.mean_mg_f32).abs() / c.mean_mg_f32;
         assert!(
             c.same_sets >= min_sets,
-            "top-{k}: same sets {}/30",
+            "{agent} top-{k}: same sets {}/30",
             c.same_sets
         );
-        assert!(rel <= max_rel, "top-{k}: mean MG differs by {rel}");
+        assert!(rel <= max_rel, "{agent} top-{k}: mean MG differs by {rel}");
         assert!(
             c.argmax_agree * 100 >= 98 * c.steps,
-            "top-{k}: argmax {}/{}",
+            "{agent} top-{k}: argmax {}/{}",
             c.argmax_agree,
             c.steps
         );
     }
     Ok(())
+}
+
+/// The controller issue's figure: >= 95 % (28.5 of 30) same sets, mean MG within 2 %.
+/// Measured with the exporter's default (head fold, GPTQ, layer 2 split into two int8
+/// channels of fineness 8): top-1 298/300 steps, 29/30 same sets, +0.88 % MG; top-3 300/300,
+/// 30/30, +0.00 % (GPTQ without the split: 28/30, +1.34 %; nearest rounding: 22/30, +2.56 %).
+#[test]
+fn int8_export_of_the_m10_agent_keeps_its_sets() -> R {
+    int8_cost(
+        "sapo-rl-m10.safetensors",
+        10,
+        &[(1, 29, 0.02), (3, 29, 0.02)],
+    )
+}
+
+/// The M = 5 agent: top-1 149/150 steps, 29/30 sets, +0.69 %; top-3 28/30, +0.11 %.
+#[test]
+fn int8_export_of_the_m5_agent_keeps_its_sets() -> R {
+    int8_cost("sapo-rl-m5.safetensors", 5, &[(1, 29, 0.02), (3, 28, 0.02)])
 }

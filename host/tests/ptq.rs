@@ -1,13 +1,15 @@
 //! Host-side post-training quantisation ([`sapo::ptq`]): the head fold preserves the network's
 //! function and makes the head exact in int8; GPTQ rounding stays on the exporter's grid,
 //! lowers the layers' output error against nearest rounding, and keeps more of the f32
-//! agent's decisions.
+//! agent's decisions; the layer-2 split preserves the function and puts layer 2 on a finer
+//! grid.
 #![allow(clippy::unwrap_used)]
 
-use sapo::ptq::{equalise, round_net};
+use sapo::ptq::{equalise, round_net, round_net_split, split_layer2, SPLIT};
 use sapo::quant::{calibration_rows, export_blob, quant_cost, FloatNet, Rounding};
 use sapo_core::blob::parse_qnet;
 use sapo_core::qnet::Features;
+use sapo_core::quantise::weight_scale;
 
 fn instance() -> sapo::Instance {
     sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default()).unwrap()
@@ -85,4 +87,88 @@ fn gptq_export_keeps_at_least_as_many_decisions_as_nearest() {
         b.argmax_agree,
         a.argmax_agree
     );
+}
+
+/// Mean squared difference of two networks' advantages over `rows`.
+fn output_mse(a: &FloatNet, b: &FloatNet, rows: &[f32]) -> f64 {
+    let (fa, fb) = (a.net().unwrap(), b.net().unwrap());
+    let d = a.in_dim();
+    let n = rows.len() / d;
+    rows.chunks(d)
+        .map(|x| (fa.forward(x, None, None).unwrap() - fb.forward(x, None, None).unwrap()) as f64)
+        .map(|e| e * e)
+        .sum::<f64>()
+        / n as f64
+}
+
+#[test]
+fn the_layer2_split_preserves_the_function_and_rounds_on_a_finer_grid() {
+    let inst = instance();
+    let s = &inst.surrogate;
+    let eq = equalise(&FloatNet::seeded(
+        s.n,
+        s.m,
+        Features::PaperDelta,
+        (32, 24),
+        6,
+    ));
+    let rows = calibration_rows(&eq, s, &inst.training_pairings(), 60).unwrap();
+    let k = 8;
+    let split = split_layer2(&eq, k);
+    assert_eq!(split.hidden(), (32, 48));
+    let exact = output_mse(&eq, &split, &rows);
+    assert!(exact < 1e-12, "the split changed the function: {exact}");
+    let (split2, r, _) = round_net_split(&eq, &rows, k).unwrap();
+    assert_eq!(split2, split);
+    // Every part is int8 on its own row's scale; the parts of a channel are within `k` codes.
+    for c in 0..24 {
+        let rows_of = |j: usize| (j * 24 + c) * 32..(j * 24 + c + 1) * 32;
+        let (sa, sb) = (
+            weight_scale(&split.w2[rows_of(0)]),
+            weight_scale(&split.w2[rows_of(1)]),
+        );
+        for (wa, wb) in r.w2[rows_of(0)].iter().zip(&r.w2[rows_of(1)]) {
+            let (qa, qb) = (wa / sa, wb / sb);
+            for q in [qa, qb] {
+                assert!((q - q.round()).abs() < 1e-3 && q.abs() <= 127.001, "{q}");
+            }
+            assert!((qa - qb).abs() <= k as f32 + 1e-3, "{qa} vs {qb}");
+        }
+    }
+    // Finer layer 2: the rounded network is closer to the original than GPTQ's unsplit one.
+    let (plain, _) = round_net(&eq, &rows).unwrap();
+    let (e_plain, e_split) = (output_mse(&eq, &plain, &rows), output_mse(&eq, &r, &rows));
+    eprintln!("output mse: gptq {e_plain:.3e}, gptq + split {e_split:.3e}");
+    assert!(e_split < 0.5 * e_plain, "{e_split} vs {e_plain}");
+}
+
+#[test]
+fn the_split_export_doubles_layer_2_and_keeps_at_least_gptqs_decisions() {
+    let inst = instance();
+    let s = &inst.surrogate;
+    let net = FloatNet::seeded(s.n, s.m, Features::Paper, (64, 64), 1);
+    let train = inst.training_pairings();
+    let gptq = export_blob(&net, s, &train, 300, Rounding::Gptq).unwrap();
+    let split = export_blob(&net, s, &train, 300, Rounding::GptqSplit).unwrap();
+    assert_eq!((gptq.layer2_split, split.layer2_split), (1, SPLIT));
+    assert_eq!(parse_qnet(&gptq.blob).unwrap().hidden(), (64, 64));
+    assert_eq!(parse_qnet(&split.blob).unwrap().hidden(), (64, 128));
+    let pairs = inst.pairs_of(Some(sapo::Split::Test));
+    let a = quant_cost(&net, &gptq.blob, s, &pairs, 10, 1).unwrap();
+    let b = quant_cost(&net, &split.blob, s, &pairs, 10, 1).unwrap();
+    eprintln!(
+        "built-in model, seeded net: argmax agreement gptq {}/{}, split {}/{}; same sets {} vs {}",
+        a.argmax_agree, a.steps, b.argmax_agree, b.steps, a.same_sets, b.same_sets
+    );
+    assert!(
+        b.argmax_agree >= a.argmax_agree,
+        "{} < {}",
+        b.argmax_agree,
+        a.argmax_agree
+    );
+    // Too wide to split: the exporter falls back to one channel per channel.
+    let wide = FloatNet::seeded(s.n, s.m, Features::Paper, (16, 100), 2);
+    let w = export_blob(&wide, s, &train, 50, Rounding::GptqSplit).unwrap();
+    assert_eq!(w.layer2_split, 1);
+    assert_eq!(parse_qnet(&w.blob).unwrap().hidden(), (16, 100));
 }

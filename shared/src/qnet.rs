@@ -1255,7 +1255,14 @@ impl<'a> QNet<'a> {
 /// module docs for when that differs from exact arithmetic).
 #[inline(always)]
 fn requant(p: &Requant, acc: i32) -> i16 {
-    let v = multiply_by_quantized_multiplier(acc.saturating_add(p.bias), p.mult, p.shift);
+    let x = acc.saturating_add(p.bias);
+    // The ReLU: with a non-negative multiplier a non-positive accumulator requantises to a
+    // non-positive value (every step rounds toward or away from zero, never across it), which
+    // the clamp makes 0; skipping the multiply for it is exact and saves about half of them.
+    if x <= 0 && p.mult >= 0 {
+        return 0;
+    }
+    let v = multiply_by_quantized_multiplier(x, p.mult, p.shift);
     v.clamp(0, ACT_MAX as i32) as i16
 }
 
@@ -1424,6 +1431,40 @@ fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
 mod tests {
     use super::kernel::*;
     use super::*;
+
+    #[test]
+    fn requant_skips_only_what_the_relu_zeroes() {
+        // The shortcut for non-positive accumulators equals the full TFLite requantisation
+        // followed by the ReLU clamp, over multipliers, shifts and accumulators at the edges.
+        let full = |p: &Requant, acc: i32| {
+            multiply_by_quantized_multiplier(acc.saturating_add(p.bias), p.mult, p.shift)
+                .clamp(0, ACT_MAX as i32) as i16
+        };
+        let mut state = 0x2545_f491_u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        for m in [1e-9, 3.7e-6, 0.0123, 0.5, 0.99, 1.0, 7.3, 1e4] {
+            let (mult, shift) = quantize_multiplier(m);
+            for bias in [i32::MIN, -5, 0, 5, i32::MAX] {
+                let p = Requant { bias, mult, shift };
+                let edges = [i32::MIN, -(1 << 20), -1, 0, 1, 1 << 20, i32::MAX];
+                for acc in edges
+                    .into_iter()
+                    .chain((0..200).map(|_| next() as i32 >> (next() % 31)))
+                {
+                    assert_eq!(
+                        requant(&p, acc),
+                        full(&p, acc),
+                        "m {m} bias {bias} acc {acc}"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn emulated_intrinsics_match_definitions() {

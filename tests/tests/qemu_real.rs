@@ -19,8 +19,8 @@ use sapo_core::blob::{parse_qnet, parse_surrogate};
 use sapo_core::controller::{Controller, ControllerMemory, NoClock};
 use sapo_core::msg::{PlanRequest, Status, StopRule};
 use sapo_tests::{
-    aligned, as_bytes, build_firmware, episode_instructions, frames, missing, ms_at_168mhz,
-    replies, root, NullBank,
+    aligned, as_bytes, build_firmware, elf_sizes, episode_instructions, frames, missing,
+    ms_at_168mhz, replies, root, NullBank,
 };
 use std::path::PathBuf;
 use std::process::Command;
@@ -70,6 +70,17 @@ fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
     let Some(elf) = build_firmware(Some(&model), &root().join("target/thumbv7em-real")) else {
         return missing("a firmware build for thumbv7em-none-eabihf");
     };
+    // The trained agent's image fits the part too (its weights are the largest model's).
+    let (flash, ram) = elf_sizes(&std::fs::read(&elf).unwrap());
+    eprintln!(
+        "image with the trained agent ({} B weights): flash {flash} B ({:.1} KiB), static RAM {ram} B",
+        wb.len(),
+        flash as f64 / 1024.0
+    );
+    assert!(
+        flash <= 256 * 1024 && ram <= 96 * 1024,
+        "{flash} B flash, {ram} B RAM"
+    );
 
     // Every test pair with the plain policy, then three of them with the top-3 LP check.
     let pairs = inst.pairs_of(Some(sapo::Split::Test));

@@ -53,9 +53,10 @@ pub struct Args {
     /// Calibration states (episodes of the f32 agent on training pairings).
     #[arg(long, value_name = "N", default_value_t = crate::quant::CALIBRATION_STATES)]
     calib_states: usize,
-    /// How the int8 codes are chosen: GPTQ with the head folded into layer 2 (default), or
-    /// each weight to its nearest code.
-    #[arg(long, value_enum, default_value_t = Rounding::Gptq)]
+    /// How the int8 codes are chosen: GPTQ with the head folded into layer 2 and layer 2
+    /// split into two int8 halves (default), the same without the split, or each weight to
+    /// its nearest code.
+    #[arg(long, value_enum, default_value_t = Rounding::default())]
     rounding: Rounding,
     /// Report the quantisation cost (quantised vs f32 agent) on the test pairs.
     #[arg(long)]
@@ -116,9 +117,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     if let Some(g) = exported.gains {
         println!(
-            "gptq rounding: layer output error {:.3}x (layer 1) and {:.3}x (layer 2) of nearest rounding's; head folded into layer 2 (weights +-1, exact)",
+            "gptq rounding: layer output error {:.3}x (layer 1) and {:.3}x (layer 2) of nearest rounding's; head folded into layer 2 (weights +-1, exact); {}",
             g[0].gptq / g[0].nearest.max(f64::MIN_POSITIVE),
             g[1].gptq / g[1].nearest.max(f64::MIN_POSITIVE),
+            match exported.layer2_split {
+                1 => "layer 2 not split".to_string(),
+                k => format!("layer 2 split into two int8 channels per channel (fineness {k})"),
+            },
         );
     }
     let scales: Vec<String> = (0..q.features().blocks())

@@ -1,6 +1,8 @@
 //! Post-training quantisation on the host: a function-preserving rescaling that moves the
-//! head's magnitudes into layer 2 ([`equalise`]) and GPTQ rounding of the int8 weights
-//! ([`round_net`]).
+//! head's magnitudes into layer 2 ([`equalise`]), GPTQ rounding of the int8 weights
+//! ([`round_net`]), and a function-preserving split of layer 2 into two int8 channels per
+//! channel whose codes together lie on a finer grid ([`round_net_split`], the exporter's
+//! default).
 //!
 //! # The head folded into layer 2
 //! ReLU is positively homogeneous (`ReLU(a z) = a ReLU(z)` for `a > 0`), so hidden channel
@@ -30,9 +32,25 @@
 //! rounding leaves. Layers are done in order, each on the inputs produced by the already
 //! rounded layers before it, so later layers absorb the earlier layers' error.
 //!
+//! # Layer 2 split in two
+//! With the head exact, layer 2's rounding is what flips the f32 agent's decisions: rounding
+//! only layer 1 (GPTQ) changed 5 of 4,000 validation decisions of the M = 10 agent, only layer
+//! 2 37; layer 2 on a grid 2, 4, 16 times finer (nearest rounding) 19, 11, 4. A finer grid is
+//! not available in int8, but a wider layer is: channel `c` becomes two channels carrying `1 /
+//! k` and `(k - 1) / k` of it, the same function by the ReLU's positive homogeneity, and their
+//! two int8 codes are chosen together so that their values sum to the whole channel's weight
+//! on the grid `s / k` ([`round_net_split`]). The export is then `H1 -> 2 H2 -> 1` with `H2 x
+//! H1` more MACs per row (the controller's kernels and format are unchanged; `2 H2 <= H_MAX`,
+//! else the exporter does not split). Chosen on validation pairings (training shapes, 1,120
+//! episodes over the M = 10 and M = 5 agents): GPTQ alone kept 1,042 episodes' actuator sets,
+//! with the split at fineness `k` = 2 / 4 / 6 / 8 1,083 / 1,086 / 1,088 / 1,093; `k = 8` is
+//! [`SPLIT`]. (A decision-aware refinement of the GPTQ codes, moving single layer-2 codes to
+//! keep a margin on the calibration states' choices, fitted those states and lost decisions
+//! on the validation pairings; it was dropped.)
+//!
 //! Everything is host-side: the result is a [`FloatNet`] whose weights lie on the int8 grid
-//! of the original network's scales, which [`sapo_core::quantise::quantise_rounded`] turns
-//! into the blob (the controller's format and kernels are unchanged).
+//! of its scales, which [`sapo_core::quantise::quantise_rounded`] turns into the blob (the
+//! controller's format and kernels are unchanged).
 
 use crate::quant::FloatNet;
 use nalgebra::DMatrix;
@@ -56,6 +74,98 @@ pub fn equalise(net: &FloatNet) -> FloatNet {
     out
 }
 
+/// Fineness of the layer-2 split of the export ([`round_net_split`]; 1 = no split): the two
+/// int8 channels of each layer-2 channel sum to a grid `SPLIT` times finer than one int8
+/// channel's, for `H2 x H1` more MACs per row.
+pub const SPLIT: usize = 8;
+
+/// Splits every layer-2 channel `c` into two channels, `c` with `1 / k` of its weights and
+/// bias and `H2 + c` with `(k - 1) / k`, both read by the head with the original head weight:
+/// the same function, because `ReLU(a z) = a ReLU(z)` for `a > 0` (the outlier channel
+/// splitting of Zhao et al., "Improving neural network quantization without retraining using
+/// outlier channel splitting", ICML 2019, applied to every channel). `k = 1` returns the
+/// network unchanged. On its own the split changes nothing once rounded (each part rounds on
+/// its own grid like the whole); [`round_net_split`] chooses the two parts' codes together.
+pub fn split_layer2(net: &FloatNet, k: usize) -> FloatNet {
+    if k <= 1 {
+        return net.clone();
+    }
+    let a = 1.0 / k as f32;
+    let mut out = net.clone();
+    out.w2.clear();
+    out.b2.clear();
+    out.w3.clear();
+    for share in [a, 1.0 - a] {
+        out.w2.extend(net.w2.iter().map(|v| v * share));
+        out.b2.extend(net.b2.iter().map(|v| v * share));
+        out.w3.extend_from_slice(&net.w3);
+    }
+    out
+}
+
+/// GPTQ rounding ([`round_net`]) of the network split by [`split_layer2`] with fineness `k`:
+/// layer 2 is rounded whole on the grid `s / k` (`s` its int8 scale; codes `Q` up to `127 k`,
+/// GPTQ with bias correction), and channel `c`'s code `Q` becomes the int8 codes `q_0 = Q -
+/// (k - 1) q_1` in the `1 / k` part (scale `s / k`) and `q_1` (floor or ceiling of `Q / k`) in
+/// the `(k - 1) / k` part (scale `(k - 1) s / k`), whose values sum to `Q s / k`. The parts
+/// then add up to the whole exactly while both are active or both inactive; they disagree
+/// only where the channel's pre-activation is within about `|s e x|` of zero, `e = q_0 - q_1`,
+/// and each `q_1` is chosen (among the two that keep `q_0` in range) to keep `E[(e x)^2]` over
+/// the calibration inputs small, greedily: the same choice for every code would bias one part
+/// above the other on every row, since `x >= 0`. Returns the split network (which gives the
+/// scales) and its rounding.
+pub fn round_net_split(
+    net: &FloatNet,
+    rows: &[f32],
+    k: usize,
+) -> anyhow::Result<(FloatNet, FloatNet, [LayerGain; 3])> {
+    if k <= 1 {
+        let (r, g) = round_net(net, rows)?;
+        return Ok((net.clone(), r, g));
+    }
+    if k > 127 {
+        anyhow::bail!("layer-2 split of fineness {k}: at most 127");
+    }
+    let (h1, h2) = net.hidden();
+    let (whole, gains) = round_net_on(net, rows, k)?;
+    let d = net.in_dim();
+    let x1 = DMatrix::<f64>::from_fn(rows.len() / d, d, |r, c| rows[r * d + c] as f64);
+    let x2 = forward_relu(&x1, &whole.w1, &whole.b1, h1);
+    let h = (x2.transpose() * &x2) / x2.nrows().max(1) as f64;
+    let split = split_layer2(net, k);
+    let mut rounded = split_layer2(&whole, k);
+    let ki = k as i64;
+    let mut he = vec![0f64; h1];
+    for c in 0..h2 {
+        let fine = weight_scale(&net.w2[c * h1..(c + 1) * h1]) as f64 / k as f64;
+        let s = [c, h2 + c].map(|r| weight_scale(&split.w2[r * h1..(r + 1) * h1]) as f64);
+        he.fill(0.0);
+        for i in 0..h1 {
+            let q = (whole.w2[c * h1 + i] as f64 / fine).round() as i64;
+            let lo = q.div_euclid(ki);
+            // Among q_1 in {floor, ceil} with q_0 in range, the one adding least to e^T H e.
+            let (q0, q1, e) = [lo, lo + 1]
+                .into_iter()
+                .map(|q1| (q - (ki - 1) * q1, q1))
+                .filter(|(q0, _)| q0.abs() <= 127)
+                .map(|(q0, q1)| (q0, q1, (q0 - q1) as f64))
+                .min_by(|a, b| {
+                    let cost = |e: f64| e * (2.0 * he[i] + e * h[(i, i)]);
+                    cost(a.2).total_cmp(&cost(b.2))
+                })
+                .ok_or_else(|| anyhow::anyhow!("layer-2 split: code {q} out of range"))?;
+            if e != 0.0 {
+                for (j, v) in he.iter_mut().enumerate() {
+                    *v += e * h[(j, i)];
+                }
+            }
+            rounded.w2[c * h1 + i] = (q0 as f64 * s[0]) as f32;
+            rounded.w2[(h2 + c) * h1 + i] = (q1 as f64 * s[1]) as f32;
+        }
+    }
+    Ok((split, rounded, gains))
+}
+
 /// Relative damping of `H` (GPTQ's default: 1 % of the mean diagonal). Measured on 400
 /// validation pairings (training shapes) with the M = 10 agent: damping 0.001 / 0.01 / 0.1
 /// kept 374 / 379 / 374 episodes' actuator sets; 2000 calibration states instead of the
@@ -75,6 +185,16 @@ pub struct LayerGain {
 /// Rounds `net`'s weights with GPTQ on `rows` (calibration rows, `in_dim` values each,
 /// row-major) and corrects the biases; returns the rounded network and the per-layer errors.
 pub fn round_net(net: &FloatNet, rows: &[f32]) -> anyhow::Result<(FloatNet, [LayerGain; 3])> {
+    round_net_on(net, rows, 1)
+}
+
+/// [`round_net`] with layer 2 on the finer grid `scale / parts` (codes up to `127 parts`):
+/// the rounding of a network that [`split_layer2`] will split into `parts` int8 halves.
+fn round_net_on(
+    net: &FloatNet,
+    rows: &[f32],
+    parts: usize,
+) -> anyhow::Result<(FloatNet, [LayerGain; 3])> {
     let d = net.in_dim();
     if d == 0 || rows.is_empty() || !rows.len().is_multiple_of(d) {
         anyhow::bail!("gptq: {} calibration values for rows of {d}", rows.len());
@@ -84,14 +204,14 @@ pub fn round_net(net: &FloatNet, rows: &[f32]) -> anyhow::Result<(FloatNet, [Lay
     let mut out = net.clone();
     // Layer 1 on the calibration rows.
     let x1 = DMatrix::<f64>::from_fn(n_rows, d, |r, c| rows[r * d + c] as f64);
-    let g1 = round_layer(&mut out.w1, &mut out.b1, &net.w1, h1, d, &x1)?;
+    let g1 = round_layer(&mut out.w1, &mut out.b1, &net.w1, h1, d, &x1, 1)?;
     // Layer 2 on the rounded layer 1's outputs.
     let x2 = forward_relu(&x1, &out.w1, &out.b1, h1);
-    let g2 = round_layer2(&mut out, net, &x2)?;
+    let g2 = round_layer2(&mut out, net, &x2, parts)?;
     // The head on the rounded layer 2's outputs.
     let x3 = forward_relu(&x2, &out.w2, &out.b2, h2);
     let mut b3 = [out.b3];
-    let g3 = round_layer(&mut out.w3, &mut b3, &net.w3, 1, h2, &x3)?;
+    let g3 = round_layer(&mut out.w3, &mut b3, &net.w3, 1, h2, &x3, 1)?;
     out.b3 = b3[0];
     Ok((out, [g1, g2, g3]))
 }
@@ -106,6 +226,7 @@ fn round_layer2(
     out: &mut FloatNet,
     net: &FloatNet,
     x2: &DMatrix<f64>,
+    parts: usize,
 ) -> anyhow::Result<LayerGain> {
     let (h1, h2) = net.hidden();
     let z = preact(x2, &net.w2, &net.b2, h2);
@@ -125,6 +246,7 @@ fn round_layer2(
             1,
             h1,
             xa.as_ref().unwrap_or(x2),
+            parts,
         )?;
         g.nearest += gc.nearest;
         g.gptq += gc.gptq;
@@ -150,12 +272,13 @@ fn forward_relu(x: &DMatrix<f64>, w: &[f32], b: &[f32], out: usize) -> DMatrix<f
     preact(x, w, b, out).map(|v| v.max(0.0))
 }
 
-fn nearest(v: f64, s: f64) -> f64 {
-    (v / s).round().clamp(-127.0, 127.0) * s
+fn nearest(v: f64, s: f64, qmax: f64) -> f64 {
+    (v / s).round().clamp(-qmax, qmax) * s
 }
 
 /// GPTQ on one layer: `w` (`out x d`, overwritten with the rounded weights) starts as the
-/// original `orig`, `b` gets the bias correction; `x` holds the layer's inputs as rows.
+/// original `orig`, `b` gets the bias correction; `x` holds the layer's inputs as rows. The
+/// grid of a row is its int8 scale divided by `parts` (codes up to `127 parts`).
 fn round_layer(
     w: &mut [f32],
     b: &mut [f32],
@@ -163,7 +286,9 @@ fn round_layer(
     out: usize,
     d: usize,
     x: &DMatrix<f64>,
+    parts: usize,
 ) -> anyhow::Result<LayerGain> {
+    let qmax = 127.0 * parts as f64;
     let n = x.nrows() as f64;
     let mut h = (x.transpose() * x) / n;
     let mean: Vec<f64> = (0..d).map(|c| x.column(c).sum() / n).collect();
@@ -197,12 +322,12 @@ fn round_layer(
     let mut dg = vec![0f64; d];
     for c in 0..out {
         let o = &orig[c * d..(c + 1) * d];
-        let s = weight_scale(o) as f64;
+        let s = weight_scale(o) as f64 / parts as f64;
         for (r, &v) in row.iter_mut().zip(o) {
             *r = v as f64;
         }
         for i in 0..d {
-            let q = nearest(row[i], s);
+            let q = nearest(row[i], s, qmax);
             let e = (row[i] - q) / l[(i, i)];
             row[i] = q;
             for j in i + 1..d {
@@ -211,8 +336,12 @@ fn round_layer(
         }
         for i in 0..d {
             let wo = o[i] as f64;
-            let wq = if dead[i] { nearest(wo, s) } else { row[i] };
-            dn[i] = wo - nearest(wo, s);
+            let wq = if dead[i] {
+                nearest(wo, s, qmax)
+            } else {
+                row[i]
+            };
+            dn[i] = wo - nearest(wo, s, qmax);
             dg[i] = wo - wq;
             w[c * d + i] = wq as f32;
         }
