@@ -40,6 +40,7 @@ mod app {
     use sapo_core::controller::{Clock, Controller, ControllerMemory, Stats};
     use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule};
     use sapo_core::qnet::{kernel, QScratch};
+    use sapo_core::real::Real;
     use sapo_core::N_MAX;
 
     /// The controller's working memory (about 70 KB): a zero-initialised static in `.bss`.
@@ -230,6 +231,58 @@ mod app {
     /// The DSP kernel (SMLAD) against the portable one on pseudo-random vectors of every tail
     /// length: int8 weights, int16 activations over their whole range (the second input `y`
     /// of the two-candidate kernel as well); returns the number of cases and of mismatches.
+    /// The LP's f32 kernels ([`Real::mul_add1`], [`Real::mul_add4`]; assembly on this
+    /// target) against the scalar loop `o = o + s x` one column after another, bit for bit,
+    /// over lengths around the 4-element blocks and values spanning many binades.
+    fn fpu_kernel_check() -> (u32, u32) {
+        let mut seed = 0x9E37_79B9u32;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            let mant = (seed >> 9) as f32 / (1u32 << 23) as f32 - 0.5;
+            mant * libm::exp2f(((seed & 0x1f) as f32) - 16.0)
+        };
+        let mut cols = [[0f32; 64]; 4];
+        let (mut a, mut b) = ([0f32; 64], [0f32; 64]);
+        let (mut cases, mut bad) = (0, 0);
+        for len in (0..=21).chain([63, 64]) {
+            for v in cols.iter_mut().flat_map(|c| c[..len].iter_mut()) {
+                *v = next();
+            }
+            for (x, y) in a[..len].iter_mut().zip(b[..len].iter_mut()) {
+                *x = next();
+                *y = *x;
+            }
+            let s = [next(), next(), next(), next()];
+            let c = [
+                &cols[0][..len],
+                &cols[1][..len],
+                &cols[2][..len],
+                &cols[3][..len],
+            ];
+            f32::mul_add4(&mut a[..len], c, s);
+            f32::mul_add1(&mut a[..len], c[0], s[1]);
+            for (k, col) in c.iter().enumerate() {
+                for (y, &x) in b[..len].iter_mut().zip(col.iter()) {
+                    *y = core::hint::black_box(*y + s[k] * x);
+                }
+            }
+            for (y, &x) in b[..len].iter_mut().zip(c[0].iter()) {
+                *y = core::hint::black_box(*y + s[1] * x);
+            }
+            cases += 1;
+            if a[..len]
+                .iter()
+                .zip(&b[..len])
+                .any(|(x, y)| x.to_bits() != y.to_bits())
+            {
+                bad += 1;
+            }
+        }
+        (cases, bad)
+    }
+
     fn kernel_check() -> (u32, u32) {
         let mut seed = 0x2545_F491u32;
         let mut next = || {
@@ -289,6 +342,12 @@ mod app {
             if kernel::NATIVE_DSP { "inline asm" } else { "software" }
         );
         let mut ok = bad == 0;
+        let (fcases, fbad) = fpu_kernel_check();
+        let _ = writeln!(
+            out,
+            "kernel: VLDM/VMLA mul_add1/mul_add4 vs the scalar f32 loop: {fcases} cases, {fbad} bit mismatches"
+        );
+        ok &= fbad == 0;
         if let Some(q) = ctrl.qnet() {
             // The quantised pass alone: one step's shared blocks and one candidate row.
             let mut scratch = QScratch::new();

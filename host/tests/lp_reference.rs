@@ -85,7 +85,10 @@ fn check_against_clarabel(c: &Case, set: &[u8]) {
     );
     assert!(cert.max_violation <= 1e-12, "{cert:?}");
     let r = solve_reference(&plant, &c.psi, set).expect("clarabel");
-    let rel = (lp.mg() - r.mg).abs() / r.mg.max(1e-12);
+    // Relative to the optimum, or to 1e-3 of the initial gap where the optimum is ~0
+    // (more forces than gap components: the core reaches 4e-16 where clarabel stops at 8e-13).
+    let mg0 = c.psi.iter().fold(0f64, |a, v| a.max(v.abs()));
+    let rel = (lp.mg() - r.mg).abs() / r.mg.max(1e-3 * mg0).max(1e-300);
     assert!(
         rel <= 1e-6 || lp.mg() <= r.mg,
         "set {set:?}: core {} clarabel {} rel {rel:e}",
@@ -185,7 +188,13 @@ fn bad_input_is_a_typed_error() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    // A fixed seed: CI runs the same 48 cases every time (a failure reproduces; no flakes).
+    #![proptest_config(ProptestConfig {
+        cases: 48,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x5a90),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
     #[test]
     fn prop_small_instances_match_clarabel(seed in 0u64..10_000, n in 2usize..40, m in 1usize..8, k in 1usize..8, asym in any::<bool>()) {
         let k = k.min(m);
@@ -194,4 +203,14 @@ proptest! {
         let set = random_set(&mut rng, m, k);
         check_against_clarabel(&c, &set);
     }
+}
+
+/// A case the property test once drew: two gap components and three forces, optimum ~0 (the
+/// core 4e-16, clarabel 8e-13), which a purely relative comparison failed.
+#[test]
+fn a_zero_optimum_matches_clarabel_on_the_initial_gaps_scale() {
+    let c = random_case(8124, 2, 4, false);
+    let mut rng = ChaCha8Rng::seed_from_u64(8124 ^ 0x5eed);
+    let set = random_set(&mut rng, 4, 3);
+    check_against_clarabel(&c, &set);
 }

@@ -91,10 +91,10 @@ impl From<PlantError> for LpError {
 /// Length of the ratio test's short list (see `iterate`); longer lists fall back to a scan.
 const RATIO_LIST: usize = 32;
 
-/// `out[i] += sum_j s[j] U[i, set[j]]` (the columns with `s[j] = 0` skipped), four columns per
-/// pass over `out`: the loads and stores of `out` are shared by four columns, which halves
-/// the instructions of the O(nk) products of a pivot on a single-issue core. The summation
-/// order is fixed, so every target computes the same bits.
+/// `out[i] += sum_j s[j] U[i, set[j]]` (the columns with `s[j] = 0` skipped), added one
+/// column after another in set order ([`Real::mul_add4`] takes four per pass over `out`, whose
+/// loads and stores they share; the bits are those of single-column passes), so every target
+/// computes the same bits.
 fn add_columns<T: Real>(plant: &Plant<T>, set: &[u8], s: &[T], out: &mut [T]) {
     let mut cols = [0usize; M_MAX];
     let mut sc = [T::ZERO; M_MAX];
@@ -108,31 +108,12 @@ fn add_columns<T: Real>(plant: &Plant<T>, set: &[u8], s: &[T], out: &mut [T]) {
     }
     let mut j = 0;
     while j + 4 <= cnt {
-        let (a, b, c, d) = (
-            plant.column(cols[j]),
-            plant.column(cols[j + 1]),
-            plant.column(cols[j + 2]),
-            plant.column(cols[j + 3]),
-        );
-        let (sa, sb, scc, sd) = (sc[j], sc[j + 1], sc[j + 2], sc[j + 3]);
-        for ((((o, &ua), &ub), &uc), &ud) in out.iter_mut().zip(a).zip(b).zip(c).zip(d) {
-            *o += (sa * ua + sb * ub) + (scc * uc + sd * ud);
-        }
+        let c = [cols[j], cols[j + 1], cols[j + 2], cols[j + 3]].map(|e| plant.column(e));
+        T::mul_add4(out, c, [sc[j], sc[j + 1], sc[j + 2], sc[j + 3]]);
         j += 4;
     }
-    if j + 2 <= cnt {
-        let (a, b) = (plant.column(cols[j]), plant.column(cols[j + 1]));
-        let (sa, sb) = (sc[j], sc[j + 1]);
-        for ((o, &ua), &ub) in out.iter_mut().zip(a).zip(b) {
-            *o += sa * ua + sb * ub;
-        }
-        j += 2;
-    }
-    if j < cnt {
-        let (a, sa) = (plant.column(cols[j]), sc[j]);
-        for (o, &ua) in out.iter_mut().zip(a) {
-            *o += sa * ua;
-        }
+    for k in j..cnt {
+        T::mul_add1(out, plant.column(cols[k]), sc[k]);
     }
 }
 
@@ -719,6 +700,11 @@ impl<T: Real> LpSolver<T> {
             let mut tmax = T::ZERO;
             let mut have = false;
             let loose = T::ONE + T::from_f64(16.0) * T::EPSILON;
+            // `tmax * loose`: an item with `slack > tl * rate` can neither lower the bound nor
+            // be noted (its `s = slack > 0` exceeds `tmax * rate * loose` up to a rounding far
+            // inside `loose`, and `s + feas` exceeds `tmax * rate`), so it is rejected with
+            // one multiply and one compare; most of the 2n rows are.
+            let mut tl = T::ZERO;
             let mut cand = [(Active::Free(0), T::ZERO, T::ZERO); RATIO_LIST];
             let mut nc = 0usize;
             let mut overflow = false;
@@ -726,11 +712,15 @@ impl<T: Real> LpSolver<T> {
             // the division runs only when the bound improves (a few times per pass).
             let consider = |item: Active, slack: T, rate: T| {
                 if rate > piv_tol {
+                    if have && slack > tl * rate {
+                        return;
+                    }
                     let s = slack.max(T::ZERO);
                     let lhs = s + feas;
                     let tr = tmax * rate;
                     let note = if !have || lhs < tr {
                         tmax = lhs / rate;
+                        tl = tmax * loose;
                         have = true;
                         true
                     } else {
@@ -793,9 +783,7 @@ impl<T: Real> LpSolver<T> {
                 for j in 0..k {
                     self.x[j] += t * p[j];
                 }
-                for i in 0..n {
-                    self.r[i] += t * w[i];
-                }
+                T::mul_add1(&mut self.r[..n], &w[..n], t);
                 self.d += t * pd;
             }
             // Snap the entering bound exactly.

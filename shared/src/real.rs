@@ -62,6 +62,24 @@ pub trait Real:
             self
         }
     }
+    /// `out[i] = out[i] + s a[i]` (multiply, round, add, round: never fused), over the
+    /// shorter length. Every target computes the same bits.
+    #[inline]
+    fn mul_add1(out: &mut [Self], a: &[Self], s: Self) {
+        for (o, &x) in out.iter_mut().zip(a) {
+            *o += s * x;
+        }
+    }
+    /// Four [`Real::mul_add1`] passes in one: `out[i] = (((out[i] + s[0] c[0][i]) + s[1]
+    /// c[1][i]) + s[2] c[2][i]) + s[3] c[3][i]`, the same bits as the four passes in turn,
+    /// with `out` loaded and stored once. Over the shortest length.
+    #[inline]
+    fn mul_add4(out: &mut [Self], c: [&[Self]; 4], s: [Self; 4]) {
+        for ((((o, &x0), &x1), &x2), &x3) in out.iter_mut().zip(c[0]).zip(c[1]).zip(c[2]).zip(c[3])
+        {
+            *o = (((*o + s[0] * x0) + s[1] * x1) + s[2] * x2) + s[3] * x3;
+        }
+    }
 }
 
 impl Real for f64 {
@@ -129,5 +147,131 @@ impl Real for f32 {
     #[inline]
     fn is_finite(self) -> bool {
         f32::is_finite(self)
+    }
+    #[cfg(target_arch = "arm")]
+    #[inline]
+    fn mul_add1(out: &mut [f32], a: &[f32], s: f32) {
+        let n = out.len().min(a.len());
+        let blocks = n / 4;
+        if blocks > 0 {
+            // SAFETY: `sapo_mul_add1_f32` reads 4 * blocks floats at `a` and reads and writes
+            // 4 * blocks floats at `out`, within the slices (4 * blocks <= n).
+            unsafe { arm::sapo_mul_add1_f32(out.as_mut_ptr(), a.as_ptr(), blocks, s) };
+        }
+        for (o, &x) in out[4 * blocks..n].iter_mut().zip(&a[4 * blocks..n]) {
+            *o += s * x;
+        }
+    }
+    #[cfg(target_arch = "arm")]
+    #[inline]
+    fn mul_add4(out: &mut [f32], c: [&[f32]; 4], s: [f32; 4]) {
+        let n = c.iter().fold(out.len(), |n, c| n.min(c.len()));
+        let blocks = n / 4;
+        if blocks > 0 {
+            let p = c.map(|c| c.as_ptr());
+            // SAFETY: `sapo_mul_add4_f32` reads 4 * blocks floats at each of the four column
+            // pointers and reads and writes 4 * blocks floats at `out`, within the slices.
+            unsafe {
+                arm::sapo_mul_add4_f32(out.as_mut_ptr(), p.as_ptr(), blocks, s[0], s[1], s[2], s[3])
+            };
+        }
+        let r = 4 * blocks..n;
+        for ((((o, &x0), &x1), &x2), &x3) in out[r.clone()]
+            .iter_mut()
+            .zip(&c[0][r.clone()])
+            .zip(&c[1][r.clone()])
+            .zip(&c[2][r.clone()])
+            .zip(&c[3][r])
+        {
+            *o = (((*o + s[0] * x0) + s[1] * x1) + s[2] * x2) + s[3] * x3;
+        }
+    }
+}
+
+/// The Cortex-M4F kernels of [`Real::mul_add1`] and [`Real::mul_add4`] for `f32`: four
+/// elements per iteration, `VLDM`/`VSTM` for `out` and the columns and one unfused `VMLA.F32`
+/// per product in column order (the bits of the portable loops, which the desktop runs; the
+/// QEMU tests compare the two). Plain AAPCS-VFP functions: pointers and counts in r0-r2, the
+/// scalars in s0-s3; s16-s23 are saved.
+#[cfg(target_arch = "arm")]
+mod arm {
+    core::arch::global_asm!(
+        ".syntax unified",
+        ".thumb",
+        ".fpu fpv4-sp-d16",
+        ".section .text.sapo_mul_add1_f32,\"ax\",%progbits",
+        ".global sapo_mul_add1_f32",
+        ".type sapo_mul_add1_f32,%function",
+        ".thumb_func",
+        "sapo_mul_add1_f32:",
+        "1:",
+        "vldm r0, {{s4-s7}}",
+        "vldm r1!, {{s8-s11}}",
+        "vmla.f32 s4, s0, s8",
+        "vmla.f32 s5, s0, s9",
+        "vmla.f32 s6, s0, s10",
+        "vmla.f32 s7, s0, s11",
+        "vstm r0!, {{s4-s7}}",
+        "subs r2, r2, #1",
+        "bne 1b",
+        "bx lr",
+        ".size sapo_mul_add1_f32, .-sapo_mul_add1_f32",
+        "",
+        ".section .text.sapo_mul_add4_f32,\"ax\",%progbits",
+        ".global sapo_mul_add4_f32",
+        ".type sapo_mul_add4_f32,%function",
+        ".thumb_func",
+        "sapo_mul_add4_f32:",
+        "push {{r4, r5}}",
+        "vpush {{s16-s23}}",
+        "ldr r3, [r1, #4]",
+        "ldr r4, [r1, #8]",
+        "ldr r5, [r1, #12]",
+        "ldr r1, [r1]",
+        "1:",
+        "vldm r0, {{s4-s7}}",
+        "vldm r1!, {{s8-s11}}",
+        "vldm r3!, {{s12-s15}}",
+        "vldm r4!, {{s16-s19}}",
+        "vldm r5!, {{s20-s23}}",
+        "vmla.f32 s4, s0, s8",
+        "vmla.f32 s5, s0, s9",
+        "vmla.f32 s6, s0, s10",
+        "vmla.f32 s7, s0, s11",
+        "vmla.f32 s4, s1, s12",
+        "vmla.f32 s5, s1, s13",
+        "vmla.f32 s6, s1, s14",
+        "vmla.f32 s7, s1, s15",
+        "vmla.f32 s4, s2, s16",
+        "vmla.f32 s5, s2, s17",
+        "vmla.f32 s6, s2, s18",
+        "vmla.f32 s7, s2, s19",
+        "vmla.f32 s4, s3, s20",
+        "vmla.f32 s5, s3, s21",
+        "vmla.f32 s6, s3, s22",
+        "vmla.f32 s7, s3, s23",
+        "vstm r0!, {{s4-s7}}",
+        "subs r2, r2, #1",
+        "bne 1b",
+        "vpop {{s16-s23}}",
+        "pop {{r4, r5}}",
+        "bx lr",
+        ".size sapo_mul_add4_f32, .-sapo_mul_add4_f32",
+    );
+
+    extern "C" {
+        /// `out[i] += s a[i]` for `4 blocks` elements (`blocks >= 1`).
+        pub fn sapo_mul_add1_f32(out: *mut f32, a: *const f32, blocks: usize, s: f32);
+        /// `out[i] = (((out[i] + s0 c0[i]) + s1 c1[i]) + s2 c2[i]) + s3 c3[i]` for `4 blocks`
+        /// elements (`blocks >= 1`), `cols` pointing at the four column pointers.
+        pub fn sapo_mul_add4_f32(
+            out: *mut f32,
+            cols: *const *const f32,
+            blocks: usize,
+            s0: f32,
+            s1: f32,
+            s2: f32,
+            s3: f32,
+        );
     }
 }

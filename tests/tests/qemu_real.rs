@@ -151,6 +151,21 @@ fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
     };
     let (lo, med, hi) = stats(plain);
     eprintln!("episode at M = 10, {} pairs: min {lo:.1} ms, median {med:.1} ms, max {hi:.1} ms at 168 MHz", plain.len());
+    // The firmware's split of each plain episode: "policy P ms, LP and state L ms".
+    let split_ms = |key: &str| -> Vec<f64> {
+        console
+            .lines()
+            .filter(|l| l.trim().starts_with("episode "))
+            .take(pairs.len())
+            .filter_map(|l| l.split(key).nth(1)?.split_whitespace().next()?.parse().ok())
+            .collect()
+    };
+    let (pol, lp) = (split_ms("policy "), split_ms("LP and state "));
+    if pol.len() == plain.len() && lp.len() == plain.len() {
+        let (p0, _, p1) = stats(&pol);
+        let (l0, _, l1) = stats(&lp);
+        eprintln!("  of which policy {p0:.1}-{p1:.1} ms, LP and state {l0:.1}-{l1:.1} ms");
+    }
     let (lo3, med3, hi3) = stats(top3);
     eprintln!(
         "with the top-3 check, {} pairs: min {lo3:.1} ms, median {med3:.1} ms, max {hi3:.1} ms",
