@@ -235,11 +235,9 @@ mod app {
     /// target) against the scalar loop `o = o + s x` one column after another, bit for bit,
     /// over lengths around the 4-element blocks and values spanning many binades.
     fn fpu_kernel_check() -> (u32, u32) {
-        let mut seed = 0x9E37_79B9u32;
+        let mut bits = xorshift(0x9E37_79B9);
         let mut next = || {
-            seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
+            let seed = bits();
             let mant = (seed >> 9) as f32 / (1u32 << 23) as f32 - 0.5;
             mant * libm::exp2f(((seed & 0x1f) as f32) - 16.0)
         };
@@ -283,14 +281,18 @@ mod app {
         (cases, bad)
     }
 
-    fn kernel_check() -> (u32, u32) {
-        let mut seed = 0x2545_F491u32;
-        let mut next = || {
+    /// Marsaglia's xorshift32 stream from `seed` (test data for the kernel checks).
+    fn xorshift(mut seed: u32) -> impl FnMut() -> u32 {
+        move || {
             seed ^= seed << 13;
             seed ^= seed >> 17;
             seed ^= seed << 5;
             seed
-        };
+        }
+    }
+
+    fn kernel_check() -> (u32, u32) {
+        let mut next = xorshift(0x2545_F491);
         let mut x = [0i16; 360];
         let mut y = [0i16; 360];
         let mut wa = [0i8; 360];

@@ -64,21 +64,26 @@ fn gptq_codes_lie_on_the_grid_and_cut_the_output_error() {
     }
 }
 
-#[test]
-fn gptq_export_keeps_at_least_as_many_decisions_as_nearest() {
+/// Exports the seeded 64 x 64 network of the built-in model with `first` and `second`
+/// rounding, and asserts that `second` keeps at least as many of the f32 agent's decisions on
+/// the built-in test pairs (M = 10).
+fn second_keeps_at_least_firsts_decisions(
+    first: Rounding,
+    second: Rounding,
+) -> (sapo::quant::Exported, sapo::quant::Exported) {
     let inst = instance();
     let s = &inst.surrogate;
     let net = FloatNet::seeded(s.n, s.m, Features::Paper, (64, 64), 1);
     let train = inst.training_pairings();
-    let near = export_blob(&net, s, &train, 300, Rounding::Nearest).unwrap();
-    let gptq = export_blob(&net, s, &train, 300, Rounding::Gptq).unwrap();
-    assert!(near.gains.is_none() && gptq.gains.is_some());
-    parse_qnet(&gptq.blob).unwrap();
+    let (ea, eb) = (
+        export_blob(&net, s, &train, 300, first).unwrap(),
+        export_blob(&net, s, &train, 300, second).unwrap(),
+    );
     let pairs = inst.pairs_of(Some(sapo::Split::Test));
-    let a = quant_cost(&net, &near.blob, s, &pairs, 10, 1).unwrap();
-    let b = quant_cost(&net, &gptq.blob, s, &pairs, 10, 1).unwrap();
+    let a = quant_cost(&net, &ea.blob, s, &pairs, 10, 1).unwrap();
+    let b = quant_cost(&net, &eb.blob, s, &pairs, 10, 1).unwrap();
     eprintln!(
-        "built-in model, seeded net: argmax agreement nearest {}/{}, gptq {}/{}; same sets {} vs {}",
+        "built-in model, seeded net: argmax agreement {first:?} {}/{}, {second:?} {}/{}; same sets {} vs {}",
         a.argmax_agree, a.steps, b.argmax_agree, b.steps, a.same_sets, b.same_sets
     );
     assert!(
@@ -87,6 +92,14 @@ fn gptq_export_keeps_at_least_as_many_decisions_as_nearest() {
         b.argmax_agree,
         a.argmax_agree
     );
+    (ea, eb)
+}
+
+#[test]
+fn gptq_export_keeps_at_least_as_many_decisions_as_nearest() {
+    let (near, gptq) = second_keeps_at_least_firsts_decisions(Rounding::Nearest, Rounding::Gptq);
+    assert!(near.gains.is_none() && gptq.gains.is_some());
+    parse_qnet(&gptq.blob).unwrap();
 }
 
 /// Mean squared difference of two networks' advantages over `rows`.
@@ -144,31 +157,15 @@ fn the_layer2_split_preserves_the_function_and_rounds_on_a_finer_grid() {
 
 #[test]
 fn the_split_export_doubles_layer_2_and_keeps_at_least_gptqs_decisions() {
-    let inst = instance();
-    let s = &inst.surrogate;
-    let net = FloatNet::seeded(s.n, s.m, Features::Paper, (64, 64), 1);
-    let train = inst.training_pairings();
-    let gptq = export_blob(&net, s, &train, 300, Rounding::Gptq).unwrap();
-    let split = export_blob(&net, s, &train, 300, Rounding::GptqSplit).unwrap();
+    let (gptq, split) = second_keeps_at_least_firsts_decisions(Rounding::Gptq, Rounding::GptqSplit);
     assert_eq!((gptq.layer2_split, split.layer2_split), (1, SPLIT));
     assert_eq!(parse_qnet(&gptq.blob).unwrap().hidden(), (64, 64));
     assert_eq!(parse_qnet(&split.blob).unwrap().hidden(), (64, 128));
-    let pairs = inst.pairs_of(Some(sapo::Split::Test));
-    let a = quant_cost(&net, &gptq.blob, s, &pairs, 10, 1).unwrap();
-    let b = quant_cost(&net, &split.blob, s, &pairs, 10, 1).unwrap();
-    eprintln!(
-        "built-in model, seeded net: argmax agreement gptq {}/{}, split {}/{}; same sets {} vs {}",
-        a.argmax_agree, a.steps, b.argmax_agree, b.steps, a.same_sets, b.same_sets
-    );
-    assert!(
-        b.argmax_agree >= a.argmax_agree,
-        "{} < {}",
-        b.argmax_agree,
-        a.argmax_agree
-    );
     // Too wide to split: the exporter falls back to one channel per channel.
+    let inst = instance();
+    let s = &inst.surrogate;
     let wide = FloatNet::seeded(s.n, s.m, Features::Paper, (16, 100), 2);
-    let w = export_blob(&wide, s, &train, 50, Rounding::GptqSplit).unwrap();
+    let w = export_blob(&wide, s, &inst.training_pairings(), 50, Rounding::GptqSplit).unwrap();
     assert_eq!(w.layer2_split, 1);
     assert_eq!(parse_qnet(&w.blob).unwrap().hidden(), (16, 100));
 }

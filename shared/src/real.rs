@@ -275,3 +275,33 @@ mod arm {
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::Real;
+
+    /// `mul_add4` is four `mul_add1` passes in column order, bit for bit (what lets the LP
+    /// group its columns freely), for both scalar types.
+    fn four_passes_in_one<T: Real>() {
+        let v = |i: usize, k: usize| T::from_f64(((i * 7 + k * 13) % 17) as f64 / 3.0 - 2.7);
+        for len in [0usize, 1, 3, 4, 5, 8, 354] {
+            let c: [std::vec::Vec<T>; 4] =
+                core::array::from_fn(|k| (0..len).map(|i| v(i, k + 1)).collect());
+            let s = [0.1, -2.5, 1e-3, 7.0].map(T::from_f64);
+            let mut a: std::vec::Vec<T> = (0..len).map(|i| v(i, 0)).collect();
+            let mut b = a.clone();
+            T::mul_add4(&mut a, [&c[0], &c[1], &c[2], &c[3]], s);
+            for k in 0..4 {
+                T::mul_add1(&mut b, &c[k], s[k]);
+            }
+            assert_eq!(a, b, "len {len}");
+            assert!(len == 0 || a[0] != v(0, 0));
+        }
+    }
+
+    #[test]
+    fn mul_add4_is_four_mul_add1_passes() {
+        four_passes_in_one::<f32>();
+        four_passes_in_one::<f64>();
+    }
+}
