@@ -486,10 +486,10 @@ pub enum Rounding {
     Nearest,
     /// The head folded into layer 2, then GPTQ codes with bias correction (see `sapo::ptq`).
     Gptq,
-    /// As `gptq`, with every layer-2 channel split into two int8 halves whose codes sum to
-    /// the whole on a grid twice as fine (the default: it keeps the most of the f32 agent's
-    /// decisions; see `sapo::ptq::round_net_split`). Layer 2 is exported `2 H2` wide when
-    /// that fits the controller's `H_MAX`, else as `gptq`.
+    /// As `gptq`, with every layer-2 channel split into two int8 channels (1/8 and 7/8 of
+    /// it) whose codes sum to the whole on a grid 8 times finer (the default: it keeps the
+    /// most of the f32 agent's decisions; see `sapo::ptq::round_net_split`). Layer 2 is
+    /// exported `2 H2` wide when that fits the controller's `H_MAX`, else as `gptq`.
     #[default]
     GptqSplit,
 }

@@ -53,9 +53,9 @@ pub struct Args {
     /// Calibration states (episodes of the f32 agent on training pairings).
     #[arg(long, value_name = "N", default_value_t = crate::quant::CALIBRATION_STATES)]
     calib_states: usize,
-    /// How the int8 codes are chosen: GPTQ with the head folded into layer 2 and layer 2
-    /// split into two int8 halves (default), the same without the split, or each weight to
-    /// its nearest code.
+    /// How the int8 codes are chosen: GPTQ with the head folded into layer 2 and every
+    /// layer-2 channel split into two int8 channels (default), the same without the split, or
+    /// each weight to its nearest code.
     #[arg(long, value_enum, default_value_t = Rounding::default())]
     rounding: Rounding,
     /// Report the quantisation cost (quantised vs f32 agent) on the test pairs.

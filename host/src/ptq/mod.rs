@@ -188,12 +188,12 @@ pub fn round_net(net: &FloatNet, rows: &[f32]) -> anyhow::Result<(FloatNet, [Lay
     round_net_on(net, rows, 1)
 }
 
-/// [`round_net`] with layer 2 on the finer grid `scale / parts` (codes up to `127 parts`):
-/// the rounding of a network that [`split_layer2`] will split into `parts` int8 halves.
+/// [`round_net`] with layer 2 on the finer grid `scale / k` (codes up to `127 k`): the whole
+/// layer's rounding before [`round_net_split`] divides it between the two int8 parts.
 fn round_net_on(
     net: &FloatNet,
     rows: &[f32],
-    parts: usize,
+    k: usize,
 ) -> anyhow::Result<(FloatNet, [LayerGain; 3])> {
     let d = net.in_dim();
     if d == 0 || rows.is_empty() || !rows.len().is_multiple_of(d) {
@@ -207,7 +207,7 @@ fn round_net_on(
     let g1 = round_layer(&mut out.w1, &mut out.b1, &net.w1, h1, d, &x1, 1)?;
     // Layer 2 on the rounded layer 1's outputs.
     let x2 = forward_relu(&x1, &out.w1, &out.b1, h1);
-    let g2 = round_layer2(&mut out, net, &x2, parts)?;
+    let g2 = round_layer2(&mut out, net, &x2, k)?;
     // The head on the rounded layer 2's outputs.
     let x3 = forward_relu(&x2, &out.w2, &out.b2, h2);
     let mut b3 = [out.b3];
@@ -226,7 +226,7 @@ fn round_layer2(
     out: &mut FloatNet,
     net: &FloatNet,
     x2: &DMatrix<f64>,
-    parts: usize,
+    k: usize,
 ) -> anyhow::Result<LayerGain> {
     let (h1, h2) = net.hidden();
     let z = preact(x2, &net.w2, &net.b2, h2);
@@ -246,7 +246,7 @@ fn round_layer2(
             1,
             h1,
             xa.as_ref().unwrap_or(x2),
-            parts,
+            k,
         )?;
         g.nearest += gc.nearest;
         g.gptq += gc.gptq;
@@ -278,7 +278,7 @@ fn nearest(v: f64, s: f64, qmax: f64) -> f64 {
 
 /// GPTQ on one layer: `w` (`out x d`, overwritten with the rounded weights) starts as the
 /// original `orig`, `b` gets the bias correction; `x` holds the layer's inputs as rows. The
-/// grid of a row is its int8 scale divided by `parts` (codes up to `127 parts`).
+/// grid of a row is its int8 scale divided by `k` (codes up to `127 k`).
 fn round_layer(
     w: &mut [f32],
     b: &mut [f32],
@@ -286,9 +286,9 @@ fn round_layer(
     out: usize,
     d: usize,
     x: &DMatrix<f64>,
-    parts: usize,
+    k: usize,
 ) -> anyhow::Result<LayerGain> {
-    let qmax = 127.0 * parts as f64;
+    let qmax = 127.0 * k as f64;
     let n = x.nrows() as f64;
     let mut h = (x.transpose() * x) / n;
     let mean: Vec<f64> = (0..d).map(|c| x.column(c).sum() / n).collect();
@@ -322,7 +322,7 @@ fn round_layer(
     let mut dg = vec![0f64; d];
     for c in 0..out {
         let o = &orig[c * d..(c + 1) * d];
-        let s = weight_scale(o) as f64 / parts as f64;
+        let s = weight_scale(o) as f64 / k as f64;
         for (r, &v) in row.iter_mut().zip(o) {
             *r = v as f64;
         }
