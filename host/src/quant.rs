@@ -537,19 +537,19 @@ pub fn export_blob(
             let eq = crate::ptq::equalise(net);
             let rows = calibration_rows(&eq, s, pairs, states)?;
             let fits = 2 * net.hidden().1 <= sapo_core::qnet::H_MAX;
-            let parts = if rounding == Rounding::GptqSplit && fits {
+            let k = if rounding == Rounding::GptqSplit && fits {
                 crate::ptq::SPLIT
             } else {
                 1
             };
-            let (split, rounded, gains) = crate::ptq::round_net_split(&eq, &rows, parts)?;
+            let (split, rounded, gains) = crate::ptq::round_net_split(&eq, &rows, k)?;
             // The split network computes the same function: the same rows calibrate it.
             let cal = calibrator_on(&split, &rows)?;
             Ok(Exported {
                 blob: weight_blob_rounded(&split, &rounded, s, &cal)?,
                 rows: cal.rows(),
                 gains: Some(gains),
-                layer2_split: parts,
+                layer2_split: k,
             })
         }
     }

@@ -2,17 +2,15 @@
 //! and matches the network it came from; shape mismatches are input errors.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use sapo::quant::{calibrate, quant_cost, weight_blob, FloatNet};
 use sapo_core::blob::parse_qnet;
 use sapo_core::qnet::{Features, QScratch};
 
-fn instance() -> sapo::Instance {
-    sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default()).unwrap()
-}
-
 #[test]
 fn checkpoint_round_trip_and_export() {
-    let inst = instance();
+    let inst = common::builtin_instance();
     let s = &inst.surrogate;
     let net = FloatNet::seeded(s.n, s.m, Features::PaperDelta, (32, 24), 9);
     let dir = std::env::temp_dir().join(format!("sapo-ckpt-{}", std::process::id()));

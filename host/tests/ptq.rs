@@ -5,19 +5,17 @@
 //! grid.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use sapo::ptq::{equalise, round_net, round_net_split, split_layer2, SPLIT};
 use sapo::quant::{calibration_rows, export_blob, quant_cost, FloatNet, Rounding};
 use sapo_core::blob::parse_qnet;
 use sapo_core::qnet::Features;
 use sapo_core::quantise::weight_scale;
 
-fn instance() -> sapo::Instance {
-    sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default()).unwrap()
-}
-
 #[test]
 fn the_head_fold_preserves_the_function_and_makes_the_head_plus_minus_one() {
-    let inst = instance();
+    let inst = common::builtin_instance();
     let s = &inst.surrogate;
     let net = FloatNet::seeded(s.n, s.m, Features::PaperDelta, (32, 24), 4);
     let eq = equalise(&net);
@@ -37,7 +35,7 @@ fn the_head_fold_preserves_the_function_and_makes_the_head_plus_minus_one() {
 
 #[test]
 fn gptq_codes_lie_on_the_grid_and_cut_the_output_error() {
-    let inst = instance();
+    let inst = common::builtin_instance();
     let s = &inst.surrogate;
     let net = equalise(&FloatNet::seeded(s.n, s.m, Features::Paper, (32, 32), 5));
     let rows = calibration_rows(&net, s, &inst.training_pairings(), 60).unwrap();
@@ -71,7 +69,7 @@ fn second_keeps_at_least_firsts_decisions(
     first: Rounding,
     second: Rounding,
 ) -> (sapo::quant::Exported, sapo::quant::Exported) {
-    let inst = instance();
+    let inst = common::builtin_instance();
     let s = &inst.surrogate;
     let net = FloatNet::seeded(s.n, s.m, Features::Paper, (64, 64), 1);
     let train = inst.training_pairings();
@@ -116,7 +114,7 @@ fn output_mse(a: &FloatNet, b: &FloatNet, rows: &[f32]) -> f64 {
 
 #[test]
 fn the_layer2_split_preserves_the_function_and_rounds_on_a_finer_grid() {
-    let inst = instance();
+    let inst = common::builtin_instance();
     let s = &inst.surrogate;
     let eq = equalise(&FloatNet::seeded(
         s.n,
@@ -162,7 +160,7 @@ fn the_split_export_doubles_layer_2_and_keeps_at_least_gptqs_decisions() {
     assert_eq!(parse_qnet(&gptq.blob).unwrap().hidden(), (64, 64));
     assert_eq!(parse_qnet(&split.blob).unwrap().hidden(), (64, 128));
     // Too wide to split: the exporter falls back to one channel per channel.
-    let inst = instance();
+    let inst = common::builtin_instance();
     let s = &inst.surrogate;
     let wide = FloatNet::seeded(s.n, s.m, Features::Paper, (16, 100), 2);
     let w = export_blob(&wide, s, &inst.training_pairings(), 50, Rounding::GptqSplit).unwrap();

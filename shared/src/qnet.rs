@@ -1432,6 +1432,16 @@ mod tests {
     use super::kernel::*;
     use super::*;
 
+    /// Marsaglia's xorshift32 stream from `seed` (test data).
+    fn xorshift(mut seed: u32) -> impl FnMut() -> u32 {
+        move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed
+        }
+    }
+
     #[test]
     fn requant_skips_only_what_the_relu_zeroes() {
         // The shortcut for non-positive accumulators equals the full TFLite requantisation
@@ -1440,13 +1450,7 @@ mod tests {
             multiply_by_quantized_multiplier(acc.saturating_add(p.bias), p.mult, p.shift)
                 .clamp(0, ACT_MAX as i32) as i16
         };
-        let mut state = 0x2545_f491_u32;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 17;
-            state ^= state << 5;
-            state
-        };
+        let mut next = xorshift(0x2545_f491);
         for m in [1e-9, 3.7e-6, 0.0123, 0.5, 0.99, 1.0, 7.3, 1e4] {
             let (mult, shift) = quantize_multiplier(m);
             for bias in [i32::MIN, -5, 0, 5, i32::MAX] {
@@ -1480,13 +1484,7 @@ mod tests {
 
     #[test]
     fn packed_kernels_equal_reference_for_all_tail_lengths() {
-        let mut seed = 0x1234_5678u32;
-        let mut next = || {
-            seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
-            seed
-        };
+        let mut next = xorshift(0x1234_5678);
         for len in 0..40 {
             // Activations over the whole int16 range, weights over int8.
             let x: [i16; 40] = core::array::from_fn(|_| (next() >> 16) as u16 as i16);

@@ -66,19 +66,30 @@ pub trait Real:
     /// shorter length. Every target computes the same bits.
     #[inline]
     fn mul_add1(out: &mut [Self], a: &[Self], s: Self) {
-        for (o, &x) in out.iter_mut().zip(a) {
-            *o += s * x;
-        }
+        mul_add1_portable(out, a, s);
     }
     /// Four [`Real::mul_add1`] passes in one: `out[i] = (((out[i] + s[0] c[0][i]) + s[1]
     /// c[1][i]) + s[2] c[2][i]) + s[3] c[3][i]`, the same bits as the four passes in turn,
     /// with `out` loaded and stored once. Over the shortest length.
     #[inline]
     fn mul_add4(out: &mut [Self], c: [&[Self]; 4], s: [Self; 4]) {
-        for ((((o, &x0), &x1), &x2), &x3) in out.iter_mut().zip(c[0]).zip(c[1]).zip(c[2]).zip(c[3])
-        {
-            *o = (((*o + s[0] * x0) + s[1] * x1) + s[2] * x2) + s[3] * x3;
-        }
+        mul_add4_portable(out, c, s);
+    }
+}
+
+/// The portable loop of [`Real::mul_add1`] (the default, and the tail of the assembly one).
+#[inline]
+fn mul_add1_portable<T: Real>(out: &mut [T], a: &[T], s: T) {
+    for (o, &x) in out.iter_mut().zip(a) {
+        *o += s * x;
+    }
+}
+
+/// The portable loop of [`Real::mul_add4`] (the default, and the tail of the assembly one).
+#[inline]
+fn mul_add4_portable<T: Real>(out: &mut [T], c: [&[T]; 4], s: [T; 4]) {
+    for ((((o, &x0), &x1), &x2), &x3) in out.iter_mut().zip(c[0]).zip(c[1]).zip(c[2]).zip(c[3]) {
+        *o = (((*o + s[0] * x0) + s[1] * x1) + s[2] * x2) + s[3] * x3;
     }
 }
 
@@ -158,9 +169,7 @@ impl Real for f32 {
             // 4 * blocks floats at `out`, within the slices (4 * blocks <= n).
             unsafe { arm::sapo_mul_add1_f32(out.as_mut_ptr(), a.as_ptr(), blocks, s) };
         }
-        for (o, &x) in out[4 * blocks..n].iter_mut().zip(&a[4 * blocks..n]) {
-            *o += s * x;
-        }
+        mul_add1_portable(&mut out[4 * blocks..n], &a[4 * blocks..n], s);
     }
     #[cfg(target_arch = "arm")]
     #[inline]
@@ -175,16 +184,8 @@ impl Real for f32 {
                 arm::sapo_mul_add4_f32(out.as_mut_ptr(), p.as_ptr(), blocks, s[0], s[1], s[2], s[3])
             };
         }
-        let r = 4 * blocks..n;
-        for ((((o, &x0), &x1), &x2), &x3) in out[r.clone()]
-            .iter_mut()
-            .zip(&c[0][r.clone()])
-            .zip(&c[1][r.clone()])
-            .zip(&c[2][r.clone()])
-            .zip(&c[3][r])
-        {
-            *o = (((*o + s[0] * x0) + s[1] * x1) + s[2] * x2) + s[3] * x3;
-        }
+        let t = 4 * blocks;
+        mul_add4_portable(&mut out[t..n], c.map(|c| &c[t..n]), s);
     }
 }
 

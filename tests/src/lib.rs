@@ -112,6 +112,16 @@ pub fn episode_instructions(console: &str) -> Vec<u64> {
         .collect()
 }
 
+/// The milliseconds the image prints after `key` (`"policy "`, `"LP and state "`) on each
+/// `episode` line, in order.
+pub fn episode_ms(console: &str, key: &str) -> Vec<f64> {
+    console
+        .lines()
+        .filter(|l| l.trim().starts_with("episode "))
+        .filter_map(|l| l.split(key).nth(1)?.split_whitespace().next()?.parse().ok())
+        .collect()
+}
+
 /// Instructions as milliseconds on a 168 MHz core at one instruction per cycle.
 pub fn ms_at_168mhz(instructions: u64) -> f64 {
     instructions as f64 / 168e6 * 1e3

@@ -19,8 +19,8 @@ use sapo_core::blob::{parse_qnet, parse_surrogate};
 use sapo_core::controller::{Controller, ControllerMemory, NoClock};
 use sapo_core::msg::{PlanRequest, Status, StopRule};
 use sapo_tests::{
-    aligned, as_bytes, build_firmware, elf_sizes, episode_instructions, frames, missing,
-    ms_at_168mhz, replies, root, NullBank,
+    aligned, as_bytes, build_firmware, elf_sizes, episode_instructions, episode_ms, frames,
+    missing, ms_at_168mhz, replies, root, NullBank,
 };
 use std::path::PathBuf;
 use std::process::Command;
@@ -152,15 +152,13 @@ fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
     let (lo, med, hi) = stats(plain);
     eprintln!("episode at M = 10, {} pairs: min {lo:.1} ms, median {med:.1} ms, max {hi:.1} ms at 168 MHz", plain.len());
     // The firmware's split of each plain episode: "policy P ms, LP and state L ms".
-    let split_ms = |key: &str| -> Vec<f64> {
-        console
-            .lines()
-            .filter(|l| l.trim().starts_with("episode "))
+    let split = |key| -> Vec<f64> {
+        episode_ms(&console, key)
+            .into_iter()
             .take(pairs.len())
-            .filter_map(|l| l.split(key).nth(1)?.split_whitespace().next()?.parse().ok())
             .collect()
     };
-    let (pol, lp) = (split_ms("policy "), split_ms("LP and state "));
+    let (pol, lp) = (split("policy "), split("LP and state "));
     if pol.len() == plain.len() && lp.len() == plain.len() {
         let (p0, _, p1) = stats(&pol);
         let (l0, _, l1) = stats(&lp);

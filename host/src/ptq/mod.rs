@@ -127,10 +127,7 @@ pub fn round_net_split(
         anyhow::bail!("layer-2 split of fineness {k}: at most 127");
     }
     let (h1, h2) = net.hidden();
-    let (whole, gains) = round_net_on(net, rows, k)?;
-    let d = net.in_dim();
-    let x1 = DMatrix::<f64>::from_fn(rows.len() / d, d, |r, c| rows[r * d + c] as f64);
-    let x2 = forward_relu(&x1, &whole.w1, &whole.b1, h1);
+    let (whole, gains, x2) = round_net_on(net, rows, k)?;
     let h = (x2.transpose() * &x2) / x2.nrows().max(1) as f64;
     let split = split_layer2(net, k);
     let mut rounded = split_layer2(&whole, k);
@@ -185,16 +182,18 @@ pub struct LayerGain {
 /// Rounds `net`'s weights with GPTQ on `rows` (calibration rows, `in_dim` values each,
 /// row-major) and corrects the biases; returns the rounded network and the per-layer errors.
 pub fn round_net(net: &FloatNet, rows: &[f32]) -> anyhow::Result<(FloatNet, [LayerGain; 3])> {
-    round_net_on(net, rows, 1)
+    let (out, gains, _) = round_net_on(net, rows, 1)?;
+    Ok((out, gains))
 }
 
 /// [`round_net`] with layer 2 on the finer grid `scale / k` (codes up to `127 k`): the whole
-/// layer's rounding before [`round_net_split`] divides it between the two int8 parts.
+/// layer's rounding before [`round_net_split`] divides it between the two int8 parts. Also
+/// returns layer 2's inputs on the calibration rows (the rounded layer 1's outputs).
 fn round_net_on(
     net: &FloatNet,
     rows: &[f32],
     k: usize,
-) -> anyhow::Result<(FloatNet, [LayerGain; 3])> {
+) -> anyhow::Result<(FloatNet, [LayerGain; 3], DMatrix<f64>)> {
     let d = net.in_dim();
     if d == 0 || rows.is_empty() || !rows.len().is_multiple_of(d) {
         anyhow::bail!("gptq: {} calibration values for rows of {d}", rows.len());
@@ -213,7 +212,7 @@ fn round_net_on(
     let mut b3 = [out.b3];
     let g3 = round_layer(&mut out.w3, &mut b3, &net.w3, 1, h2, &x3, 1)?;
     out.b3 = b3[0];
-    Ok((out, [g1, g2, g3]))
+    Ok((out, [g1, g2, g3], x2))
 }
 
 /// Layer 2, row by row, each on the inputs where the channel is active (`W2[c] x + b2[c] >

@@ -1,5 +1,6 @@
 //! Locating the real data set for tests: `SAPO_DATA`, else `../shared/data/lutz2024` beside the
-//! repository. Missing data fails loudly under CI and is skipped with a notice elsewhere.
+//! repository. Missing data fails loudly under CI and is skipped with a notice elsewhere. Also
+//! the built-in fuselage model's default instance.
 #![allow(dead_code)]
 
 use std::path::PathBuf;
@@ -24,4 +25,10 @@ pub fn data_dir() -> Option<PathBuf> {
         dir.display()
     );
     None
+}
+
+/// The built-in fuselage model's default instance.
+pub fn builtin_instance() -> sapo::Instance {
+    sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default())
+        .expect("the built-in model builds")
 }
