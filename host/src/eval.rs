@@ -4,18 +4,67 @@
 
 use crate::exact::{exact_count, exact_spec};
 use crate::problem::{Metrics, Pair, Surrogate};
-use sapo_core::episode::{run_episode, run_layout, EpisodeWorkspace, Stop};
+use sapo_core::controller::Clock;
+use sapo_core::episode::{run_layout, EpisodeWorkspace, Stop};
+use sapo_core::planner::{plan, Cut, PlannerConfig, PlannerWorkspace, Swap};
 use sapo_core::policy::{all_layout, uniform_layout, Greedy, Policy};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
 /// A plan for one pair: which actuators, which forces.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Plan {
     /// Chosen actuators (pick order for sequential policies).
     pub actuators: Vec<u8>,
     /// Forces in lbf, in the order of `actuators`.
     pub forces: Vec<f64>,
+    /// LP solves the plan took (planners of the core; `None` for the others).
+    pub lp_solves: Option<u32>,
+    /// Why the core planner's search stopped early (`None`: it finished, or no search).
+    pub cut: Option<Cut>,
+}
+
+/// The host's [`Clock`] for the planner's deadline: nanoseconds since it was made.
+#[derive(Clone, Copy, Debug)]
+pub struct HostClock(Instant);
+
+impl Default for HostClock {
+    fn default() -> Self {
+        HostClock(Instant::now())
+    }
+}
+
+impl Clock for HostClock {
+    fn now(&mut self) -> u64 {
+        self.0.elapsed().as_nanos() as u64
+    }
+    fn ticks_per_us(&self) -> u64 {
+        1000
+    }
+}
+
+/// A short label of a planner setting for tables: `W=4 K=3 swap=best budget=500`; empty for
+/// the plain episode.
+pub fn config_label(cfg: &PlannerConfig) -> String {
+    let mut parts = Vec::new();
+    if cfg.beam > 1 {
+        parts.push(format!("W={}", cfg.beam));
+    }
+    if cfg.check_top > 1 {
+        parts.push(format!("K={}", cfg.check_top));
+    }
+    match cfg.swap {
+        Swap::Off => {}
+        Swap::First => parts.push("swap=first".into()),
+        Swap::Best => parts.push("swap=best".into()),
+    }
+    if let Some(b) = cfg.lp_budget {
+        parts.push(format!("budget={b}"));
+    }
+    if let Some(d) = cfg.deadline_us {
+        parts.push(format!("deadline={}ms", d as f64 / 1e3));
+    }
+    parts.join(" ")
 }
 
 /// Anything that plans forces for a measured gap.
@@ -34,30 +83,40 @@ fn plan_of(set: &[u8], forces_by_actuator: &[f64]) -> Plan {
             .iter()
             .map(|&e| forces_by_actuator[e as usize])
             .collect(),
+        ..Plan::default()
     }
 }
 
-/// A core [`Policy`] run through the core episode (greedy, learned agents), with an optional
-/// top-K LP check (`0` = the policy's default).
+/// A core [`Policy`] (greedy, learned agents) run through the core planner
+/// ([`sapo_core::planner`]): the plain episode, the top-K episode, or a beam and local search.
 #[derive(Debug)]
 pub struct EpisodePlanner<P> {
     /// The policy.
     pub policy: P,
     /// Name for tables.
     pub label: String,
-    /// LP-check the best K candidates per step (0 = policy default).
-    pub check_top: u8,
-    ws: Box<EpisodeWorkspace<f64>>,
+    /// The search setting (beam width, candidates per node, swap, budget, deadline).
+    pub config: PlannerConfig,
+    ws: Box<PlannerWorkspace<f64>>,
 }
 
 impl<P> EpisodePlanner<P> {
-    /// Wraps a policy.
+    /// Wraps a policy as the plain episode with a top-K LP check (`0` = the policy's default).
     pub fn new(policy: P, label: impl Into<String>, check_top: u8) -> Self {
+        let config = PlannerConfig {
+            check_top,
+            ..PlannerConfig::PLAIN
+        };
+        Self::with_config(policy, label, config)
+    }
+
+    /// Wraps a policy with a planner setting.
+    pub fn with_config(policy: P, label: impl Into<String>, config: PlannerConfig) -> Self {
         EpisodePlanner {
             policy,
             label: label.into(),
-            check_top,
-            ws: Box::new(EpisodeWorkspace::new()),
+            config,
+            ws: Box::new(PlannerWorkspace::new()),
         }
     }
 }
@@ -68,15 +127,20 @@ impl<P: Policy<f64>> Planner for EpisodePlanner<P> {
     }
     fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
         let plant = s.plant()?;
-        let out = run_episode(
+        let out = plan(
             &plant,
             psi,
             stop,
+            &self.config,
             &mut self.policy,
-            self.check_top,
+            &mut HostClock::default(),
             &mut self.ws,
         )?;
-        Ok(plan_of(&out.set, &out.forces))
+        Ok(Plan {
+            lp_solves: Some(out.lp_solves),
+            cut: out.cut,
+            ..plan_of(&out.set, &out.forces)
+        })
     }
 }
 
@@ -143,6 +207,7 @@ impl Planner for Exact {
         Ok(Plan {
             actuators: sol.set,
             forces: sol.forces,
+            ..Plan::default()
         })
     }
 }
@@ -170,6 +235,12 @@ pub struct PairResult {
     pub met: bool,
     /// Planning time (s).
     pub seconds: f64,
+    /// Planning time (microseconds of wall clock on the host).
+    pub planner_us: f64,
+    /// LP solves of the plan (core planners; `null` for exact, PPO and layouts).
+    pub lp_solves: Option<u32>,
+    /// Whether the LP budget or the deadline cut the search: `"budget"`, `"deadline"` or `null`.
+    pub cut: Option<String>,
 }
 
 /// Means over the pairs.
@@ -189,6 +260,12 @@ pub struct Means {
     pub max_force: f64,
     /// Share of pairs meeting the spec.
     pub met: f64,
+    /// Mean LP solves per pair (core planners only).
+    pub lp_solves: Option<f64>,
+    /// Mean planning time per pair (microseconds).
+    pub planner_us: f64,
+    /// Pairs whose search was cut by the budget or the deadline.
+    pub cut: usize,
 }
 
 /// A whole evaluation, as `sapo eval --json` writes it.
@@ -252,6 +329,12 @@ pub fn evaluate(
             forces: plan.forces,
             met,
             seconds,
+            planner_us: seconds * 1e6,
+            lp_solves: plan.lp_solves,
+            cut: plan.cut.map(|c| match c {
+                Cut::Budget => "budget".to_string(),
+                Cut::Deadline => "deadline".to_string(),
+            }),
         });
     }
     let wall_seconds = t0.elapsed().as_secs_f64();
@@ -265,6 +348,13 @@ pub fn evaluate(
         actuators: avg(&|r| r.actuators.len() as f64),
         max_force: avg(&|r| r.max_force),
         met: avg(&|r| r.met as u8 as f64),
+        lp_solves: rows
+            .iter()
+            .map(|r| r.lp_solves.map(f64::from))
+            .sum::<Option<f64>>()
+            .map(|t| t / k),
+        planner_us: avg(&|r| r.planner_us),
+        cut: rows.iter().filter(|r| r.cut.is_some()).count(),
     };
     let (mode, actuators, mg_spec) = match stop {
         Stop::Count(c) => ("count", c as usize, None),

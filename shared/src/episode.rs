@@ -54,7 +54,7 @@ impl<T: Real> Stop<T> {
         }
     }
 
-    fn check(&self, m: usize) -> Result<(), EpisodeError> {
+    pub(crate) fn check(&self, m: usize) -> Result<(), EpisodeError> {
         match *self {
             Stop::Count(c) if (c as usize) <= m => Ok(()),
             Stop::Spec { mg, max } if (max as usize) <= m && mg.is_finite() && mg >= T::ZERO => {

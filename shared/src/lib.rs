@@ -11,6 +11,9 @@
 //! - [`state`]: the MDP state of SAPO-RL (U and psi projected off span(U_S), normalised).
 //! - [`policy`]: greedy (eq. 7), fixed orders, uniform/all layouts; the [`policy::Policy`] trait.
 //! - [`episode`]: one placement episode (to M actuators or an MG spec, optional top-K LP check).
+//! - [`planner`]: the search over sets that generalises the episode: the plain policy as the
+//!   incumbent, a beam of width W with the top K candidates LP-checked per node, and a 1-swap
+//!   local search, under an LP-solve budget and a deadline.
 //!
 //! Capacities are compile-time constants ([`N_MAX`], [`M_MAX`]); sizes are runtime values below
 //! them. Nothing here allocates or panics on input: bad input is a typed error.
@@ -28,6 +31,7 @@ pub mod episode;
 pub mod frame;
 pub mod lp;
 pub mod msg;
+pub mod planner;
 pub mod plant;
 pub mod policy;
 pub mod qnet;

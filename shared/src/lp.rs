@@ -908,4 +908,96 @@ impl<T: Real> LpSolver<T> {
         self.d = self.max_abs_residual();
         self.solved = true;
     }
+
+    // ----------------------------------------------------------------------------------------
+    // Snapshots of a solution, for search over sets (the planner's beam nodes).
+
+    /// The last solution in compact form (the set, the scaled forces and the working set: about
+    /// `19 + 5 (k + 1) + k size_of::<T>()` bytes), from which [`LpSolver::restore`] rebuilds this
+    /// solver's results and warm start exactly. `None` if the last solve did not succeed.
+    pub fn basis(&self) -> Option<LpBasis<T>> {
+        if !self.solved {
+            return None;
+        }
+        let mut b = LpBasis {
+            k: self.k as u8,
+            set: [0; M_MAX],
+            x: [T::ZERO; M_MAX],
+            work: [Active::Row { i: 0, neg: false }; K_MAX],
+        };
+        b.set[..self.k].copy_from_slice(&self.set[..self.k]);
+        b.x[..self.k].copy_from_slice(&self.x[..self.k]);
+        b.work[..=self.k].copy_from_slice(&self.work[..=self.k]);
+        Some(b)
+    }
+
+    /// Rebuilds the solution a [`LpSolver::basis`] snapshot was taken of, for the same plant and
+    /// `psi`: the forces, the gap `delta` and `mg` come out bit for bit as they were, and
+    /// [`LpSolver::add`] continues from it exactly as it would have from the original solver
+    /// (`add` refactors the working set itself, so no factorisation is rebuilt here: `O(n k)`).
+    /// A snapshot that does not fit the plant (an index out of range, a repeated actuator, a
+    /// working-set item naming a missing variable or row) is refused.
+    pub fn restore(&mut self, plant: &Plant<T>, psi: &[T], b: &LpBasis<T>) -> Result<(), LpError> {
+        self.solved = false;
+        plant.check_psi(psi)?;
+        let k = b.k as usize;
+        if k > M_MAX {
+            return Err(LpError::TooManyActuators);
+        }
+        let mut seen: u32 = 0;
+        for &e in &b.set[..k] {
+            if e as usize >= plant.m() {
+                return Err(LpError::BadActuator(e));
+            }
+            if seen & (1 << e) != 0 {
+                return Err(LpError::DuplicateActuator(e));
+            }
+            seen |= 1 << e;
+        }
+        let n = plant.n();
+        for item in &b.work[..=k] {
+            let ok = match *item {
+                Active::Row { i, .. } => (i as usize) < n,
+                Active::Upper(j) | Active::Lower(j) | Active::Free(j) => (j as usize) < k,
+            };
+            if !ok {
+                return Err(LpError::Singular);
+            }
+        }
+        if b.x[..k].iter().any(|v| !(v.abs() <= T::ONE)) {
+            return Err(LpError::Singular);
+        }
+        self.n = n;
+        self.k = k;
+        self.set[..k].copy_from_slice(&b.set[..k]);
+        let two = T::ONE + T::ONE;
+        for j in 0..k {
+            let (lo, hi) = plant.bounds(b.set[j] as usize);
+            self.c[j] = (lo + hi) / two;
+            self.h[j] = (hi - lo) / two;
+        }
+        self.x[..k].copy_from_slice(&b.x[..k]);
+        self.work[..=k].copy_from_slice(&b.work[..=k]);
+        self.pivots = 0;
+        self.finish(plant, psi);
+        Ok(())
+    }
+}
+
+/// A solved LP in compact form: the set in order, the scaled forces and the working set
+/// ([`LpSolver::basis`], [`LpSolver::restore`]). A search keeps one per node instead of a whole
+/// solver (`~170` bytes for `f32` against `~4` KB).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LpBasis<T> {
+    k: u8,
+    set: [u8; M_MAX],
+    x: [T; M_MAX],
+    work: [Active; K_MAX],
+}
+
+impl<T: Copy> LpBasis<T> {
+    /// The actuators of the set, in the order they were added.
+    pub fn set(&self) -> &[u8] {
+        &self.set[..self.k as usize]
+    }
 }

@@ -57,6 +57,13 @@ pub trait Policy<T: Real> {
         1
     }
 
+    /// Whether the scores rank the candidates. [`Greedy`] scores nothing (its choice is the LP
+    /// check of every candidate), so the planner ([`crate::planner`]) LP-checks every candidate
+    /// for it whatever `check_top` says, instead of taking equal scores in index order.
+    fn ranks(&self) -> bool {
+        true
+    }
+
     /// Writes a score for every unchosen actuator into `scores[e]` (higher is better). Entries of
     /// chosen actuators are ignored.
     fn rank(
@@ -72,6 +79,9 @@ impl<T: Real, P: Policy<T> + ?Sized> Policy<T> for &mut P {
     }
     fn default_check_top(&self) -> u8 {
         (**self).default_check_top()
+    }
+    fn ranks(&self) -> bool {
+        (**self).ranks()
     }
     fn rank(
         &mut self,
@@ -90,6 +100,9 @@ pub struct Greedy;
 impl<T: Real> Policy<T> for Greedy {
     fn default_check_top(&self) -> u8 {
         M_MAX as u8
+    }
+    fn ranks(&self) -> bool {
+        false
     }
     fn rank(
         &mut self,

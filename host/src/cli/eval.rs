@@ -3,10 +3,12 @@
 //! `pairs[].actuators`, `pairs[].forces`, `mean.mg`, `mean.rmsg`, `mean.actuators`, ...).
 
 use super::{DataArgs, SplitArg, StopArgs};
-use crate::eval::{evaluate, greedy, EpisodePlanner, Exact, Layout, Plan, Planner};
+use crate::eval::{config_label, evaluate, EpisodePlanner, Exact, Layout, Plan, Planner};
 use crate::problem::Surrogate;
 use anyhow::Context;
 use sapo_core::episode::Stop;
+use sapo_core::planner::{PlannerConfig, Swap, BEAM_MAX};
+use sapo_core::policy::Greedy;
 use std::path::PathBuf;
 
 /// The placement policies.
@@ -47,15 +49,108 @@ pub struct Args {
     /// Checkpoint of a trained agent (sapo-rl, sapo-rees, ppo).
     #[arg(long, value_name = "FILE")]
     agent: Option<PathBuf>,
-    /// LP-check the K best candidates by Q at each step (learned policies; 1 = plain policy).
-    #[arg(long, value_name = "K", default_value_t = 1)]
-    check_top: u8,
+    #[command(flatten)]
+    search: SearchArgs,
     /// Write the per-pair results and means as JSON.
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
     /// Print only the means.
     #[arg(long)]
     quiet: bool,
+}
+
+/// The 1-swap local search of the planner.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum SwapArg {
+    /// No local search.
+    #[default]
+    Off,
+    /// Take the first improving swap (candidates in the policy's order), repeat.
+    First,
+    /// Take the best improving swap of every pass, repeat until none improves.
+    Best,
+}
+
+impl From<SwapArg> for Swap {
+    fn from(s: SwapArg) -> Swap {
+        match s {
+            SwapArg::Off => Swap::Off,
+            SwapArg::First => Swap::First,
+            SwapArg::Best => Swap::Best,
+        }
+    }
+}
+
+/// The planner's search options (`sapo_core::planner`), for the sequential policies (greedy,
+/// sapo-rl, sapo-rees). Without them a policy runs its plain episode.
+#[derive(clap::Args, Debug, Clone, Copy, Default)]
+pub struct SearchArgs {
+    /// Beam width W (1..=16): the W best sets by MG survive each step.
+    #[arg(long, value_name = "W", default_value_t = 1)]
+    pub beam: u8,
+    /// LP-check the K best candidates by the policy's score at every node (learned policies;
+    /// default 1 = the plain policy). Greedy LP-checks every candidate by definition.
+    #[arg(long, value_name = "K")]
+    pub check_top: Option<u8>,
+    /// 1-swap local search of the best set after the construction.
+    #[arg(long, value_enum, default_value_t = SwapArg::Off, value_name = "MODE",
+          num_args = 0..=1, default_missing_value = "best")]
+    pub swap: SwapArg,
+    /// Most LP solves per plan (the plain episode always completes).
+    #[arg(long, value_name = "N")]
+    pub lp_budget: Option<u32>,
+    /// Time allowed per plan in milliseconds (the search returns its best complete set then).
+    #[arg(long, value_name = "MS")]
+    pub deadline_ms: Option<f64>,
+}
+
+impl SearchArgs {
+    /// Whether any search option differs from the plain episode.
+    pub fn is_set(&self) -> bool {
+        self.beam != 1
+            || self.check_top.is_some()
+            || self.swap != SwapArg::Off
+            || self.lp_budget.is_some()
+            || self.deadline_ms.is_some()
+    }
+
+    /// The planner setting, checked; `greedy`: whether the policy is greedy (which refuses
+    /// `--check-top`: it LP-checks every candidate).
+    pub fn config(&self, greedy: bool) -> Result<PlannerConfig, crate::InputError> {
+        let bad = |m: String| crate::InputError(m);
+        if self.beam == 0 || self.beam as usize > BEAM_MAX {
+            return Err(bad(format!(
+                "--beam {}: the beam width must be 1..={BEAM_MAX}",
+                self.beam
+            )));
+        }
+        if let Some(k) = self.check_top {
+            if greedy {
+                return Err(bad(
+                    "--check-top does not apply to greedy, which LP-checks every candidate".into(),
+                ));
+            }
+            if k == 0 {
+                return Err(bad("--check-top 0: K must be at least 1".into()));
+            }
+        }
+        let deadline_us = match self.deadline_ms {
+            None => None,
+            Some(ms) if ms.is_finite() && ms > 0.0 && ms <= 3.6e6 => Some((ms * 1e3) as u64),
+            Some(ms) => {
+                return Err(bad(format!(
+                "--deadline-ms {ms}: must be a positive number of milliseconds (at most one hour)"
+            )))
+            }
+        };
+        Ok(PlannerConfig {
+            beam: self.beam,
+            check_top: self.check_top.unwrap_or(0),
+            swap: self.swap.into(),
+            lp_budget: self.lp_budget,
+            deadline_us,
+        })
+    }
 }
 
 /// PPO forces through the planner interface: the agent sets all m forces at once and keeps the
@@ -72,25 +167,70 @@ impl Planner for PpoPlanner {
             .filter(|&e| f[e as usize] != 0.0)
             .collect();
         let forces = actuators.iter().map(|&e| f[e as usize]).collect();
-        Ok(Plan { actuators, forces })
+        Ok(Plan {
+            actuators,
+            forces,
+            ..Plan::default()
+        })
     }
 }
 
-/// Builds the planner for a policy choice.
+/// The label of a core planner in tables: `sapo-rl` or `sapo-rl (W=4 K=3 swap=best)`.
+fn label_of(name: &str, cfg: &PlannerConfig) -> String {
+    let l = config_label(cfg);
+    if l.is_empty() {
+        name.to_string()
+    } else {
+        format!("{name} ({l})")
+    }
+}
+
+/// Builds the planner for a policy choice; the search options apply to the sequential
+/// policies (greedy, sapo-rl, sapo-rees) and are refused for the others.
 pub fn planner(
     policy: PolicyArg,
     agent: Option<&std::path::Path>,
-    check_top: u8,
+    search: &SearchArgs,
 ) -> anyhow::Result<Box<dyn Planner>> {
     let need_agent = || {
-        agent.ok_or_else(|| crate::InputError(format!("--policy {policy:?} needs --agent FILE")))
+        agent.ok_or_else(|| {
+            crate::InputError(format!(
+                "--policy {} needs --agent FILE",
+                clap::ValueEnum::to_possible_value(&policy)
+                    .map(|v| v.get_name().to_string())
+                    .unwrap_or_default()
+            ))
+        })
     };
+    let sequential = matches!(
+        policy,
+        PolicyArg::Greedy | PolicyArg::SapoRl | PolicyArg::SapoRees
+    );
+    if !sequential && search.is_set() {
+        return Err(crate::InputError(
+            "--beam, --check-top, --swap, --lp-budget and --deadline-ms apply to greedy, sapo-rl \
+             and sapo-rees only"
+                .into(),
+        )
+        .into());
+    }
     Ok(match policy {
-        PolicyArg::Greedy => Box::new(greedy()),
+        PolicyArg::Greedy => {
+            let cfg = search.config(true)?;
+            Box::new(EpisodePlanner::with_config(
+                Greedy,
+                label_of("greedy", &cfg),
+                cfg,
+            ))
+        }
         PolicyArg::Uniform => Box::new(Layout::Uniform),
         PolicyArg::All => Box::new(Layout::All),
         PolicyArg::Exact => Box::new(Exact),
         PolicyArg::SapoRl | PolicyArg::SapoRees => {
+            let mut cfg = search.config(false)?;
+            if cfg.check_top == 0 {
+                cfg.check_top = 1;
+            }
             let path = need_agent()?;
             let a = crate::rl::load_agent(path)
                 .map_err(|e| crate::InputError(format!("{}: {e}", path.display())))?;
@@ -99,12 +239,7 @@ pub fn planner(
             } else {
                 "sapo-rees"
             };
-            let label = if check_top > 1 {
-                format!("{name} (top-{check_top})")
-            } else {
-                name.to_string()
-            };
-            Box::new(EpisodePlanner::new(a, label, check_top.max(1)))
+            Box::new(EpisodePlanner::with_config(a, label_of(name, &cfg), cfg))
         }
         PolicyArg::Ppo => {
             let path = need_agent()?;
@@ -123,7 +258,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if pairs.is_empty() {
         return Err(crate::InputError("no pairs in the chosen split".into()).into());
     }
-    let mut p = planner(args.policy, args.agent.as_deref(), args.check_top)?;
+    let mut p = planner(args.policy, args.agent.as_deref(), &args.search)?;
     let report = evaluate(p.as_mut(), &inst.surrogate, &pairs, stop)?;
     if args.quiet {
         print!("{}", report.table().lines().last().unwrap_or_default());
