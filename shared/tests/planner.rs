@@ -3,6 +3,8 @@
 //! budget and the deadline cut the search but not the incumbent, greedy ignores `check_top`,
 //! spec mode finds fewer actuators, and the LP snapshot restores a solver exactly.
 
+#![allow(clippy::unwrap_used)]
+
 use sapo_core::controller::{Clock, NoClock};
 use sapo_core::episode::{run_episode, EpisodeWorkspace, StepContext, Stop};
 use sapo_core::lp::LpSolver;
