@@ -58,6 +58,9 @@ pub fn config_label(cfg: &PlannerConfig) -> String {
         Swap::First => parts.push("swap=first".into()),
         Swap::Best => parts.push("swap=best".into()),
     }
+    if cfg.swap_top > 0 {
+        parts.push(format!("swap-top={}", cfg.swap_top));
+    }
     if let Some(b) = cfg.lp_budget {
         parts.push(format!("budget={b}"));
     }

@@ -17,6 +17,7 @@ pub mod ptq;
 pub mod quant;
 pub mod reference;
 pub mod rl;
+pub mod search;
 
 pub use problem::{Instance, Metrics, Pair, Shape, Source, Split, Surrogate};
 

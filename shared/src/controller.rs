@@ -1,12 +1,13 @@
 //! The actuator controller: receives plan requests over a byte link, plans actuators and forces
-//! with the episode ([`crate::episode`]), checks every force against its bounds, commands the
+//! with the planner ([`crate::planner`]: the policy's episode, or a beam and local search under
+//! the request's LP budget and deadline), checks every force against its bounds, commands the
 //! actuators and answers. The firmware, the desktop sim and the tests run this same code; only
 //! the three small traits below differ (hardware in the firmware, fakes elsewhere).
 //!
 //! ```text
 //!   Link bytes ─▶ FrameAccumulator ─▶ decode (COBS, CRC, postcard) ─▶ validate request
 //!        ▲                                                              │
-//!        └── encode reply ◀── command ActuatorBank ◀── clamp + verify ◀─ episode (QNet | greedy)
+//!        └── encode reply ◀── command ActuatorBank ◀── clamp + verify ◀─ planner (QNet | greedy)
 //! ```
 //!
 //! # Safety rule
@@ -18,16 +19,21 @@
 //!
 //! # Policy
 //! With a weight blob the policy is the int8 Q-network ([`QNetPolicy`], `check_top` as
-//! requested, 0 = 1); without one, greedy (every candidate LP-checked).
+//! requested, 0 = 1); without one, greedy (every candidate LP-checked, whatever `check_top`
+//! says). The request's beam width, swap mode and LP budget go to the planner as they are; its
+//! deadline and the controller's own ([`Controller::set_deadline_us`]) both apply.
 //!
-//! **Note:** the ~70 KB of working memory (episode workspace, policy and frame buffers) is a
+//! **Note:** the ~75 KB of working memory (planner workspace, policy and frame buffers) is a
 //! separate [`ControllerMemory`] with a `const` all-zero constructor, so that on the
 //! controller it is a `static` in `.bss`; the [`Controller`] itself only borrows it.
 
-use crate::episode::{EpisodeError, EpisodeWorkspace, Stop};
+use crate::episode::{EpisodeError, Stop};
 use crate::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator, FrameError};
 use crate::lp::LpError;
-use crate::msg::{PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use crate::msg::{
+    PlanReply, PlanRequest, SearchCut, Status, StopRule, SwapMode, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+};
+use crate::planner::{plan, Cut, PlannerConfig, PlannerError, PlannerWorkspace, Swap, BEAM_MAX};
 use crate::plant::Plant;
 use crate::policy::{Greedy, Policy};
 use crate::qnet::QNet;
@@ -145,6 +151,21 @@ fn lp_code(e: LpError) -> u32 {
     }
 }
 
+impl From<PlannerError> for Failure {
+    fn from(e: PlannerError) -> Self {
+        match e {
+            PlannerError::Plant(_) => Failure(Status::BadMeasurement, 0),
+            PlannerError::Lp(l) => Failure(Status::Lp, lp_code(l)),
+            PlannerError::Policy(_) | PlannerError::State(_) => Failure(Status::Policy, 0),
+            PlannerError::BadStop | PlannerError::NoCandidate => Failure(Status::BadRequest, 0),
+            PlannerError::BadConfig(_) => Failure(Status::BadRequest, 2),
+            PlannerError::Deadline(k) => Failure(Status::Deadline, k as u32),
+            #[allow(unreachable_patterns)]
+            _ => Failure(Status::Policy, 0),
+        }
+    }
+}
+
 impl From<EpisodeError> for Failure {
     fn from(e: EpisodeError) -> Self {
         match e {
@@ -158,12 +179,12 @@ impl From<EpisodeError> for Failure {
     }
 }
 
-/// The controller's large working memory: the episode workspace, the policy buffers and the
-/// frame buffers (~70 KB for f32). Kept apart from [`Controller`] so that it can be a
+/// The controller's large working memory: the planner workspace, the policy buffers and the
+/// frame buffers (~75 KB for f32). Kept apart from [`Controller`] so that it can be a
 /// `static`: [`ControllerMemory::new`] is `const` and all-zero, so the static sits in `.bss`
 /// (no flash image, no stack temporary).
 pub struct ControllerMemory {
-    ws: EpisodeWorkspace<f32>,
+    ws: PlannerWorkspace<f32>,
     policy: QNetBuffers<f32>,
     rx: FrameAccumulator<REQUEST_FRAME_LEN>,
     tx: [u8; REPLY_FRAME_LEN],
@@ -189,7 +210,7 @@ impl ControllerMemory {
     /// Zeroed memory.
     pub const fn new() -> Self {
         ControllerMemory {
-            ws: EpisodeWorkspace::new(),
+            ws: PlannerWorkspace::new(),
             policy: QNetBuffers::new(),
             rx: FrameAccumulator::new(),
             tx: [0; REPLY_FRAME_LEN],
@@ -253,7 +274,8 @@ impl<'m> Controller<'m> {
         })
     }
 
-    /// Sets (or clears) the episode deadline in microseconds of the [`Clock`].
+    /// Sets (or clears) the controller's own limit on a plan, in microseconds of the [`Clock`]
+    /// (a request's `deadline_ms` can only shorten it).
     pub fn set_deadline_us(&mut self, d: Option<u64>) {
         self.deadline_us = d;
     }
@@ -397,6 +419,9 @@ impl<'m> Controller<'m> {
         if req.check_top as usize > K_MAX {
             return Err(Failure(Status::BadRequest, 1));
         }
+        if req.beam == 0 || req.beam as usize > BEAM_MAX {
+            return Err(Failure(Status::BadRequest, 2));
+        }
         // The measurement.
         let psi = req.psi.as_slice();
         if psi.len() != n {
@@ -405,11 +430,29 @@ impl<'m> Controller<'m> {
         if let Some(i) = psi.iter().position(|v| !v.is_finite()) {
             return Err(Failure(Status::BadMeasurement, i as u32));
         }
-        // The episode, step by step so that the deadline is checked between steps.
+        // The plan: the shorter of the request's and the controller's deadline.
+        let deadline_us = match (req.deadline_ms, self.deadline_us) {
+            (0, d) => d,
+            (ms, None) => Some(ms as u64 * 1000),
+            (ms, Some(d)) => Some(d.min(ms as u64 * 1000)),
+        };
+        let cfg = PlannerConfig {
+            beam: req.beam,
+            check_top: req.check_top,
+            swap: match req.swap {
+                SwapMode::Off => Swap::Off,
+                SwapMode::First => Swap::First,
+                SwapMode::Best => Swap::Best,
+            },
+            swap_top: req.swap_top,
+            lp_budget: if req.lp_budget == 0 {
+                None
+            } else {
+                Some(req.lp_budget)
+            },
+            deadline_us,
+        };
         let t0 = clock.now();
-        let deadline = self
-            .deadline_us
-            .map(|d| t0.saturating_add(d.saturating_mul(clock.ticks_per_us())));
         let Controller {
             plant, net, mem, ..
         } = self;
@@ -428,26 +471,8 @@ impl<'m> Controller<'m> {
             }
             None => &mut greedy,
         };
-        let k = if req.check_top == 0 {
-            policy.default_check_top()
-        } else {
-            req.check_top
-        };
-        ws.reset(plant, psi, policy.needs_state())?;
-        let mut policy_ticks = 0u64;
-        while !stop.done(ws.count(), ws.mg()) {
-            if let Some(d) = deadline {
-                if clock.now() >= d {
-                    return Err(Failure(Status::Deadline, ws.count() as u32));
-                }
-            }
-            let ts = clock.now();
-            let scores = ws.scores(plant, psi, policy)?;
-            policy_ticks += clock.now().saturating_sub(ts);
-            ws.step_with_scores(plant, psi, &scores, k)?;
-        }
+        let outcome = plan(plant, psi, stop, &cfg, policy, clock, ws)?;
         let t1 = clock.now();
-        let outcome = ws.outcome(true);
         // Clamp to the bounds, then verify (a NaN survives a clamp and is caught here).
         let mut forces = [0f32; M_MAX];
         for &e in outcome.set.iter() {
@@ -476,11 +501,19 @@ impl<'m> Controller<'m> {
         }
         reply.mg_before = mg_before;
         reply.mg_after = mg_after;
+        reply.lp_solves = outcome.lp_solves;
+        let ticks = t1.saturating_sub(t0);
+        reply.elapsed_us = (ticks / clock.ticks_per_us().max(1)).min(u32::MAX as u64) as u32;
+        reply.cut = match outcome.cut {
+            None => SearchCut::None,
+            Some(Cut::Budget) => SearchCut::Budget,
+            Some(Cut::Deadline) => SearchCut::Deadline,
+        };
         self.stats = Stats {
             lp_solves: outcome.lp_solves,
             actuators: outcome.set.len() as u8,
-            episode_ticks: t1.saturating_sub(t0),
-            policy_ticks,
+            episode_ticks: ticks,
+            policy_ticks: outcome.policy_ticks,
             request_ticks: 0,
         };
         Ok(reply)

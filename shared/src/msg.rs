@@ -13,12 +13,19 @@
 //!
 //! ```
 //! use sapo_core::msg::{PlanRequest, StopRule, REQUEST_MAX_SIZE};
+//! use sapo_core::msg::SwapMode;
 //! let req = PlanRequest::new(7, StopRule::Count(10), 3, &[0.1, -0.2]).unwrap();
 //! let mut buf = [0u8; REQUEST_MAX_SIZE];
 //! let bytes = postcard::to_slice(&req, &mut buf).unwrap();
-//! // id 7, Count (variant 0) 10, check_top 3, two f32.
-//! assert_eq!(&bytes[..5], &[7, 0, 10, 3, 2]);
-//! assert_eq!(bytes.len(), 5 + 8);
+//! // id 7, Count (variant 0) 10, check_top 3, beam 1, swap Off (0), swap_top all (0), no
+//! // budget (0), no deadline (0), two f32.
+//! assert_eq!(&bytes[..10], &[7, 0, 10, 3, 1, 0, 0, 0, 0, 2]);
+//! assert_eq!(bytes.len(), 10 + 8);
+//! // The planner's search: beam 4, best-improvement swaps over the top 5, 600 LP solves,
+//! // 1500 ms.
+//! let req = req.with_search(4, SwapMode::Best, 5, 600, 1500);
+//! let bytes = postcard::to_slice(&req, &mut buf).unwrap();
+//! assert_eq!(&bytes[3..11], &[3, 4, 2, 5, 0xd8, 0x04, 0xdc, 0x0b]);
 //! ```
 
 use crate::{M_MAX, N_MAX};
@@ -40,6 +47,17 @@ pub enum StopRule {
     },
 }
 
+/// The planner's 1-swap local search ([`crate::planner::Swap`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub enum SwapMode {
+    /// No local search.
+    Off,
+    /// First improving swap, repeated.
+    First,
+    /// Best improving swap of every pass, repeated.
+    Best,
+}
+
 /// A request to plan (and apply) forces for one measured gap.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
 pub struct PlanRequest {
@@ -47,23 +65,68 @@ pub struct PlanRequest {
     pub id: u32,
     /// The stop rule.
     pub stop: StopRule,
-    /// LP-check the best `check_top` candidates of the policy at every step (0 or 1 = take the
-    /// policy's best; at most `K_MAX`).
+    /// LP-check the best `check_top` candidates of the policy at every node of the search (0 or
+    /// 1 = take the policy's best; at most `K_MAX`). Greedy (no network) checks every one.
     pub check_top: u8,
+    /// Beam width of the planner (`1..=16`; 1 = one episode).
+    pub beam: u8,
+    /// Local search after the construction.
+    pub swap: SwapMode,
+    /// Swap candidates LP-tried per actuator taken out, the policy's best first (0 = all).
+    pub swap_top: u8,
+    /// Most LP solves of the plan (0 = no limit; the plain policy's episode always completes).
+    pub lp_budget: u32,
+    /// Time allowed for the plan in ms (0 = the controller's own limit only; the shorter of the
+    /// two applies). When it passes, the best complete set found so far is commanded.
+    pub deadline_ms: u32,
     /// The measured gap vector `psi` (length n of the plant, interleaved `dy, dz`).
     pub psi: heapless::Vec<f32, N_MAX>,
 }
 
 impl PlanRequest {
-    /// Builds a request; `None` if `psi` is longer than [`N_MAX`].
+    /// Builds a request for one episode (no search); `None` if `psi` is longer than
+    /// [`N_MAX`].
     pub fn new(id: u32, stop: StopRule, check_top: u8, psi: &[f32]) -> Option<PlanRequest> {
         Some(PlanRequest {
             id,
             stop,
             check_top,
+            beam: 1,
+            swap: SwapMode::Off,
+            swap_top: 0,
+            lp_budget: 0,
+            deadline_ms: 0,
             psi: heapless::Vec::from_slice(psi).ok()?,
         })
     }
+
+    /// The same request with the planner's search settings.
+    pub fn with_search(
+        mut self,
+        beam: u8,
+        swap: SwapMode,
+        swap_top: u8,
+        lp_budget: u32,
+        deadline_ms: u32,
+    ) -> PlanRequest {
+        self.beam = beam;
+        self.swap = swap;
+        self.swap_top = swap_top;
+        self.lp_budget = lp_budget;
+        self.deadline_ms = deadline_ms;
+        self
+    }
+}
+
+/// Why the planner's search stopped early.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub enum SearchCut {
+    /// It finished (or there was no search).
+    None,
+    /// The LP budget was used up.
+    Budget,
+    /// The deadline passed.
+    Deadline,
 }
 
 /// The outcome of a request. On any status other than [`Status::Ok`] every actuator has
@@ -85,7 +148,8 @@ pub enum Status {
     Policy,
     /// A planned force was outside its bounds after clamping (`detail` = actuator).
     Bounds,
-    /// The episode did not finish before the deadline.
+    /// The plain policy's episode did not finish before the deadline (nothing complete to
+    /// command; a search cut by the deadline is not an error, see [`PlanReply::cut`]).
     Deadline,
     /// The actuator bank refused a command (`detail` = actuator).
     Actuator,
@@ -128,6 +192,13 @@ pub struct PlanReply {
     pub mg_before: f32,
     /// Predicted max gap after the forces, `max_i |psi_i + (U F)_i|` (0 on error).
     pub mg_after: f32,
+    /// LP solves of the plan.
+    pub lp_solves: u32,
+    /// Time of the plan in microseconds of the controller's clock (0 without a clock).
+    pub elapsed_us: u32,
+    /// Whether the budget or the deadline cut the search (the plan is then the best complete
+    /// set found before).
+    pub cut: SearchCut,
 }
 
 impl PlanReply {
@@ -141,6 +212,9 @@ impl PlanReply {
             forces: heapless::Vec::new(),
             mg_before: 0.0,
             mg_after: 0.0,
+            lp_solves: 0,
+            elapsed_us: 0,
+            cut: SearchCut::None,
         }
     }
 }
@@ -156,19 +230,31 @@ mod tests {
 
     #[test]
     fn max_sizes_are_reached_exactly() {
-        // id: varint u32 (5) + stop: Spec (1 + 4 + 1) + check_top (1) + psi: varint 512 (2) + 2048.
-        assert_eq!(REQUEST_MAX_SIZE, 5 + 6 + 1 + 2 + 4 * N_MAX);
+        // id: varint u32 (5) + stop: Spec (1 + 4 + 1) + check_top (1) + beam (1) + swap (1) +
+        // swap_top (1) + lp_budget (5) + deadline_ms (5) + psi: varint 512 (2) + 2048.
+        assert_eq!(
+            REQUEST_MAX_SIZE,
+            5 + 6 + 1 + 1 + 1 + 1 + 5 + 5 + 2 + 4 * N_MAX
+        );
         let psi = [1.0f32; N_MAX];
-        let req =
-            PlanRequest::new(u32::MAX, StopRule::Spec { mg: 0.01, max: 255 }, 255, &psi).unwrap();
+        let req = PlanRequest::new(u32::MAX, StopRule::Spec { mg: 0.01, max: 255 }, 255, &psi)
+            .unwrap()
+            .with_search(255, SwapMode::Best, 255, u32::MAX, u32::MAX);
         let mut buf = [0u8; REQUEST_MAX_SIZE + 8];
         assert_eq!(
             postcard::to_slice(&req, &mut buf).unwrap().len(),
             REQUEST_MAX_SIZE
         );
-        // Reply: id 5 + status 1 + detail 5 + chosen 1 + 18 + forces 1 + 72 + 2 f32.
-        assert_eq!(REPLY_MAX_SIZE, 5 + 1 + 5 + 1 + M_MAX + 1 + 4 * M_MAX + 8);
+        // Reply: id 5 + status 1 + detail 5 + chosen 1 + 18 + forces 1 + 72 + 2 f32 +
+        // lp_solves 5 + elapsed_us 5 + cut 1.
+        assert_eq!(
+            REPLY_MAX_SIZE,
+            5 + 1 + 5 + 1 + M_MAX + 1 + 4 * M_MAX + 8 + 11
+        );
         let mut rep = PlanReply::error(u32::MAX, Status::NoModel, u32::MAX);
+        rep.lp_solves = u32::MAX;
+        rep.elapsed_us = u32::MAX;
+        rep.cut = SearchCut::Deadline;
         for _ in 0..M_MAX {
             rep.chosen.push(255).unwrap();
             rep.forces.push(-1000.0).unwrap();

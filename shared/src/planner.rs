@@ -83,6 +83,9 @@ pub struct PlannerConfig {
     pub check_top: u8,
     /// Local search.
     pub swap: Swap,
+    /// Swap candidates LP-tried per actuator taken out, the policy's best first: `0` = all.
+    /// Ignored (all) for a policy whose scores do not rank.
+    pub swap_top: u8,
     /// Most LP solves of the whole plan (`None`: no limit; the plain episode always completes).
     pub lp_budget: Option<u32>,
     /// Time allowed for the plan from its start, in microseconds of the [`Clock`] (`None`: no
@@ -96,7 +99,24 @@ impl PlannerConfig {
         beam: 1,
         check_top: 0,
         swap: Swap::Off,
+        swap_top: 0,
         lp_budget: None,
+        deadline_us: None,
+    };
+
+    /// The default search of the controller, the sim, `sapo demo` and `sapo eval --search`:
+    /// a beam of 4 with the policy's top 3 candidates LP-checked per node, then best-improvement
+    /// 1-swaps over the policy's top 4 candidates per actuator taken out, at most 300 LP solves.
+    /// Chosen on the real data's 54 *training* pairs (never the test pairs) with the committed
+    /// agents, under the controller's 2 s budget: trying every swap candidate and no budget was
+    /// 0.8 % (M = 10) and 2 % (M = 5) better there but took up to 835 LP solves (3.4 s at 168
+    /// MHz on the worst test pair); the top 4 and the budget keep the worst case near 300.
+    pub const SEARCH: PlannerConfig = PlannerConfig {
+        beam: 4,
+        check_top: 3,
+        swap: Swap::Best,
+        swap_top: 4,
+        lp_budget: Some(300),
         deadline_us: None,
     };
 
@@ -294,8 +314,10 @@ struct Run<'p, 'c, T: Real, P: ?Sized, C: ?Sized> {
     policy: &'c mut P,
     clock: &'c mut C,
     with_state: bool,
-    /// Candidates per node: `m` for a policy that does not rank.
+    /// Whether the policy's scores rank (else every candidate is LP-checked).
     ranks: bool,
+    /// Swap candidates tried per actuator taken out (`0`: all).
+    swap_top: usize,
     budget: Option<u32>,
     deadline: Option<u64>,
     cut: Option<Cut>,
@@ -602,11 +624,21 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
                 }
                 let mut order = [0u8; M_MAX];
                 let len = self.ranked(ws, &mut order)?;
+                let limit = if self.ranks && self.swap_top > 0 {
+                    self.swap_top
+                } else {
+                    M_MAX
+                };
+                let mut tried = 0;
                 for &e in &order[..len] {
                     let mask = (base.mask & !out_bit) | (1 << e);
                     if mask == base.mask {
                         continue; // e is the actuator just taken out
                     }
+                    if tried >= limit {
+                        break;
+                    }
+                    tried += 1;
                     if !self.may_continue() {
                         break 'outs;
                     }
@@ -749,6 +781,7 @@ pub fn plan<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized>(
         clock,
         with_state,
         ranks,
+        swap_top: cfg.swap_top as usize,
         budget: cfg.lp_budget,
         deadline,
         cut: None,
@@ -776,7 +809,8 @@ pub fn plan<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized>(
             .ok_or(PlannerError::NoCandidate)?;
         let mut best = inc;
         let mut found_by = Phase::Plain;
-        if w > 1 || k != k_plain {
+        // With K = 1 a beam never branches: it would repeat the incumbent.
+        if (w > 1 && k > 1) || k != k_plain {
             if let Some(b) = run.construct(ws, w, k, true)? {
                 // W = 1 without a swap is the top-K episode: its set when it completes.
                 if (w == 1 && cfg.swap == Swap::Off) || better(stop, &b, &best) {

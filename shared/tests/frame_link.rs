@@ -124,14 +124,16 @@ fn request_and_reply_round_trip_through_frames_exactly() {
     let mut scratch = [0u8; REQUEST_MAX_SIZE];
     let mut out = [0u8; max_frame_len(REQUEST_MAX_SIZE)];
     let n = encode_msg(&req, &mut scratch, &mut out).unwrap();
-    // The payload spelled out: id varint, Spec = variant 1, f32, max, check_top, len varint.
+    // The payload spelled out: id varint, Spec = variant 1, f32, max, check_top, beam, swap,
+    // lp_budget, deadline_ms, len varint.
     let payload = postcard::to_slice(&req, &mut scratch).unwrap().to_vec();
     assert_eq!(&payload[..5], &[0xEF, 0xFD, 0xB6, 0xF5, 0x0D]);
     assert_eq!(payload[5], 1);
     assert_eq!(&payload[6..10], &0.004f32.to_le_bytes());
-    assert_eq!(&payload[10..14], &[12, 3, 0xE2, 0x02]); // max, check_top, 354 = e2 02
-    assert_eq!(&payload[14..18], &psi[0].to_le_bytes());
-    assert_eq!(payload.len(), 14 + 4 * 354);
+    // max, check_top, beam 1, swap Off, swap_top all, no budget, no deadline, 354 = e2 02
+    assert_eq!(&payload[10..19], &[12, 3, 1, 0, 0, 0, 0, 0xE2, 0x02]);
+    assert_eq!(&payload[19..23], &psi[0].to_le_bytes());
+    assert_eq!(payload.len(), 19 + 4 * 354);
     let back: PlanRequest = decode_msg(&mut out[..n]).unwrap();
     assert_eq!(back, req);
 
@@ -234,23 +236,23 @@ fn malformed_frames_are_typed_errors() {
     assert_eq!(decode_frame(&mut []).unwrap_err(), FrameError::TooShort(0));
     // A valid frame whose payload is not a request: wrong lengths inside the message.
     let mut out = [0u8; 64];
-    let n = encode_frame(&[42, 0, 10, 0, 9, 1, 2], &mut out).unwrap(); // psi says 9 floats, has 2 bytes
+    let n = encode_frame(&[42, 0, 10, 0, 1, 0, 0, 0, 0, 9, 1, 2], &mut out).unwrap(); // psi says 9 floats, has 2 bytes
     assert_eq!(
         decode_msg::<PlanRequest>(&mut out[..n]).unwrap_err(),
         FrameError::Decode
     );
-    let n = encode_frame(&[42, 7, 10, 0, 0], &mut out).unwrap(); // stop variant 7
+    let n = encode_frame(&[42, 7, 10, 0, 1, 0, 0, 0, 0, 0], &mut out).unwrap(); // stop variant 7
     assert_eq!(
         decode_msg::<PlanRequest>(&mut out[..n]).unwrap_err(),
         FrameError::Decode
     );
-    let n = encode_frame(&[42, 0, 10, 0, 0, 0xAA], &mut out).unwrap(); // one byte too many
+    let n = encode_frame(&[42, 0, 10, 0, 1, 0, 0, 0, 0, 0, 0xAA], &mut out).unwrap(); // one byte too many
     assert_eq!(
         decode_msg::<PlanRequest>(&mut out[..n]).unwrap_err(),
         FrameError::Trailing(1)
     );
     // psi longer than N_MAX: varint 513 = 81 04.
-    let mut p = vec![42, 0, 10, 0, 0x81, 0x04];
+    let mut p = vec![42, 0, 10, 0, 1, 0, 0, 0, 0, 0x81, 0x04];
     p.extend(std::iter::repeat_n(0u8, 4 * 513));
     let mut out = vec![0u8; max_frame_len(p.len())];
     let n = encode_frame(&p, &mut out).unwrap();
@@ -273,7 +275,9 @@ fn accumulator_splits_a_stream_and_drops_oversize_frames() {
     stream.push(0);
     stream.extend(&good);
     let mut bad = good.clone();
-    bad[8] ^= 0x40; // a data byte of the first float (bad[4] would be a COBS code)
+    // COBS: 02 2a 02 0a 02 01 01 01 01 | code 04 f0 f1 ...: bad[12] is a data byte of the
+    // first float (bad[9] would be a COBS code).
+    bad[12] ^= 0x40;
     stream.extend(&bad);
     stream.extend(&good[..5]);
     let mut results = Vec::new();

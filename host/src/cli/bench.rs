@@ -21,6 +21,9 @@ use std::time::Instant;
 pub enum Command {
     /// The core LP (f64, f32; cold, warm) against clarabel, and greedy wall time.
     Lp(LpArgs),
+    /// The planner's W x K x swap grid: mean MG, LP solves and host time per plan, against the
+    /// plain policy, greedy, uniform and exact, all in one run (CSV for `sapo plot planner`).
+    Planner(super::bench_planner::PlannerArgs),
 }
 
 /// Options of `sapo bench lp`.
@@ -43,10 +46,11 @@ pub struct LpArgs {
 pub fn run(c: Command) -> anyhow::Result<()> {
     match c {
         Command::Lp(a) => bench_lp(a),
+        Command::Planner(a) => super::bench_planner::run(a),
     }
 }
 
-fn median(v: &mut [f64]) -> f64 {
+pub(crate) fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     if v.is_empty() {
         return f64::NAN;

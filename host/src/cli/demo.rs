@@ -1,10 +1,12 @@
 //! `sapo demo`: the main job, on the built-in fuselage model by default (no external data).
 //!
 //! 1. trains a small SAPO-RL agent (`sapo train`),
-//! 2. evaluates it, with and without the top-3 LP check, against greedy, uniform and the exact
-//!    optimum at M actuators, and in spec mode (`sapo eval --json`),
+//! 2. evaluates it plain, with the top-3 LP check and with the planner's default search (beam 4,
+//!    top 3, best-improvement swaps: `sapo eval --search`), against greedy (plain and searched),
+//!    uniform and the exact optimum at M actuators, and in spec mode (`sapo eval --json`),
 //! 3. writes the figures (`sapo plot curves|section|counts`, PNG and SVG),
-//! 4. prints a summary table and writes it as `summary.json`.
+//! 4. prints a summary table (each method's distance from the optimum and its LP solves) and
+//!    writes it as `summary.json`.
 //!
 //! Every stage runs this same binary's subcommands, so the demo exercises exactly what a user
 //! runs by hand, and each stage's command line is printed.
@@ -113,6 +115,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "sapo-rl-top3",
             vec!["--policy", "sapo-rl", "--check-top", "3", "--agent"],
         ),
+        ("greedy-search", vec!["--policy", "greedy", "--search"]),
+        (
+            "sapo-rl-search",
+            vec!["--policy", "sapo-rl", "--search", "--agent"],
+        ),
     ];
     for (name, pol) in &evals {
         for spec in [false, true] {
@@ -198,23 +205,52 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         train_secs
     );
     println!(
-        "{:<26} {:>10} {:>10} {:>10} {:>8}",
-        "policy", "mean MG", "mean RMSG", "actuators", "met %"
+        "{:<26} {:>10} {:>9} {:>10} {:>10} {:>8} {:>10}",
+        "policy", "mean MG", "vs exact", "mean RMSG", "actuators", "met %", "LP solves"
     );
+    // Each row's distance from the optimum of the same mode (count or spec).
+    let exact_of = |name: &str| {
+        let key = if name.contains("(spec") {
+            format!("exact (spec {})", a.mg_spec)
+        } else {
+            "exact".to_string()
+        };
+        rows.iter().find(|(k, _)| *k == key).map(|(_, r)| r.clone())
+    };
+    let mut summary = Vec::new();
     for (name, r) in &rows {
+        let ex = exact_of(name);
+        // Count mode: MG above the optimum; spec mode: actuators above the fewest.
+        let vs = ex.as_ref().map(|e| {
+            if name.contains("(spec") {
+                100.0 * (r.mean.actuators / e.mean.actuators - 1.0)
+            } else {
+                100.0 * (r.mean.mg / e.mean.mg - 1.0)
+            }
+        });
         println!(
-            "{:<26} {:>10.6} {:>10.6} {:>10.2} {:>8.0}",
+            "{:<26} {:>10.6} {:>9} {:>10.6} {:>10.2} {:>8.0} {:>10}",
             name,
             r.mean.mg,
+            vs.map(|v| format!("{v:+.1} %")).unwrap_or_default(),
             r.mean.rmsg,
             r.mean.actuators,
-            100.0 * r.mean.met
+            100.0 * r.mean.met,
+            r.mean
+                .lp_solves
+                .map(|v| format!("{v:.0}"))
+                .unwrap_or_else(|| "-".into())
         );
+        summary.push(serde_json::json!({
+            "policy": name, "mg": r.mean.mg, "rmsg": r.mean.rmsg,
+            "actuators": r.mean.actuators, "met": r.mean.met,
+            "lp_solves": r.mean.lp_solves, "vs_exact_percent": vs,
+        }));
     }
-    let summary: Vec<serde_json::Value> = rows
-        .iter()
-        .map(|(n, r)| serde_json::json!({"policy": n, "mg": r.mean.mg, "rmsg": r.mean.rmsg, "actuators": r.mean.actuators, "met": r.mean.met}))
-        .collect();
+    println!(
+        "(vs exact: mean MG above the optimum at M = {}; in spec mode, actuators above the fewest)",
+        a.actuators
+    );
     let path = a.out.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("writing {}", path.display()))?;

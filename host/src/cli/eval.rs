@@ -60,10 +60,9 @@ pub struct Args {
 }
 
 /// The 1-swap local search of the planner.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SwapArg {
     /// No local search.
-    #[default]
     Off,
     /// Take the first improving swap (candidates in the policy's order), repeat.
     First,
@@ -85,17 +84,25 @@ impl From<SwapArg> for Swap {
 /// sapo-rl, sapo-rees). Without them a policy runs its plain episode.
 #[derive(clap::Args, Debug, Clone, Copy, Default)]
 pub struct SearchArgs {
+    /// The default search: beam 4, the policy's top 3 candidates per node, best-improvement
+    /// swaps over its top 4, at most 300 LP solves (greedy: every candidate); the options
+    /// below override its parts.
+    #[arg(long)]
+    pub search: bool,
     /// Beam width W (1..=16): the W best sets by MG survive each step.
-    #[arg(long, value_name = "W", default_value_t = 1)]
-    pub beam: u8,
+    #[arg(long, value_name = "W")]
+    pub beam: Option<u8>,
     /// LP-check the K best candidates by the policy's score at every node (learned policies;
     /// default 1 = the plain policy). Greedy LP-checks every candidate by definition.
     #[arg(long, value_name = "K")]
     pub check_top: Option<u8>,
-    /// 1-swap local search of the best set after the construction.
-    #[arg(long, value_enum, default_value_t = SwapArg::Off, value_name = "MODE",
-          num_args = 0..=1, default_missing_value = "best")]
-    pub swap: SwapArg,
+    /// 1-swap local search of the best set after the construction (`--swap` alone: best).
+    #[arg(long, value_enum, value_name = "MODE", num_args = 0..=1, default_missing_value = "best")]
+    pub swap: Option<SwapArg>,
+    /// Swap candidates LP-tried per actuator taken out, the policy's best first (learned
+    /// policies; default all).
+    #[arg(long, value_name = "K")]
+    pub swap_top: Option<u8>,
     /// Most LP solves per plan (the plain episode always completes).
     #[arg(long, value_name = "N")]
     pub lp_budget: Option<u32>,
@@ -105,11 +112,13 @@ pub struct SearchArgs {
 }
 
 impl SearchArgs {
-    /// Whether any search option differs from the plain episode.
+    /// Whether any search option is given.
     pub fn is_set(&self) -> bool {
-        self.beam != 1
+        self.search
+            || self.beam.is_some()
             || self.check_top.is_some()
-            || self.swap != SwapArg::Off
+            || self.swap.is_some()
+            || self.swap_top.is_some()
             || self.lp_budget.is_some()
             || self.deadline_ms.is_some()
     }
@@ -118,10 +127,27 @@ impl SearchArgs {
     /// `--check-top`: it LP-checks every candidate).
     pub fn config(&self, greedy: bool) -> Result<PlannerConfig, crate::InputError> {
         let bad = |m: String| crate::InputError(m);
-        if self.beam == 0 || self.beam as usize > BEAM_MAX {
+        let base = if self.search {
+            PlannerConfig {
+                check_top: if greedy {
+                    0
+                } else {
+                    PlannerConfig::SEARCH.check_top
+                },
+                swap_top: if greedy {
+                    0
+                } else {
+                    PlannerConfig::SEARCH.swap_top
+                },
+                ..PlannerConfig::SEARCH
+            }
+        } else {
+            PlannerConfig::PLAIN
+        };
+        let beam = self.beam.unwrap_or(base.beam);
+        if beam == 0 || beam as usize > BEAM_MAX {
             return Err(bad(format!(
-                "--beam {}: the beam width must be 1..={BEAM_MAX}",
-                self.beam
+                "--beam {beam}: the beam width must be 1..={BEAM_MAX}"
             )));
         }
         if let Some(k) = self.check_top {
@@ -137,17 +163,30 @@ impl SearchArgs {
         let deadline_us = match self.deadline_ms {
             None => None,
             Some(ms) if ms.is_finite() && ms > 0.0 && ms <= 3.6e6 => Some((ms * 1e3) as u64),
-            Some(ms) => {
-                return Err(bad(format!(
+            Some(ms) => return Err(bad(format!(
                 "--deadline-ms {ms}: must be a positive number of milliseconds (at most one hour)"
-            )))
-            }
+            ))),
         };
+        if let Some(k) = self.swap_top {
+            if greedy {
+                return Err(bad(
+                    "--swap-top does not apply to greedy, which LP-checks every candidate".into(),
+                ));
+            }
+            if k == 0 {
+                return Err(bad("--swap-top 0: K must be at least 1".into()));
+            }
+        }
+        let swap = self.swap.map_or(base.swap, Swap::from);
+        if self.swap_top.is_some() && swap == Swap::Off {
+            return Err(bad("--swap-top needs --swap".into()));
+        }
         Ok(PlannerConfig {
-            beam: self.beam,
-            check_top: self.check_top.unwrap_or(0),
-            swap: self.swap.into(),
-            lp_budget: self.lp_budget,
+            beam,
+            check_top: self.check_top.unwrap_or(base.check_top),
+            swap,
+            swap_top: self.swap_top.unwrap_or(base.swap_top),
+            lp_budget: self.lp_budget.or(base.lp_budget),
             deadline_us,
         })
     }
@@ -208,8 +247,8 @@ pub fn planner(
     );
     if !sequential && search.is_set() {
         return Err(crate::InputError(
-            "--beam, --check-top, --swap, --lp-budget and --deadline-ms apply to greedy, sapo-rl \
-             and sapo-rees only"
+            "--search, --beam, --check-top, --swap, --lp-budget and --deadline-ms apply to \
+             greedy, sapo-rl and sapo-rees only"
                 .into(),
         )
         .into());

@@ -1,6 +1,7 @@
 //! The `sapo` subcommands, one module each; `main.rs` only dispatches.
 
 pub mod bench;
+pub mod bench_planner;
 pub mod compare;
 pub mod demo;
 pub mod eval;

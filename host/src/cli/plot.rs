@@ -22,6 +22,29 @@ pub enum Command {
     Section(SectionArgs),
     /// Box plots of the number of actuators per MG spec (figure 14).
     Counts(CountsArgs),
+    /// The planner's quality against cost: mean MG against LP solves per plan for every setting
+    /// of `sapo bench planner --csv`, with greedy, uniform and exact as reference lines.
+    Planner(PlannerArgs),
+}
+
+/// Options of `sapo plot planner`.
+#[derive(clap::Args, Debug)]
+pub struct PlannerArgs {
+    /// The grid CSV that `sapo bench planner --csv` writes.
+    #[arg(long, value_name = "FILE.csv")]
+    pub csv: PathBuf,
+    /// Figure title.
+    #[arg(long)]
+    pub title: Option<String>,
+    /// Width in pixels.
+    #[arg(long, default_value_t = 1200)]
+    pub width: u32,
+    /// Height in pixels.
+    #[arg(long, default_value_t = 700)]
+    pub height: u32,
+    /// Output prefix: writes PREFIX.png and PREFIX.svg.
+    #[arg(long, value_name = "PREFIX")]
+    pub out: PathBuf,
 }
 
 /// Which split's curves to draw.
@@ -161,6 +184,12 @@ pub fn run(c: Command) -> anyhow::Result<()> {
         Command::Curves(a) => run_curves(a)?,
         Command::Section(a) => vec![run_section(a)?],
         Command::Counts(a) => vec![run_counts(a)?],
+        Command::Planner(a) => {
+            let mut fig =
+                crate::plot::planner::FrontFigure::read_csv(&a.csv, a.title).map_err(plot_err)?;
+            fig.size = (a.width, a.height);
+            vec![crate::plot::planner::plot_front(&fig, &a.out).map_err(plot_err)?]
+        }
     };
     for w in written {
         println!("wrote {} and {}", w.png.display(), w.svg.display());

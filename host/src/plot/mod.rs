@@ -17,6 +17,7 @@
 
 pub mod counts;
 pub mod curves;
+pub mod planner;
 pub mod section;
 
 use plotters::coord::ranged1d::{DefaultFormatting, KeyPointHint, KeyPointWeight};
