@@ -25,6 +25,10 @@ pub struct GridRow {
     pub check_top: u8,
     /// `off`, `first` or `best`.
     pub swap: String,
+    /// Swap candidates per actuator taken out (`0` = all).
+    pub swap_top: u8,
+    /// The LP budget per plan (`0` = none).
+    pub lp_budget: u32,
     /// Mean max gap over the pairs.
     pub mean_mg: f64,
     /// Mean LP solves per plan.
@@ -70,6 +74,8 @@ pub fn measure<P: Policy<f64>>(
         beam: cfg.beam,
         check_top: cfg.check_top,
         swap: swap_name(cfg.swap).to_string(),
+        swap_top: cfg.swap_top,
+        lp_budget: cfg.lp_budget.unwrap_or(0),
         mean_mg: report.mean.mg,
         lp_solves: report.mean.lp_solves.unwrap_or(0.0),
         median_us: crate::cli::bench::median(&mut times),
@@ -129,8 +135,18 @@ pub fn table(rows: &[GridRow], refs: &[Reference]) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<10} {:>3} {:>4} {:>5}  {:>9} {:>8} {:>10} {:>9} {:>4}",
-        "policy", "W", "K", "swap", "mean MG", "vs exact", "LP solves", "host us", "cut"
+        "{:<10} {:>3} {:>4} {:>5} {:>4} {:>6}  {:>9} {:>8} {:>10} {:>9} {:>4}",
+        "policy",
+        "W",
+        "K",
+        "swap",
+        "top",
+        "budget",
+        "mean MG",
+        "vs exact",
+        "LP solves",
+        "host us",
+        "cut"
     );
     for r in rows {
         let k = if r.check_top == 0 {
@@ -141,10 +157,30 @@ pub fn table(rows: &[GridRow], refs: &[Reference]) -> String {
         let vs = exact
             .map(|e| format!("{:+.1} %", 100.0 * (r.mean_mg / e - 1.0)))
             .unwrap_or_default();
+        let top = if r.swap_top == 0 {
+            "all".to_string()
+        } else {
+            r.swap_top.to_string()
+        };
+        let budget = if r.lp_budget == 0 {
+            "-".to_string()
+        } else {
+            r.lp_budget.to_string()
+        };
         let _ = writeln!(
             s,
-            "{:<10} {:>3} {:>4} {:>5}  {:>9.6} {:>8} {:>10.1} {:>9.0} {:>4}",
-            r.policy, r.beam, k, r.swap, r.mean_mg, vs, r.lp_solves, r.median_us, r.cut
+            "{:<10} {:>3} {:>4} {:>5} {:>4} {:>6}  {:>9.6} {:>8} {:>10.1} {:>9.0} {:>4}",
+            r.policy,
+            r.beam,
+            k,
+            r.swap,
+            top,
+            budget,
+            r.mean_mg,
+            vs,
+            r.lp_solves,
+            r.median_us,
+            r.cut
         );
     }
     for r in refs {
@@ -171,7 +207,9 @@ pub fn row_label(r: &GridRow) -> String {
         beam: r.beam,
         check_top: r.check_top,
         swap,
-        ..PlannerConfig::PLAIN
+        swap_top: r.swap_top,
+        lp_budget: (r.lp_budget > 0).then_some(r.lp_budget),
+        deadline_us: None,
     };
     let l = config_label(&cfg);
     if l.is_empty() {

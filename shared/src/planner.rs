@@ -120,6 +120,30 @@ impl PlannerConfig {
         deadline_us: None,
     };
 
+    /// The default search for a policy whose scores do not rank (greedy, the controller
+    /// without a network): no beam (greedy's beam checks every candidate of every node, which
+    /// a 300-solve budget does not cover), first-improvement swaps, at most 300 LP solves.
+    /// Chosen on the 54 training pairs like [`PlannerConfig::SEARCH`]: better than best
+    /// improvement under the same budget at M = 10 and M = 5.
+    pub const SEARCH_LP_ONLY: PlannerConfig = PlannerConfig {
+        beam: 1,
+        check_top: 0,
+        swap: Swap::First,
+        swap_top: 0,
+        lp_budget: Some(300),
+        deadline_us: None,
+    };
+
+    /// The default search for a policy: [`PlannerConfig::SEARCH`] if its scores rank,
+    /// [`PlannerConfig::SEARCH_LP_ONLY`] otherwise ([`Policy::ranks`]).
+    pub const fn search(ranks: bool) -> PlannerConfig {
+        if ranks {
+            Self::SEARCH
+        } else {
+            Self::SEARCH_LP_ONLY
+        }
+    }
+
     /// Checks the configuration.
     pub fn check(&self) -> Result<(), PlannerError> {
         if self.beam == 0 || self.beam as usize > BEAM_MAX {

@@ -1,12 +1,13 @@
 //! `sapo bench planner`: the planner's W x K x swap grid for greedy and, with `--agent`, a
-//! trained agent, with greedy, uniform and (with `--exact`) the optimum as references. Prints
-//! the table; `--csv FILE` writes it for `sapo plot planner`.
+//! trained agent (and the agent under the default search, `PlannerConfig::SEARCH`), with
+//! greedy, uniform and (with `--exact`) the optimum as references. Prints the table; `--csv
+//! FILE` writes it for `sapo plot planner`.
 
 use super::eval::SwapArg;
 use super::{DataArgs, SplitArg, StopArgs};
 use crate::search::{measure, references, settings, table, GridRow, Reference};
 use anyhow::Context;
-use sapo_core::planner::{Swap, BEAM_MAX};
+use sapo_core::planner::{PlannerConfig, Swap, BEAM_MAX};
 use sapo_core::policy::Greedy;
 use serde::Serialize;
 use std::path::PathBuf;
@@ -64,6 +65,8 @@ struct CsvRow<'a> {
     beam: u8,
     check_top: u8,
     swap: &'a str,
+    swap_top: u8,
+    lp_budget: u32,
     mean_mg: f64,
     lp_solves: f64,
     median_us: f64,
@@ -85,6 +88,8 @@ pub fn write_csv(
             beam: r.beam,
             check_top: r.check_top,
             swap: &r.swap,
+            swap_top: r.swap_top,
+            lp_budget: r.lp_budget,
             mean_mg: r.mean_mg,
             lp_solves: r.lp_solves,
             median_us: r.median_us,
@@ -98,6 +103,8 @@ pub fn write_csv(
             beam: 0,
             check_top: 0,
             swap: "",
+            swap_top: 0,
+            lp_budget: 0,
             mean_mg: r.mean_mg,
             lp_solves: 0.0,
             median_us: 0.0,
@@ -130,7 +137,11 @@ pub fn run(a: PlannerArgs) -> anyhow::Result<()> {
     let tops: Vec<u8> = a.tops.iter().map(|&k| k.min(m)).collect();
     let swaps: Vec<Swap> = a.swaps.iter().map(|&s| s.into()).collect();
     let mut rows = Vec::new();
-    for cfg in settings(&a.beams, &[0], &swaps, false) {
+    let greedy_grid = settings(&a.beams, &[0], &swaps, false);
+    for cfg in greedy_grid
+        .into_iter()
+        .chain([PlannerConfig::SEARCH_LP_ONLY])
+    {
         rows.push(measure(
             Greedy,
             "greedy",
@@ -151,7 +162,9 @@ pub fn run(a: PlannerArgs) -> anyhow::Result<()> {
             Some(crate::rl::Method::SapoRees) => "sapo-rees",
             _ => "sapo-rl",
         };
-        for cfg in settings(&a.beams, &tops, &swaps, true) {
+        // The grid, then the default search of the controller (`sapo eval --search`).
+        let grid = settings(&a.beams, &tops, &swaps, true);
+        for cfg in grid.into_iter().chain([PlannerConfig::SEARCH]) {
             rows.push(measure(
                 &mut agent,
                 name,

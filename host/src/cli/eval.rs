@@ -85,8 +85,8 @@ impl From<SwapArg> for Swap {
 #[derive(clap::Args, Debug, Clone, Copy, Default)]
 pub struct SearchArgs {
     /// The default search: beam 4, the policy's top 3 candidates per node, best-improvement
-    /// swaps over its top 4, at most 300 LP solves (greedy: every candidate); the options
-    /// below override its parts.
+    /// swaps over its top 4, at most 300 LP solves (greedy: no beam, first-improvement swaps
+    /// over every candidate, 300 LP solves); the options below override its parts.
     #[arg(long)]
     pub search: bool,
     /// Beam width W (1..=16): the W best sets by MG survive each step.
@@ -128,19 +128,7 @@ impl SearchArgs {
     pub fn config(&self, greedy: bool) -> Result<PlannerConfig, crate::InputError> {
         let bad = |m: String| crate::InputError(m);
         let base = if self.search {
-            PlannerConfig {
-                check_top: if greedy {
-                    0
-                } else {
-                    PlannerConfig::SEARCH.check_top
-                },
-                swap_top: if greedy {
-                    0
-                } else {
-                    PlannerConfig::SEARCH.swap_top
-                },
-                ..PlannerConfig::SEARCH
-            }
+            PlannerConfig::search(!greedy)
         } else {
             PlannerConfig::PLAIN
         };
@@ -163,9 +151,11 @@ impl SearchArgs {
         let deadline_us = match self.deadline_ms {
             None => None,
             Some(ms) if ms.is_finite() && ms > 0.0 && ms <= 3.6e6 => Some((ms * 1e3) as u64),
-            Some(ms) => return Err(bad(format!(
+            Some(ms) => {
+                return Err(bad(format!(
                 "--deadline-ms {ms}: must be a positive number of milliseconds (at most one hour)"
-            ))),
+            )))
+            }
         };
         if let Some(k) = self.swap_top {
             if greedy {

@@ -4,8 +4,8 @@
 //! as dashed horizontal lines. The legend sits in its own panel right of the plot, so that it
 //! covers no point.
 //!
-//! Input: the CSV `sapo bench planner --csv` writes (`kind,policy,beam,check_top,swap,mean_mg,
-//! lp_solves,median_us,cut`; `kind` is `setting` or `reference`).
+//! Input: the CSV `sapo bench planner --csv` writes (`kind,policy,beam,check_top,swap,
+//! swap_top,lp_budget,mean_mg,lp_solves,median_us,cut`; `kind` is `setting` or `reference`).
 
 use super::{
     colour, fmt_tick, write_figure, DrawResult, Figure, LogAxis, PlotError, Written, FONT,
