@@ -23,7 +23,7 @@
 //! says). The request's beam width, swap mode and LP budget go to the planner as they are; its
 //! deadline and the controller's own ([`Controller::set_deadline_us`]) both apply.
 //!
-//! **Note:** the ~75 KB of working memory (planner workspace, policy and frame buffers) is a
+//! **Note:** the ~93 KB of working memory (planner workspace, policy and frame buffers) is a
 //! separate [`ControllerMemory`] with a `const` all-zero constructor, so that on the
 //! controller it is a `static` in `.bss`; the [`Controller`] itself only borrows it.
 
@@ -180,7 +180,7 @@ impl From<EpisodeError> for Failure {
 }
 
 /// The controller's large working memory: the planner workspace, the policy buffers and the
-/// frame buffers (~75 KB for f32). Kept apart from [`Controller`] so that it can be a
+/// frame buffers (~93 KB for f32). Kept apart from [`Controller`] so that it can be a
 /// `static`: [`ControllerMemory::new`] is `const` and all-zero, so the static sits in `.bss`
 /// (no flash image, no stack temporary).
 pub struct ControllerMemory {

@@ -117,6 +117,21 @@ fn add_columns<T: Real>(plant: &Plant<T>, set: &[u8], s: &[T], out: &mut [T]) {
     }
 }
 
+/// Every actuator of `set` exists in `plant` and appears once.
+fn check_set<T: Real>(plant: &Plant<T>, set: &[u8]) -> Result<(), LpError> {
+    let mut seen: u32 = 0;
+    for &e in set {
+        if e as usize >= plant.m() {
+            return Err(LpError::BadActuator(e));
+        }
+        if seen & (1 << e) != 0 {
+            return Err(LpError::DuplicateActuator(e));
+        }
+        seen |= 1 << e;
+    }
+    Ok(())
+}
+
 /// One member of the working set. Variable indices are positions in the chosen set.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Active {
@@ -279,16 +294,7 @@ impl<T: Real> LpSolver<T> {
         if set.len() > M_MAX {
             return Err(LpError::TooManyActuators);
         }
-        let mut seen: u32 = 0;
-        for &e in set {
-            if e as usize >= plant.m() {
-                return Err(LpError::BadActuator(e));
-            }
-            if seen & (1 << e) != 0 {
-                return Err(LpError::DuplicateActuator(e));
-            }
-            seen |= 1 << e;
-        }
+        check_set(plant, set)?;
         let n = plant.n();
         self.n = n;
         self.k = set.len();
@@ -944,16 +950,7 @@ impl<T: Real> LpSolver<T> {
         if k > M_MAX {
             return Err(LpError::TooManyActuators);
         }
-        let mut seen: u32 = 0;
-        for &e in &b.set[..k] {
-            if e as usize >= plant.m() {
-                return Err(LpError::BadActuator(e));
-            }
-            if seen & (1 << e) != 0 {
-                return Err(LpError::DuplicateActuator(e));
-            }
-            seen |= 1 << e;
-        }
+        check_set(plant, &b.set[..k])?;
         let n = plant.n();
         for item in &b.work[..=k] {
             let ok = match *item {

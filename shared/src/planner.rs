@@ -42,7 +42,7 @@
 //! [`LpBasis`] (~170 bytes for f32) and the node is rebuilt from it ([`LpSolver::restore`],
 //! `O(n k)`) when it is expanded, and the projection state is replayed from the node's pick
 //! order (only the missing picks when the state already holds a prefix, as it does at W = 1).
-//! The workspace is two LP solvers, one projection state and `2 W_MAX` nodes: about 46 KB for
+//! The workspace is two LP solvers, one projection state and `2 BEAM_MAX` nodes: 55.9 KB for
 //! f32 at the default capacities. Keep it in a `static` on the controller.
 
 use crate::controller::Clock;

@@ -498,3 +498,14 @@ fn lp_basis_restores_the_solver_exactly() {
         assert!(LpSolver::<f64>::new().basis().is_none());
     }
 }
+
+#[test]
+fn the_f32_workspace_fits_the_controller_budget() {
+    // Two LP solvers, one projection state, 2 x 16 beam nodes, the duplicate list: the
+    // controller's RAM budget (96 KB in all) leaves it about 56 KB.
+    let bytes = core::mem::size_of::<PlannerWorkspace<f32>>();
+    eprintln!("PlannerWorkspace<f32>: {bytes} B");
+    assert!(bytes <= 56_000, "{bytes} B");
+    let node = core::mem::size_of::<sapo_core::lp::LpBasis<f32>>();
+    assert!(node <= 176, "a beam node's LP basis takes {node} B");
+}

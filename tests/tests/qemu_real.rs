@@ -156,6 +156,21 @@ impl Drop for Image {
     }
 }
 
+/// The real data set, if it and `qemu-system-arm` are there (else a notice, or a failure
+/// under CI).
+fn real_instance_with_qemu() -> Option<sapo::Instance> {
+    let data = data_dir()?;
+    if Command::new("qemu-system-arm")
+        .arg("--version")
+        .output()
+        .is_err()
+    {
+        missing("qemu-system-arm");
+        return None;
+    }
+    Some(sapo::data::load_dataset(&data, None).unwrap())
+}
+
 /// `(min, median, max)`.
 fn stats(v: &[f64]) -> (f64, f64, f64) {
     let mut s = v.to_vec();
@@ -188,15 +203,9 @@ fn f32_psi(p: &sapo::problem::Pair) -> Vec<f32> {
 
 #[test]
 fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
-    let Some(data) = data_dir() else { return };
-    if Command::new("qemu-system-arm")
-        .arg("--version")
-        .output()
-        .is_err()
-    {
-        return missing("qemu-system-arm");
-    }
-    let inst = sapo::data::load_dataset(&data, None).unwrap();
+    let Some(inst) = real_instance_with_qemu() else {
+        return;
+    };
     let agent = std::env::var_os("SAPO_AGENT")
         .map(PathBuf::from)
         .unwrap_or_else(|| root().join("models/sapo-rl-m10.safetensors"));
@@ -326,15 +335,9 @@ fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
 
 #[test]
 fn the_m5_agent_with_the_default_search_in_qemu() {
-    let Some(data) = data_dir() else { return };
-    if Command::new("qemu-system-arm")
-        .arg("--version")
-        .output()
-        .is_err()
-    {
-        return missing("qemu-system-arm");
-    }
-    let inst = sapo::data::load_dataset(&data, None).unwrap();
+    let Some(inst) = real_instance_with_qemu() else {
+        return;
+    };
     let Some(image) = Image::build(
         &inst,
         &root().join("models/sapo-rl-m5.safetensors"),
