@@ -38,6 +38,11 @@ fuzz_target!(|data: &[u8]| {
         data.to_vec()
     };
     let reply = c.handle_frame(&mut frame, &mut bank, &mut NoClock);
+    let Some(reply) = reply.into_plan() else {
+        // An info reply: nothing was commanded.
+        assert!(bank.0.iter().all(|&f| f == 7.0));
+        return;
+    };
     if reply.status != Status::Ok {
         assert!(bank.0.iter().all(|&f| f == 0.0));
     } else {

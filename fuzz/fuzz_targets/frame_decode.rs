@@ -7,7 +7,7 @@ use libfuzzer_sys::fuzz_target;
 use sapo_core::frame::{
     decode_frame, decode_msg, encode_frame, encode_msg, max_frame_len, Feed, FrameAccumulator,
 };
-use sapo_core::msg::{PlanReply, PlanRequest, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use sapo_core::msg::{Reply, Request, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
 
 fuzz_target!(|data: &[u8]| {
     // The raw frame decoder on the whole input.
@@ -18,8 +18,8 @@ fuzz_target!(|data: &[u8]| {
     let mut framed = vec![0u8; max_frame_len(data.len())];
     if let Ok(n) = encode_frame(data, &mut framed) {
         let mut f2 = framed[..n].to_vec();
-        let _ = decode_msg::<PlanRequest>(&mut framed[..n]);
-        let _ = decode_msg::<PlanReply>(&mut f2);
+        let _ = decode_msg::<Request>(&mut framed[..n]);
+        let _ = decode_msg::<Reply>(&mut f2);
     }
     // The stream path: accumulate, decode as a request and as a reply.
     let mut acc: Box<FrameAccumulator<{ max_frame_len(REQUEST_MAX_SIZE) }>> = Box::default();
@@ -30,18 +30,18 @@ fuzz_target!(|data: &[u8]| {
             Feed::Oversize { consumed } => rest = &rest[consumed..],
             Feed::Frame { consumed, frame } => {
                 let mut copy = frame.to_vec();
-                if let Ok(req) = decode_msg::<PlanRequest>(frame) {
+                if let Ok(req) = decode_msg::<Request>(frame) {
                     let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
                     let mut out = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
                     let n = encode_msg(&req, &mut scratch, &mut out)
                         .expect("a decoded request re-encodes");
-                    let back: PlanRequest = decode_msg(&mut out[..n]).expect("and decodes again");
+                    let back: Request = decode_msg(&mut out[..n]).expect("and decodes again");
                     // NaN payloads compare unequal; compare the bytes instead.
                     let b1 = postcard::to_allocvec(&req);
                     let b2 = postcard::to_allocvec(&back);
                     assert_eq!(b1.ok(), b2.ok());
                 }
-                if let Ok(rep) = decode_msg::<PlanReply>(&mut copy) {
+                if let Ok(rep) = decode_msg::<Reply>(&mut copy) {
                     let mut scratch = vec![0u8; REPLY_MAX_SIZE];
                     let mut out = vec![0u8; max_frame_len(REPLY_MAX_SIZE)];
                     encode_msg(&rep, &mut scratch, &mut out).expect("a decoded reply re-encodes");

@@ -462,7 +462,7 @@ pub fn weight_blob_rounded(
         lo: &lo,
         hi: &hi,
     };
-    let wire = quantise_rounded(
+    let mut wire = quantise_rounded(
         &net.net()?,
         &rounded.net()?,
         cal,
@@ -470,6 +470,8 @@ pub fn weight_blob_rounded(
         QuantStore { layers: [a, b, c] },
     )
     .map_err(|e| anyhow::anyhow!("{e}"))?;
+    // Bind the weights to the surrogate they are exported for.
+    wire.plant = plant_fingerprint(s)?;
     let mut out = vec![0u8; net.in_dim() * h1 + h1 * h2 + 16 * (h1 + h2) + 4096];
     let len = encode_qnet(&wire, &mut out).map_err(|e| anyhow::anyhow!("{e}"))?;
     out.truncate(len);
@@ -553,6 +555,14 @@ pub fn export_blob(
             })
         }
     }
+}
+
+/// The plant fingerprint of `s` ([`sapo_core::blob::plant_fingerprint`] of its `SAPU` blob):
+/// what a weight blob exported for `s` records, and what an agent's sidecar records of the
+/// data set it was trained on (the surrogate fitted from it).
+pub fn plant_fingerprint(s: &Surrogate) -> anyhow::Result<u64> {
+    sapo_core::blob::plant_fingerprint(&surrogate_blob(s)?)
+        .map_err(|e| anyhow::anyhow!("surrogate blob: {e}"))
 }
 
 /// The `SAPU` surrogate blob of `s` (U rounded to f32).

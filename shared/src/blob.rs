@@ -16,13 +16,23 @@
 //! Checks run in this order and the first failure is reported: length >= 16, magic, version,
 //! reserved, `payload_len` against the actual length, CRC, payload decode, payload semantics.
 //!
-//! # Weight payload (`SAPQ` v2): postcard
+//! # Weight payload (`SAPQ` v3): postcard
 //!
 //! Version history: v1 had int8 activations (inputs symmetric int8, hidden activations
-//! asymmetric int8 with zero point `-128`); v2 (this build) has int16 activations (inputs and
-//! hidden activations symmetric int16, every activation zero point 0). The field layout is the
-//! same, but the scales and multipliers of a v1 blob mean something else, so a v1 blob is
-//! rejected with [`BlobError::UnsupportedVersion`]`(1)`; re-export it.
+//! asymmetric int8 with zero point `-128`); v2 has int16 activations (inputs and hidden
+//! activations symmetric int16, every activation zero point 0); v3 (this build) is v2 with one
+//! more field at the end, `plant`: the fingerprint of the surrogate the weights were exported
+//! for. The scales and multipliers of a v1 blob mean something else, and a v2 blob says
+//! nothing about its plant, so both are rejected with [`BlobError::UnsupportedVersion`]; a
+//! controller must not guess which plant a network belongs to. Re-export them (`sapo export`).
+//!
+//! # The plant fingerprint
+//!
+//! [`plant_fingerprint`]: CRC-64/XZ ([`crate::crc::crc64`]) of a surrogate blob's payload (n,
+//! m, the force bounds and `U` as f32, i.e. everything the controller knows of its plant).
+//! The exporter writes the fingerprint of the surrogate it exports for into the weights
+//! (`plant`); the controller recomputes it from the surrogate in its flash and refuses
+//! weights bound to another one ([`crate::controller::ControllerError::PlantMismatch`]).
 //!
 //! The payload is one [`QNetWire`] in postcard's wire format (postcard 1.x spec: unsigned
 //! integers `> u8` as LEB128 varints, signed ones zigzag + varint, `u8`/`i8` as one byte, `f32`
@@ -40,6 +50,7 @@
 //! | `block_mult`   | `[(i32, i8)]` (len blocks) | Q31 multiplier and shift of `s_b / s_0`; entry 0 is `(1<<30, 1)` |
 //! | `enc1`, `enc2`, `adv` | [`LayerWire`] | the three layers                                 |
 //! | `out_scale`    | `f32`                | advantage per unit of the head accumulator, `> 0` |
+//! | `plant`        | `u64` (varint)       | [`plant_fingerprint`] of the surrogate exported for |
 //!
 //! A [`LayerWire`] is `out_dim: u16, in_dim: u16, s_in: f32, zp_in: i8, s_out: f32, zp_out: i8`,
 //! then five byte strings: `weights` (`out_dim * in_dim` int8, row-major `out x in`, in
@@ -92,8 +103,9 @@ use serde::{Deserialize, Serialize};
 pub const QNET_MAGIC: [u8; 4] = *b"SAPQ";
 /// Magic of the surrogate blob.
 pub const SURROGATE_MAGIC: [u8; 4] = *b"SAPU";
-/// Current weight-blob format version (2: int16 activations; 1 had int8 ones, rejected).
-pub const QNET_VERSION: u16 = 2;
+/// Current weight-blob format version (3: int16 activations and the plant fingerprint; 1 and
+/// 2 are rejected).
+pub const QNET_VERSION: u16 = 3;
 /// Current surrogate-blob format version.
 pub const SURROGATE_VERSION: u16 = 1;
 /// Size of the common header.
@@ -241,6 +253,8 @@ pub struct QNetWire<'a> {
     pub adv: LayerWire<'a>,
     /// Advantage per unit of the head accumulator.
     pub out_scale: f32,
+    /// [`plant_fingerprint`] of the surrogate the weights were exported for.
+    pub plant: u64,
 }
 
 /// Checks the common header and the CRC; returns the payload.
@@ -297,13 +311,34 @@ pub fn encode_qnet(wire: &QNetWire<'_>, out: &mut [u8]) -> Result<usize, BlobErr
 
 /// Parses and validates a weight blob, borrowing the weights from `bytes`.
 pub fn parse_qnet(bytes: &[u8]) -> Result<QNet<'_>, BlobError> {
+    parse_qnet_bound(bytes).map(|(q, _)| q)
+}
+
+/// Parses and validates a weight blob; also returns the [`plant_fingerprint`] it records.
+pub fn parse_qnet_bound(bytes: &[u8]) -> Result<(QNet<'_>, u64), BlobError> {
     let payload = read_header(bytes, QNET_MAGIC, QNET_VERSION)?;
     let (w, rest): (QNetWire<'_>, &[u8]) =
         postcard::take_from_bytes(payload).map_err(|_| BlobError::Decode)?;
     if !rest.is_empty() {
         return Err(BlobError::TrailingBytes(rest.len()));
     }
-    qnet_from_wire(&w)
+    Ok((qnet_from_wire(&w)?, w.plant))
+}
+
+/// The plant fingerprint of a surrogate blob: CRC-64/XZ of its payload (after the header and
+/// CRC checks of [`parse_surrogate`]; the payload itself is not decoded here).
+pub fn plant_fingerprint(surrogate: &[u8]) -> Result<u64, BlobError> {
+    read_header(surrogate, SURROGATE_MAGIC, SURROGATE_VERSION).map(crate::crc::crc64)
+}
+
+/// A fingerprint of a whole weight blob (CRC-64/XZ of its bytes, header included), to name
+/// the weights in a controller's `info`; 0 for no weights.
+pub fn weights_fingerprint(weights: &[u8]) -> u64 {
+    if weights.is_empty() {
+        0
+    } else {
+        crate::crc::crc64(weights)
+    }
 }
 
 fn qnet_from_wire<'a>(w: &QNetWire<'a>) -> Result<QNet<'a>, BlobError> {

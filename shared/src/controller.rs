@@ -27,7 +27,10 @@
 use crate::episode::{EpisodeError, EpisodeWorkspace, Stop};
 use crate::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator, FrameError};
 use crate::lp::LpError;
-use crate::msg::{PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use crate::msg::{
+    InfoReply, PlanReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule,
+    REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+};
 use crate::plant::Plant;
 use crate::policy::{Greedy, Policy};
 use crate::qnet::QNet;
@@ -98,6 +101,14 @@ impl Clock for NoClock {
 pub enum ControllerError {
     /// The weight blob was exported for another plant (`what` differs).
     Mismatch(&'static str),
+    /// The weight blob is bound to another surrogate: the plant fingerprint it records
+    /// (`weights`) is not that of the controller's surrogate (`plant`).
+    PlantMismatch {
+        /// The fingerprint recorded in the weights.
+        weights: u64,
+        /// The fingerprint of the surrogate.
+        plant: u64,
+    },
 }
 
 impl fmt::Display for ControllerError {
@@ -106,8 +117,27 @@ impl fmt::Display for ControllerError {
             ControllerError::Mismatch(w) => {
                 write!(f, "controller: weights do not match the plant ({w})")
             }
+            ControllerError::PlantMismatch { weights, plant } => write!(
+                f,
+                "controller: weights exported for plant {weights:016x}, surrogate is plant {plant:016x}"
+            ),
         }
     }
+}
+
+/// What the controller reports of itself in [`Reply::Info`]: the firmware version and the
+/// fingerprints of its model ([`crate::blob::plant_fingerprint`],
+/// [`crate::blob::weights_fingerprint`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct Identity {
+    /// Firmware version (major, minor, patch).
+    pub version: (u16, u16, u16),
+    /// Fingerprint of the surrogate.
+    pub plant: u64,
+    /// Fingerprint of the weight blob (0 without weights).
+    pub weights: u64,
+    /// The plant fingerprint recorded in the weights (0 without weights).
+    pub weights_plant: u64,
 }
 
 #[cfg(feature = "std")]
@@ -206,6 +236,7 @@ pub struct Controller<'m> {
     mem: &'m mut ControllerMemory,
     deadline_us: Option<u64>,
     stats: Stats,
+    identity: Identity,
 }
 
 impl fmt::Debug for Controller<'_> {
@@ -250,7 +281,64 @@ impl<'m> Controller<'m> {
             mem,
             deadline_us: None,
             stats: Stats::default(),
+            identity: Identity::default(),
         })
+    }
+
+    /// [`Controller::new`] for a model that names itself: with weights, they must be bound to
+    /// this surrogate (`identity.weights_plant == identity.plant`), else
+    /// [`ControllerError::PlantMismatch`] and no controller (the caller keeps every actuator
+    /// at zero). The identity is what [`Request::Info`] reports.
+    pub fn new_bound(
+        plant: Plant<'m, f32>,
+        net: Option<QNet<'m>>,
+        mem: &'m mut ControllerMemory,
+        identity: Identity,
+    ) -> Result<Self, ControllerError> {
+        if net.is_some() && identity.weights_plant != identity.plant {
+            return Err(ControllerError::PlantMismatch {
+                weights: identity.weights_plant,
+                plant: identity.plant,
+            });
+        }
+        let mut c = Self::new(plant, net, mem)?;
+        c.identity = identity;
+        Ok(c)
+    }
+
+    /// The answer to [`Request::Info`].
+    pub fn info(&self, id: u32) -> InfoReply {
+        let m = self.plant.m();
+        let mut lo = heapless::Vec::new();
+        let mut hi = heapless::Vec::new();
+        for j in 0..m {
+            let (a, b) = self.plant.bounds(j);
+            // Both fit: m <= M_MAX.
+            let _ = lo.push(a);
+            let _ = hi.push(b);
+        }
+        let policy = match &self.net {
+            Some(q) => {
+                let (h1, h2) = q.hidden();
+                PolicyInfo::QNet {
+                    features: q.features().code(),
+                    hidden: (h1 as u16, h2 as u16),
+                }
+            }
+            None => PolicyInfo::Greedy,
+        };
+        InfoReply {
+            id,
+            version: self.identity.version,
+            n: self.plant.n() as u16,
+            m: m as u8,
+            lo,
+            hi,
+            policy,
+            plant: self.identity.plant,
+            weights: self.identity.weights,
+            weights_plant: self.identity.weights_plant,
+        }
     }
 
     /// Sets (or clears) the episode deadline in microseconds of the [`Clock`].
@@ -281,7 +369,7 @@ impl<'m> Controller<'m> {
     /// Reads every available byte from `link`, handles each complete frame and writes a reply
     /// frame per frame; `on_reply` sees every reply, the request's [`Stats`] and the bank
     /// before the reply is sent. Returns the number of replies sent.
-    pub fn poll<L: Link, B: ActuatorBank, C: Clock, F: FnMut(&PlanReply, Stats, &mut B)>(
+    pub fn poll<L: Link, B: ActuatorBank, C: Clock, F: FnMut(&Reply, Stats, &mut B)>(
         &mut self,
         link: &mut L,
         bank: &mut B,
@@ -300,24 +388,39 @@ impl<'m> Controller<'m> {
                 let (consumed, decoded) = match self.mem.rx.feed(rest) {
                     Feed::Pending => (rest.len(), None),
                     Feed::Frame { consumed, frame } => {
-                        (consumed, Some(decode_msg::<PlanRequest>(frame)))
+                        (consumed, Some(decode_msg::<Request>(frame)))
                     }
                     Feed::Oversize { consumed } => (consumed, Some(Err(FrameError::Oversize))),
                 };
                 rest = &rest[consumed.min(rest.len())..];
                 if let Some(d) = decoded {
-                    let reply = match d {
-                        Ok(req) => self.handle_request(&req, bank, clock),
-                        Err(_) => {
-                            self.stats = Stats::default();
-                            bank.zero_all();
-                            PlanReply::error(0, Status::BadFrame, 0)
-                        }
-                    };
+                    let reply = self.dispatch(d, bank, clock);
                     on_reply(&reply, self.stats, bank);
                     self.send(&reply, link)?;
                     replies += 1;
                 }
+            }
+        }
+    }
+
+    /// Answers one decoded (or undecodable) request. A frame that does not decode zeroes
+    /// every actuator (the safety rule); an info request commands nothing.
+    fn dispatch<B: ActuatorBank, C: Clock>(
+        &mut self,
+        decoded: Result<Request, FrameError>,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> Reply {
+        match decoded {
+            Ok(Request::Plan(req)) => Reply::Plan(self.handle_request(&req, bank, clock)),
+            Ok(Request::Info { id }) => {
+                self.stats = Stats::default();
+                Reply::Info(self.info(id))
+            }
+            Err(_) => {
+                self.stats = Stats::default();
+                bank.zero_all();
+                Reply::Plan(PlanReply::error(0, Status::BadFrame, 0))
             }
         }
     }
@@ -328,28 +431,22 @@ impl<'m> Controller<'m> {
         frame: &mut [u8],
         bank: &mut B,
         clock: &mut C,
-    ) -> PlanReply {
-        match decode_msg::<PlanRequest>(frame) {
-            Ok(req) => self.handle_request(&req, bank, clock),
-            Err(_) => {
-                self.stats = Stats::default();
-                bank.zero_all();
-                PlanReply::error(0, Status::BadFrame, 0)
-            }
-        }
+    ) -> Reply {
+        let decoded = decode_msg::<Request>(frame);
+        self.dispatch(decoded, bank, clock)
     }
 
     /// Encodes `reply` as a frame into the controller's buffer and returns it.
-    pub fn encode_reply(&mut self, reply: &PlanReply) -> &[u8] {
+    pub fn encode_reply(&mut self, reply: &Reply) -> &[u8] {
         let ControllerMemory { enc, tx, .. } = &mut *self.mem;
         match encode_msg(reply, enc, tx) {
             Ok(n) => &tx[..n],
-            // Cannot happen: both buffers are sized from PlanReply's POSTCARD_MAX_SIZE.
+            // Cannot happen: both buffers are sized from Reply's POSTCARD_MAX_SIZE.
             Err(_) => &[],
         }
     }
 
-    fn send<L: Link>(&mut self, reply: &PlanReply, link: &mut L) -> Result<(), LinkError> {
+    fn send<L: Link>(&mut self, reply: &Reply, link: &mut L) -> Result<(), LinkError> {
         let frame = self.encode_reply(reply);
         if frame.is_empty() {
             return Err(LinkError);

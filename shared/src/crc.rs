@@ -1,17 +1,20 @@
 //! CRC-32 (IEEE 802.3, the zlib / PNG / Ethernet polynomial), used by the weight blob, the
-//! surrogate blob and the link frames.
+//! surrogate blob and the link frames, and CRC-64/XZ, the plant fingerprint
+//! ([`crate::blob::plant_fingerprint`]).
 //!
-//! Parameters (the "CRC-32/ISO-HDLC" entry of the CRC catalogue): width 32, reflected
-//! polynomial `0xEDB88320`, initial value `0xFFFFFFFF`, reflected input and output, final XOR
-//! `0xFFFFFFFF`; check value `crc32(b"123456789") == 0xCBF43926`.
-//!
-//! The 1 KiB lookup table is computed at compile time (`const fn`), so it lives in flash and
-//! costs nothing at start-up. One byte per table step: about 8 instructions per byte on a
-//! Cortex-M4, i.e. ~30 us for a 2 KB frame at 168 MHz, small next to an episode.
+//! Both come from the `crc` crate's catalogue (no_std, tables built at compile time, so they
+//! live in flash and cost nothing at start-up): [`crc::CRC_32_ISO_HDLC`] (width 32, reflected
+//! polynomial `0xEDB88320`, initial value and final XOR `0xFFFFFFFF`; check value
+//! `crc32(b"123456789") == 0xCBF43926`) and [`crc::CRC_64_XZ`] (check value
+//! `0x995DC9BBDF1939FA`). One byte per table step: about 8 instructions per byte on a
+//! Cortex-M4, i.e. ~30 us for a 2 KB frame at 168 MHz, small next to an episode. This module
+//! keeps the names the rest of the core uses; the tests below pin the catalogue values and a
+//! bit-at-a-time reference.
 //!
 //! ```
-//! use sapo_core::crc::{crc32, Crc32};
+//! use sapo_core::crc::{crc32, crc64, Crc32};
 //! assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+//! assert_eq!(crc64(b"123456789"), 0x995D_C9BB_DF19_39FA);
 //! // Incremental use gives the same value.
 //! let mut c = Crc32::new();
 //! c.update(b"1234");
@@ -19,32 +22,21 @@
 //! assert_eq!(c.finish(), 0xCBF4_3926);
 //! ```
 
-/// The reflected IEEE polynomial.
-const POLY: u32 = 0xEDB8_8320;
-
-/// The byte-at-a-time table, built at compile time.
-static TABLE: [u32; 256] = make_table();
-
-const fn make_table() -> [u32; 256] {
-    let mut t = [0u32; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut c = i as u32;
-        let mut k = 0;
-        while k < 8 {
-            c = if c & 1 != 0 { POLY ^ (c >> 1) } else { c >> 1 };
-            k += 1;
-        }
-        t[i] = c;
-        i += 1;
-    }
-    t
-}
+/// CRC-32/ISO-HDLC (the IEEE polynomial) from the catalogue.
+static CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+/// CRC-64/XZ from the catalogue.
+static CRC64: crc::Crc<u64> = crc::Crc::<u64>::new(&crc::CRC_64_XZ);
 
 /// An incremental CRC-32 (IEEE) computation.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone)]
 pub struct Crc32 {
-    state: u32,
+    digest: crc::Digest<'static, u32>,
+}
+
+impl core::fmt::Debug for Crc32 {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("Crc32")
+    }
 }
 
 impl Default for Crc32 {
@@ -54,40 +46,45 @@ impl Default for Crc32 {
 }
 
 impl Crc32 {
-    /// A fresh computation (state `0xFFFFFFFF`).
+    /// A fresh computation.
     #[inline]
     pub const fn new() -> Self {
-        Crc32 { state: 0xFFFF_FFFF }
+        Crc32 {
+            digest: CRC32.digest(),
+        }
     }
 
     /// Feeds `bytes`.
     #[inline]
     pub fn update(&mut self, bytes: &[u8]) {
-        let mut c = self.state;
-        for &b in bytes {
-            c = TABLE[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8);
-        }
-        self.state = c;
+        self.digest.update(bytes);
     }
 
     /// The CRC of everything fed so far.
     #[inline]
-    pub const fn finish(&self) -> u32 {
-        self.state ^ 0xFFFF_FFFF
+    pub fn finish(&self) -> u32 {
+        self.digest.clone().finalize()
     }
 }
 
 /// CRC-32 (IEEE) of `bytes`.
 #[inline]
 pub fn crc32(bytes: &[u8]) -> u32 {
-    let mut c = Crc32::new();
-    c.update(bytes);
-    c.finish()
+    CRC32.checksum(bytes)
+}
+
+/// CRC-64/XZ of `bytes`.
+#[inline]
+pub fn crc64(bytes: &[u8]) -> u64 {
+    CRC64.checksum(bytes)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The reflected IEEE polynomial.
+    const POLY: u32 = 0xEDB8_8320;
 
     /// Bit-at-a-time reference straight from the definition.
     fn crc32_bitwise(bytes: &[u8]) -> u32 {
@@ -110,8 +107,8 @@ mod tests {
             crc32(b"The quick brown fox jumps over the lazy dog"),
             0x414F_A339
         );
-        assert_eq!(TABLE[1], 0x7707_3096);
-        assert_eq!(TABLE[255], 0x2D02_EF8D);
+        assert_eq!(crc64(b"123456789"), 0x995D_C9BB_DF19_39FA);
+        assert_eq!(crc64(b""), 0);
     }
 
     #[test]

@@ -1,8 +1,13 @@
 //! The messages of the controller link: a plan request (the measured gap and how many
-//! actuators to use) and its reply (the chosen actuators with their forces, or an error).
+//! actuators to use) and its reply (the chosen actuators with their forces, or an error), and
+//! an info request and its reply (what the controller runs: firmware version, plant, model
+//! fingerprints).
 //!
-//! Each message is one postcard-encoded struct inside one frame ([`crate::frame`]: CRC-32
-//! trailer, COBS, `0x00` delimiter). The field order below *is* the wire format (postcard
+//! Every frame from the host carries one [`Request`] and every frame from the controller one
+//! [`Reply`]: an envelope enum whose variant index (one varint byte) says which message
+//! follows, so new messages are new variants and old ones keep their bytes. Each message is
+//! one postcard-encoded value inside one frame ([`crate::frame`]: CRC-32 trailer, COBS, `0x00`
+//! delimiter). The field order below *is* the wire format (postcard
 //! encodes structs as their fields in order: integers as varints, `f32` as 4 little-endian
 //! bytes, a `Vec` as a varint length then its items, an enum as a varint variant index then
 //! its fields).
@@ -19,6 +24,12 @@
 //! // id 7, Count (variant 0) 10, check_top 3, two f32.
 //! assert_eq!(&bytes[..5], &[7, 0, 10, 3, 2]);
 //! assert_eq!(bytes.len(), 5 + 8);
+//! // In its envelope: variant 0 (`Request::Plan`) first.
+//! use sapo_core::msg::Request;
+//! let env = postcard::to_slice(&Request::Plan(req), &mut buf).unwrap();
+//! assert_eq!(&env[..6], &[0, 7, 0, 10, 3, 2]);
+//! // An info request: variant 1, then the id.
+//! assert_eq!(postcard::to_slice(&Request::Info { id: 300 }, &mut buf).unwrap(), &[1, 0xAC, 0x02]);
 //! ```
 
 use crate::{M_MAX, N_MAX};
@@ -145,10 +156,90 @@ impl PlanReply {
     }
 }
 
-/// Largest postcard encoding of a [`PlanRequest`].
-pub const REQUEST_MAX_SIZE: usize = PlanRequest::POSTCARD_MAX_SIZE;
-/// Largest postcard encoding of a [`PlanReply`].
-pub const REPLY_MAX_SIZE: usize = PlanReply::POSTCARD_MAX_SIZE;
+/// Every message from the host (the payload of every request frame).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+pub enum Request {
+    /// Plan (and apply) forces for a measured gap; answered by [`Reply::Plan`].
+    Plan(PlanRequest),
+    /// Describe the controller; answered by [`Reply::Info`] (nothing is commanded).
+    Info {
+        /// Chosen by the sender, echoed in the reply.
+        id: u32,
+    },
+}
+
+/// Every message from the controller (the payload of every reply frame).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+pub enum Reply {
+    /// The outcome of a [`Request::Plan`] (also the answer to a frame that does not decode:
+    /// [`Status::BadFrame`], id 0).
+    Plan(PlanReply),
+    /// The answer to a [`Request::Info`].
+    Info(InfoReply),
+}
+
+impl Reply {
+    /// The plan reply, if this is one.
+    pub fn into_plan(self) -> Option<PlanReply> {
+        match self {
+            Reply::Plan(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    /// The id of the request this answers.
+    pub fn id(&self) -> u32 {
+        match self {
+            Reply::Plan(p) => p.id,
+            Reply::Info(i) => i.id,
+        }
+    }
+}
+
+/// The controller's policy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub enum PolicyInfo {
+    /// No weights: greedy, every candidate LP-checked.
+    Greedy,
+    /// The int8 Q-network.
+    QNet {
+        /// Features code of the weight blob (0 = `paper`, 1 = `paper+delta`).
+        features: u8,
+        /// Hidden widths.
+        hidden: (u16, u16),
+    },
+}
+
+/// What a controller runs (the reply to [`Request::Info`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+pub struct InfoReply {
+    /// The request's id.
+    pub id: u32,
+    /// Firmware version (major, minor, patch).
+    pub version: (u16, u16, u16),
+    /// Gap components of the plant.
+    pub n: u16,
+    /// Actuators of the plant.
+    pub m: u8,
+    /// Lower force bounds (lbf), one per actuator.
+    pub lo: heapless::Vec<f32, M_MAX>,
+    /// Upper force bounds (lbf), one per actuator.
+    pub hi: heapless::Vec<f32, M_MAX>,
+    /// The policy.
+    pub policy: PolicyInfo,
+    /// [`crate::blob::plant_fingerprint`] of the surrogate in the controller.
+    pub plant: u64,
+    /// [`crate::blob::weights_fingerprint`] of its weight blob (0 without weights).
+    pub weights: u64,
+    /// The plant fingerprint the weights record (0 without weights; equal to `plant`, or the
+    /// controller would have refused to boot).
+    pub weights_plant: u64,
+}
+
+/// Largest postcard encoding of a [`Request`].
+pub const REQUEST_MAX_SIZE: usize = Request::POSTCARD_MAX_SIZE;
+/// Largest postcard encoding of a [`Reply`].
+pub const REPLY_MAX_SIZE: usize = Reply::POSTCARD_MAX_SIZE;
 
 #[cfg(test)]
 mod tests {
@@ -156,18 +247,52 @@ mod tests {
 
     #[test]
     fn max_sizes_are_reached_exactly() {
-        // id: varint u32 (5) + stop: Spec (1 + 4 + 1) + check_top (1) + psi: varint 512 (2) + 2048.
-        assert_eq!(REQUEST_MAX_SIZE, 5 + 6 + 1 + 2 + 4 * N_MAX);
+        // Envelope variant (1) + id: varint u32 (5) + stop: Spec (1 + 4 + 1) + check_top (1)
+        // + psi: varint 512 (2) + 2048.
+        assert_eq!(REQUEST_MAX_SIZE, 1 + 5 + 6 + 1 + 2 + 4 * N_MAX);
         let psi = [1.0f32; N_MAX];
         let req =
             PlanRequest::new(u32::MAX, StopRule::Spec { mg: 0.01, max: 255 }, 255, &psi).unwrap();
         let mut buf = [0u8; REQUEST_MAX_SIZE + 8];
         assert_eq!(
-            postcard::to_slice(&req, &mut buf).unwrap().len(),
+            postcard::to_slice(&Request::Plan(req), &mut buf)
+                .unwrap()
+                .len(),
             REQUEST_MAX_SIZE
         );
-        // Reply: id 5 + status 1 + detail 5 + chosen 1 + 18 + forces 1 + 72 + 2 f32.
-        assert_eq!(REPLY_MAX_SIZE, 5 + 1 + 5 + 1 + M_MAX + 1 + 4 * M_MAX + 8);
+        // The largest reply is the info reply: variant 1 + id 5 + version 3 x 3 + n 3 + m 1
+        // + two bounds vectors (1 + 72 each) + policy (1 + 1 + 3 + 3) + three u64 varints (10).
+        let info_max = 1 + 5 + 9 + 3 + 1 + 2 * (1 + 4 * M_MAX) + 8 + 30;
+        assert_eq!(REPLY_MAX_SIZE, info_max);
+        let mut info = InfoReply {
+            id: u32::MAX,
+            version: (u16::MAX, u16::MAX, u16::MAX),
+            n: u16::MAX,
+            m: u8::MAX,
+            lo: heapless::Vec::new(),
+            hi: heapless::Vec::new(),
+            policy: PolicyInfo::QNet {
+                features: 255,
+                hidden: (u16::MAX, u16::MAX),
+            },
+            plant: u64::MAX,
+            weights: u64::MAX,
+            weights_plant: u64::MAX,
+        };
+        for _ in 0..M_MAX {
+            info.lo.push(-1000.0).unwrap();
+            info.hi.push(1000.0).unwrap();
+        }
+        let mut buf = [0u8; REPLY_MAX_SIZE + 8];
+        assert_eq!(
+            postcard::to_slice(&Reply::Info(info), &mut buf)
+                .unwrap()
+                .len(),
+            REPLY_MAX_SIZE
+        );
+        // A plan reply: variant 1 + id 5 + status 1 + detail 5 + chosen 1 + 18 + forces
+        // 1 + 72 + 2 f32.
+        let plan_max = 1 + 5 + 1 + 5 + 1 + M_MAX + 1 + 4 * M_MAX + 8;
         let mut rep = PlanReply::error(u32::MAX, Status::NoModel, u32::MAX);
         for _ in 0..M_MAX {
             rep.chosen.push(255).unwrap();
@@ -175,8 +300,10 @@ mod tests {
         }
         let mut buf = [0u8; REPLY_MAX_SIZE + 8];
         assert_eq!(
-            postcard::to_slice(&rep, &mut buf).unwrap().len(),
-            REPLY_MAX_SIZE
+            postcard::to_slice(&Reply::Plan(rep), &mut buf)
+                .unwrap()
+                .len(),
+            plan_max
         );
     }
 

@@ -303,6 +303,8 @@ pub fn quantise_rounded<'s>(
         enc2,
         adv,
         out_scale,
+        // Unbound until the exporter names the surrogate (`QNetWire::plant`).
+        plant: 0,
     })
 }
 

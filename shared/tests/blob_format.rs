@@ -85,6 +85,7 @@ fn tiny_wire(t: &Tiny) -> QNetWire<'_> {
         enc2: mk(1, 2, 0.1, 0, 0.2, 0, l(&t.l2)),
         adv: mk(1, 1, 0.2, 0, 0.0, 0, l(&t.l3)),
         out_scale: 0.4,
+        plant: 0x0123_4567_89AB_CDEF,
     }
 }
 
@@ -130,6 +131,8 @@ fn tiny_payload_by_hand(t: &Tiny) -> Vec<u8> {
     layer(&mut p, 1, 2, 0.1, 0, 0.2, 0, &t.l2);
     layer(&mut p, 1, 1, 0.2, 0, 0.0, 0, &t.l3);
     p.extend(0.4f32.to_le_bytes());
+    // plant = 0x0123456789ABCDEF as a LEB128 varint (7 bits per byte, low first).
+    p.extend([0xEF, 0x9B, 0xAF, 0xCD, 0xF8, 0xAC, 0xD1, 0x91, 0x01]);
     p
 }
 
@@ -142,11 +145,13 @@ fn tiny_blob_has_the_specified_bytes() {
     let payload = tiny_payload_by_hand(&t);
     assert_eq!(&buf[HEADER_LEN..len], &payload[..]);
     assert_eq!(&buf[0..4], b"SAPQ");
-    assert_eq!(&buf[4..6], &[2, 0]);
+    assert_eq!(&buf[4..6], &[3, 0]);
     assert_eq!(&buf[6..8], &[0, 0]);
     assert_eq!(&buf[8..12], &(payload.len() as u32).to_le_bytes());
     assert_eq!(&buf[12..16], &crc32(&payload).to_le_bytes());
-    // And it parses back to the same figures.
+    // And it parses back to the same figures, with the plant it is bound to.
+    let (_, bound) = sapo_core::blob::parse_qnet_bound(&buf[..len]).unwrap();
+    assert_eq!(bound, 0x0123_4567_89AB_CDEF);
     let q = parse_qnet(&buf[..len]).unwrap();
     assert_eq!((q.n(), q.m(), q.in_dim(), q.hidden()), (2, 1, 4, (2, 1)));
     assert_eq!(q.features(), Features::Paper);
@@ -238,19 +243,22 @@ fn header_rejections_are_typed() {
     b[0] = b'X';
     assert_eq!(parse_qnet(&b).unwrap_err(), BlobError::BadMagic(*b"XAPQ"));
     let mut b = good.clone();
-    b[4] = 3;
+    b[4] = 4;
     assert_eq!(
         parse_qnet(&b).unwrap_err(),
-        BlobError::UnsupportedVersion(3)
+        BlobError::UnsupportedVersion(4)
     );
-    // A blob of the old format (v1: int8 activations) is refused, not misread.
-    assert_eq!(sapo_core::blob::QNET_VERSION, 2);
-    let mut b = good.clone();
-    b[4] = 1;
-    assert_eq!(
-        parse_qnet(&b).unwrap_err(),
-        BlobError::UnsupportedVersion(1)
-    );
+    // Blobs of the old formats (v1: int8 activations; v2: no plant binding) are refused, not
+    // misread or run unbound.
+    assert_eq!(sapo_core::blob::QNET_VERSION, 3);
+    for old in [1, 2] {
+        let mut b = good.clone();
+        b[4] = old;
+        assert_eq!(
+            parse_qnet(&b).unwrap_err(),
+            BlobError::UnsupportedVersion(old as u16)
+        );
+    }
     let mut b = good.clone();
     b[7] = 1;
     assert_eq!(parse_qnet(&b).unwrap_err(), BlobError::Reserved(256));

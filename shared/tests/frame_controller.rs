@@ -7,11 +7,15 @@ mod qnet_util;
 use qnet_util::fixture;
 use sapo_core::blob::parse_qnet;
 use sapo_core::controller::{
-    ActuatorBank, ActuatorFault, Clock, Controller, ControllerMemory, Link, LinkError, NoClock,
+    ActuatorBank, ActuatorFault, Clock, Controller, ControllerError, ControllerMemory, Identity,
+    Link, LinkError, NoClock,
 };
 use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
 use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use sapo_core::msg::{
+    PlanReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule, REPLY_MAX_SIZE,
+    REQUEST_MAX_SIZE,
+};
 use sapo_core::plant::Plant;
 use sapo_core::policy::Greedy;
 use sapo_core::qnet::Features;
@@ -311,7 +315,7 @@ impl Link for MemLink {
 fn frame_of(req: &PlanRequest) -> Vec<u8> {
     let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
     let mut out = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
-    let n = encode_msg(req, &mut scratch, &mut out).unwrap();
+    let n = encode_msg(&Request::Plan(req.clone()), &mut scratch, &mut out).unwrap();
     out.truncate(n);
     out
 }
@@ -321,7 +325,7 @@ fn replies_of(bytes: &[u8]) -> Vec<PlanReply> {
     let mut rest = bytes;
     let mut out = Vec::new();
     while let Feed::Frame { consumed, frame } = acc.feed(rest) {
-        out.push(decode_msg::<PlanReply>(frame).unwrap());
+        out.push(decode_msg::<Reply>(frame).unwrap().into_plan().unwrap());
         rest = &rest[consumed..];
     }
     out
@@ -356,6 +360,7 @@ fn the_link_loop_answers_every_frame_in_order() {
     let mut seen = Vec::new();
     let n = c
         .poll(&mut link, &mut bank, &mut NoClock, |r, _, b| {
+            let r = r.clone().into_plan().unwrap();
             seen.push((r.id, r.status, b.zeroed))
         })
         .unwrap();
@@ -402,4 +407,80 @@ fn weights_for_another_plant_are_refused() {
     )
     .unwrap();
     assert!(Controller::new(plant5, Some(q), &mut mem).is_err());
+}
+
+#[test]
+fn weights_bound_to_another_surrogate_are_refused_and_info_names_the_model() {
+    let fx = fixture(N, M, 16, 16, Features::Paper, 5);
+    let q = parse_qnet(&fx.blob).unwrap();
+    let (u, _, _) = plant_data();
+    let plant = Plant::new(N, M, &u, &[-1000.0; M], &[1000.0; M]).unwrap();
+    let id = Identity {
+        version: (0, 1, 0),
+        plant: 0xAA,
+        weights: 0xBB,
+        weights_plant: 0xCC,
+    };
+    let mut mem = Box::new(ControllerMemory::new());
+    let e = Controller::new_bound(plant, Some(q), &mut mem, id).unwrap_err();
+    assert_eq!(
+        e,
+        ControllerError::PlantMismatch {
+            weights: 0xCC,
+            plant: 0xAA
+        }
+    );
+    assert_eq!(
+        e.to_string(),
+        "controller: weights exported for plant 00000000000000cc, surrogate is plant 00000000000000aa"
+    );
+    // Greedy (no weights) has nothing to bind.
+    assert!(Controller::new_bound(plant, None, &mut mem, id).is_ok());
+    // Bound weights boot, and an info request over the link names the model and commands
+    // nothing.
+    let id = Identity {
+        weights_plant: 0xAA,
+        ..id
+    };
+    let mut c = Controller::new_bound(plant, Some(q), &mut mem, id).unwrap();
+    let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
+    let mut frame = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
+    let n = encode_msg(&Request::Info { id: 77 }, &mut scratch, &mut frame).unwrap();
+    let mut link = MemLink {
+        input: frame[..n].to_vec(),
+        pos: 0,
+        chunk: 5,
+        output: Vec::new(),
+    };
+    let mut bank = Bank::default();
+    assert_eq!(
+        c.poll(&mut link, &mut bank, &mut NoClock, |_, _, _| {}),
+        Ok(1)
+    );
+    assert_eq!((bank.commands, bank.zeroed), (0, 0));
+    let mut acc: Box<FrameAccumulator<{ max_frame_len(REPLY_MAX_SIZE) }>> = Box::default();
+    let Feed::Frame { frame, .. } = acc.feed(&link.output) else {
+        panic!("no reply frame")
+    };
+    let Reply::Info(info) = decode_msg::<Reply>(frame).unwrap() else {
+        panic!("not an info reply")
+    };
+    assert_eq!(info.id, 77);
+    assert_eq!(
+        (info.version, info.n, info.m),
+        ((0, 1, 0), N as u16, M as u8)
+    );
+    assert_eq!(info.lo.as_slice(), &[-1000.0; M]);
+    assert_eq!(info.hi.as_slice(), &[1000.0; M]);
+    assert_eq!(
+        info.policy,
+        PolicyInfo::QNet {
+            features: 0,
+            hidden: (16, 16)
+        }
+    );
+    assert_eq!(
+        (info.plant, info.weights, info.weights_plant),
+        (0xAA, 0xBB, 0xAA)
+    );
 }

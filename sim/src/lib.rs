@@ -29,7 +29,9 @@ use sapo_core::controller::{
 };
 use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
 use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use sapo_core::msg::{
+    PlanReply, PlanRequest, Reply, Request, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+};
 use sapo_core::qpolicy::F32NetPolicy;
 use sapo_core::M_MAX;
 
@@ -225,7 +227,7 @@ pub struct PairResult {
 fn encode(req: &PlanRequest) -> Vec<u8> {
     let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
     let mut out = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
-    match encode_msg(req, &mut scratch, &mut out) {
+    match encode_msg(&Request::Plan(req.clone()), &mut scratch, &mut out) {
         Ok(n) => {
             out.truncate(n);
             out
@@ -243,8 +245,12 @@ fn decode_replies(bytes: &[u8]) -> Result<Vec<PlanReply>, SimError> {
             Feed::Pending => return Ok(out),
             Feed::Oversize { .. } => return Err(SimError::Link("oversize reply".into())),
             Feed::Frame { consumed, frame } => {
+                let reply =
+                    decode_msg::<Reply>(frame).map_err(|e| SimError::Link(e.to_string()))?;
                 out.push(
-                    decode_msg::<PlanReply>(frame).map_err(|e| SimError::Link(e.to_string()))?,
+                    reply
+                        .into_plan()
+                        .ok_or_else(|| SimError::Link("not a plan reply".into()))?,
                 );
                 rest = &rest[consumed..];
             }

@@ -4,7 +4,7 @@
 
 use sapo_core::controller::{ActuatorBank, ActuatorFault};
 use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::msg::{PlanReply, PlanRequest, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use sapo_core::msg::{PlanReply, PlanRequest, Reply, Request, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -93,7 +93,7 @@ pub fn frames(reqs: &[PlanRequest], corrupt_after: Option<usize>) -> Vec<u8> {
     let mut buf = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
     let mut out = Vec::new();
     for (i, r) in reqs.iter().enumerate() {
-        let n = encode_msg(r, &mut scratch, &mut buf).unwrap();
+        let n = encode_msg(&Request::Plan(r.clone()), &mut scratch, &mut buf).unwrap();
         out.extend_from_slice(&buf[..n]);
         if corrupt_after == Some(i) {
             out.extend_from_slice(&[0x05, 0x11, 0x22, 0x33, 0x44, 0x00]);
@@ -132,7 +132,7 @@ pub fn replies(bytes: &[u8]) -> Vec<PlanReply> {
     let mut rest = bytes;
     let mut out = Vec::new();
     while let Feed::Frame { consumed, frame } = acc.feed(rest) {
-        out.push(decode_msg::<PlanReply>(frame).unwrap());
+        out.push(decode_msg::<Reply>(frame).unwrap().into_plan().unwrap());
         rest = &rest[consumed..];
     }
     out
