@@ -30,6 +30,7 @@ impl RecordingBank {
     }
 
     /// Returns and resets the command counters.
+    #[cfg_attr(feature = "stm32f407", allow(dead_code))]
     pub fn take_commands(&mut self) -> (u32, u32) {
         let r = (self.commands, self.zeroed);
         self.commands = 0;

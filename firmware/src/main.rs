@@ -18,27 +18,103 @@
 #[cfg(target_os = "none")]
 mod bank;
 #[cfg(target_os = "none")]
-mod counter;
+mod boot;
 #[cfg(target_os = "none")]
+mod counter;
+#[cfg(all(target_os = "none", not(feature = "stm32f407")))]
 mod link;
 #[cfg(target_os = "none")]
 mod model;
-#[cfg(target_os = "none")]
+#[cfg(all(target_os = "none", not(feature = "stm32f407")))]
 mod semi;
-#[cfg(target_os = "none")]
+#[cfg(all(target_os = "none", not(feature = "stm32f407")))]
 mod stack;
 
-#[cfg(target_os = "none")]
+/// The STM32F407 image: no semihosting (a board without a debugger would halt on the first
+/// `BKPT`), the PLL at 168 MHz, the controller link on USART2 (PA2 TX, PA3 RX, 115200 8N1).
+/// A model that fails its boot checks leaves every actuator at zero and answers every
+/// request `NoModel`; a panic or a HardFault resets the chip (the drive outputs reset too).
+#[cfg(all(target_os = "none", feature = "stm32f407"))]
+mod app {
+    use crate::bank::RecordingBank;
+    use crate::boot;
+    use crate::counter::Counter;
+    use board::uart::{stm32, Mmio, Stm32Usart, BAUD};
+    use cortex_m_rt::{entry, exception, ExceptionFrame};
+    use sapo_core::controller::{ActuatorBank, ControllerMemory};
+
+    static mut MEMORY: ControllerMemory = ControllerMemory::new();
+
+    #[entry]
+    fn main() -> ! {
+        // SAFETY: the RCC, flash interface, GPIOA and USART2 register blocks of the
+        // STM32F407 (RM0090, section 2.3); only this image drives them.
+        let (mut rcc, mut flash, mut gpioa) = unsafe {
+            (
+                Mmio::new(stm32::RCC_BASE),
+                Mmio::new(stm32::FLASH_BASE),
+                Mmio::new(stm32::GPIOA_BASE),
+            )
+        };
+        // On a PLL timeout the chip runs on the HSI; the baud rate follows the clock it has.
+        let pclk = match stm32::clocks_168mhz(&mut rcc, &mut flash) {
+            Ok(()) => stm32::PCLK1_HZ,
+            Err(_) => stm32::HSI_HZ,
+        };
+        stm32::usart2_pins(&mut rcc, &mut gpioa);
+        // SAFETY: as above.
+        let regs = unsafe { Mmio::new(stm32::USART2_BASE) };
+        let Ok(mut uart) = Stm32Usart::new(regs, pclk, BAUD) else {
+            cortex_m::peripheral::SCB::sys_reset()
+        };
+        let Some(cp) = cortex_m::Peripherals::take() else {
+            cortex_m::peripheral::SCB::sys_reset()
+        };
+        let mut counter = Counter::start(cp.SYST);
+        counter.calibrate(1000);
+        // SAFETY: `main` runs once, so this is the only reference to the static ever made.
+        let mem = unsafe { &mut *core::ptr::addr_of_mut!(MEMORY) };
+        let mut ctrl = match boot::controller(mem) {
+            Ok(c) => c,
+            Err(_) => {
+                let mut bank = RecordingBank::new(sapo_core::M_MAX);
+                boot::refuse_forever(&mut uart, &mut bank)
+            }
+        };
+        let mut bank = RecordingBank::new(ctrl.plant().m());
+        bank.zero_all();
+        loop {
+            if ctrl
+                .poll(&mut uart, &mut bank, &mut counter, |_, _, _| {})
+                .is_err()
+            {
+                bank.zero_all();
+            }
+        }
+    }
+
+    #[exception]
+    unsafe fn HardFault(_ef: &ExceptionFrame) -> ! {
+        cortex_m::peripheral::SCB::sys_reset()
+    }
+
+    #[panic_handler]
+    fn panic(_: &core::panic::PanicInfo) -> ! {
+        cortex_m::peripheral::SCB::sys_reset()
+    }
+}
+
+#[cfg(all(target_os = "none", not(feature = "stm32f407")))]
 mod app {
     use crate::bank::RecordingBank;
     use crate::counter::Counter;
     use crate::link::{SemiLink, Sink};
-    use crate::{model, semi, stack};
+    use crate::{boot, model, semi, stack};
+    use board::uart::{cmsdk, CmsdkUart, Mmio};
     use core::fmt::Write;
     use cortex_m_rt::{entry, exception, ExceptionFrame};
-    use sapo_core::blob::{parse_qnet, parse_surrogate};
-    use sapo_core::controller::{Clock, Controller, ControllerMemory, Stats};
-    use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule};
+    use sapo_core::controller::{ActuatorBank, Clock, Controller, ControllerMemory, Stats};
+    use sapo_core::msg::{PlanReply, PlanRequest, Reply, Status, StopRule};
     use sapo_core::qnet::{kernel, QScratch};
     use sapo_core::real::Real;
     use sapo_core::N_MAX;
@@ -67,32 +143,33 @@ mod app {
         let (ticks, per_tick) = counter.calibrate(1_000_000);
         let _ = writeln!(out, "counter: 2000000 loop instructions = {ticks} SysTick ticks -> {per_tick} instructions per tick");
 
-        let sv = match parse_surrogate(model::surrogate()) {
-            Ok(s) => s,
+        // SAFETY: `main` runs once, so this is the only reference to the static ever made.
+        let mem = unsafe { &mut *core::ptr::addr_of_mut!(MEMORY) };
+        let mut line = [0u8; 512];
+        let cmdline = semi::cmdline(&mut line).unwrap_or("");
+        // The first word is the program (QEMU passes the kernel path when there are no args).
+        let mut words = cmdline.split(' ').filter(|w| !w.is_empty()).skip(1);
+        let mode = words.next();
+        let mut ctrl = match boot::controller(mem) {
+            Ok(c) => c,
             Err(e) => {
-                let _ = writeln!(out, "surrogate blob: {e}");
-                fail(&mut out, "model")
-            }
-        };
-        let plant = match sv.plant() {
-            Ok(p) => p,
-            Err(e) => {
-                let _ = writeln!(out, "surrogate: {e}");
-                fail(&mut out, "model")
-            }
-        };
-        let net = if model::weights().is_empty() {
-            None
-        } else {
-            match parse_qnet(model::weights()) {
-                Ok(q) => Some(q),
-                Err(e) => {
-                    let _ = writeln!(out, "weight blob: {e}");
-                    fail(&mut out, "model")
+                // The safe state: every actuator at zero, and no plan is ever made.
+                let mut bank = RecordingBank::new(sapo_core::M_MAX);
+                bank.zero_all();
+                let _ = writeln!(out, "{e}");
+                let _ = writeln!(out, "refused: no controller, every actuator at zero force");
+                if mode == Some("uart") {
+                    let Ok(mut uart) = uart0() else {
+                        fail(&mut out, "UART0")
+                    };
+                    boot::refuse_forever(&mut uart, &mut bank)
                 }
+                fail(&mut out, "model")
             }
         };
-        match &net {
+        let plant = ctrl.plant();
+        let info = ctrl.info(0);
+        match ctrl.qnet() {
             Some(q) => {
                 let (h1, h2) = q.hidden();
                 let _ = writeln!(
@@ -114,23 +191,16 @@ mod app {
                 );
             }
         }
-        // SAFETY: `main` runs once, so this is the only reference to the static ever made.
-        let mem = unsafe { &mut *core::ptr::addr_of_mut!(MEMORY) };
-        let mut ctrl = match Controller::new(plant, net, mem) {
-            Ok(c) => c,
-            Err(e) => {
-                let _ = writeln!(out, "{e}");
-                fail(&mut out, "controller")
-            }
-        };
+        let _ = writeln!(
+            out,
+            "plant {:016x}, weights {:016x} bound to plant {:016x}",
+            info.plant, info.weights, info.weights_plant
+        );
         let mut bank = RecordingBank::new(ctrl.plant().m());
 
-        let mut line = [0u8; 512];
-        let cmdline = semi::cmdline(&mut line).unwrap_or("");
-        // The first word is the program (QEMU passes the kernel path when there are no args).
-        let mut words = cmdline.split(' ').filter(|w| !w.is_empty()).skip(1);
-        let ok = match words.next() {
+        let ok = match mode {
             None => self_check(&mut ctrl, &mut bank, &mut counter, &mut out),
+            Some("uart") => serve_uart(&mut ctrl, &mut bank, &mut counter, &mut out),
             Some(requests) => serve(
                 &mut ctrl,
                 &mut bank,
@@ -144,6 +214,58 @@ mod app {
         let _ = writeln!(out, "stack: peak {used} of {avail} bytes");
         let _ = writeln!(out, "{}", if ok { "PASS" } else { "FAIL" });
         semi::exit(ok)
+    }
+
+    /// UART0 of the board (CMSDK APB UART, QEMU's first `-serial`) at [`board::uart::BAUD`].
+    fn uart0() -> Result<CmsdkUart<Mmio>, board::uart::UartError> {
+        // SAFETY: UART0's register block on mps2-an386; only this image drives it.
+        let regs = unsafe { Mmio::new(cmsdk::UART0_BASE) };
+        CmsdkUart::new(regs, cmsdk::CLOCK_HZ, board::uart::BAUD)
+    }
+
+    /// Serves request frames on UART0 until QEMU is stopped (the host ends the run).
+    fn serve_uart(
+        ctrl: &mut Controller<'_>,
+        bank: &mut RecordingBank,
+        counter: &mut Counter,
+        out: &mut semi::File,
+    ) -> bool {
+        let Ok(mut uart) = uart0() else {
+            let _ = writeln!(out, "UART0: baud rate not reachable");
+            return false;
+        };
+        let _ = writeln!(
+            out,
+            "link: UART0 (CMSDK APB UART at {:#010x}), {} baud, serving",
+            cmsdk::UART0_BASE,
+            board::uart::BAUD
+        );
+        let mut console = match semi::File::stdout() {
+            Ok(f) => f,
+            Err(_) => return false,
+        };
+        loop {
+            let r = ctrl.poll(&mut uart, bank, counter, |reply, st, bank| {
+                report_any(&mut console, reply, st, bank)
+            });
+            if r.is_err() {
+                let _ = writeln!(out, "link write failed");
+                bank.zero_all();
+            }
+        }
+    }
+
+    fn report_any(out: &mut semi::File, reply: &Reply, st: Stats, bank: &mut RecordingBank) {
+        match reply {
+            Reply::Plan(p) => report(out, p, st, bank),
+            Reply::Info(i) => {
+                let _ = writeln!(
+                    out,
+                    "info id={} n={} m={} plant={:016x} weights={:016x}",
+                    i.id, i.n, i.m, i.plant, i.weights
+                );
+            }
+        }
     }
 
     fn report(out: &mut semi::File, reply: &PlanReply, st: Stats, bank: &mut RecordingBank) {
@@ -214,7 +336,7 @@ mod app {
             Err(_) => return false,
         };
         let r = ctrl.poll(&mut link, bank, counter, |reply, st, bank| {
-            report(&mut console, reply, st, bank)
+            report_any(&mut console, reply, st, bank)
         });
         match r {
             Ok(n) => {

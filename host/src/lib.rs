@@ -5,6 +5,7 @@
 //! ([`exact`]), evaluation of policies ([`eval`]), training and export of agents, figures, and
 //! the `sapo` CLI ([`cli`]).
 
+pub mod binding;
 pub mod builtin;
 pub mod cli;
 pub mod data;

@@ -34,6 +34,8 @@ enum Command {
     Compare(cli::compare::Args),
     /// The main job: train a small agent on the built-in model, evaluate, plot, summarise.
     Demo(cli::demo::Args),
+    /// Talk to an actuator controller over its serial link (a port, a socket, or QEMU).
+    Controller(cli::controller::Args),
 }
 
 fn main() -> ExitCode {
@@ -47,6 +49,7 @@ fn main() -> ExitCode {
         Command::Bench(c) => cli::bench::run(c),
         Command::Compare(a) => cli::compare::run(a),
         Command::Demo(a) => cli::demo::run(a),
+        Command::Controller(a) => cli::controller::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

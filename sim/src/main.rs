@@ -49,6 +49,10 @@ struct Args {
     /// Write the table as JSON.
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
+    /// Run an agent on a plant other than the one it was trained on (its sidecar's plant
+    /// fingerprint differs from the data given): a warning instead of an error.
+    #[arg(long, requires = "agent")]
+    allow_other_plant: bool,
 }
 
 fn main_inner(args: Args) -> anyhow::Result<()> {
@@ -58,7 +62,10 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
     };
     let s = &inst.surrogate;
     let net = match (&args.agent, args.seeded) {
-        (Some(p), _) => Some(FloatNet::load(p)?),
+        (Some(p), _) => {
+            sapo::binding::check_agent_plant(p, s, args.allow_other_plant)?;
+            Some(FloatNet::load(p)?)
+        }
         (None, Some(seed)) => Some(FloatNet::seeded(s.n, s.m, Features::Paper, (64, 64), seed)),
         (None, None) => None,
     };

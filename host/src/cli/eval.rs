@@ -56,6 +56,10 @@ pub struct Args {
     /// Print only the means.
     #[arg(long)]
     quiet: bool,
+    /// Evaluate an agent on a plant other than the one it was trained on (its sidecar's
+    /// plant fingerprint differs from the data given): a warning instead of an error.
+    #[arg(long, requires = "agent")]
+    allow_other_plant: bool,
 }
 
 /// PPO forces through the planner interface: the agent sets all m forces at once and keeps the
@@ -122,6 +126,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let pairs = inst.pairs_of(args.split.filter());
     if pairs.is_empty() {
         return Err(crate::InputError("no pairs in the chosen split".into()).into());
+    }
+    if let (Some(a), PolicyArg::SapoRl | PolicyArg::SapoRees) = (&args.agent, args.policy) {
+        crate::binding::check_agent_plant(a, &inst.surrogate, args.allow_other_plant)?;
     }
     let mut p = planner(args.policy, args.agent.as_deref(), args.check_top)?;
     let report = evaluate(p.as_mut(), &inst.surrogate, &pairs, stop)?;

@@ -70,6 +70,10 @@ pub struct Args {
     /// Write the report as JSON.
     #[arg(long, value_name = "FILE", requires = "report")]
     json: Option<PathBuf>,
+    /// Export an agent for a plant other than the one it was trained on (its sidecar's
+    /// plant fingerprint differs from the data given): a warning instead of an error.
+    #[arg(long, requires = "agent")]
+    allow_other_plant: bool,
 }
 
 /// Runs the subcommand.
@@ -83,7 +87,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let inst = args.data.load()?;
     let s = &inst.surrogate;
     let net = match (&args.agent, args.seeded) {
-        (Some(path), _) => FloatNet::load(path)?,
+        (Some(path), _) => {
+            crate::binding::check_agent_plant(path, s, args.allow_other_plant)?;
+            FloatNet::load(path)?
+        }
         (None, Some(seed)) => {
             if args.hidden == 0 || args.hidden > sapo_core::qnet::H_MAX {
                 return Err(crate::InputError(format!(
@@ -129,6 +136,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let scales: Vec<String> = (0..q.features().blocks())
         .map(|b| format!("{:.3e}", q.input_scale(b)))
         .collect();
+    println!(
+        "bound to plant {} (the surrogate exported for)",
+        crate::binding::hex(crate::quant::plant_fingerprint(s)?)
+    );
     println!(
         "input scales per block [{}], hidden scales {:.3e} / {:.3e}",
         scales.join(", "),

@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod compare;
+pub mod controller;
 pub mod demo;
 pub mod eval;
 pub mod export;

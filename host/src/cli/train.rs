@@ -306,6 +306,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     bar.pb.finish_and_clear();
     rl::checkpoint::save(&args.out, &outcome.weights, &outcome.meta)
         .with_context(|| format!("writing {}", args.out.display()))?;
+    // Bind the agent to the plant it was trained on (`crate::binding`).
+    crate::binding::record_agent_plant(
+        &args.out,
+        crate::quant::plant_fingerprint(&inst.surrogate)?,
+    )
+    .with_context(|| format!("writing the plant fingerprint of {}", args.out.display()))?;
     if let Some(c) = &args.curves {
         write_curves(c, &outcome.meta.history)?;
     }

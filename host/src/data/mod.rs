@@ -420,7 +420,7 @@ pub fn load_undeformed(dir: &Path) -> Result<Shape, DataError> {
 }
 
 /// `shapes/train/SolutionInputDP08.npy` -> `DP08`.
-fn shape_name(path: &Path) -> String {
+pub fn shape_name(path: &Path) -> String {
     let stem = path
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())

@@ -1,0 +1,93 @@
+//! A model bound to its plant: an agent's JSON sidecar records the plant fingerprint of the
+//! data set it was trained on (`"plant"`: [`crate::quant::plant_fingerprint`] of the surrogate
+//! fitted from it, 16 hex digits), and `sapo export`, `eval` and `sim` refuse to use an agent
+//! on a plant with another fingerprint unless told `--allow-other-plant`. The exporter then
+//! writes the fingerprint of the surrogate it exports for into the weight blob, and the
+//! controller refuses weights bound to another surrogate at boot.
+//!
+//! A sidecar without the field (written before fingerprints existed, or by a hand-off tool)
+//! is accepted with a warning on stderr: nothing says which plant it belongs to. `sapo train`
+//! always writes the field, and the agents committed in `models/` carry it.
+
+use crate::problem::Surrogate;
+use std::path::Path;
+
+/// The sidecar key.
+pub const KEY: &str = "plant";
+
+/// The plant fingerprint as the sidecar and the messages write it.
+pub fn hex(fp: u64) -> String {
+    format!("{fp:016x}")
+}
+
+/// The plant fingerprint an agent's sidecar records, if it records one.
+pub fn agent_plant(agent: &Path) -> anyhow::Result<Option<u64>> {
+    let side = crate::rl::checkpoint::sidecar_path(agent);
+    let text = std::fs::read_to_string(&side).map_err(|e| {
+        crate::InputError(format!("cannot read the sidecar {}: {e}", side.display()))
+    })?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| crate::InputError(format!("{}: {e}", side.display())))?;
+    match v.get(KEY) {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(serde_json::Value::String(s)) => u64::from_str_radix(s, 16).map(Some).map_err(|_| {
+            crate::InputError(format!(
+                "{}: `{KEY}` must be 16 hex digits, got `{s}`",
+                side.display()
+            ))
+            .into()
+        }),
+        Some(other) => Err(crate::InputError(format!(
+            "{}: `{KEY}` must be a hex string, got {other}",
+            side.display()
+        ))
+        .into()),
+    }
+}
+
+/// Writes the plant fingerprint into an agent's sidecar (keeps every other field).
+pub fn record_agent_plant(agent: &Path, fp: u64) -> anyhow::Result<()> {
+    let side = crate::rl::checkpoint::sidecar_path(agent);
+    let text = std::fs::read_to_string(&side)?;
+    let mut v: serde_json::Value = serde_json::from_str(&text)?;
+    let obj = v
+        .as_object_mut()
+        .ok_or_else(|| anyhow::anyhow!("{}: not a JSON object", side.display()))?;
+    obj.insert(KEY.into(), serde_json::Value::String(hex(fp)));
+    std::fs::write(&side, serde_json::to_string_pretty(&v)? + "\n")?;
+    Ok(())
+}
+
+/// Checks that `agent` was trained on the plant of `surrogate` (see the module docs);
+/// `allow` (`--allow-other-plant`) turns a mismatch into a warning.
+pub fn check_agent_plant(agent: &Path, surrogate: &Surrogate, allow: bool) -> anyhow::Result<()> {
+    let here = crate::quant::plant_fingerprint(surrogate)?;
+    match agent_plant(agent)? {
+        Some(fp) if fp == here => Ok(()),
+        Some(fp) => {
+            let msg = format!(
+                "{} was trained on plant {} but the data given is plant {}",
+                agent.display(),
+                hex(fp),
+                hex(here)
+            );
+            if allow {
+                eprintln!("warning: {msg} (--allow-other-plant)");
+                Ok(())
+            } else {
+                Err(crate::InputError(format!(
+                    "{msg}; give the agent's data set with --data, or --allow-other-plant to use it anyway"
+                ))
+                .into())
+            }
+        }
+        None => {
+            eprintln!(
+                "warning: {} records no plant fingerprint; not checked against plant {}",
+                agent.display(),
+                hex(here)
+            );
+            Ok(())
+        }
+    }
+}

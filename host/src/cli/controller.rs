@@ -1,0 +1,523 @@
+//! `sapo controller`: talk to an actuator controller over its serial link.
+//!
+//! ```text
+//! sapo controller --port /dev/ttyUSB0 info
+//! sapo controller --qemu info
+//! sapo controller --qemu plan --data ../shared/data/lutz2024 --split test -M 10 --json out.json
+//! sapo controller --socket /tmp/uart.sock plan --source A.npy --target B.npy -M 10
+//! ```
+//!
+//! The link is the controller's: one frame per message (`sapo_core::frame`: COBS of the
+//! postcard message and its CRC-32, `0x00`-delimited), a [`Request`] from the host and a
+//! [`Reply`] back, strictly one request in flight (the UARTs hold one byte). Transports:
+//!
+//! - `--port DEV` (`--baud`, default 115200): a real serial port (`serialport` crate), e.g. an
+//!   STM32F407 on USART2 behind a USB-serial adapter;
+//! - `--socket PATH`: a unix socket that QEMU (`-serial unix:PATH,server=on`) serves;
+//! - `--qemu` (`--image ELF`, default the thumb release build in `target/`): boots the image in
+//!   `qemu-system-arm -machine mps2-an386` with UART0 on a unix socket in a temporary
+//!   directory (`-serial unix:...`; nothing listens on the network) and the image in its
+//!   `uart` mode; the image's console goes to `--qemu-log` or is discarded; QEMU is stopped
+//!   when the command ends.
+//!
+//! `info` prints what the controller runs. `plan` first asks for `info` and refuses a
+//! controller whose plant is not the one of the data given (n, m or the plant fingerprint
+//! differ) unless `--allow-other-plant`; then every gap goes to the controller as a plan
+//! request and its reply's actuators and forces are evaluated on the host's surrogate exactly
+//! as `sapo eval` does (same table, same JSON). The gaps: the pairs of `--data` (`--pairs`,
+//! `--split`), or one pair of shape files (`--source`, `--target`, `.npy` as in the data set),
+//! or one gap vector (`--gap`, a `.npy` of n float64 values).
+
+use super::{DataArgs, SplitArg, StopArgs};
+use crate::eval::{evaluate, Plan, Planner};
+use crate::problem::{Pair, Surrogate};
+use anyhow::Context;
+use sapo_core::controller::REPLY_FRAME_LEN;
+use sapo_core::episode::Stop;
+use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
+use sapo_core::msg::{
+    InfoReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule, REQUEST_MAX_SIZE,
+};
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command as Process, Stdio};
+use std::time::{Duration, Instant};
+
+/// Where the controller is.
+#[derive(clap::Args, Debug, Clone)]
+#[group(required = true, multiple = false, id = "transport")]
+pub struct LinkArgs {
+    /// A serial port (e.g. /dev/ttyUSB0).
+    #[arg(long, value_name = "DEV")]
+    pub port: Option<String>,
+    /// A unix socket served by QEMU's `-serial unix:PATH,server=on`.
+    #[arg(long, value_name = "PATH")]
+    pub socket: Option<PathBuf>,
+    /// Boot the controller image in QEMU (mps2-an386) and talk to its emulated UART.
+    #[arg(long)]
+    pub qemu: bool,
+}
+
+/// Talk to an actuator controller over its serial link.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    #[command(flatten)]
+    link: LinkArgs,
+    /// Baud rate of `--port`.
+    #[arg(long, default_value_t = 115_200, requires = "port")]
+    baud: u32,
+    /// The image `--qemu` boots (default: target/thumbv7em-none-eabihf/release/firmware).
+    #[arg(long, value_name = "ELF", requires = "qemu")]
+    image: Option<PathBuf>,
+    /// Write the QEMU image's console here (default: discarded).
+    #[arg(long, value_name = "FILE", requires = "qemu")]
+    qemu_log: Option<PathBuf>,
+    /// Seconds to wait for each reply.
+    #[arg(long, default_value_t = 60.0)]
+    timeout: f64,
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// What to ask.
+#[derive(clap::Subcommand, Debug)]
+pub enum Command {
+    /// Firmware version, plant n and m, force bounds, policy, model fingerprints.
+    Info,
+    /// Plan (and apply) forces for gaps; prints and writes what `sapo eval` does.
+    Plan(PlanArgs),
+}
+
+/// `plan`'s options.
+#[derive(clap::Args, Debug)]
+pub struct PlanArgs {
+    #[command(flatten)]
+    data: DataArgs,
+    /// Which pairs of the data (without --source/--target/--gap).
+    #[arg(long, value_enum, default_value_t = SplitArg::Test)]
+    split: SplitArg,
+    /// One gap from a shape pair: the source shape (`.npy`, nodes x 2).
+    #[arg(long, value_name = "NPY", requires = "target", conflicts_with = "gap")]
+    source: Option<PathBuf>,
+    /// The target shape of the pair.
+    #[arg(long, value_name = "NPY", requires = "source")]
+    target: Option<PathBuf>,
+    /// One gap vector (`.npy` of n float64 values).
+    #[arg(long, value_name = "NPY")]
+    gap: Option<PathBuf>,
+    #[command(flatten)]
+    stop: StopArgs,
+    /// Cap on the number of actuators in spec mode (default: all).
+    #[arg(long, value_name = "M")]
+    max_actuators: Option<u8>,
+    /// LP-check the K best candidates per step on the controller (0 or 1 = its policy's best).
+    #[arg(long, value_name = "K", default_value_t = 1)]
+    check_top: u8,
+    /// Plan with a controller whose plant differs from the data's (a warning, not an error).
+    #[arg(long)]
+    allow_other_plant: bool,
+    /// Write the per-pair results and means as JSON (the `sapo eval --json` format).
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// Print only the means.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// A byte stream to the controller.
+trait Stream: Read + Write + Send {}
+impl<T: Read + Write + Send> Stream for T {}
+
+/// A QEMU process serving the image's UART0 on a unix socket; stopped on drop.
+#[derive(Debug)]
+struct Qemu {
+    child: Child,
+    dir: PathBuf,
+}
+
+impl Drop for Qemu {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn default_image() -> PathBuf {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    root.join("target/thumbv7em-none-eabihf/release/firmware")
+}
+
+impl Qemu {
+    /// Boots `image` in its `uart` mode with UART0 on a socket in a fresh temporary directory.
+    fn boot(image: &Path, log: Option<&Path>) -> anyhow::Result<(Qemu, PathBuf)> {
+        if !image.is_file() {
+            return Err(crate::InputError(format!(
+                "no controller image at {} (build it with `cargo build -p firmware --release --target thumbv7em-none-eabihf`, or give --image)",
+                image.display()
+            ))
+            .into());
+        }
+        let dir = std::env::temp_dir().join(format!(
+            "sapo-qemu-{}-{}",
+            std::process::id(),
+            Instant::now().elapsed().as_nanos()
+        ));
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let sock = dir.join("uart0.sock");
+        let stdout = match log {
+            Some(p) => Stdio::from(
+                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+            ),
+            None => Stdio::null(),
+        };
+        let child = Process::new("qemu-system-arm")
+            .args(["-cpu", "cortex-m4", "-machine", "mps2-an386", "-nographic"])
+            .args(["-monitor", "none", "-icount", "shift=0"])
+            .args([
+                "-semihosting-config",
+                "enable=on,target=native,arg=firmware,arg=uart",
+            ])
+            .arg("-serial")
+            .arg(format!("unix:{},server=on,wait=off", sock.display()))
+            .arg("-kernel")
+            .arg(image)
+            .stdin(Stdio::null())
+            .stdout(stdout)
+            .stderr(Stdio::inherit())
+            .spawn()
+            .context("starting qemu-system-arm")?;
+        Ok((Qemu { child, dir }, sock))
+    }
+}
+
+/// One controller on one link.
+struct Client {
+    stream: Box<dyn Stream>,
+    acc: Box<FrameAccumulator<REPLY_FRAME_LEN>>,
+    timeout: Duration,
+    next_id: u32,
+    _qemu: Option<Qemu>,
+}
+
+fn connect_socket(path: &Path, wait: Duration) -> anyhow::Result<std::os::unix::net::UnixStream> {
+    let t0 = Instant::now();
+    loop {
+        match std::os::unix::net::UnixStream::connect(path) {
+            Ok(s) => return Ok(s),
+            Err(e) if t0.elapsed() > wait => {
+                return Err(anyhow::anyhow!("connecting to {}: {e}", path.display()))
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(20)),
+        }
+    }
+}
+
+impl Client {
+    fn open(args: &Args) -> anyhow::Result<Client> {
+        let timeout = Duration::from_secs_f64(args.timeout.max(0.001));
+        let l = &args.link;
+        let (stream, qemu): (Box<dyn Stream>, Option<Qemu>) = if let Some(port) = &l.port {
+            let p = serialport::new(port, args.baud)
+                .timeout(Duration::from_millis(50))
+                .open()
+                .map_err(|e| crate::InputError(format!("serial port {port}: {e}")))?;
+            (Box::new(p), None)
+        } else if let Some(sock) = &l.socket {
+            let s = connect_socket(sock, Duration::from_secs(2))?;
+            s.set_read_timeout(Some(Duration::from_millis(50)))?;
+            (Box::new(s), None)
+        } else {
+            let image = args.image.clone().unwrap_or_else(default_image);
+            let (mut q, sock) = Qemu::boot(&image, args.qemu_log.as_deref())?;
+            let s = match connect_socket(&sock, Duration::from_secs(10)) {
+                Ok(s) => s,
+                Err(e) => {
+                    let status = q.child.try_wait().ok().flatten();
+                    return Err(e.context(format!("QEMU exited: {status:?}")));
+                }
+            };
+            s.set_read_timeout(Some(Duration::from_millis(50)))?;
+            (Box::new(s), Some(q))
+        };
+        Ok(Client {
+            stream,
+            acc: Box::default(),
+            timeout,
+            next_id: 1,
+            _qemu: qemu,
+        })
+    }
+
+    fn id(&mut self) -> u32 {
+        let id = self.next_id;
+        self.next_id = self.next_id.wrapping_add(1).max(1);
+        id
+    }
+
+    /// Sends one request and waits for its reply.
+    fn call(&mut self, req: &Request) -> anyhow::Result<Reply> {
+        let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
+        let mut frame = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
+        let n = encode_msg(req, &mut scratch, &mut frame).map_err(|e| anyhow::anyhow!("{e}"))?;
+        self.stream
+            .write_all(&frame[..n])
+            .and_then(|_| self.stream.flush())
+            .context("writing to the controller")?;
+        let want = match req {
+            Request::Plan(p) => p.id,
+            Request::Info { id } => *id,
+        };
+        let t0 = Instant::now();
+        let mut buf = [0u8; 256];
+        loop {
+            if t0.elapsed() > self.timeout {
+                anyhow::bail!(
+                    "no reply from the controller within {:.1} s",
+                    self.timeout.as_secs_f64()
+                );
+            }
+            let got = match self.stream.read(&mut buf) {
+                Ok(0) => anyhow::bail!("the controller closed the link"),
+                Ok(k) => k,
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::TimedOut
+                            | std::io::ErrorKind::Interrupted
+                    ) =>
+                {
+                    continue
+                }
+                Err(e) => return Err(anyhow::Error::new(e).context("reading from the controller")),
+            };
+            let mut rest = &buf[..got];
+            let mut reply = None;
+            while !rest.is_empty() {
+                match self.acc.feed(rest) {
+                    Feed::Pending => break,
+                    Feed::Oversize { consumed } => {
+                        rest = &rest[consumed..];
+                        eprintln!("warning: an oversize frame from the controller was dropped");
+                    }
+                    Feed::Frame { consumed, frame } => {
+                        let r = decode_msg::<Reply>(frame);
+                        rest = &rest[consumed..];
+                        match r {
+                            Ok(r) if r.id() == want => reply = Some(r),
+                            Ok(Reply::Plan(p)) if p.status == Status::BadFrame => {
+                                anyhow::bail!("the controller could not decode the request frame")
+                            }
+                            Ok(r) => eprintln!("warning: a reply to request {} ignored", r.id()),
+                            Err(e) => eprintln!("warning: a reply frame did not decode ({e})"),
+                        }
+                    }
+                }
+            }
+            if let Some(r) = reply {
+                return Ok(r);
+            }
+        }
+    }
+
+    fn info(&mut self) -> anyhow::Result<InfoReply> {
+        let id = self.id();
+        match self.call(&Request::Info { id })? {
+            Reply::Info(i) => Ok(i),
+            Reply::Plan(p) => Err(anyhow::anyhow!(
+                "the controller answered info with status `{}` (no usable model)",
+                p.status
+            )),
+        }
+    }
+}
+
+/// Prints an info reply.
+fn print_info(i: &InfoReply) {
+    let (a, b, c) = i.version;
+    println!("firmware  {a}.{b}.{c}");
+    println!("plant     n = {}, m = {}", i.n, i.m);
+    let bounds: Vec<String> =
+        i.lo.iter()
+            .zip(&i.hi)
+            .map(|(l, h)| format!("[{l:.0}, {h:.0}]"))
+            .collect();
+    println!("bounds    {} lbf", bounds.join(" "));
+    match i.policy {
+        PolicyInfo::Greedy => println!("policy    greedy (no weights)"),
+        PolicyInfo::QNet { features, hidden } => println!(
+            "policy    int8 Q-network, features {}, hidden {} x {}",
+            match features {
+                0 => "paper",
+                1 => "paper+delta",
+                _ => "unknown",
+            },
+            hidden.0,
+            hidden.1
+        ),
+    }
+    println!("plant fingerprint   {}", crate::binding::hex(i.plant));
+    if i.weights != 0 {
+        println!("weights fingerprint {}", crate::binding::hex(i.weights));
+        println!(
+            "weights bound to    {}",
+            crate::binding::hex(i.weights_plant)
+        );
+    }
+}
+
+/// The controller as a [`Planner`]: each gap is one plan request.
+struct ControllerPlanner {
+    client: Client,
+    check_top: u8,
+    label: String,
+}
+
+impl Planner for ControllerPlanner {
+    fn name(&self) -> String {
+        self.label.clone()
+    }
+
+    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
+        let rule = match stop {
+            Stop::Count(c) => StopRule::Count(c),
+            Stop::Spec { mg, max } => StopRule::Spec { mg: mg as f32, max },
+        };
+        let g: Vec<f32> = psi.iter().map(|&v| v as f32).collect();
+        let id = self.client.id();
+        let req = PlanRequest::new(id, rule, self.check_top, &g).ok_or_else(|| {
+            crate::InputError(format!("a gap of {} values is longer than N_MAX", g.len()))
+        })?;
+        let reply = match self.client.call(&Request::Plan(req))? {
+            Reply::Plan(p) => p,
+            Reply::Info(_) => anyhow::bail!("the controller answered a plan with info"),
+        };
+        if reply.status != Status::Ok {
+            anyhow::bail!(
+                "the controller refused request {id}: {} (detail {})",
+                reply.status,
+                reply.detail
+            );
+        }
+        anyhow::ensure!(
+            reply.chosen.len() == reply.forces.len()
+                && reply.chosen.iter().all(|&e| (e as usize) < s.m),
+            "malformed plan reply"
+        );
+        Ok(Plan {
+            actuators: reply.chosen.to_vec(),
+            forces: reply.forces.iter().map(|&f| f as f64).collect(),
+        })
+    }
+}
+
+/// Reads a gap vector (`.npy`, n float64 values in any 1 x n or n x 1 layout).
+fn read_gap(path: &Path, n: usize) -> anyhow::Result<Vec<f64>> {
+    crate::data::npy::read_f64_matrix(path, n, 1)
+        .or_else(|_| crate::data::npy::read_f64_matrix(path, 1, n))
+        .map_err(|e| crate::InputError(format!("gap {}: {e}", path.display())).into())
+}
+
+/// Runs `sapo controller`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    // Bad plan options are refused before a controller is touched (or QEMU booted).
+    if let Command::Plan(p) = &args.command {
+        if p.check_top as usize > sapo_core::K_MAX {
+            return Err(crate::InputError(format!(
+                "--check-top must be at most {}",
+                sapo_core::K_MAX
+            ))
+            .into());
+        }
+    }
+    if !(args.timeout.is_finite() && args.timeout > 0.0) {
+        return Err(
+            crate::InputError("--timeout must be a positive number of seconds".into()).into(),
+        );
+    }
+    let mut client = Client::open(&args)?;
+    let info = client.info()?;
+    match args.command {
+        Command::Info => {
+            print_info(&info);
+            Ok(())
+        }
+        Command::Plan(p) => plan(client, &info, p),
+    }
+}
+
+fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
+    let inst = p.data.load()?;
+    let s = &inst.surrogate;
+    let stop = p.stop.to_stop(p.max_actuators, s.m)?;
+    let here = crate::quant::plant_fingerprint(s)?;
+    if info.n as usize != s.n || info.m as usize != s.m {
+        return Err(crate::InputError(format!(
+            "the controller's plant has n = {}, m = {}; the data's n = {}, m = {}",
+            info.n, info.m, s.n, s.m
+        ))
+        .into());
+    }
+    if info.plant != here {
+        let msg = format!(
+            "the controller runs plant {}, the data given is plant {}",
+            crate::binding::hex(info.plant),
+            crate::binding::hex(here)
+        );
+        if !p.allow_other_plant {
+            return Err(
+                crate::InputError(format!("{msg}; --allow-other-plant to plan anyway")).into(),
+            );
+        }
+        eprintln!("warning: {msg} (--allow-other-plant)");
+    }
+    let one: Vec<Pair>;
+    let pairs: Vec<&Pair> = if let (Some(a), Some(b)) = (&p.source, &p.target) {
+        let nodes = s.n / 2;
+        let sa = crate::data::load_shape(a, nodes, crate::Split::Test)?;
+        let sb = crate::data::load_shape(b, nodes, crate::Split::Test)?;
+        one = vec![Pair::from_shapes(&sa, &sb, crate::Split::Test)];
+        one.iter().collect()
+    } else if let Some(g) = &p.gap {
+        one = vec![Pair {
+            name: crate::data::shape_name(g),
+            split: crate::Split::Test,
+            psi: read_gap(g, s.n)?,
+        }];
+        one.iter().collect()
+    } else {
+        inst.pairs_of(p.split.filter())
+    };
+    if pairs.is_empty() {
+        return Err(crate::InputError("no pairs in the chosen split".into()).into());
+    }
+    let policy = match info.policy {
+        PolicyInfo::Greedy => "greedy".to_string(),
+        PolicyInfo::QNet { .. } => "int8 Q-network".to_string(),
+    };
+    let label = if p.check_top > 1 {
+        format!("controller {policy} (top-{})", p.check_top)
+    } else {
+        format!("controller {policy}")
+    };
+    let mut planner = ControllerPlanner {
+        client,
+        check_top: p.check_top,
+        label,
+    };
+    let report = evaluate(&mut planner, s, &pairs, stop)?;
+    if p.quiet {
+        print!("{}", report.table().lines().last().unwrap_or_default());
+        println!();
+    } else {
+        print!("{}", report.table());
+    }
+    if let Some(path) = &p.json {
+        let f =
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        serde_json::to_writer_pretty(std::io::BufWriter::new(f), &report)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
