@@ -45,16 +45,28 @@ pub fn agent_plant(agent: &Path) -> anyhow::Result<Option<u64>> {
     }
 }
 
-/// Writes the plant fingerprint into an agent's sidecar (keeps every other field).
+/// Writes the plant fingerprint into an agent's sidecar as its last field (every other field
+/// keeps its text and order).
 pub fn record_agent_plant(agent: &Path, fp: u64) -> anyhow::Result<()> {
     let side = crate::rl::checkpoint::sidecar_path(agent);
     let text = std::fs::read_to_string(&side)?;
-    let mut v: serde_json::Value = serde_json::from_str(&text)?;
+    let v: serde_json::Value = serde_json::from_str(&text)?;
     let obj = v
-        .as_object_mut()
+        .as_object()
         .ok_or_else(|| anyhow::anyhow!("{}: not a JSON object", side.display()))?;
-    obj.insert(KEY.into(), serde_json::Value::String(hex(fp)));
-    std::fs::write(&side, serde_json::to_string_pretty(&v)? + "\n")?;
+    let out = if obj.contains_key(KEY) || obj.is_empty() {
+        let mut v = v.clone();
+        if let Some(o) = v.as_object_mut() {
+            o.insert(KEY.into(), serde_json::Value::String(hex(fp)));
+        }
+        serde_json::to_string_pretty(&v)? + "\n"
+    } else {
+        // The object's closing brace is the text's last non-blank character.
+        let body = text.trim_end();
+        let body = body.strip_suffix('}').unwrap_or(body).trim_end();
+        format!("{body},\n  \"{KEY}\": \"{}\"\n}}\n", hex(fp))
+    };
+    std::fs::write(&side, out)?;
     Ok(())
 }
 
@@ -89,5 +101,34 @@ pub fn check_agent_plant(agent: &Path, surrogate: &Surrogate, allow: bool) -> an
             );
             Ok(())
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn the_fingerprint_is_appended_and_read_back() {
+        let dir = std::env::temp_dir().join(format!("sapo-binding-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let agent = dir.join("a.safetensors");
+        let side = crate::rl::checkpoint::sidecar_path(&agent);
+        std::fs::write(&side, "{\n  \"format\": \"x\",\n  \"b\": [1, 2]\n}\n").unwrap();
+        assert_eq!(agent_plant(&agent).unwrap(), None);
+        record_agent_plant(&agent, 0xfadf_df13_09ec_d325).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(&side).unwrap(),
+            "{\n  \"format\": \"x\",\n  \"b\": [1, 2],\n  \"plant\": \"fadfdf1309ecd325\"\n}\n"
+        );
+        assert_eq!(agent_plant(&agent).unwrap(), Some(0xfadf_df13_09ec_d325));
+        // Again: replaced, not duplicated.
+        record_agent_plant(&agent, 1).unwrap();
+        assert_eq!(agent_plant(&agent).unwrap(), Some(1));
+        std::fs::write(&side, "{\"plant\": \"xyz\"}").unwrap();
+        let e = agent_plant(&agent).unwrap_err();
+        assert!(e.to_string().contains("16 hex digits"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
