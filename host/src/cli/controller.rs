@@ -408,6 +408,9 @@ impl Planner for ControllerPlanner {
         Ok(Plan {
             actuators: reply.chosen.to_vec(),
             forces: reply.forces.iter().map(|&f| f as f64).collect(),
+            // The plan reply does not carry them.
+            lp_solves: None,
+            cut: None,
         })
     }
 }
