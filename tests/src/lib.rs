@@ -150,3 +150,17 @@ pub fn as_bytes(v: &[u32], len: usize) -> &[u8] {
     // SAFETY: u8 has no alignment or validity requirements; len <= 4 * v.len().
     unsafe { std::slice::from_raw_parts(v.as_ptr() as *const u8, len) }
 }
+
+/// Builds the `sapo` binary (release, the workspace's target directory) and returns its path.
+pub fn sapo_binary() -> PathBuf {
+    let status = Command::new(env!("CARGO"))
+        .current_dir(root())
+        .args(["build", "--release", "-p", "sapo", "--bin", "sapo"])
+        .status()
+        .unwrap();
+    assert!(status.success(), "building sapo failed");
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("target"));
+    target.join("release/sapo")
+}
