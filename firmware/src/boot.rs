@@ -84,8 +84,7 @@ pub fn refuse_forever<L: Link, B: ActuatorBank>(link: &mut L, bank: &mut B) -> !
                 Feed::Pending => (rest.len(), None),
                 Feed::Frame { consumed, frame } => {
                     let r = match decode_msg::<Request>(frame) {
-                        Ok(Request::Plan(p)) => PlanReply::error(p.id, Status::NoModel, 0),
-                        Ok(Request::Info { id }) => PlanReply::error(id, Status::NoModel, 0),
+                        Ok(req) => PlanReply::error(req.id(), Status::NoModel, 0),
                         Err(_) => PlanReply::error(0, Status::BadFrame, 0),
                     };
                     (consumed, Some(r))

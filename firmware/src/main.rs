@@ -265,6 +265,20 @@ mod app {
                     i.id, i.n, i.m, i.plant, i.weights
                 );
             }
+            Reply::Measure(r) => {
+                let _ = write!(
+                    out,
+                    "measure id={} status={} detail={} sigma={:.2e} max_residual={:.6} flagged=[",
+                    r.id, r.status, r.detail, r.sigma, r.max_residual
+                );
+                for (i, (j, f)) in r.flagged.iter().zip(&r.delivered).enumerate() {
+                    let _ = write!(out, "{}{j}@{f:.1}", if i > 0 { "," } else { "" });
+                }
+                let _ = writeln!(out, "]");
+                if let Some(p) = &r.replan {
+                    report(out, p, st, bank);
+                }
+            }
         }
     }
 

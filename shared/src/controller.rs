@@ -28,8 +28,8 @@ use crate::episode::{EpisodeError, EpisodeWorkspace, Stop};
 use crate::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator, FrameError};
 use crate::lp::LpError;
 use crate::msg::{
-    InfoReply, PlanReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule,
-    REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+    InfoReply, MeasureReply, MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request,
+    Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
 use crate::plant::Plant;
 use crate::policy::{Greedy, Policy};
@@ -199,6 +199,8 @@ pub struct ControllerMemory {
     tx: [u8; REPLY_FRAME_LEN],
     enc: [u8; REPLY_MAX_SIZE],
     delta: [f32; N_MAX],
+    /// The gap predicted after the last applied plan (the closed loop's reference).
+    pred: [f32; N_MAX],
 }
 
 impl fmt::Debug for ControllerMemory {
@@ -225,6 +227,7 @@ impl ControllerMemory {
             tx: [0; REPLY_FRAME_LEN],
             enc: [0; REPLY_MAX_SIZE],
             delta: [0.0; N_MAX],
+            pred: [0.0; N_MAX],
         }
     }
 }
@@ -237,6 +240,16 @@ pub struct Controller<'m> {
     deadline_us: Option<u64>,
     stats: Stats,
     identity: Identity,
+    last: Option<LastPlan>,
+}
+
+/// The last plan the controller applied (what a measure request is checked against).
+#[derive(Clone, Copy, Debug)]
+struct LastPlan {
+    id: u32,
+    forces: [f32; M_MAX],
+    stop: Stop<f32>,
+    check_top: u8,
 }
 
 impl fmt::Debug for Controller<'_> {
@@ -282,6 +295,7 @@ impl<'m> Controller<'m> {
             deadline_us: None,
             stats: Stats::default(),
             identity: Identity::default(),
+            last: None,
         })
     }
 
@@ -417,6 +431,7 @@ impl<'m> Controller<'m> {
                 self.stats = Stats::default();
                 Reply::Info(self.info(id))
             }
+            Ok(Request::Measure(req)) => Reply::Measure(self.handle_measure(&req, bank, clock)),
             Err(_) => {
                 self.stats = Stats::default();
                 bank.zero_all();
@@ -462,9 +477,13 @@ impl<'m> Controller<'m> {
         clock: &mut C,
     ) -> PlanReply {
         self.stats = Stats::default();
+        self.last = None;
         let t0 = clock.now();
         let reply = match self.plan_and_command(req, bank, clock) {
-            Ok(reply) => reply,
+            Ok(reply) => {
+                self.remember(req, &reply);
+                reply
+            }
             Err(Failure(status, detail)) => {
                 bank.zero_all();
                 PlanReply::error(req.id, status, detail)
@@ -472,6 +491,218 @@ impl<'m> Controller<'m> {
         };
         self.stats.request_ticks = clock.now().saturating_sub(t0);
         reply
+    }
+
+    /// Keeps an applied plan and its predicted gap for the closed loop.
+    fn remember(&mut self, req: &PlanRequest, reply: &PlanReply) {
+        let (n, m) = (self.plant.n(), self.plant.m());
+        let mut forces = [0f32; M_MAX];
+        for (&e, &f) in reply.chosen.iter().zip(reply.forces.iter()) {
+            forces[e as usize] = f;
+        }
+        let stop = match req.stop {
+            StopRule::Count(c) => Stop::Count(c),
+            StopRule::Spec { mg, max } => Stop::Spec { mg, max },
+        };
+        self.plant
+            .apply(req.psi.as_slice(), &forces[..m], &mut self.mem.pred[..n]);
+        self.last = Some(LastPlan {
+            id: reply.id,
+            forces,
+            stop,
+            check_top: req.check_top,
+        });
+    }
+
+    /// Handles a measurement of the last applied plan: fits the residual, flags the
+    /// actuators that did not act ([`crate::residual`]) and, if any, re-plans without them
+    /// and commands the re-plan. Any failure zeroes every actuator.
+    pub fn handle_measure<B: ActuatorBank, C: Clock>(
+        &mut self,
+        req: &MeasureRequest,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> MeasureReply {
+        self.stats = Stats::default();
+        let t0 = clock.now();
+        let reply = match self.measure(req, bank, clock) {
+            Ok(r) => r,
+            Err(Failure(status, detail)) => {
+                self.last = None;
+                bank.zero_all();
+                MeasureReply::error(req.id, status, detail)
+            }
+        };
+        self.stats.request_ticks = clock.now().saturating_sub(t0);
+        reply
+    }
+
+    fn measure<B: ActuatorBank, C: Clock>(
+        &mut self,
+        req: &MeasureRequest,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> Result<MeasureReply, Failure> {
+        let (n, m) = (self.plant.n(), self.plant.m());
+        let last = match self.last {
+            Some(l) if l.id == req.plan => l,
+            _ => return Err(Failure(Status::BadRequest, 2)),
+        };
+        let psi = req.psi.as_slice();
+        if psi.len() != n {
+            return Err(Failure(Status::BadMeasurement, psi.len() as u32));
+        }
+        if let Some(i) = psi.iter().position(|v| !v.is_finite()) {
+            return Err(Failure(Status::BadMeasurement, i as u32));
+        }
+        let ControllerMemory { delta, pred, .. } = &mut *self.mem;
+        for ((r, &a), &p) in delta[..n].iter_mut().zip(psi).zip(pred[..n].iter()) {
+            *r = a - p;
+        }
+        let fit = crate::residual::force_errors(&self.plant, &delta[..n])
+            .map_err(|_| Failure(Status::Lp, 6))?;
+        let mut reply = MeasureReply::error(req.id, Status::Ok, 0);
+        reply.sigma = fit.sigma;
+        reply.max_residual = fit.max_residual;
+        for j in 0..m {
+            if fit.flagged & (1 << j) != 0 {
+                let _ = reply.flagged.push(j as u8);
+                let _ = reply.delivered.push(last.forces[j] + fit.error[j]);
+            }
+        }
+        if fit.flagged == 0 {
+            return Ok(reply);
+        }
+        // The base gap of the re-plan: the measurement less what the healthy actuators were
+        // commanded to do (the flagged ones' delivered force stays in it).
+        delta[..n].copy_from_slice(psi);
+        for j in 0..m {
+            let f = last.forces[j];
+            if fit.flagged & (1 << j) == 0 && f != 0.0 {
+                for (d, &u) in delta[..n].iter_mut().zip(self.plant.column(j)) {
+                    *d -= u * f;
+                }
+            }
+        }
+        let plan = self.replan(req.id, last, fit.flagged, bank, clock)?;
+        reply.replan = Some(plan);
+        Ok(reply)
+    }
+
+    /// The episode on the base gap in `mem.delta` without the actuators of `exclude`, then
+    /// the bounds check and the commands (as for a plan request).
+    fn replan<B: ActuatorBank, C: Clock>(
+        &mut self,
+        id: u32,
+        last: LastPlan,
+        exclude: u32,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> Result<PlanReply, Failure> {
+        let (n, m) = (self.plant.n(), self.plant.m());
+        let avail = (0..m).filter(|&j| exclude & (1 << j) == 0).count() as u8;
+        if avail == 0 {
+            return Err(Failure(Status::Actuator, 0));
+        }
+        let stop = match last.stop {
+            Stop::Count(c) => Stop::Count(c.min(avail)),
+            Stop::Spec { mg, max } => Stop::Spec {
+                mg,
+                max: max.min(avail),
+            },
+        };
+        let t0 = clock.now();
+        let deadline = self
+            .deadline_us
+            .map(|d| t0.saturating_add(d.saturating_mul(clock.ticks_per_us())));
+        let Controller {
+            plant, net, mem, ..
+        } = self;
+        let ControllerMemory {
+            ws,
+            policy: bufs,
+            delta,
+            pred,
+            ..
+        } = &mut **mem;
+        let psi = &delta[..n];
+        let mut qnet;
+        let mut greedy = Greedy;
+        let policy: &mut dyn Policy<f32> = match net {
+            Some(q) => {
+                qnet = QNetPolicy::prepared(*q, bufs).map_err(EpisodeError::from)?;
+                &mut qnet
+            }
+            None => &mut greedy,
+        };
+        let k = if last.check_top == 0 || !policy.ranks() {
+            policy.default_check_top().max(m as u8)
+        } else {
+            last.check_top
+        };
+        ws.reset(plant, psi, policy.needs_state())?;
+        let mut chosen = 0u32;
+        while !stop.done(ws.count(), ws.mg()) {
+            if let Some(d) = deadline {
+                if clock.now() >= d {
+                    return Err(Failure(Status::Deadline, ws.count() as u32));
+                }
+            }
+            let mut scores = ws.scores(plant, psi, policy)?;
+            let mut left = 0u8;
+            for (j, s) in scores.iter_mut().enumerate().take(m) {
+                if exclude & (1 << j) != 0 {
+                    *s = f32::NEG_INFINITY;
+                } else if chosen & (1 << j) == 0 {
+                    left += 1;
+                }
+            }
+            if left == 0 {
+                break;
+            }
+            let e = ws.step_with_scores(plant, psi, &scores, k.min(left))?;
+            chosen |= 1 << e;
+        }
+        let t1 = clock.now();
+        let outcome = ws.outcome(true);
+        let mut forces = [0f32; M_MAX];
+        for &e in outcome.set.iter() {
+            let j = e as usize;
+            if exclude & (1 << j) != 0 {
+                return Err(Failure(Status::Policy, j as u32));
+            }
+            let (lo, hi) = plant.bounds(j);
+            let f = outcome.forces[j].max(lo).min(hi);
+            if !(f.is_finite() && lo <= f && f <= hi) {
+                return Err(Failure(Status::Bounds, j as u32));
+            }
+            forces[j] = f;
+        }
+        plant.apply(psi, &forces[..m], &mut pred[..n]);
+        let mg_after = pred[..n].iter().fold(0f32, |a, v| a.max(v.abs()));
+        let mg_before = psi.iter().fold(0f32, |a, v| a.max(v.abs()));
+        for (j, &f) in forces.iter().enumerate().take(m) {
+            if let Err(fault) = bank.command(j, f) {
+                return Err(Failure(Status::Actuator, fault.actuator as u32));
+            }
+        }
+        let mut reply = PlanReply::error(id, Status::Ok, 0);
+        for &e in outcome.set.iter() {
+            let _ = reply.chosen.push(e);
+            let _ = reply.forces.push(forces[e as usize]);
+        }
+        reply.mg_before = mg_before;
+        reply.mg_after = mg_after;
+        self.stats = Stats {
+            lp_solves: outcome.lp_solves,
+            actuators: outcome.set.len() as u8,
+            episode_ticks: t1.saturating_sub(t0),
+            policy_ticks: 0,
+            request_ticks: 0,
+        };
+        // The re-plan is now the applied plan (a further measurement checks it).
+        self.last = Some(LastPlan { id, forces, ..last });
+        Ok(reply)
     }
 
     fn plan_and_command<B: ActuatorBank, C: Clock>(

@@ -38,6 +38,7 @@ pub mod qnet;
 pub mod qpolicy;
 pub mod quantise;
 pub mod real;
+pub mod residual;
 pub mod state;
 
 pub use real::Real;

@@ -166,6 +166,9 @@ pub enum Request {
         /// Chosen by the sender, echoed in the reply.
         id: u32,
     },
+    /// The gap measured after the last plan's forces were applied; answered by
+    /// [`Reply::Measure`] (the closed loop: [`crate::residual`]).
+    Measure(MeasureRequest),
 }
 
 /// Every message from the controller (the payload of every reply frame).
@@ -176,6 +179,19 @@ pub enum Reply {
     Plan(PlanReply),
     /// The answer to a [`Request::Info`].
     Info(InfoReply),
+    /// The answer to a [`Request::Measure`].
+    Measure(MeasureReply),
+}
+
+impl Request {
+    /// The id the reply will echo.
+    pub fn id(&self) -> u32 {
+        match self {
+            Request::Plan(p) => p.id,
+            Request::Info { id } => *id,
+            Request::Measure(m) => m.id,
+        }
+    }
 }
 
 impl Reply {
@@ -192,6 +208,7 @@ impl Reply {
         match self {
             Reply::Plan(p) => p.id,
             Reply::Info(i) => i.id,
+            Reply::Measure(r) => r.id,
         }
     }
 }
@@ -236,6 +253,60 @@ pub struct InfoReply {
     pub weights_plant: u64,
 }
 
+/// The gap measured after a plan was applied.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+pub struct MeasureRequest {
+    /// Chosen by the sender, echoed in the reply.
+    pub id: u32,
+    /// The id of the plan (the last one the controller applied) this measures.
+    pub plan: u32,
+    /// The measured gap (length n).
+    pub psi: heapless::Vec<f32, N_MAX>,
+}
+
+/// What the measurement showed, and the re-plan without the actuators that did not act.
+///
+/// `status` is [`Status::Ok`] when the measurement was checked (flagged or not); any other
+/// status zeroes every actuator (the safety rule). With flagged actuators the controller
+/// re-plans from the measured gap without them (the flagged ones commanded to zero, their
+/// delivered force estimated from the measurement stays in the base gap) and commands the
+/// re-plan; `replan` is its reply (its `chosen` never contains a flagged actuator).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+pub struct MeasureReply {
+    /// The request's id.
+    pub id: u32,
+    /// What happened.
+    pub status: Status,
+    /// Status-specific detail (an index), 0 when `Ok`.
+    pub detail: u32,
+    /// Actuators whose force error shows they did not act as commanded.
+    pub flagged: heapless::Vec<u8, M_MAX>,
+    /// Their estimated delivered force (lbf), one per entry of `flagged`.
+    pub delivered: heapless::Vec<f32, M_MAX>,
+    /// Estimated measurement noise (standard deviation per gap component).
+    pub sigma: f32,
+    /// Largest `|measured - predicted|` gap component.
+    pub max_residual: f32,
+    /// The re-plan, when actuators were flagged.
+    pub replan: Option<PlanReply>,
+}
+
+impl MeasureReply {
+    /// An error reply.
+    pub fn error(id: u32, status: Status, detail: u32) -> MeasureReply {
+        MeasureReply {
+            id,
+            status,
+            detail,
+            flagged: heapless::Vec::new(),
+            delivered: heapless::Vec::new(),
+            sigma: 0.0,
+            max_residual: 0.0,
+            replan: None,
+        }
+    }
+}
+
 /// Largest postcard encoding of a [`Request`].
 pub const REQUEST_MAX_SIZE: usize = Request::POSTCARD_MAX_SIZE;
 /// Largest postcard encoding of a [`Reply`].
@@ -248,7 +319,7 @@ mod tests {
     #[test]
     fn max_sizes_are_reached_exactly() {
         // Envelope variant (1) + id: varint u32 (5) + stop: Spec (1 + 4 + 1) + check_top (1)
-        // + psi: varint 512 (2) + 2048.
+        // + psi: varint 512 (2) + 2048 (a measure request: 1 + 5 + 5 + 2 + 2048 is smaller).
         assert_eq!(REQUEST_MAX_SIZE, 1 + 5 + 6 + 1 + 2 + 4 * N_MAX);
         let psi = [1.0f32; N_MAX];
         let req =
@@ -260,10 +331,14 @@ mod tests {
                 .len(),
             REQUEST_MAX_SIZE
         );
-        // The largest reply is the info reply: variant 1 + id 5 + version 3 x 3 + n 3 + m 1
-        // + two bounds vectors (1 + 72 each) + policy (1 + 1 + 3 + 3) + three u64 varints (10).
+        // The largest reply is the measure reply: variant 1 + id 5 + status 1 + detail 5
+        // + flagged 1 + 18 + delivered 1 + 72 + 2 f32 + Some (1) plan reply (no variant).
+        let plan_max = 5 + 1 + 5 + 1 + M_MAX + 1 + 4 * M_MAX + 8;
+        let measure_max = 1 + 5 + 1 + 5 + 1 + M_MAX + 1 + 4 * M_MAX + 8 + 1 + plan_max;
+        assert_eq!(REPLY_MAX_SIZE, measure_max);
+        // Then the info reply: variant 1 + id 5 + version 3 x 3 + n 3 + m 1 + two bounds
+        // vectors (1 + 72 each) + policy (1 + 1 + 3 + 3) + three u64 varints (10).
         let info_max = 1 + 5 + 9 + 3 + 1 + 2 * (1 + 4 * M_MAX) + 8 + 30;
-        assert_eq!(REPLY_MAX_SIZE, info_max);
         let mut info = InfoReply {
             id: u32::MAX,
             version: (u16::MAX, u16::MAX, u16::MAX),
@@ -288,11 +363,8 @@ mod tests {
             postcard::to_slice(&Reply::Info(info), &mut buf)
                 .unwrap()
                 .len(),
-            REPLY_MAX_SIZE
+            info_max
         );
-        // A plan reply: variant 1 + id 5 + status 1 + detail 5 + chosen 1 + 18 + forces
-        // 1 + 72 + 2 f32.
-        let plan_max = 1 + 5 + 1 + 5 + 1 + M_MAX + 1 + 4 * M_MAX + 8;
         let mut rep = PlanReply::error(u32::MAX, Status::NoModel, u32::MAX);
         for _ in 0..M_MAX {
             rep.chosen.push(255).unwrap();
@@ -300,10 +372,22 @@ mod tests {
         }
         let mut buf = [0u8; REPLY_MAX_SIZE + 8];
         assert_eq!(
-            postcard::to_slice(&Reply::Plan(rep), &mut buf)
+            postcard::to_slice(&Reply::Plan(rep.clone()), &mut buf)
                 .unwrap()
                 .len(),
-            plan_max
+            1 + plan_max
+        );
+        let mut mr = MeasureReply::error(u32::MAX, Status::NoModel, u32::MAX);
+        for _ in 0..M_MAX {
+            mr.flagged.push(255).unwrap();
+            mr.delivered.push(-1000.0).unwrap();
+        }
+        mr.replan = Some(rep);
+        assert_eq!(
+            postcard::to_slice(&Reply::Measure(mr), &mut buf)
+                .unwrap()
+                .len(),
+            measure_max
         );
     }
 

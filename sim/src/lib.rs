@@ -30,7 +30,8 @@ use sapo_core::controller::{
 use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
 use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
 use sapo_core::msg::{
-    PlanReply, PlanRequest, Reply, Request, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+    MeasureRequest, PlanReply, PlanRequest, Reply, Request, Status, StopRule, REPLY_MAX_SIZE,
+    REQUEST_MAX_SIZE,
 };
 use sapo_core::qpolicy::F32NetPolicy;
 use sapo_core::M_MAX;
@@ -70,6 +71,9 @@ pub struct SimConfig {
     pub check_top: u8,
     /// Seed of the noise and the link.
     pub seed: u64,
+    /// Close the loop: after the forces are applied, send the measured gap (with its own
+    /// noise) to the controller, which flags actuators that did not act and re-plans.
+    pub closed_loop: bool,
 }
 
 impl Default for SimConfig {
@@ -81,6 +85,7 @@ impl Default for SimConfig {
             stop: StopRule::Count(10),
             check_top: 1,
             seed: 1,
+            closed_loop: false,
         }
     }
 }
@@ -222,12 +227,25 @@ pub struct PairResult {
     pub actuators: Vec<u8>,
     /// Whether the f32 policy chose the same set of actuators (in any order).
     pub same_as_f32: Option<bool>,
+    /// The commanded forces (lbf), in the order of `actuators`.
+    pub forces: Vec<f64>,
+    /// Closed loop: the actuators the controller flagged from the measured gap.
+    pub flagged: Vec<u8>,
+    /// Closed loop: the true plant's MG after the re-plan (None: nothing flagged, no
+    /// re-plan; or no closed loop).
+    pub mg_replan: Option<f64>,
+    /// Closed loop: the re-plan's actuators.
+    pub replan_actuators: Vec<u8>,
 }
 
 fn encode(req: &PlanRequest) -> Vec<u8> {
+    encode_any(&Request::Plan(req.clone()))
+}
+
+fn encode_any(req: &Request) -> Vec<u8> {
     let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
     let mut out = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
-    match encode_msg(&Request::Plan(req.clone()), &mut scratch, &mut out) {
+    match encode_msg(req, &mut scratch, &mut out) {
         Ok(n) => {
             out.truncate(n);
             out
@@ -237,6 +255,16 @@ fn encode(req: &PlanRequest) -> Vec<u8> {
 }
 
 fn decode_replies(bytes: &[u8]) -> Result<Vec<PlanReply>, SimError> {
+    decode_any(bytes)?
+        .into_iter()
+        .map(|r| {
+            r.into_plan()
+                .ok_or_else(|| SimError::Link("not a plan reply".into()))
+        })
+        .collect()
+}
+
+fn decode_any(bytes: &[u8]) -> Result<Vec<Reply>, SimError> {
     let mut acc: Box<FrameAccumulator<{ max_frame_len(REPLY_MAX_SIZE) }>> = Box::default();
     let mut rest = bytes;
     let mut out = Vec::new();
@@ -245,13 +273,7 @@ fn decode_replies(bytes: &[u8]) -> Result<Vec<PlanReply>, SimError> {
             Feed::Pending => return Ok(out),
             Feed::Oversize { .. } => return Err(SimError::Link("oversize reply".into())),
             Feed::Frame { consumed, frame } => {
-                let reply =
-                    decode_msg::<Reply>(frame).map_err(|e| SimError::Link(e.to_string()))?;
-                out.push(
-                    reply
-                        .into_plan()
-                        .ok_or_else(|| SimError::Link("not a plan reply".into()))?,
-                );
+                out.push(decode_msg::<Reply>(frame).map_err(|e| SimError::Link(e.to_string()))?);
                 rest = &rest[consumed..];
             }
         }
@@ -328,7 +350,47 @@ pub fn run(
             .iter()
             .map(|&f| f as f64)
             .collect();
-        let achieved = Metrics::of(&surrogate.apply(&pair.psi, &forces)).mg;
+        let delta = surrogate.apply(&pair.psi, &forces);
+        let achieved = Metrics::of(&delta).mg;
+        // The closed loop: the gap as measured now, to the controller.
+        let (mut flagged, mut mg_replan, mut replan_actuators) = (Vec::new(), None, Vec::new());
+        if cfg.closed_loop && reply.status == Status::Ok {
+            let measured: Vec<f32> = delta
+                .iter()
+                .map(|&v| {
+                    (v + if cfg.noise_std > 0.0 {
+                        noise.sample(&mut rng)
+                    } else {
+                        0.0
+                    }) as f32
+                })
+                .collect();
+            let m = MeasureRequest {
+                id: 100_000 + k as u32,
+                plan: reply.id,
+                psi: heapless::Vec::from_slice(&measured)
+                    .map_err(|_| SimError::Setup("gap longer than N_MAX".into()))?,
+            };
+            link.send(&encode_any(&Request::Measure(m)));
+            ctrl.poll(&mut link, &mut bank, &mut NoClock, |_, _, _| {})
+                .map_err(|_| SimError::Link("write".into()))?;
+            let Some(Reply::Measure(mr)) = decode_any(&link.take_replies())?.into_iter().last()
+            else {
+                return Err(SimError::Link("no measure reply".into()));
+            };
+            if mr.status != Status::Ok {
+                return Err(SimError::Link(format!("measure refused: {}", mr.status)));
+            }
+            flagged = mr.flagged.to_vec();
+            if let Some(p) = mr.replan {
+                let f2: Vec<f64> = bank.delivered[..surrogate.m]
+                    .iter()
+                    .map(|&f| f as f64)
+                    .collect();
+                mg_replan = Some(Metrics::of(&surrogate.apply(&pair.psi, &f2)).mg);
+                replan_actuators = p.chosen.to_vec();
+            }
+        }
         let (mg_f32, same) = match f32_net {
             Some(fnet) => {
                 let n32 = fnet.net().map_err(|e| SimError::Setup(format!("{e:#}")))?;
@@ -361,8 +423,153 @@ pub fn run(
             mg_achieved: achieved,
             mg_f32,
             actuators: reply.chosen.to_vec(),
+            forces: reply.forces.iter().map(|&f| f as f64).collect(),
             same_as_f32: same,
+            flagged,
+            mg_replan,
+            replan_actuators,
         });
     }
     Ok(out)
+}
+
+/// One fault case of [`fault_matrix`] over all pairs.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct FaultRow {
+    /// `clean`, `noise`, `dead` or `stuck`.
+    pub case: String,
+    /// Pairs run.
+    pub runs: usize,
+    /// Runs where the faulty actuator was flagged (0 for the fault-free cases).
+    pub detected: usize,
+    /// Runs where a healthy actuator was flagged.
+    pub false_alarms: usize,
+    /// Mean true MG with the plan as first applied (open loop).
+    pub mean_mg_open: f64,
+    /// Mean true MG after the closed loop (the re-plan where there was one, else the plan).
+    pub mean_mg_closed: f64,
+    /// Mean MG of the exact optimum without the faulty actuator (its delivered force kept),
+    /// at the same actuator count; `None` for the fault-free cases or when not computed.
+    pub mean_mg_exact: Option<f64>,
+}
+
+/// The fault matrix: every pair clean (no fault, no noise), with measurement noise of
+/// `noise_std` only, with one dead actuator and with one actuator stuck at a wrong force,
+/// all in closed loop. The faulty actuator is the plan's actuator with the largest |force|
+/// in the clean run; stuck means it delivers its clean force moved 400 lbf towards zero and
+/// beyond (`F - 400 sign F`, within the bounds) whatever it is commanded. With `exact`, the
+/// certified optimum without the faulty actuator (count stop only) is the reference.
+pub fn fault_matrix(
+    surrogate: &Surrogate,
+    weights: Option<&[u8]>,
+    pairs: &[&Pair],
+    base: &SimConfig,
+    noise_std: f64,
+    exact: bool,
+) -> Result<Vec<FaultRow>, SimError> {
+    let cfg = |fault, noise| SimConfig {
+        fault,
+        noise_std: noise,
+        closed_loop: true,
+        ..base.clone()
+    };
+    let mut rows: Vec<FaultRow> = ["clean", "noise", "dead", "stuck"]
+        .iter()
+        .map(|c| FaultRow {
+            case: c.to_string(),
+            runs: 0,
+            detected: 0,
+            false_alarms: 0,
+            mean_mg_open: 0.0,
+            mean_mg_closed: 0.0,
+            mean_mg_exact: if exact && (*c == "dead" || *c == "stuck") {
+                Some(0.0)
+            } else {
+                None
+            },
+        })
+        .collect();
+    let p64 = surrogate
+        .plant()
+        .map_err(|e| SimError::Setup(e.to_string()))?;
+    for pair in pairs {
+        let one = [*pair];
+        let clean = run(surrogate, weights, None, &one, &cfg(None, 0.0))?;
+        let c = &clean[0];
+        let Some((pos, _)) = c
+            .forces
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+        else {
+            continue;
+        };
+        let (j, fj) = (c.actuators[pos] as usize, c.forces[pos]);
+        let stuck = (fj - 400.0 * fj.signum()).clamp(surrogate.lo[j], surrogate.hi[j]);
+        let cases = [
+            (None, 0.0, None),
+            (None, noise_std, None),
+            (Some(Fault::Dead(j)), 0.0, Some(0.0)),
+            (Some(Fault::Stuck(j, stuck as f32)), 0.0, Some(stuck)),
+        ];
+        for (row, (fault, noise, delivered)) in rows.iter_mut().zip(cases) {
+            let r = &run(surrogate, weights, None, &one, &cfg(fault, noise))?[0];
+            row.runs += 1;
+            if fault.is_some() && r.flagged.contains(&(j as u8)) {
+                row.detected += 1;
+            }
+            if r.flagged
+                .iter()
+                .any(|&e| fault.is_none() || e as usize != j)
+            {
+                row.false_alarms += 1;
+            }
+            row.mean_mg_open += r.mg_achieved;
+            row.mean_mg_closed += r.mg_replan.unwrap_or(r.mg_achieved);
+            if let (Some(acc), Some(f), StopRule::Count(count)) =
+                (row.mean_mg_exact.as_mut(), delivered, base.stop)
+            {
+                *acc += exact_without(&p64, surrogate, &pair.psi, j, f, count)?;
+            }
+        }
+    }
+    for row in &mut rows {
+        let k = row.runs.max(1) as f64;
+        row.mean_mg_open /= k;
+        row.mean_mg_closed /= k;
+        if let Some(e) = row.mean_mg_exact.as_mut() {
+            *e /= k;
+        }
+    }
+    Ok(rows)
+}
+
+/// The certified optimum of `count` actuators without actuator `j`, which delivers `f`.
+fn exact_without(
+    p64: &sapo_core::plant::Plant<'_, f64>,
+    s: &Surrogate,
+    psi: &[f64],
+    j: usize,
+    f: f64,
+    count: u8,
+) -> Result<f64, SimError> {
+    let (n, m) = (s.n, s.m);
+    let base: Vec<f64> = psi
+        .iter()
+        .zip(p64.column(j))
+        .map(|(&p, &u)| p + u * f)
+        .collect();
+    let keep: Vec<usize> = (0..m).filter(|&k| k != j).collect();
+    let mut u = Vec::with_capacity(n * keep.len());
+    for &k in &keep {
+        u.extend_from_slice(p64.column(k));
+    }
+    let lo: Vec<f64> = keep.iter().map(|&k| s.lo[k]).collect();
+    let hi: Vec<f64> = keep.iter().map(|&k| s.hi[k]).collect();
+    let plant = sapo_core::plant::Plant::new(n, keep.len(), &u, &lo, &hi)
+        .map_err(|e| SimError::Setup(e.to_string()))?;
+    let c = (count as usize).min(keep.len());
+    sapo::exact::exact_count(&plant, &base, c)
+        .map(|sol| sol.mg)
+        .map_err(|e| SimError::Setup(e.to_string()))
 }

@@ -53,6 +53,18 @@ struct Args {
     /// fingerprint differs from the data given): a warning instead of an error.
     #[arg(long, requires = "agent")]
     allow_other_plant: bool,
+    /// Close the loop: after the forces are applied the measured gap goes back to the
+    /// controller, which flags actuators that did not act and re-plans without them.
+    #[arg(long)]
+    closed_loop: bool,
+    /// Print the fault matrix instead (every test pair clean, with --noise only, with one
+    /// dead and with one stuck actuator, all in closed loop; --noise defaults to 0.0005 here).
+    #[arg(long, conflicts_with_all = ["dead", "stuck", "closed_loop"])]
+    fault_matrix: bool,
+    /// With --fault-matrix: the certified optimum without the faulty actuator as reference
+    /// (branch and bound per pair: slow).
+    #[arg(long, requires = "fault_matrix")]
+    exact: bool,
 }
 
 fn main_inner(args: Args) -> anyhow::Result<()> {
@@ -99,8 +111,34 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         stop: StopRule::Count(args.actuators),
         check_top: args.check_top,
         seed: args.seed,
+        closed_loop: args.closed_loop,
     };
     let pairs = inst.pairs_of(Some(sapo::Split::Test));
+    if args.fault_matrix {
+        let noise = if args.noise > 0.0 { args.noise } else { 5e-4 };
+        let rows = sim::fault_matrix(s, blob.as_deref(), &pairs, &cfg, noise, args.exact)?;
+        println!(
+            "{:<6} {:>5} {:>9} {:>12} {:>10} {:>12} {:>10}",
+            "case", "runs", "detected", "false alarm", "MG open", "MG re-plan", "MG exact"
+        );
+        for r in &rows {
+            println!(
+                "{:<6} {:>5} {:>9} {:>12} {:>10.5} {:>12.5} {:>10}",
+                r.case,
+                r.runs,
+                r.detected,
+                r.false_alarms,
+                r.mean_mg_open,
+                r.mean_mg_closed,
+                r.mean_mg_exact.map_or("-".into(), |v| format!("{v:.5}"))
+            );
+        }
+        println!("(noise: {noise} per gap component; stuck: the largest-force actuator at F - 400 sign F)");
+        if let Some(j) = &args.json {
+            std::fs::write(j, serde_json::to_string_pretty(&rows)? + "\n")?;
+        }
+        return Ok(());
+    }
     let rows = run(s, blob.as_deref(), net.as_ref(), &pairs, &cfg)?;
     println!(
         "{:<12} {:>8} {:>3} {:>9} {:>10} {:>10} {:>10}  {:<5} actuators",

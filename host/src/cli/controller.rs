@@ -264,10 +264,7 @@ impl Client {
             .write_all(&frame[..n])
             .and_then(|_| self.stream.flush())
             .context("writing to the controller")?;
-        let want = match req {
-            Request::Plan(p) => p.id,
-            Request::Info { id } => *id,
-        };
+        let want = req.id();
         let t0 = Instant::now();
         let mut buf = [0u8; 256];
         loop {
@@ -328,6 +325,9 @@ impl Client {
             Reply::Plan(p) => Err(anyhow::anyhow!(
                 "the controller answered info with status `{}` (no usable model)",
                 p.status
+            )),
+            Reply::Measure(_) => Err(anyhow::anyhow!(
+                "the controller answered info with a measure reply"
             )),
         }
     }
@@ -391,7 +391,7 @@ impl Planner for ControllerPlanner {
         })?;
         let reply = match self.client.call(&Request::Plan(req))? {
             Reply::Plan(p) => p,
-            Reply::Info(_) => anyhow::bail!("the controller answered a plan with info"),
+            _ => anyhow::bail!("the controller answered a plan with another message"),
         };
         if reply.status != Status::Ok {
             anyhow::bail!(
