@@ -11,6 +11,7 @@ pub mod cli;
 pub mod data;
 pub mod eval;
 pub mod exact;
+pub mod link;
 pub mod plot;
 pub mod ppo;
 pub mod problem;

@@ -13,8 +13,8 @@ use sapo_core::controller::{
 use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
 use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
 use sapo_core::msg::{
-    PlanReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule, REPLY_MAX_SIZE,
-    REQUEST_MAX_SIZE,
+    MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule,
+    REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
 use sapo_core::plant::Plant;
 use sapo_core::policy::Greedy;
@@ -483,4 +483,77 @@ fn weights_bound_to_another_surrogate_are_refused_and_info_names_the_model() {
         (info.plant, info.weights, info.weights_plant),
         (0xAA, 0xBB, 0xAA)
     );
+}
+
+#[test]
+fn a_measurement_flags_a_dead_actuator_and_the_re_plan_goes_without_it() {
+    let (u, _, _) = plant_data();
+    let plant = Plant::new(N, M, &u, &[-1000.0; M], &[1000.0; M]).unwrap();
+    let mut mem = Box::new(ControllerMemory::new());
+    let mut c = Controller::new(plant, None, &mut mem).unwrap();
+    let psi = psi();
+    let mut bank = Bank::default();
+    let plan = c.handle_request(
+        &request(5, StopRule::Count(3), 0, &psi),
+        &mut bank,
+        &mut NoClock,
+    );
+    assert_eq!(plan.status, Status::Ok);
+    // The measurement of an unknown plan is refused and zeroes the bank.
+    let meas = |id: u32, plan: u32, g: &[f32]| MeasureRequest {
+        id,
+        plan,
+        psi: heapless::Vec::from_slice(g).unwrap(),
+    };
+    let r = c.handle_measure(&meas(6, 99, &psi), &mut Bank::default(), &mut NoClock);
+    assert_eq!((r.status, r.detail), (Status::BadRequest, 2));
+    let plan = c.handle_request(
+        &request(5, StopRule::Count(3), 0, &psi),
+        &mut bank,
+        &mut NoClock,
+    );
+    // The plant as delivered: the plan's first actuator is dead.
+    let dead = plan.chosen[0] as usize;
+    let mut after = psi.clone();
+    for (&e, &f) in plan.chosen.iter().zip(&plan.forces) {
+        if e as usize != dead {
+            for i in 0..N {
+                after[i] += u[e as usize * N + i] * f;
+            }
+        }
+    }
+    let r = c.handle_measure(&meas(7, 5, &after), &mut bank, &mut NoClock);
+    assert_eq!(r.status, Status::Ok);
+    assert_eq!(r.flagged.as_slice(), &[dead as u8]);
+    assert!(
+        r.delivered[0].abs() < 1.0,
+        "a dead actuator delivers ~0: {:?}",
+        r.delivered
+    );
+    let re = r.replan.unwrap();
+    assert_eq!(re.status, Status::Ok);
+    assert_eq!(re.id, 7);
+    assert_eq!(re.chosen.len(), 3);
+    assert!(!re.chosen.contains(&(dead as u8)));
+    assert_eq!(
+        bank.forces[dead], 0.0,
+        "the dead actuator is commanded to zero"
+    );
+    // A measurement that matches the re-plan's prediction flags nothing.
+    let mut after2 = psi.clone();
+    for (&e, &f) in re.chosen.iter().zip(&re.forces) {
+        for i in 0..N {
+            after2[i] += u[e as usize * N + i] * f;
+        }
+    }
+    let r2 = c.handle_measure(&meas(8, 7, &after2), &mut bank, &mut NoClock);
+    assert_eq!(r2.status, Status::Ok);
+    assert!(r2.flagged.is_empty(), "{:?}", r2.flagged);
+    assert!(r2.replan.is_none());
+    // A NaN in the measurement: refused, every actuator at zero.
+    after2[3] = f32::NAN;
+    let z = bank.zeroed;
+    let r3 = c.handle_measure(&meas(9, 7, &after2), &mut bank, &mut NoClock);
+    assert_eq!((r3.status, r3.detail), (Status::BadMeasurement, 3));
+    assert_eq!(bank.zeroed, z + 1);
 }

@@ -453,26 +453,122 @@ pub struct FaultRow {
     pub mean_mg_exact: Option<f64>,
 }
 
-/// The fault matrix: every pair clean (no fault, no noise), with measurement noise of
-/// `noise_std` only, with one dead actuator and with one actuator stuck at a wrong force,
-/// all in closed loop. The faulty actuator is the plan's actuator with the largest |force|
-/// in the clean run; stuck means it delivers its clean force moved 400 lbf towards zero and
-/// beyond (`F - 400 sign F`, within the bounds) whatever it is commanded. With `exact`, the
-/// certified optimum without the faulty actuator (count stop only) is the reference.
-pub fn fault_matrix(
+/// Answers one request: the controller in this process ([`fault_matrix`]) or over a link
+/// (the QEMU image in `tests/tests/qemu_controller.rs`).
+pub type Call<'a> = dyn FnMut(&Request) -> Result<Reply, SimError> + 'a;
+
+/// One closed-loop run of [`closed_loop`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct LoopResult {
+    /// The plan's actuators and forces.
+    pub actuators: Vec<u8>,
+    /// Its forces (lbf), in the order of `actuators`.
+    pub forces: Vec<f64>,
+    /// The actuators the controller flagged from the measured gap.
+    pub flagged: Vec<u8>,
+    /// The re-plan's actuators (empty without one).
+    pub replan: Vec<u8>,
+    /// True MG with the plan as delivered.
+    pub mg_open: f64,
+    /// True MG after the closed loop (the re-plan as delivered, or the plan).
+    pub mg_closed: f64,
+}
+
+/// What the plant delivers of the commanded `chosen` / `forces` (all others commanded 0).
+fn delivered(m: usize, chosen: &[u8], forces: &[f32], fault: Option<Fault>) -> Vec<f64> {
+    let mut bank = PlantBank::new(fault);
+    for j in 0..m {
+        let f = chosen
+            .iter()
+            .position(|&e| e as usize == j)
+            .map_or(0.0, |i| forces[i]);
+        let _ = bank.command(j, f);
+    }
+    bank.delivered[..m].iter().map(|&f| f as f64).collect()
+}
+
+/// One pair in closed loop through `call`: the gap (with noise) as a plan request, the plant
+/// delivers the commanded forces (with the fault), the gap measured then (with fresh noise)
+/// as a measure request, and the re-plan delivered. The noise is drawn from `seed` alone, so
+/// two controllers given the same `seed` see the same gaps.
+pub fn closed_loop(
+    call: &mut Call<'_>,
+    s: &Surrogate,
+    pair: &Pair,
+    cfg: &SimConfig,
+    id: u32,
+) -> Result<LoopResult, SimError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let noise =
+        Normal::new(0.0, cfg.noise_std.max(0.0)).map_err(|e| SimError::Setup(e.to_string()))?;
+    let mut noisy = |v: &[f64]| -> Vec<f32> {
+        v.iter()
+            .map(|&x| {
+                (x + if cfg.noise_std > 0.0 {
+                    noise.sample(&mut rng)
+                } else {
+                    0.0
+                }) as f32
+            })
+            .collect()
+    };
+    let psi = noisy(&pair.psi);
+    let req = PlanRequest::new(id, cfg.stop, cfg.check_top, &psi)
+        .ok_or_else(|| SimError::Setup("gap longer than N_MAX".into()))?;
+    let Reply::Plan(plan) = call(&Request::Plan(req))? else {
+        return Err(SimError::Link("not a plan reply".into()));
+    };
+    if plan.status != Status::Ok {
+        return Err(SimError::Link(format!("plan refused: {}", plan.status)));
+    }
+    let f = delivered(s.m, &plan.chosen, &plan.forces, cfg.fault);
+    let delta = s.apply(&pair.psi, &f);
+    let mg_open = Metrics::of(&delta).mg;
+    let meas = MeasureRequest {
+        id: id + 1,
+        plan: id,
+        psi: heapless::Vec::from_slice(&noisy(&delta))
+            .map_err(|_| SimError::Setup("gap longer than N_MAX".into()))?,
+    };
+    let Reply::Measure(mr) = call(&Request::Measure(meas))? else {
+        return Err(SimError::Link("not a measure reply".into()));
+    };
+    if mr.status != Status::Ok {
+        return Err(SimError::Link(format!("measure refused: {}", mr.status)));
+    }
+    let (replan, mg_closed) = match &mr.replan {
+        Some(p) => {
+            let f2 = delivered(s.m, &p.chosen, &p.forces, cfg.fault);
+            (p.chosen.to_vec(), Metrics::of(&s.apply(&pair.psi, &f2)).mg)
+        }
+        None => (Vec::new(), mg_open),
+    };
+    Ok(LoopResult {
+        actuators: plan.chosen.to_vec(),
+        forces: plan.forces.iter().map(|&v| v as f64).collect(),
+        flagged: mr.flagged.to_vec(),
+        replan,
+        mg_open,
+        mg_closed,
+    })
+}
+
+/// The fault matrix through `call`: every pair clean (no fault, no noise), with measurement
+/// noise of `noise_std` only, with one dead actuator and with one actuator stuck at a wrong
+/// force, all in closed loop ([`closed_loop`]; seed `base.seed + pair index`). The faulty
+/// actuator is the plan's actuator with the largest |force| in the clean run; stuck means it
+/// delivers its clean force moved 400 lbf towards zero and beyond (`F - 400 sign F`, within
+/// the bounds) whatever it is commanded. With `exact`, the certified optimum without the
+/// faulty actuator (its delivered force kept; count stop only) is the reference. Returns the
+/// rows and every run (pair by pair, in the row order).
+pub fn fault_matrix_via(
+    call: &mut Call<'_>,
     surrogate: &Surrogate,
-    weights: Option<&[u8]>,
     pairs: &[&Pair],
     base: &SimConfig,
     noise_std: f64,
     exact: bool,
-) -> Result<Vec<FaultRow>, SimError> {
-    let cfg = |fault, noise| SimConfig {
-        fault,
-        noise_std: noise,
-        closed_loop: true,
-        ..base.clone()
-    };
+) -> Result<(Vec<FaultRow>, Vec<LoopResult>), SimError> {
     let mut rows: Vec<FaultRow> = ["clean", "noise", "dead", "stuck"]
         .iter()
         .map(|c| FaultRow {
@@ -492,11 +588,18 @@ pub fn fault_matrix(
     let p64 = surrogate
         .plant()
         .map_err(|e| SimError::Setup(e.to_string()))?;
-    for pair in pairs {
-        let one = [*pair];
-        let clean = run(surrogate, weights, None, &one, &cfg(None, 0.0))?;
-        let c = &clean[0];
-        let Some((pos, _)) = c
+    let mut runs = Vec::new();
+    for (k, pair) in pairs.iter().enumerate() {
+        let cfg = |fault, noise| SimConfig {
+            fault,
+            noise_std: noise,
+            closed_loop: true,
+            seed: base.seed + k as u64,
+            ..base.clone()
+        };
+        let id = 10 * k as u32 + 1;
+        let clean = closed_loop(call, surrogate, pair, &cfg(None, 0.0), id)?;
+        let Some((pos, _)) = clean
             .forces
             .iter()
             .enumerate()
@@ -504,16 +607,25 @@ pub fn fault_matrix(
         else {
             continue;
         };
-        let (j, fj) = (c.actuators[pos] as usize, c.forces[pos]);
+        let (j, fj) = (clean.actuators[pos] as usize, clean.forces[pos]);
         let stuck = (fj - 400.0 * fj.signum()).clamp(surrogate.lo[j], surrogate.hi[j]);
         let cases = [
-            (None, 0.0, None),
             (None, noise_std, None),
             (Some(Fault::Dead(j)), 0.0, Some(0.0)),
             (Some(Fault::Stuck(j, stuck as f32)), 0.0, Some(stuck)),
         ];
-        for (row, (fault, noise, delivered)) in rows.iter_mut().zip(cases) {
-            let r = &run(surrogate, weights, None, &one, &cfg(fault, noise))?[0];
+        let mut results = vec![(None, None, clean)];
+        for (i, (fault, noise, d)) in cases.into_iter().enumerate() {
+            let r = closed_loop(
+                call,
+                surrogate,
+                pair,
+                &cfg(fault, noise),
+                id + 2 * (i as u32 + 1),
+            )?;
+            results.push((fault, d, r));
+        }
+        for (row, (fault, d, r)) in rows.iter_mut().zip(results) {
             row.runs += 1;
             if fault.is_some() && r.flagged.contains(&(j as u8)) {
                 row.detected += 1;
@@ -524,13 +636,14 @@ pub fn fault_matrix(
             {
                 row.false_alarms += 1;
             }
-            row.mean_mg_open += r.mg_achieved;
-            row.mean_mg_closed += r.mg_replan.unwrap_or(r.mg_achieved);
+            row.mean_mg_open += r.mg_open;
+            row.mean_mg_closed += r.mg_closed;
             if let (Some(acc), Some(f), StopRule::Count(count)) =
-                (row.mean_mg_exact.as_mut(), delivered, base.stop)
+                (row.mean_mg_exact.as_mut(), d, base.stop)
             {
                 *acc += exact_without(&p64, surrogate, &pair.psi, j, f, count)?;
             }
+            runs.push(r);
         }
     }
     for row in &mut rows {
@@ -541,7 +654,45 @@ pub fn fault_matrix(
             *e /= k;
         }
     }
-    Ok(rows)
+    Ok((rows, runs))
+}
+
+/// [`fault_matrix_via`] with the controller (the firmware's code) in this process, for
+/// `surrogate` with the weight blob `weights` (None = greedy).
+pub fn fault_matrix(
+    surrogate: &Surrogate,
+    weights: Option<&[u8]>,
+    pairs: &[&Pair],
+    base: &SimConfig,
+    noise_std: f64,
+    exact: bool,
+) -> Result<(Vec<FaultRow>, Vec<LoopResult>), SimError> {
+    let sb =
+        sapo::quant::surrogate_blob(surrogate).map_err(|e| SimError::Setup(format!("{e:#}")))?;
+    let mut words = vec![0u32; sb.len().div_ceil(4)];
+    for (i, b) in sb.iter().enumerate() {
+        words[i / 4] |= (*b as u32) << (8 * (i % 4));
+    }
+    // SAFETY: u8 has no alignment or validity requirements; sb.len() <= 4 * words.len().
+    let aligned = unsafe { std::slice::from_raw_parts(words.as_ptr() as *const u8, sb.len()) };
+    let sv = parse_surrogate(aligned).map_err(|e| SimError::Setup(e.to_string()))?;
+    let plant = sv.plant().map_err(|e| SimError::Setup(e.to_string()))?;
+    let net = match weights {
+        Some(w) => Some(parse_qnet(w).map_err(|e| SimError::Setup(e.to_string()))?),
+        None => None,
+    };
+    let mut mem = Box::new(ControllerMemory::new());
+    let mut ctrl =
+        Controller::new(plant, net, &mut mem).map_err(|e| SimError::Setup(e.to_string()))?;
+    let mut bank = PlantBank::new(None);
+    let mut call = |req: &Request| -> Result<Reply, SimError> {
+        Ok(match req {
+            Request::Plan(p) => Reply::Plan(ctrl.handle_request(p, &mut bank, &mut NoClock)),
+            Request::Measure(m) => Reply::Measure(ctrl.handle_measure(m, &mut bank, &mut NoClock)),
+            Request::Info { id } => Reply::Info(ctrl.info(*id)),
+        })
+    };
+    fault_matrix_via(&mut call, surrogate, pairs, base, noise_std, exact)
 }
 
 /// The certified optimum of `count` actuators without actuator `j`, which delivers `f`.

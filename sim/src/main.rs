@@ -116,7 +116,7 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
     let pairs = inst.pairs_of(Some(sapo::Split::Test));
     if args.fault_matrix {
         let noise = if args.noise > 0.0 { args.noise } else { 5e-4 };
-        let rows = sim::fault_matrix(s, blob.as_deref(), &pairs, &cfg, noise, args.exact)?;
+        let (rows, _) = sim::fault_matrix(s, blob.as_deref(), &pairs, &cfg, noise, args.exact)?;
         println!(
             "{:<6} {:>5} {:>9} {:>12} {:>10} {:>12} {:>10}",
             "case", "runs", "detected", "false alarm", "MG open", "MG re-plan", "MG exact"

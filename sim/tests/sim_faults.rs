@@ -95,3 +95,39 @@ fn controller_loop_with_and_without_faults() {
         assert!((r.mg_achieved - r.mg_predicted).abs() < 0.01, "{r:?}");
     }
 }
+
+#[test]
+fn the_fault_matrix_detects_dead_and_stuck_actuators_and_re_plans_without_them() {
+    let inst = sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default()).unwrap();
+    let s = &inst.surrogate;
+    let pairs = inst.pairs_of(Some(sapo::Split::Test));
+    let base = SimConfig {
+        stop: StopRule::Count(8),
+        ..SimConfig::default()
+    };
+    // Greedy (no weights): every candidate LP-checked.
+    let (rows, runs) = sim::fault_matrix(s, None, &pairs[..10], &base, 5e-4, true).unwrap();
+    let by = |c: &str| rows.iter().find(|r| r.case == c).unwrap().clone();
+    let (clean, noise, dead, stuck) = (by("clean"), by("noise"), by("dead"), by("stuck"));
+    for r in [&clean, &noise, &dead, &stuck] {
+        assert_eq!(r.runs, 10, "{r:?}");
+        assert_eq!(r.false_alarms, 0, "{r:?}");
+    }
+    assert_eq!((clean.detected, noise.detected), (0, 0));
+    assert_eq!((dead.detected, stuck.detected), (10, 10));
+    // Without a fault the closed loop changes nothing.
+    assert_eq!(clean.mean_mg_closed, clean.mean_mg_open);
+    assert_eq!(noise.mean_mg_closed, noise.mean_mg_open);
+    // The re-plan recovers most of what the fault cost, and cannot beat the exact optimum
+    // without the faulty actuator.
+    for r in [&dead, &stuck] {
+        let exact = r.mean_mg_exact.unwrap();
+        assert!(r.mean_mg_closed < 0.25 * r.mean_mg_open, "{r:?}");
+        assert!(exact <= r.mean_mg_closed * (1.0 + 1e-6), "{r:?}");
+        assert!(r.mean_mg_closed <= 3.0 * exact, "{r:?}");
+    }
+    // The re-plans never use a flagged actuator.
+    for r in &runs {
+        assert!(r.replan.iter().all(|e| !r.flagged.contains(e)), "{r:?}");
+    }
+}
