@@ -113,7 +113,7 @@ mod app {
     use board::uart::{cmsdk, CmsdkUart, Mmio};
     use core::fmt::Write;
     use cortex_m_rt::{entry, exception, ExceptionFrame};
-    use sapo_core::controller::{ActuatorBank, Clock, Controller, ControllerMemory, Stats};
+    use sapo_core::controller::{ActuatorBank, Clock, Controller, ControllerMemory, Link, Stats};
     use sapo_core::msg::{PlanReply, PlanRequest, Reply, Status, StopRule};
     use sapo_core::qnet::{kernel, QScratch};
     use sapo_core::real::Real;
@@ -121,6 +121,10 @@ mod app {
 
     /// The controller's working memory (about 70 KB): a zero-initialised static in `.bss`.
     static mut MEMORY: ControllerMemory = ControllerMemory::new();
+
+    /// The console callback of the link loop, as one type for both modes (one copy of
+    /// `Controller::poll` in flash).
+    type OnReply<'a> = dyn FnMut(&Reply, Stats, &mut RecordingBank) + 'a;
 
     /// Nominal core clock of the target (STM32F407).
     const CORE_HZ: f64 = 168.0e6;
@@ -224,6 +228,8 @@ mod app {
     }
 
     /// Serves request frames on UART0 until QEMU is stopped (the host ends the run).
+    // Not inlined into `main`: its locals must not sit on the stack of every mode.
+    #[inline(never)]
     fn serve_uart(
         ctrl: &mut Controller<'_>,
         bank: &mut RecordingBank,
@@ -245,9 +251,14 @@ mod app {
             Err(_) => return false,
         };
         loop {
-            let r = ctrl.poll(&mut uart, bank, counter, |reply, st, bank| {
-                report_any(&mut console, reply, st, bank)
-            });
+            // Through `dyn Link`: one copy of the link loop for both modes.
+            let link: &mut dyn Link = &mut uart;
+            let mut cb = |reply: &Reply, st: Stats, bank: &mut RecordingBank| {
+                report_any(&mut console, reply, st, bank);
+                let (used, avail) = stack::peak();
+                let _ = writeln!(console, "  stack: peak {used} of {avail} bytes");
+            };
+            let r = ctrl.poll(link, bank, counter, &mut cb as &mut OnReply);
             if r.is_err() {
                 let _ = writeln!(out, "link write failed");
                 bank.zero_all();
@@ -268,7 +279,7 @@ mod app {
             Reply::Measure(r) => {
                 let _ = write!(
                     out,
-                    "measure id={} status={} detail={} sigma={:.2e} max_residual={:.6} flagged=[",
+                    "measure id={} status={} detail={} sigma={:.6} max_residual={:.6} flagged=[",
                     r.id, r.status, r.detail, r.sigma, r.max_residual
                 );
                 for (i, (j, f)) in r.flagged.iter().zip(&r.delivered).enumerate() {
@@ -319,6 +330,8 @@ mod app {
         let _ = writeln!(out, "]");
     }
 
+    // Not inlined into `main`: its locals must not sit on the stack of every mode.
+    #[inline(never)]
     fn serve(
         ctrl: &mut Controller<'_>,
         bank: &mut RecordingBank,
@@ -349,9 +362,15 @@ mod app {
             Ok(f) => f,
             Err(_) => return false,
         };
-        let r = ctrl.poll(&mut link, bank, counter, |reply, st, bank| {
+        let mut cb = |reply: &Reply, st: Stats, bank: &mut RecordingBank| {
             report_any(&mut console, reply, st, bank)
-        });
+        };
+        let r = ctrl.poll(
+            &mut link as &mut dyn Link,
+            bank,
+            counter,
+            &mut cb as &mut OnReply,
+        );
         match r {
             Ok(n) => {
                 let _ = writeln!(out, "served {n} requests ({} bytes in)", link.read);
@@ -370,6 +389,8 @@ mod app {
     /// The LP's f32 kernels ([`Real::mul_add1`], [`Real::mul_add4`]; assembly on this
     /// target) against the scalar loop `o = o + s x` one column after another, bit for bit,
     /// over lengths around the 4-element blocks and values spanning many binades.
+    // Not inlined into `main`: its locals must not sit on the stack of every mode.
+    #[inline(never)]
     fn fpu_kernel_check() -> (u32, u32) {
         let mut bits = xorshift(0x9E37_79B9);
         let mut next = || {
@@ -427,6 +448,8 @@ mod app {
         }
     }
 
+    // Not inlined into `main`: its locals must not sit on the stack of every mode.
+    #[inline(never)]
     fn kernel_check() -> (u32, u32) {
         let mut next = xorshift(0x2545_F491);
         let mut x = [0i16; 360];
@@ -465,6 +488,8 @@ mod app {
         (cases, bad)
     }
 
+    // Not inlined into `main`: its locals must not sit on the stack of every mode.
+    #[inline(never)]
     fn self_check(
         ctrl: &mut Controller<'_>,
         bank: &mut RecordingBank,

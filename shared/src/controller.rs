@@ -198,9 +198,9 @@ pub struct ControllerMemory {
     rx: FrameAccumulator<REQUEST_FRAME_LEN>,
     tx: [u8; REPLY_FRAME_LEN],
     enc: [u8; REPLY_MAX_SIZE],
+    /// The predicted gap of a plan; after a request, that of the last applied plan (the
+    /// closed loop's reference); scratch of the measure path.
     delta: [f32; N_MAX],
-    /// The gap predicted after the last applied plan (the closed loop's reference).
-    pred: [f32; N_MAX],
 }
 
 impl fmt::Debug for ControllerMemory {
@@ -227,7 +227,6 @@ impl ControllerMemory {
             tx: [0; REPLY_FRAME_LEN],
             enc: [0; REPLY_MAX_SIZE],
             delta: [0.0; N_MAX],
-            pred: [0.0; N_MAX],
         }
     }
 }
@@ -383,7 +382,7 @@ impl<'m> Controller<'m> {
     /// Reads every available byte from `link`, handles each complete frame and writes a reply
     /// frame per frame; `on_reply` sees every reply, the request's [`Stats`] and the bank
     /// before the reply is sent. Returns the number of replies sent.
-    pub fn poll<L: Link, B: ActuatorBank, C: Clock, F: FnMut(&Reply, Stats, &mut B)>(
+    pub fn poll<L: Link + ?Sized, B: ActuatorBank, C: Clock, F: FnMut(&Reply, Stats, &mut B)>(
         &mut self,
         link: &mut L,
         bank: &mut B,
@@ -407,7 +406,7 @@ impl<'m> Controller<'m> {
                     Feed::Oversize { consumed } => (consumed, Some(Err(FrameError::Oversize))),
                 };
                 rest = &rest[consumed.min(rest.len())..];
-                if let Some(d) = decoded {
+                if let Some(d) = &decoded {
                     let reply = self.dispatch(d, bank, clock);
                     on_reply(&reply, self.stats, bank);
                     self.send(&reply, link)?;
@@ -419,19 +418,22 @@ impl<'m> Controller<'m> {
 
     /// Answers one decoded (or undecodable) request. A frame that does not decode zeroes
     /// every actuator (the safety rule); an info request commands nothing.
+    ///
+    /// By reference: a request carries up to 2 KB of gap, and every copy of it would be
+    /// controller stack.
     fn dispatch<B: ActuatorBank, C: Clock>(
         &mut self,
-        decoded: Result<Request, FrameError>,
+        decoded: &Result<Request, FrameError>,
         bank: &mut B,
         clock: &mut C,
     ) -> Reply {
         match decoded {
-            Ok(Request::Plan(req)) => Reply::Plan(self.handle_request(&req, bank, clock)),
+            Ok(Request::Plan(req)) => Reply::Plan(self.handle_request(req, bank, clock)),
             Ok(Request::Info { id }) => {
                 self.stats = Stats::default();
-                Reply::Info(self.info(id))
+                Reply::Info(self.info(*id))
             }
-            Ok(Request::Measure(req)) => Reply::Measure(self.handle_measure(&req, bank, clock)),
+            Ok(Request::Measure(req)) => Reply::Measure(self.handle_measure(req, bank, clock)),
             Err(_) => {
                 self.stats = Stats::default();
                 bank.zero_all();
@@ -448,7 +450,7 @@ impl<'m> Controller<'m> {
         clock: &mut C,
     ) -> Reply {
         let decoded = decode_msg::<Request>(frame);
-        self.dispatch(decoded, bank, clock)
+        self.dispatch(&decoded, bank, clock)
     }
 
     /// Encodes `reply` as a frame into the controller's buffer and returns it.
@@ -461,7 +463,7 @@ impl<'m> Controller<'m> {
         }
     }
 
-    fn send<L: Link>(&mut self, reply: &Reply, link: &mut L) -> Result<(), LinkError> {
+    fn send<L: Link + ?Sized>(&mut self, reply: &Reply, link: &mut L) -> Result<(), LinkError> {
         let frame = self.encode_reply(reply);
         if frame.is_empty() {
             return Err(LinkError);
@@ -469,7 +471,9 @@ impl<'m> Controller<'m> {
         link.write(frame)
     }
 
-    /// Handles one decoded request: validate, plan, check, command, reply.
+    /// Handles one decoded request: validate, plan, check, command, reply. Never inlined into
+    /// the link loop, so that the episode's stack is not part of every other message's.
+    #[inline(never)]
     pub fn handle_request<B: ActuatorBank, C: Clock>(
         &mut self,
         req: &PlanRequest,
@@ -505,7 +509,7 @@ impl<'m> Controller<'m> {
             StopRule::Spec { mg, max } => Stop::Spec { mg, max },
         };
         self.plant
-            .apply(req.psi.as_slice(), &forces[..m], &mut self.mem.pred[..n]);
+            .apply(req.psi.as_slice(), &forces[..m], &mut self.mem.delta[..n]);
         self.last = Some(LastPlan {
             id: reply.id,
             forces,
@@ -517,6 +521,7 @@ impl<'m> Controller<'m> {
     /// Handles a measurement of the last applied plan: fits the residual, flags the
     /// actuators that did not act ([`crate::residual`]) and, if any, re-plans without them
     /// and commands the re-plan. Any failure zeroes every actuator.
+    #[inline(never)]
     pub fn handle_measure<B: ActuatorBank, C: Clock>(
         &mut self,
         req: &MeasureRequest,
@@ -537,6 +542,8 @@ impl<'m> Controller<'m> {
         reply
     }
 
+    // Never inlined into the dispatch: the measure path's stack stays off the plan path's.
+    #[inline(never)]
     fn measure<B: ActuatorBank, C: Clock>(
         &mut self,
         req: &MeasureRequest,
@@ -555,9 +562,10 @@ impl<'m> Controller<'m> {
         if let Some(i) = psi.iter().position(|v| !v.is_finite()) {
             return Err(Failure(Status::BadMeasurement, i as u32));
         }
-        let ControllerMemory { delta, pred, .. } = &mut *self.mem;
-        for ((r, &a), &p) in delta[..n].iter_mut().zip(psi).zip(pred[..n].iter()) {
-            *r = a - p;
+        // The residual, in place of the prediction.
+        let delta = &mut self.mem.delta;
+        for (r, &a) in delta[..n].iter_mut().zip(psi) {
+            *r = a - *r;
         }
         let fit = crate::residual::force_errors(&self.plant, &delta[..n])
             .map_err(|_| Failure(Status::Lp, 6))?;
@@ -591,6 +599,7 @@ impl<'m> Controller<'m> {
 
     /// The episode on the base gap in `mem.delta` without the actuators of `exclude`, then
     /// the bounds check and the commands (as for a plan request).
+    #[inline(never)]
     fn replan<B: ActuatorBank, C: Clock>(
         &mut self,
         id: u32,
@@ -622,7 +631,6 @@ impl<'m> Controller<'m> {
             ws,
             policy: bufs,
             delta,
-            pred,
             ..
         } = &mut **mem;
         let psi = &delta[..n];
@@ -678,9 +686,16 @@ impl<'m> Controller<'m> {
             }
             forces[j] = f;
         }
-        plant.apply(psi, &forces[..m], &mut pred[..n]);
-        let mg_after = pred[..n].iter().fold(0f32, |a, v| a.max(v.abs()));
         let mg_before = psi.iter().fold(0f32, |a, v| a.max(v.abs()));
+        // The prediction in place of the base gap: delta += U F.
+        for (j, &f) in forces.iter().enumerate().take(m) {
+            if f != 0.0 {
+                for (d, &u) in delta[..n].iter_mut().zip(plant.column(j)) {
+                    *d += u * f;
+                }
+            }
+        }
+        let mg_after = delta[..n].iter().fold(0f32, |a, v| a.max(v.abs()));
         for (j, &f) in forces.iter().enumerate().take(m) {
             if let Err(fault) = bank.command(j, f) {
                 return Err(Failure(Status::Actuator, fault.actuator as u32));

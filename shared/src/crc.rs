@@ -24,8 +24,9 @@
 
 /// CRC-32/ISO-HDLC (the IEEE polynomial) from the catalogue.
 static CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
-/// CRC-64/XZ from the catalogue.
-static CRC64: crc::Crc<u64> = crc::Crc::<u64>::new(&crc::CRC_64_XZ);
+/// CRC-64/XZ from the catalogue, bit by bit (no 2 KB table in flash: the controller computes
+/// one fingerprint at boot, ~8 ms for a 26 KB surrogate at 168 MHz).
+static CRC64: crc::Crc<u64, crc::NoTable> = crc::Crc::<u64, crc::NoTable>::new(&crc::CRC_64_XZ);
 
 /// An incremental CRC-32 (IEEE) computation.
 #[derive(Clone)]

@@ -44,6 +44,8 @@ pub struct ForceErrors {
 pub struct Singular;
 
 /// Fits the residual `r` (length n) over the plant's actuators (see the module docs).
+/// Never inlined: its ~3 KB of locals must only be on the stack while it runs.
+#[inline(never)]
 pub fn force_errors(plant: &Plant<'_, f32>, r: &[f32]) -> Result<ForceErrors, Singular> {
     let (n, m) = (plant.n(), plant.m());
     let mut g = [[0f64; M_MAX]; M_MAX];
@@ -58,20 +60,22 @@ pub fn force_errors(plant: &Plant<'_, f32>, r: &[f32]) -> Result<ForceErrors, Si
             g[k][j] = s;
         }
     }
-    // Cholesky G = L L^T in place (lower triangle).
-    let mut l = [[0f64; M_MAX]; M_MAX];
+    // Cholesky G = L L^T in place: L overwrites the lower triangle of G (the Gram matrix is
+    // 2.6 KB of stack; one copy only, the controller's stack is tight).
+    let l = &mut g;
     for j in 0..m {
-        let mut d = g[j][j];
+        let gjj = l[j][j];
+        let mut d = gjj;
         for k in 0..j {
             d -= l[j][k] * l[j][k];
         }
-        if !(d > 1e-12 * g[j][j]) || !(d > 0.0) {
+        if !(d > 1e-12 * gjj) || !(d > 0.0) {
             return Err(Singular);
         }
         let dj = libm::sqrt(d);
         l[j][j] = dj;
         for i in j + 1..m {
-            let mut s = g[i][j];
+            let mut s = l[i][j];
             for k in 0..j {
                 s -= l[i][k] * l[j][k];
             }

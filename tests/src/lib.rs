@@ -62,6 +62,15 @@ pub fn elf_sizes(bytes: &[u8]) -> (u64, u64) {
 }
 
 pub fn build_firmware(model: Option<&Path>, target_dir: &Path) -> Option<PathBuf> {
+    build_firmware_with(model, target_dir, &[])
+}
+
+/// [`build_firmware`] with extra cargo arguments (e.g. `--features stm32f407`).
+pub fn build_firmware_with(
+    model: Option<&Path>,
+    target_dir: &Path,
+    extra: &[&str],
+) -> Option<PathBuf> {
     let mut cmd = Command::new(env!("CARGO"));
     if let Some(m) = model {
         cmd.env("SAPO_FIRMWARE_MODEL", m);
@@ -78,6 +87,7 @@ pub fn build_firmware(model: Option<&Path>, target_dir: &Path) -> Option<PathBuf
             "--target-dir",
         ])
         .arg(target_dir)
+        .args(extra)
         .status()
         .ok()?;
     if !status.success() {

@@ -1,7 +1,10 @@
 //! `sapo controller` against the controller image in QEMU, over the image's emulated UART
 //! (CMSDK UART0 of `mps2-an386` on a unix socket): `info`, then `plan` for all 30 real test
 //! pairs at M = 10, checked against the same controller on the desktop (same actuators in the
-//! same order, MG to 1e-4 relative); and an image whose weights are bound to another
+//! same order, MG to 1e-4 relative); the fault matrix in closed loop over the UART (30 pairs
+//! x {clean, noise, one dead actuator, one stuck}: detection, false alarms, MG after the
+//! re-plan against the exact optimum without the faulty actuator), equal to the desktop's;
+//! and an image whose weights are bound to another
 //! surrogate, which refuses to boot a controller (every actuator at zero, every request
 //! answered `NoModel`).
 //!
@@ -169,6 +172,60 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
         report["mean"]["mg"].as_f64().unwrap()
     );
 
+    // The fault matrix through the image's UART (the closed loop: plan, the plant delivers
+    // with the fault, measure, re-plan), against the same matrix with the controller on the
+    // desktop: the same flags and re-plans, the same MG.
+    let base = sim::SimConfig::default(); // M = 10, plain policy
+    let mut client =
+        sapo::link::Client::qemu(&elf, None, std::time::Duration::from_secs(60)).unwrap();
+    let mut call = |req: &sapo_core::msg::Request| {
+        client
+            .call(req)
+            .map_err(|e| sim::SimError::Link(format!("{e:#}")))
+    };
+    let (rows, runs) = sim::fault_matrix_via(&mut call, s, &pairs, &base, 5e-4, true).unwrap();
+    drop(client);
+    let (want_rows, want_runs) =
+        sim::fault_matrix(s, Some(&wb), &pairs, &base, 5e-4, false).unwrap();
+    eprintln!("fault matrix over the emulated UART (30 real test pairs, M = 10, trained agent):");
+    eprintln!(
+        "case   runs detected false-alarms   MG open  MG re-plan  MG exact w/o the faulty actuator"
+    );
+    for r in &rows {
+        eprintln!(
+            "{:<6} {:>4} {:>8} {:>12} {:>9.5} {:>11.5} {:>9}",
+            r.case,
+            r.runs,
+            r.detected,
+            r.false_alarms,
+            r.mean_mg_open,
+            r.mean_mg_closed,
+            r.mean_mg_exact.map_or("-".into(), |v| format!("{v:.5}"))
+        );
+    }
+    assert_eq!(runs.len(), want_runs.len());
+    for (g, w) in runs.iter().zip(&want_runs) {
+        assert_eq!(
+            (&g.actuators, &g.flagged, &g.replan),
+            (&w.actuators, &w.flagged, &w.replan)
+        );
+        assert!((g.mg_closed - w.mg_closed).abs() <= 1e-4 * w.mg_closed.max(1e-12));
+    }
+    for (g, w) in rows.iter().zip(&want_rows) {
+        assert_eq!(
+            (g.runs, g.detected, g.false_alarms),
+            (w.runs, w.detected, w.false_alarms)
+        );
+    }
+    let by = |c: &str| rows.iter().find(|r| r.case == c).unwrap();
+    assert_eq!((by("clean").false_alarms, by("noise").false_alarms), (0, 0));
+    for c in ["dead", "stuck"] {
+        let r = by(c);
+        assert_eq!((r.runs, r.detected, r.false_alarms), (30, 30, 0), "{r:?}");
+        assert!(r.mean_mg_closed < 0.1 * r.mean_mg_open, "{r:?}");
+        assert!(r.mean_mg_exact.unwrap() <= r.mean_mg_closed, "{r:?}");
+    }
+
     // Weights bound to another surrogate (the committed built-in ones) beside the real
     // surrogate: the image refuses to make a controller and keeps every actuator at zero.
     std::fs::copy(
@@ -197,5 +254,51 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
         .arg("info"));
     assert_eq!(code, Some(1), "{err}");
     assert!(err.contains("no model"), "{err}");
+    std::fs::remove_dir_all(&model).unwrap();
+}
+
+/// The STM32F407 image (USART2 link, no semihosting) with the largest model, the trained
+/// M = 10 agent on the real surrogate, fits the budget: flash (vector table, code, read-only
+/// data: the ELF's allocated PROGBITS sections) <= 256 KiB, static RAM (.data, .bss) <= 96 KiB.
+#[test]
+fn the_stm32f407_image_fits_flash_and_ram() {
+    let Some(data) = data_dir() else { return };
+    let inst = sapo::data::load_dataset(&data, None).unwrap();
+    let s = &inst.surrogate;
+    let net = FloatNet::load(&root().join("models/sapo-rl-m10.safetensors")).unwrap();
+    let wb = export_blob(
+        &net,
+        s,
+        &inst.training_pairings(),
+        CALIBRATION_STATES,
+        Rounding::default(),
+    )
+    .unwrap()
+    .blob;
+    let model = std::env::temp_dir().join(format!("sapo-stm32-model-{}", std::process::id()));
+    std::fs::create_dir_all(&model).unwrap();
+    std::fs::write(model.join("weights.bin"), &wb).unwrap();
+    std::fs::write(model.join("surrogate.bin"), surrogate_blob(s).unwrap()).unwrap();
+    let Some(elf) = sapo_tests::build_firmware_with(
+        Some(&model),
+        &root().join("target/thumbv7em-stm32f407"),
+        &["--features", "stm32f407"],
+    ) else {
+        return missing("a firmware build for thumbv7em-none-eabihf");
+    };
+    let bytes = std::fs::read(&elf).unwrap();
+    let (flash, ram) = sapo_tests::elf_sizes(&bytes);
+    eprintln!(
+        "STM32F407 image with the trained agent: flash {flash} B ({:.1} KiB), static RAM {ram} B ({:.1} KiB)",
+        flash as f64 / 1024.0,
+        ram as f64 / 1024.0
+    );
+    assert!(
+        flash <= 256 * 1024 && ram <= 96 * 1024,
+        "{flash} B flash, {ram} B RAM"
+    );
+    // Linked for the chip: the vector table at the start of its flash (0x08000000).
+    let entry = u32::from_le_bytes([bytes[0x18], bytes[0x19], bytes[0x1a], bytes[0x1b]]);
+    assert_eq!(entry & 0xFF00_0000, 0x0800_0000, "entry {entry:#010x}");
     std::fs::remove_dir_all(&model).unwrap();
 }
