@@ -137,8 +137,8 @@ pub struct CmsdkUart<R> {
 impl<R: Regs> CmsdkUart<R> {
     /// Sets the divisor for `baud` from `clock_hz` and enables TX and RX (no interrupts).
     pub fn new(mut regs: R, clock_hz: u32, baud: u32) -> Result<Self, UartError> {
-        let div = if baud == 0 { 0 } else { clock_hz / baud };
-        if div < 16 || div > 0x000F_FFFF {
+        let div = clock_hz.checked_div(baud).unwrap_or(0);
+        if !(16..=0x000F_FFFF).contains(&div) {
             return Err(UartError::BaudRate(clock_hz, baud));
         }
         regs.write(cmsdk::CTRL, 0);
@@ -374,7 +374,8 @@ impl<R: Regs> Link for Stm32Usart<R> {
 
 #[cfg(test)]
 mod tests {
-    #![allow(clippy::unwrap_used)]
+    // `drop(u)` marks where a driver's borrow of the simulated registers ends.
+    #![allow(clippy::unwrap_used, clippy::drop_non_drop)]
     use super::*;
     use std::collections::VecDeque;
     use std::vec::Vec;
