@@ -16,6 +16,14 @@
 //! reply is sent. On success every actuator is commanded: the chosen ones to their planned
 //! forces, all others to zero, so no force of an earlier plan survives.
 //!
+//! # Messages
+//! A frame carries a [`Request`]: `Plan` (above), `Info` (what the controller runs:
+//! [`Controller::info`], nothing commanded) or `Measure` (the gap measured after the last
+//! plan was applied: [`Controller::handle_measure`] fits the residual over all actuators
+//! ([`crate::residual`]), flags those that did not act and, if any, re-plans without them and
+//! commands the re-plan). [`Controller::new_bound`] refuses weights bound to another
+//! surrogate than the plant's ([`ControllerError::PlantMismatch`]).
+//!
 //! # Policy
 //! With a weight blob the policy is the int8 Q-network ([`QNetPolicy`], `check_top` as
 //! requested, 0 = 1); without one, greedy (every candidate LP-checked).
