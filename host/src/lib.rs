@@ -5,11 +5,13 @@
 //! ([`exact`]), evaluation of policies ([`eval`]), training and export of agents, figures, and
 //! the `sapo` CLI ([`cli`]).
 
+pub mod binding;
 pub mod builtin;
 pub mod cli;
 pub mod data;
 pub mod eval;
 pub mod exact;
+pub mod link;
 pub mod plot;
 pub mod ppo;
 pub mod problem;

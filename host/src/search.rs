@@ -210,6 +210,7 @@ pub fn row_label(r: &GridRow) -> String {
         swap_top: r.swap_top,
         lp_budget: (r.lp_budget > 0).then_some(r.lp_budget),
         deadline_us: None,
+        exclude: 0,
     };
     let l = config_label(&cfg);
     if l.is_empty() {

@@ -17,6 +17,14 @@
 //! reply is sent. On success every actuator is commanded: the chosen ones to their planned
 //! forces, all others to zero, so no force of an earlier plan survives.
 //!
+//! # Messages
+//! A frame carries a [`Request`]: `Plan` (above), `Info` (what the controller runs:
+//! [`Controller::info`], nothing commanded) or `Measure` (the gap measured after the last
+//! plan was applied: [`Controller::handle_measure`] fits the residual over all actuators
+//! ([`crate::residual`]), flags those that did not act and, if any, re-plans without them and
+//! commands the re-plan). [`Controller::new_bound`] refuses weights bound to another
+//! surrogate than the plant's ([`ControllerError::PlantMismatch`]).
+//!
 //! # Policy
 //! With a weight blob the policy is the int8 Q-network ([`QNetPolicy`], `check_top` as
 //! requested, 0 = 1); without one, greedy (every candidate LP-checked, whatever `check_top`
@@ -31,7 +39,8 @@ use crate::episode::{EpisodeError, Stop};
 use crate::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator, FrameError};
 use crate::lp::LpError;
 use crate::msg::{
-    PlanReply, PlanRequest, SearchCut, Status, StopRule, SwapMode, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+    InfoReply, MeasureReply, MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request,
+    SearchCut, Status, StopRule, SwapMode, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
 use crate::planner::{plan, Cut, PlannerConfig, PlannerError, PlannerWorkspace, Swap, BEAM_MAX};
 use crate::plant::Plant;
@@ -104,6 +113,14 @@ impl Clock for NoClock {
 pub enum ControllerError {
     /// The weight blob was exported for another plant (`what` differs).
     Mismatch(&'static str),
+    /// The weight blob is bound to another surrogate: the plant fingerprint it records
+    /// (`weights`) is not that of the controller's surrogate (`plant`).
+    PlantMismatch {
+        /// The fingerprint recorded in the weights.
+        weights: u64,
+        /// The fingerprint of the surrogate.
+        plant: u64,
+    },
 }
 
 impl fmt::Display for ControllerError {
@@ -112,8 +129,27 @@ impl fmt::Display for ControllerError {
             ControllerError::Mismatch(w) => {
                 write!(f, "controller: weights do not match the plant ({w})")
             }
+            ControllerError::PlantMismatch { weights, plant } => write!(
+                f,
+                "controller: weights exported for plant {weights:016x}, surrogate is plant {plant:016x}"
+            ),
         }
     }
+}
+
+/// What the controller reports of itself in [`Reply::Info`]: the firmware version and the
+/// fingerprints of its model ([`crate::blob::plant_fingerprint`],
+/// [`crate::blob::weights_fingerprint`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub struct Identity {
+    /// Firmware version (major, minor, patch).
+    pub version: (u16, u16, u16),
+    /// Fingerprint of the surrogate.
+    pub plant: u64,
+    /// Fingerprint of the weight blob (0 without weights).
+    pub weights: u64,
+    /// The plant fingerprint recorded in the weights (0 without weights).
+    pub weights_plant: u64,
 }
 
 #[cfg(feature = "std")]
@@ -136,6 +172,15 @@ pub struct Stats {
 }
 
 struct Failure(Status, u32);
+
+/// The reply's word for why the planner's search stopped early.
+fn search_cut(c: Option<Cut>) -> SearchCut {
+    match c {
+        None => SearchCut::None,
+        Some(Cut::Budget) => SearchCut::Budget,
+        Some(Cut::Deadline) => SearchCut::Deadline,
+    }
+}
 
 fn lp_code(e: LpError) -> u32 {
     match e {
@@ -189,6 +234,8 @@ pub struct ControllerMemory {
     rx: FrameAccumulator<REQUEST_FRAME_LEN>,
     tx: [u8; REPLY_FRAME_LEN],
     enc: [u8; REPLY_MAX_SIZE],
+    /// The predicted gap of a plan; after a request, that of the last applied plan (the
+    /// closed loop's reference); scratch of the measure path.
     delta: [f32; N_MAX],
 }
 
@@ -227,6 +274,18 @@ pub struct Controller<'m> {
     mem: &'m mut ControllerMemory,
     deadline_us: Option<u64>,
     stats: Stats,
+    identity: Identity,
+    last: Option<LastPlan>,
+}
+
+/// The last plan the controller applied (what a measure request is checked against).
+#[derive(Clone, Copy, Debug)]
+struct LastPlan {
+    id: u32,
+    forces: [f32; M_MAX],
+    stop: Stop<f32>,
+    /// The request's planner setting (a re-plan searches as the plan did).
+    cfg: PlannerConfig,
 }
 
 impl fmt::Debug for Controller<'_> {
@@ -271,7 +330,65 @@ impl<'m> Controller<'m> {
             mem,
             deadline_us: None,
             stats: Stats::default(),
+            identity: Identity::default(),
+            last: None,
         })
+    }
+
+    /// [`Controller::new`] for a model that names itself: with weights, they must be bound to
+    /// this surrogate (`identity.weights_plant == identity.plant`), else
+    /// [`ControllerError::PlantMismatch`] and no controller (the caller keeps every actuator
+    /// at zero). The identity is what [`Request::Info`] reports.
+    pub fn new_bound(
+        plant: Plant<'m, f32>,
+        net: Option<QNet<'m>>,
+        mem: &'m mut ControllerMemory,
+        identity: Identity,
+    ) -> Result<Self, ControllerError> {
+        if net.is_some() && identity.weights_plant != identity.plant {
+            return Err(ControllerError::PlantMismatch {
+                weights: identity.weights_plant,
+                plant: identity.plant,
+            });
+        }
+        let mut c = Self::new(plant, net, mem)?;
+        c.identity = identity;
+        Ok(c)
+    }
+
+    /// The answer to [`Request::Info`].
+    pub fn info(&self, id: u32) -> InfoReply {
+        let m = self.plant.m();
+        let mut lo = heapless::Vec::new();
+        let mut hi = heapless::Vec::new();
+        for j in 0..m {
+            let (a, b) = self.plant.bounds(j);
+            // Both fit: m <= M_MAX.
+            let _ = lo.push(a);
+            let _ = hi.push(b);
+        }
+        let policy = match &self.net {
+            Some(q) => {
+                let (h1, h2) = q.hidden();
+                PolicyInfo::QNet {
+                    features: q.features().code(),
+                    hidden: (h1 as u16, h2 as u16),
+                }
+            }
+            None => PolicyInfo::Greedy,
+        };
+        InfoReply {
+            id,
+            version: self.identity.version,
+            n: self.plant.n() as u16,
+            m: m as u8,
+            lo,
+            hi,
+            policy,
+            plant: self.identity.plant,
+            weights: self.identity.weights,
+            weights_plant: self.identity.weights_plant,
+        }
     }
 
     /// Sets (or clears) the controller's own limit on a plan, in microseconds of the [`Clock`]
@@ -303,7 +420,7 @@ impl<'m> Controller<'m> {
     /// Reads every available byte from `link`, handles each complete frame and writes a reply
     /// frame per frame; `on_reply` sees every reply, the request's [`Stats`] and the bank
     /// before the reply is sent. Returns the number of replies sent.
-    pub fn poll<L: Link, B: ActuatorBank, C: Clock, F: FnMut(&PlanReply, Stats, &mut B)>(
+    pub fn poll<L: Link + ?Sized, B: ActuatorBank, C: Clock, F: FnMut(&Reply, Stats, &mut B)>(
         &mut self,
         link: &mut L,
         bank: &mut B,
@@ -322,24 +439,43 @@ impl<'m> Controller<'m> {
                 let (consumed, decoded) = match self.mem.rx.feed(rest) {
                     Feed::Pending => (rest.len(), None),
                     Feed::Frame { consumed, frame } => {
-                        (consumed, Some(decode_msg::<PlanRequest>(frame)))
+                        (consumed, Some(decode_msg::<Request>(frame)))
                     }
                     Feed::Oversize { consumed } => (consumed, Some(Err(FrameError::Oversize))),
                 };
                 rest = &rest[consumed.min(rest.len())..];
-                if let Some(d) = decoded {
-                    let reply = match d {
-                        Ok(req) => self.handle_request(&req, bank, clock),
-                        Err(_) => {
-                            self.stats = Stats::default();
-                            bank.zero_all();
-                            PlanReply::error(0, Status::BadFrame, 0)
-                        }
-                    };
+                if let Some(d) = &decoded {
+                    let reply = self.dispatch(d, bank, clock);
                     on_reply(&reply, self.stats, bank);
                     self.send(&reply, link)?;
                     replies += 1;
                 }
+            }
+        }
+    }
+
+    /// Answers one decoded (or undecodable) request. A frame that does not decode zeroes
+    /// every actuator (the safety rule); an info request commands nothing.
+    ///
+    /// By reference: a request carries up to 2 KB of gap, and every copy of it would be
+    /// controller stack.
+    fn dispatch<B: ActuatorBank, C: Clock>(
+        &mut self,
+        decoded: &Result<Request, FrameError>,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> Reply {
+        match decoded {
+            Ok(Request::Plan(req)) => Reply::Plan(self.handle_request(req, bank, clock)),
+            Ok(Request::Info { id }) => {
+                self.stats = Stats::default();
+                Reply::Info(self.info(*id))
+            }
+            Ok(Request::Measure(req)) => Reply::Measure(self.handle_measure(req, bank, clock)),
+            Err(_) => {
+                self.stats = Stats::default();
+                bank.zero_all();
+                Reply::Plan(PlanReply::error(0, Status::BadFrame, 0))
             }
         }
     }
@@ -350,28 +486,22 @@ impl<'m> Controller<'m> {
         frame: &mut [u8],
         bank: &mut B,
         clock: &mut C,
-    ) -> PlanReply {
-        match decode_msg::<PlanRequest>(frame) {
-            Ok(req) => self.handle_request(&req, bank, clock),
-            Err(_) => {
-                self.stats = Stats::default();
-                bank.zero_all();
-                PlanReply::error(0, Status::BadFrame, 0)
-            }
-        }
+    ) -> Reply {
+        let decoded = decode_msg::<Request>(frame);
+        self.dispatch(&decoded, bank, clock)
     }
 
     /// Encodes `reply` as a frame into the controller's buffer and returns it.
-    pub fn encode_reply(&mut self, reply: &PlanReply) -> &[u8] {
+    pub fn encode_reply(&mut self, reply: &Reply) -> &[u8] {
         let ControllerMemory { enc, tx, .. } = &mut *self.mem;
         match encode_msg(reply, enc, tx) {
             Ok(n) => &tx[..n],
-            // Cannot happen: both buffers are sized from PlanReply's POSTCARD_MAX_SIZE.
+            // Cannot happen: both buffers are sized from Reply's POSTCARD_MAX_SIZE.
             Err(_) => &[],
         }
     }
 
-    fn send<L: Link>(&mut self, reply: &PlanReply, link: &mut L) -> Result<(), LinkError> {
+    fn send<L: Link + ?Sized>(&mut self, reply: &Reply, link: &mut L) -> Result<(), LinkError> {
         let frame = self.encode_reply(reply);
         if frame.is_empty() {
             return Err(LinkError);
@@ -379,7 +509,9 @@ impl<'m> Controller<'m> {
         link.write(frame)
     }
 
-    /// Handles one decoded request: validate, plan, check, command, reply.
+    /// Handles one decoded request: validate, plan, check, command, reply. Never inlined into
+    /// the link loop, so that the episode's stack is not part of every other message's.
+    #[inline(never)]
     pub fn handle_request<B: ActuatorBank, C: Clock>(
         &mut self,
         req: &PlanRequest,
@@ -387,9 +519,13 @@ impl<'m> Controller<'m> {
         clock: &mut C,
     ) -> PlanReply {
         self.stats = Stats::default();
+        self.last = None;
         let t0 = clock.now();
         let reply = match self.plan_and_command(req, bank, clock) {
-            Ok(reply) => reply,
+            Ok(reply) => {
+                self.remember(req, &reply);
+                reply
+            }
             Err(Failure(status, detail)) => {
                 bank.zero_all();
                 PlanReply::error(req.id, status, detail)
@@ -397,6 +533,243 @@ impl<'m> Controller<'m> {
         };
         self.stats.request_ticks = clock.now().saturating_sub(t0);
         reply
+    }
+
+    /// Keeps an applied plan and its predicted gap for the closed loop.
+    fn remember(&mut self, req: &PlanRequest, reply: &PlanReply) {
+        let (n, m) = (self.plant.n(), self.plant.m());
+        let mut forces = [0f32; M_MAX];
+        for (&e, &f) in reply.chosen.iter().zip(reply.forces.iter()) {
+            forces[e as usize] = f;
+        }
+        let stop = match req.stop {
+            StopRule::Count(c) => Stop::Count(c),
+            StopRule::Spec { mg, max } => Stop::Spec { mg, max },
+        };
+        self.plant
+            .apply(req.psi.as_slice(), &forces[..m], &mut self.mem.delta[..n]);
+        let cfg = self.config_of(req);
+        self.last = Some(LastPlan {
+            id: reply.id,
+            forces,
+            stop,
+            cfg,
+        });
+    }
+
+    /// Handles a measurement of the last applied plan: fits the residual, flags the
+    /// actuators that did not act ([`crate::residual`]) and, if any, re-plans without them
+    /// and commands the re-plan. Any failure zeroes every actuator.
+    #[inline(never)]
+    pub fn handle_measure<B: ActuatorBank, C: Clock>(
+        &mut self,
+        req: &MeasureRequest,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> MeasureReply {
+        self.stats = Stats::default();
+        let t0 = clock.now();
+        let reply = match self.measure(req, bank, clock) {
+            Ok(r) => r,
+            Err(Failure(status, detail)) => {
+                self.last = None;
+                bank.zero_all();
+                MeasureReply::error(req.id, status, detail)
+            }
+        };
+        self.stats.request_ticks = clock.now().saturating_sub(t0);
+        reply
+    }
+
+    // Never inlined into the dispatch: the measure path's stack stays off the plan path's.
+    #[inline(never)]
+    fn measure<B: ActuatorBank, C: Clock>(
+        &mut self,
+        req: &MeasureRequest,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> Result<MeasureReply, Failure> {
+        let (n, m) = (self.plant.n(), self.plant.m());
+        let last = match self.last {
+            Some(l) if l.id == req.plan => l,
+            _ => return Err(Failure(Status::BadRequest, 2)),
+        };
+        let psi = req.psi.as_slice();
+        if psi.len() != n {
+            return Err(Failure(Status::BadMeasurement, psi.len() as u32));
+        }
+        if let Some(i) = psi.iter().position(|v| !v.is_finite()) {
+            return Err(Failure(Status::BadMeasurement, i as u32));
+        }
+        // The residual, in place of the prediction.
+        let delta = &mut self.mem.delta;
+        for (r, &a) in delta[..n].iter_mut().zip(psi) {
+            *r = a - *r;
+        }
+        let fit = crate::residual::force_errors(&self.plant, &delta[..n])
+            .map_err(|_| Failure(Status::Lp, 6))?;
+        let mut reply = MeasureReply::error(req.id, Status::Ok, 0);
+        reply.sigma = fit.sigma;
+        reply.max_residual = fit.max_residual;
+        for j in 0..m {
+            if fit.flagged & (1 << j) != 0 {
+                let _ = reply.flagged.push(j as u8);
+                let _ = reply.delivered.push(last.forces[j] + fit.error[j]);
+            }
+        }
+        if fit.flagged == 0 {
+            return Ok(reply);
+        }
+        // The base gap of the re-plan: the measurement less what the healthy actuators were
+        // commanded to do (the flagged ones' delivered force stays in it).
+        delta[..n].copy_from_slice(psi);
+        for j in 0..m {
+            let f = last.forces[j];
+            if fit.flagged & (1 << j) == 0 && f != 0.0 {
+                for (d, &u) in delta[..n].iter_mut().zip(self.plant.column(j)) {
+                    *d -= u * f;
+                }
+            }
+        }
+        let plan = self.replan(req.id, last, fit.flagged, bank, clock)?;
+        reply.replan = Some(plan);
+        Ok(reply)
+    }
+
+    /// The episode on the base gap in `mem.delta` without the actuators of `exclude`, then
+    /// the bounds check and the commands (as for a plan request).
+    #[inline(never)]
+    fn replan<B: ActuatorBank, C: Clock>(
+        &mut self,
+        id: u32,
+        last: LastPlan,
+        exclude: u32,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> Result<PlanReply, Failure> {
+        let (n, m) = (self.plant.n(), self.plant.m());
+        let avail = (0..m).filter(|&j| exclude & (1 << j) == 0).count() as u8;
+        if avail == 0 {
+            return Err(Failure(Status::Actuator, 0));
+        }
+        let stop = match last.stop {
+            Stop::Count(c) => Stop::Count(c.min(avail)),
+            Stop::Spec { mg, max } => Stop::Spec {
+                mg,
+                max: max.min(avail),
+            },
+        };
+        let t0 = clock.now();
+        // The same search as the plan, without the flagged actuators, under the controller's
+        // own deadline.
+        let cfg = PlannerConfig {
+            exclude: last.cfg.exclude | exclude,
+            deadline_us: self.deadline_us,
+            ..last.cfg
+        };
+        let Controller {
+            plant, net, mem, ..
+        } = self;
+        let ControllerMemory {
+            ws,
+            policy: bufs,
+            delta,
+            ..
+        } = &mut **mem;
+        let psi = &delta[..n];
+        let mut qnet;
+        let mut greedy = Greedy;
+        let policy: &mut dyn Policy<f32> = match net {
+            Some(q) => {
+                qnet = QNetPolicy::prepared(*q, bufs).map_err(EpisodeError::from)?;
+                &mut qnet
+            }
+            None => &mut greedy,
+        };
+        let outcome = plan(plant, psi, stop, &cfg, policy, clock, ws)?;
+        let t1 = clock.now();
+        let mut forces = [0f32; M_MAX];
+        for &e in outcome.set.iter() {
+            let j = e as usize;
+            if exclude & (1 << j) != 0 {
+                return Err(Failure(Status::Policy, j as u32));
+            }
+            let (lo, hi) = plant.bounds(j);
+            let f = outcome.forces[j].max(lo).min(hi);
+            if !(f.is_finite() && lo <= f && f <= hi) {
+                return Err(Failure(Status::Bounds, j as u32));
+            }
+            forces[j] = f;
+        }
+        let mg_before = psi.iter().fold(0f32, |a, v| a.max(v.abs()));
+        // The prediction in place of the base gap: delta += U F.
+        for (j, &f) in forces.iter().enumerate().take(m) {
+            if f != 0.0 {
+                for (d, &u) in delta[..n].iter_mut().zip(plant.column(j)) {
+                    *d += u * f;
+                }
+            }
+        }
+        let mg_after = delta[..n].iter().fold(0f32, |a, v| a.max(v.abs()));
+        for (j, &f) in forces.iter().enumerate().take(m) {
+            if let Err(fault) = bank.command(j, f) {
+                return Err(Failure(Status::Actuator, fault.actuator as u32));
+            }
+        }
+        let mut reply = PlanReply::error(id, Status::Ok, 0);
+        for &e in outcome.set.iter() {
+            let _ = reply.chosen.push(e);
+            let _ = reply.forces.push(forces[e as usize]);
+        }
+        reply.mg_before = mg_before;
+        reply.mg_after = mg_after;
+        reply.lp_solves = outcome.lp_solves;
+        let ticks = t1.saturating_sub(t0);
+        reply.elapsed_us = (ticks / clock.ticks_per_us().max(1)).min(u32::MAX as u64) as u32;
+        reply.cut = search_cut(outcome.cut);
+        self.stats = Stats {
+            lp_solves: outcome.lp_solves,
+            actuators: outcome.set.len() as u8,
+            episode_ticks: ticks,
+            policy_ticks: outcome.policy_ticks,
+            request_ticks: 0,
+        };
+        // The re-plan is now the applied plan (a further measurement checks it, and a later
+        // re-plan keeps these actuators out too).
+        self.last = Some(LastPlan {
+            id,
+            forces,
+            cfg,
+            ..last
+        });
+        Ok(reply)
+    }
+
+    /// The planner setting of a request: its search, and the shorter of its deadline and the
+    /// controller's own.
+    fn config_of(&self, req: &PlanRequest) -> PlannerConfig {
+        let deadline_us = match (req.deadline_ms, self.deadline_us) {
+            (0, d) => d,
+            (ms, None) => Some(ms as u64 * 1000),
+            (ms, Some(d)) => Some(d.min(ms as u64 * 1000)),
+        };
+        PlannerConfig {
+            beam: req.beam,
+            check_top: req.check_top,
+            swap: match req.swap {
+                SwapMode::Off => Swap::Off,
+                SwapMode::First => Swap::First,
+                SwapMode::Best => Swap::Best,
+            },
+            swap_top: req.swap_top,
+            lp_budget: if req.lp_budget == 0 {
+                None
+            } else {
+                Some(req.lp_budget)
+            },
+            deadline_us,
+            exclude: 0,
+        }
     }
 
     fn plan_and_command<B: ActuatorBank, C: Clock>(
@@ -430,28 +803,7 @@ impl<'m> Controller<'m> {
         if let Some(i) = psi.iter().position(|v| !v.is_finite()) {
             return Err(Failure(Status::BadMeasurement, i as u32));
         }
-        // The plan: the shorter of the request's and the controller's deadline.
-        let deadline_us = match (req.deadline_ms, self.deadline_us) {
-            (0, d) => d,
-            (ms, None) => Some(ms as u64 * 1000),
-            (ms, Some(d)) => Some(d.min(ms as u64 * 1000)),
-        };
-        let cfg = PlannerConfig {
-            beam: req.beam,
-            check_top: req.check_top,
-            swap: match req.swap {
-                SwapMode::Off => Swap::Off,
-                SwapMode::First => Swap::First,
-                SwapMode::Best => Swap::Best,
-            },
-            swap_top: req.swap_top,
-            lp_budget: if req.lp_budget == 0 {
-                None
-            } else {
-                Some(req.lp_budget)
-            },
-            deadline_us,
-        };
+        let cfg = self.config_of(req);
         let t0 = clock.now();
         let Controller {
             plant, net, mem, ..
@@ -504,11 +856,7 @@ impl<'m> Controller<'m> {
         reply.lp_solves = outcome.lp_solves;
         let ticks = t1.saturating_sub(t0);
         reply.elapsed_us = (ticks / clock.ticks_per_us().max(1)).min(u32::MAX as u64) as u32;
-        reply.cut = match outcome.cut {
-            None => SearchCut::None,
-            Some(Cut::Budget) => SearchCut::Budget,
-            Some(Cut::Deadline) => SearchCut::Deadline,
-        };
+        reply.cut = search_cut(outcome.cut);
         self.stats = Stats {
             lp_solves: outcome.lp_solves,
             actuators: outcome.set.len() as u8,

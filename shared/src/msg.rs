@@ -1,8 +1,13 @@
 //! The messages of the controller link: a plan request (the measured gap and how many
-//! actuators to use) and its reply (the chosen actuators with their forces, or an error).
+//! actuators to use) and its reply (the chosen actuators with their forces, or an error), and
+//! an info request and its reply (what the controller runs: firmware version, plant, model
+//! fingerprints).
 //!
-//! Each message is one postcard-encoded struct inside one frame ([`crate::frame`]: CRC-32
-//! trailer, COBS, `0x00` delimiter). The field order below *is* the wire format (postcard
+//! Every frame from the host carries one [`Request`] and every frame from the controller one
+//! [`Reply`]: an envelope enum whose variant index (one varint byte) says which message
+//! follows, so new messages are new variants and old ones keep their bytes. Each message is
+//! one postcard-encoded value inside one frame ([`crate::frame`]: CRC-32 trailer, COBS, `0x00`
+//! delimiter). The field order below *is* the wire format (postcard
 //! encodes structs as their fields in order: integers as varints, `f32` as 4 little-endian
 //! bytes, a `Vec` as a varint length then its items, an enum as a varint variant index then
 //! its fields).
@@ -23,9 +28,15 @@
 //! assert_eq!(bytes.len(), 10 + 8);
 //! // The planner's search: beam 4, best-improvement swaps over the top 5, 600 LP solves,
 //! // 1500 ms.
-//! let req = req.with_search(4, SwapMode::Best, 5, 600, 1500);
-//! let bytes = postcard::to_slice(&req, &mut buf).unwrap();
+//! let search = req.clone().with_search(4, SwapMode::Best, 5, 600, 1500);
+//! let bytes = postcard::to_slice(&search, &mut buf).unwrap();
 //! assert_eq!(&bytes[3..11], &[3, 4, 2, 5, 0xd8, 0x04, 0xdc, 0x0b]);
+//! // In its envelope: variant 0 (`Request::Plan`) first.
+//! use sapo_core::msg::Request;
+//! let env = postcard::to_slice(&Request::Plan(req), &mut buf).unwrap();
+//! assert_eq!(&env[..11], &[0, 7, 0, 10, 3, 1, 0, 0, 0, 0, 2]);
+//! // An info request: variant 1, then the id.
+//! assert_eq!(postcard::to_slice(&Request::Info { id: 300 }, &mut buf).unwrap(), &[1, 0xAC, 0x02]);
 //! ```
 
 use crate::{M_MAX, N_MAX};
@@ -219,10 +230,161 @@ impl PlanReply {
     }
 }
 
-/// Largest postcard encoding of a [`PlanRequest`].
-pub const REQUEST_MAX_SIZE: usize = PlanRequest::POSTCARD_MAX_SIZE;
-/// Largest postcard encoding of a [`PlanReply`].
-pub const REPLY_MAX_SIZE: usize = PlanReply::POSTCARD_MAX_SIZE;
+/// Every message from the host (the payload of every request frame).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+pub enum Request {
+    /// Plan (and apply) forces for a measured gap; answered by [`Reply::Plan`].
+    Plan(PlanRequest),
+    /// Describe the controller; answered by [`Reply::Info`] (nothing is commanded).
+    Info {
+        /// Chosen by the sender, echoed in the reply.
+        id: u32,
+    },
+    /// The gap measured after the last plan's forces were applied; answered by
+    /// [`Reply::Measure`] (the closed loop: [`crate::residual`]).
+    Measure(MeasureRequest),
+}
+
+/// Every message from the controller (the payload of every reply frame).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+pub enum Reply {
+    /// The outcome of a [`Request::Plan`] (also the answer to a frame that does not decode:
+    /// [`Status::BadFrame`], id 0).
+    Plan(PlanReply),
+    /// The answer to a [`Request::Info`].
+    Info(InfoReply),
+    /// The answer to a [`Request::Measure`].
+    Measure(MeasureReply),
+}
+
+impl Request {
+    /// The id the reply will echo.
+    pub fn id(&self) -> u32 {
+        match self {
+            Request::Plan(p) => p.id,
+            Request::Info { id } => *id,
+            Request::Measure(m) => m.id,
+        }
+    }
+}
+
+impl Reply {
+    /// The plan reply, if this is one.
+    pub fn into_plan(self) -> Option<PlanReply> {
+        match self {
+            Reply::Plan(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    /// The id of the request this answers.
+    pub fn id(&self) -> u32 {
+        match self {
+            Reply::Plan(p) => p.id,
+            Reply::Info(i) => i.id,
+            Reply::Measure(r) => r.id,
+        }
+    }
+}
+
+/// The controller's policy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub enum PolicyInfo {
+    /// No weights: greedy, every candidate LP-checked.
+    Greedy,
+    /// The int8 Q-network.
+    QNet {
+        /// Features code of the weight blob (0 = `paper`, 1 = `paper+delta`).
+        features: u8,
+        /// Hidden widths.
+        hidden: (u16, u16),
+    },
+}
+
+/// What a controller runs (the reply to [`Request::Info`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+pub struct InfoReply {
+    /// The request's id.
+    pub id: u32,
+    /// Firmware version (major, minor, patch).
+    pub version: (u16, u16, u16),
+    /// Gap components of the plant.
+    pub n: u16,
+    /// Actuators of the plant.
+    pub m: u8,
+    /// Lower force bounds (lbf), one per actuator.
+    pub lo: heapless::Vec<f32, M_MAX>,
+    /// Upper force bounds (lbf), one per actuator.
+    pub hi: heapless::Vec<f32, M_MAX>,
+    /// The policy.
+    pub policy: PolicyInfo,
+    /// [`crate::blob::plant_fingerprint`] of the surrogate in the controller.
+    pub plant: u64,
+    /// [`crate::blob::weights_fingerprint`] of its weight blob (0 without weights).
+    pub weights: u64,
+    /// The plant fingerprint the weights record (0 without weights; equal to `plant`, or the
+    /// controller would have refused to boot).
+    pub weights_plant: u64,
+}
+
+/// The gap measured after a plan was applied.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+pub struct MeasureRequest {
+    /// Chosen by the sender, echoed in the reply.
+    pub id: u32,
+    /// The id of the plan (the last one the controller applied) this measures.
+    pub plan: u32,
+    /// The measured gap (length n).
+    pub psi: heapless::Vec<f32, N_MAX>,
+}
+
+/// What the measurement showed, and the re-plan without the actuators that did not act.
+///
+/// `status` is [`Status::Ok`] when the measurement was checked (flagged or not); any other
+/// status zeroes every actuator (the safety rule). With flagged actuators the controller
+/// re-plans from the measured gap without them (the flagged ones commanded to zero, their
+/// delivered force estimated from the measurement stays in the base gap) and commands the
+/// re-plan; `replan` is its reply (its `chosen` never contains a flagged actuator).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+pub struct MeasureReply {
+    /// The request's id.
+    pub id: u32,
+    /// What happened.
+    pub status: Status,
+    /// Status-specific detail (an index), 0 when `Ok`.
+    pub detail: u32,
+    /// Actuators whose force error shows they did not act as commanded.
+    pub flagged: heapless::Vec<u8, M_MAX>,
+    /// Their estimated delivered force (lbf), one per entry of `flagged`.
+    pub delivered: heapless::Vec<f32, M_MAX>,
+    /// Estimated measurement noise (standard deviation per gap component).
+    pub sigma: f32,
+    /// Largest `|measured - predicted|` gap component.
+    pub max_residual: f32,
+    /// The re-plan, when actuators were flagged.
+    pub replan: Option<PlanReply>,
+}
+
+impl MeasureReply {
+    /// An error reply.
+    pub fn error(id: u32, status: Status, detail: u32) -> MeasureReply {
+        MeasureReply {
+            id,
+            status,
+            detail,
+            flagged: heapless::Vec::new(),
+            delivered: heapless::Vec::new(),
+            sigma: 0.0,
+            max_residual: 0.0,
+            replan: None,
+        }
+    }
+}
+
+/// Largest postcard encoding of a [`Request`].
+pub const REQUEST_MAX_SIZE: usize = Request::POSTCARD_MAX_SIZE;
+/// Largest postcard encoding of a [`Reply`].
+pub const REPLY_MAX_SIZE: usize = Reply::POSTCARD_MAX_SIZE;
 
 #[cfg(test)]
 mod tests {
@@ -230,11 +392,12 @@ mod tests {
 
     #[test]
     fn max_sizes_are_reached_exactly() {
-        // id: varint u32 (5) + stop: Spec (1 + 4 + 1) + check_top (1) + beam (1) + swap (1) +
-        // swap_top (1) + lp_budget (5) + deadline_ms (5) + psi: varint 512 (2) + 2048.
+        // Envelope variant (1) + id: varint u32 (5) + stop: Spec (1 + 4 + 1) + check_top (1)
+        // + beam (1) + swap (1) + swap_top (1) + lp_budget (5) + deadline_ms (5) + psi: varint
+        // 512 (2) + 2048 (a measure request: 1 + 5 + 5 + 2 + 2048 is smaller).
         assert_eq!(
             REQUEST_MAX_SIZE,
-            5 + 6 + 1 + 1 + 1 + 1 + 5 + 5 + 2 + 4 * N_MAX
+            1 + 5 + 6 + 1 + 1 + 1 + 1 + 5 + 5 + 2 + 4 * N_MAX
         );
         let psi = [1.0f32; N_MAX];
         let req = PlanRequest::new(u32::MAX, StopRule::Spec { mg: 0.01, max: 255 }, 255, &psi)
@@ -242,14 +405,45 @@ mod tests {
             .with_search(255, SwapMode::Best, 255, u32::MAX, u32::MAX);
         let mut buf = [0u8; REQUEST_MAX_SIZE + 8];
         assert_eq!(
-            postcard::to_slice(&req, &mut buf).unwrap().len(),
+            postcard::to_slice(&Request::Plan(req), &mut buf)
+                .unwrap()
+                .len(),
             REQUEST_MAX_SIZE
         );
-        // Reply: id 5 + status 1 + detail 5 + chosen 1 + 18 + forces 1 + 72 + 2 f32 +
-        // lp_solves 5 + elapsed_us 5 + cut 1.
+        // The largest reply is the measure reply: variant 1 + id 5 + status 1 + detail 5
+        // + flagged 1 + 18 + delivered 1 + 72 + 2 f32 + Some (1) plan reply (no variant;
+        // its search figures: lp_solves 5 + elapsed_us 5 + cut 1).
+        let plan_max = 5 + 1 + 5 + 1 + M_MAX + 1 + 4 * M_MAX + 8 + 11;
+        let measure_max = 1 + 5 + 1 + 5 + 1 + M_MAX + 1 + 4 * M_MAX + 8 + 1 + plan_max;
+        assert_eq!(REPLY_MAX_SIZE, measure_max);
+        // Then the info reply: variant 1 + id 5 + version 3 x 3 + n 3 + m 1 + two bounds
+        // vectors (1 + 72 each) + policy (1 + 1 + 3 + 3) + three u64 varints (10).
+        let info_max = 1 + 5 + 9 + 3 + 1 + 2 * (1 + 4 * M_MAX) + 8 + 30;
+        let mut info = InfoReply {
+            id: u32::MAX,
+            version: (u16::MAX, u16::MAX, u16::MAX),
+            n: u16::MAX,
+            m: u8::MAX,
+            lo: heapless::Vec::new(),
+            hi: heapless::Vec::new(),
+            policy: PolicyInfo::QNet {
+                features: 255,
+                hidden: (u16::MAX, u16::MAX),
+            },
+            plant: u64::MAX,
+            weights: u64::MAX,
+            weights_plant: u64::MAX,
+        };
+        for _ in 0..M_MAX {
+            info.lo.push(-1000.0).unwrap();
+            info.hi.push(1000.0).unwrap();
+        }
+        let mut buf = [0u8; REPLY_MAX_SIZE + 8];
         assert_eq!(
-            REPLY_MAX_SIZE,
-            5 + 1 + 5 + 1 + M_MAX + 1 + 4 * M_MAX + 8 + 11
+            postcard::to_slice(&Reply::Info(info), &mut buf)
+                .unwrap()
+                .len(),
+            info_max
         );
         let mut rep = PlanReply::error(u32::MAX, Status::NoModel, u32::MAX);
         rep.lp_solves = u32::MAX;
@@ -261,8 +455,22 @@ mod tests {
         }
         let mut buf = [0u8; REPLY_MAX_SIZE + 8];
         assert_eq!(
-            postcard::to_slice(&rep, &mut buf).unwrap().len(),
-            REPLY_MAX_SIZE
+            postcard::to_slice(&Reply::Plan(rep.clone()), &mut buf)
+                .unwrap()
+                .len(),
+            1 + plan_max
+        );
+        let mut mr = MeasureReply::error(u32::MAX, Status::NoModel, u32::MAX);
+        for _ in 0..M_MAX {
+            mr.flagged.push(255).unwrap();
+            mr.delivered.push(-1000.0).unwrap();
+        }
+        mr.replan = Some(rep);
+        assert_eq!(
+            postcard::to_slice(&Reply::Measure(mr), &mut buf)
+                .unwrap()
+                .len(),
+            measure_max
         );
     }
 

@@ -91,6 +91,9 @@ pub struct PlannerConfig {
     /// Time allowed for the plan from its start, in microseconds of the [`Clock`] (`None`: no
     /// limit).
     pub deadline_us: Option<u64>,
+    /// Actuators the plan may not use (bit `j`), e.g. those the closed loop found dead. The
+    /// stop rule's count must fit the others.
+    pub exclude: u32,
 }
 
 impl PlannerConfig {
@@ -102,6 +105,7 @@ impl PlannerConfig {
         swap_top: 0,
         lp_budget: None,
         deadline_us: None,
+        exclude: 0,
     };
 
     /// The default search of the controller, the sim, `sapo demo` and `sapo eval --search`:
@@ -118,6 +122,7 @@ impl PlannerConfig {
         swap_top: 4,
         lp_budget: Some(300),
         deadline_us: None,
+        exclude: 0,
     };
 
     /// The default search for a policy whose scores do not rank (greedy, the controller
@@ -132,6 +137,7 @@ impl PlannerConfig {
         swap_top: 0,
         lp_budget: Some(300),
         deadline_us: None,
+        exclude: 0,
     };
 
     /// The default search for a policy: [`PlannerConfig::SEARCH`] if its scores rank,
@@ -340,6 +346,8 @@ struct Run<'p, 'c, T: Real, P: ?Sized, C: ?Sized> {
     with_state: bool,
     /// Whether the policy's scores rank (else every candidate is LP-checked).
     ranks: bool,
+    /// Actuators never chosen.
+    exclude: u32,
     /// Swap candidates tried per actuator taken out (`0`: all).
     swap_top: usize,
     budget: Option<u32>,
@@ -434,7 +442,7 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
         let chosen = set[..k].iter().fold(0u32, |a, &e| a | (1 << e));
         let mut len = 0;
         for e in 0..m {
-            if chosen & (1 << e) == 0 {
+            if (chosen | self.exclude) & (1 << e) == 0 {
                 order[len] = e as u8;
                 len += 1;
             }
@@ -555,7 +563,8 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
                 }
             }
             if ws.next.is_empty() {
-                return Err(PlannerError::NoCandidate);
+                // Every actuator not excluded is in the set (spec mode with a cap above them).
+                return Ok(Some(first));
             }
             core::mem::swap(&mut ws.beam, &mut ws.next);
             depth += 1;
@@ -774,6 +783,17 @@ pub fn plan<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized>(
 ) -> Result<PlanOutcome<T>, PlannerError> {
     cfg.check()?;
     stop.check(plant.m()).map_err(|_| PlannerError::BadStop)?;
+    let all = if plant.m() >= 32 {
+        u32::MAX
+    } else {
+        (1u32 << plant.m()) - 1
+    };
+    let available = plant.m() - (cfg.exclude & all).count_ones() as usize;
+    if matches!(stop, Stop::Count(c) if c as usize > available) {
+        return Err(PlannerError::BadConfig(
+            "more actuators asked for than are not excluded",
+        ));
+    }
     plant.check_psi(psi)?;
     let m = plant.m();
     let t0 = clock.now();
@@ -806,6 +826,7 @@ pub fn plan<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized>(
         with_state,
         ranks,
         swap_top: cfg.swap_top as usize,
+        exclude: cfg.exclude,
         budget: cfg.lp_budget,
         deadline,
         cut: None,

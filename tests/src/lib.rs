@@ -4,7 +4,7 @@
 
 use sapo_core::controller::{ActuatorBank, ActuatorFault};
 use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::msg::{PlanReply, PlanRequest, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use sapo_core::msg::{PlanReply, PlanRequest, Reply, Request, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -62,6 +62,15 @@ pub fn elf_sizes(bytes: &[u8]) -> (u64, u64) {
 }
 
 pub fn build_firmware(model: Option<&Path>, target_dir: &Path) -> Option<PathBuf> {
+    build_firmware_with(model, target_dir, &[])
+}
+
+/// [`build_firmware`] with extra cargo arguments (e.g. `--features stm32f407`).
+pub fn build_firmware_with(
+    model: Option<&Path>,
+    target_dir: &Path,
+    extra: &[&str],
+) -> Option<PathBuf> {
     let mut cmd = Command::new(env!("CARGO"));
     if let Some(m) = model {
         cmd.env("SAPO_FIRMWARE_MODEL", m);
@@ -78,6 +87,7 @@ pub fn build_firmware(model: Option<&Path>, target_dir: &Path) -> Option<PathBuf
             "--target-dir",
         ])
         .arg(target_dir)
+        .args(extra)
         .status()
         .ok()?;
     if !status.success() {
@@ -93,7 +103,7 @@ pub fn frames(reqs: &[PlanRequest], corrupt_after: Option<usize>) -> Vec<u8> {
     let mut buf = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
     let mut out = Vec::new();
     for (i, r) in reqs.iter().enumerate() {
-        let n = encode_msg(r, &mut scratch, &mut buf).unwrap();
+        let n = encode_msg(&Request::Plan(r.clone()), &mut scratch, &mut buf).unwrap();
         out.extend_from_slice(&buf[..n]);
         if corrupt_after == Some(i) {
             out.extend_from_slice(&[0x05, 0x11, 0x22, 0x33, 0x44, 0x00]);
@@ -132,7 +142,7 @@ pub fn replies(bytes: &[u8]) -> Vec<PlanReply> {
     let mut rest = bytes;
     let mut out = Vec::new();
     while let Feed::Frame { consumed, frame } = acc.feed(rest) {
-        out.push(decode_msg::<PlanReply>(frame).unwrap());
+        out.push(decode_msg::<Reply>(frame).unwrap().into_plan().unwrap());
         rest = &rest[consumed..];
     }
     out
@@ -149,4 +159,18 @@ pub fn aligned(bytes: &[u8]) -> Vec<u32> {
 pub fn as_bytes(v: &[u32], len: usize) -> &[u8] {
     // SAFETY: u8 has no alignment or validity requirements; len <= 4 * v.len().
     unsafe { std::slice::from_raw_parts(v.as_ptr() as *const u8, len) }
+}
+
+/// Builds the `sapo` binary (release, the workspace's target directory) and returns its path.
+pub fn sapo_binary() -> PathBuf {
+    let status = Command::new(env!("CARGO"))
+        .current_dir(root())
+        .args(["build", "--release", "-p", "sapo", "--bin", "sapo"])
+        .status()
+        .unwrap();
+    assert!(status.success(), "building sapo failed");
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("target"));
+    target.join("release/sapo")
 }

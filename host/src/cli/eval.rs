@@ -57,6 +57,10 @@ pub struct Args {
     /// Print only the means.
     #[arg(long)]
     quiet: bool,
+    /// Evaluate an agent on a plant other than the one it was trained on (its sidecar's
+    /// plant fingerprint differs from the data given): a warning instead of an error.
+    #[arg(long, requires = "agent")]
+    allow_other_plant: bool,
 }
 
 /// The 1-swap local search of the planner.
@@ -178,6 +182,7 @@ impl SearchArgs {
             swap_top: self.swap_top.unwrap_or(base.swap_top),
             lp_budget: self.lp_budget.or(base.lp_budget),
             deadline_us,
+            exclude: 0,
         })
     }
 }
@@ -286,6 +291,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let pairs = inst.pairs_of(args.split.filter());
     if pairs.is_empty() {
         return Err(crate::InputError("no pairs in the chosen split".into()).into());
+    }
+    if let (Some(a), PolicyArg::SapoRl | PolicyArg::SapoRees) = (&args.agent, args.policy) {
+        crate::binding::check_agent_plant(a, &inst.surrogate, args.allow_other_plant)?;
     }
     let mut p = planner(args.policy, args.agent.as_deref(), &args.search)?;
     let report = evaluate(p.as_mut(), &inst.surrogate, &pairs, stop)?;

@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod bench_planner;
 pub mod compare;
+pub mod controller;
 pub mod demo;
 pub mod eval;
 pub mod export;
