@@ -27,12 +27,13 @@ use sapo_core::blob::{parse_qnet, parse_surrogate};
 use sapo_core::controller::{
     ActuatorBank, ActuatorFault, Controller, ControllerMemory, Link, LinkError, NoClock,
 };
-use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
+use sapo_core::episode::Stop;
 use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
 use sapo_core::msg::{
-    MeasureRequest, PlanReply, PlanRequest, Reply, Request, Status, StopRule, REPLY_MAX_SIZE,
-    REQUEST_MAX_SIZE,
+    MeasureRequest, PlanReply, PlanRequest, Reply, Request, Status, StopRule, SwapMode,
+    REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
+use sapo_core::planner::{plan, PlannerConfig, PlannerWorkspace, Swap};
 use sapo_core::qpolicy::F32NetPolicy;
 use sapo_core::M_MAX;
 
@@ -69,6 +70,8 @@ pub struct SimConfig {
     pub stop: StopRule,
     /// LP-check the top K candidates (0 = the policy's default).
     pub check_top: u8,
+    /// The planner's search beyond `check_top` (beam, swaps, budget) of every request.
+    pub search: Search,
     /// Seed of the noise and the link.
     pub seed: u64,
     /// Close the loop: after the forces are applied, send the measured gap (with its own
@@ -84,8 +87,73 @@ impl Default for SimConfig {
             corrupt_every: 0,
             stop: StopRule::Count(10),
             check_top: 1,
+            search: Search::default(),
             seed: 1,
             closed_loop: false,
+        }
+    }
+}
+
+/// The planner settings a request carries besides `check_top` (`sapo_core::planner`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Search {
+    /// Beam width (1 = one episode).
+    pub beam: u8,
+    /// Local search after the construction.
+    pub swap: SwapMode,
+    /// Swap candidates per actuator taken out (0 = all).
+    pub swap_top: u8,
+    /// Most LP solves of a plan (0 = no limit).
+    pub lp_budget: u32,
+}
+
+impl Default for Search {
+    fn default() -> Self {
+        Search {
+            beam: 1,
+            swap: SwapMode::Off,
+            swap_top: 0,
+            lp_budget: 0,
+        }
+    }
+}
+
+impl Search {
+    /// The controller's default search ([`PlannerConfig::search`]) for a policy that ranks
+    /// (the int8 network) or not (greedy); `check_top` goes with it.
+    pub fn default_for(ranks: bool) -> (u8, Search) {
+        let c = PlannerConfig::search(ranks);
+        let swap = match c.swap {
+            Swap::Off => SwapMode::Off,
+            Swap::First => SwapMode::First,
+            Swap::Best => SwapMode::Best,
+        };
+        let s = Search {
+            beam: c.beam,
+            swap,
+            swap_top: c.swap_top,
+            lp_budget: c.lp_budget.unwrap_or(0),
+        };
+        (c.check_top, s)
+    }
+
+    fn apply(&self, req: PlanRequest) -> PlanRequest {
+        req.with_search(self.beam, self.swap, self.swap_top, self.lp_budget, 0)
+    }
+
+    /// The same setting for the host's f64 planner.
+    fn config(&self, check_top: u8) -> PlannerConfig {
+        PlannerConfig {
+            beam: self.beam,
+            check_top,
+            swap: match self.swap {
+                SwapMode::Off => Swap::Off,
+                SwapMode::First => Swap::First,
+                SwapMode::Best => Swap::Best,
+            },
+            swap_top: self.swap_top,
+            lp_budget: (self.lp_budget > 0).then_some(self.lp_budget),
+            ..PlannerConfig::PLAIN
         }
     }
 }
@@ -315,7 +383,7 @@ pub fn run(
     let p64 = surrogate
         .plant()
         .map_err(|e| SimError::Setup(e.to_string()))?;
-    let mut ws = Box::new(EpisodeWorkspace::<f64>::new());
+    let mut ws = Box::new(PlannerWorkspace::<f64>::new());
     let mut out = Vec::with_capacity(pairs.len());
     for (k, pair) in pairs.iter().enumerate() {
         let measured: Vec<f32> = pair
@@ -330,6 +398,7 @@ pub fn run(
             })
             .collect();
         let req = PlanRequest::new(k as u32 + 1, cfg.stop, cfg.check_top, &measured)
+            .map(|r| cfg.search.apply(r))
             .ok_or_else(|| SimError::Setup("gap longer than N_MAX".into()))?;
         let frame = encode(&req);
         let mut attempts = 0;
@@ -402,7 +471,16 @@ pub fn run(
                     StopRule::Count(c) => Stop::Count(c),
                     StopRule::Spec { mg, max } => Stop::Spec { mg: mg as f64, max },
                 };
-                match run_episode(&p64, &pair.psi, stop, pol.as_mut(), cfg.check_top, &mut ws) {
+                let pc = cfg.search.config(cfg.check_top);
+                match plan(
+                    &p64,
+                    &pair.psi,
+                    stop,
+                    &pc,
+                    pol.as_mut(),
+                    &mut NoClock,
+                    &mut ws,
+                ) {
                     Ok(o) => {
                         let (mut x, mut y) = (o.set.to_vec(), reply.chosen.to_vec());
                         x.sort_unstable();
@@ -514,6 +592,7 @@ pub fn closed_loop(
     };
     let psi = noisy(&pair.psi);
     let req = PlanRequest::new(id, cfg.stop, cfg.check_top, &psi)
+        .map(|r| cfg.search.apply(r))
         .ok_or_else(|| SimError::Setup("gap longer than N_MAX".into()))?;
     let Reply::Plan(plan) = call(&Request::Plan(req))? else {
         return Err(SimError::Link("not a plan reply".into()));

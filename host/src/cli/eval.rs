@@ -74,6 +74,16 @@ pub enum SwapArg {
     Best,
 }
 
+impl From<SwapArg> for sapo_core::msg::SwapMode {
+    fn from(s: SwapArg) -> Self {
+        match s {
+            SwapArg::Off => Self::Off,
+            SwapArg::First => Self::First,
+            SwapArg::Best => Self::Best,
+        }
+    }
+}
+
 impl From<SwapArg> for Swap {
     fn from(s: SwapArg) -> Swap {
         match s {
