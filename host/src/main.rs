@@ -20,6 +20,10 @@ enum Command {
     /// Fit or inspect the linear surrogate U.
     #[command(subcommand)]
     Surrogate(cli::surrogate::Command),
+    /// Certified optimal sets of training gaps, computed on every core, as a reusable file.
+    Demos(cli::demos::Args),
+    /// Ranking quality of trained agents: top-1/3/6 recall of the optimal set's next member.
+    Rank(cli::rank::Args),
     /// Train an agent (SAPO-RL, SAPO-ReEs or PPO).
     Train(cli::train::Args),
     /// Export a trained agent as an int8 weight blob for the controller.
@@ -41,6 +45,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Eval(a) => cli::eval::run(a),
         Command::Surrogate(c) => cli::surrogate::run(c),
+        Command::Demos(a) => cli::demos::run(a),
+        Command::Rank(a) => cli::rank::run(a),
         Command::Train(a) => cli::train::run(a),
         Command::Export(a) => cli::export::run(a),
         Command::Plot(c) => cli::plot::run(c),

@@ -80,6 +80,8 @@ fn pretraining_on_demonstrations_places_well() -> R {
         features: Features::Paper,
         check_top: 0,
         demos: 40,
+        demos_file: None,
+        demo_kinds: Default::default(),
         eval_every: 10,
         hyper: Hyper {
             pretrain_updates: 600,

@@ -27,6 +27,8 @@ fn tiny(method: Method, features: Features, seed: u64) -> TrainConfig {
         features,
         check_top: 0,
         demos: 0,
+        demos_file: None,
+        demo_kinds: Default::default(),
         eval_every: 20,
         hyper: Hyper {
             batch: 16,
@@ -187,6 +189,8 @@ fn short_d3qn_run_beats_random_placement() -> R {
         features: Features::Paper,
         check_top: 0,
         demos: 0,
+        demos_file: None,
+        demo_kinds: Default::default(),
         eval_every: 100,
         hyper: Hyper {
             val_pairings: 30,

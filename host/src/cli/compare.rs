@@ -358,6 +358,8 @@ fn rl_config(args: &Args, episodes: usize, eval_every: usize) -> TrainConfig {
         features: Features::Paper,
         check_top: 0,
         demos: 0,
+        demos_file: None,
+        demo_kinds: Default::default(),
         eval_every,
         hyper: Hyper::default(),
     }

@@ -3,9 +3,11 @@
 pub mod bench;
 pub mod compare;
 pub mod demo;
+pub mod demos;
 pub mod eval;
 pub mod export;
 pub mod plot;
+pub mod rank;
 pub mod surrogate;
 pub mod train;
 
@@ -16,6 +18,7 @@ pub fn exit_code(e: &anyhow::Error) -> u8 {
         c.is::<crate::data::DataError>()
             || c.is::<crate::InputError>()
             || c.is::<crate::builtin::BuiltinError>()
+            || c.is::<crate::rl::demofile::DemoFileError>()
     }) {
         2
     } else {

@@ -106,9 +106,24 @@ pub struct Args {
     /// Weight of the large-margin loss (with --demos; 0 = TD only).
     #[arg(long, default_value_t = 10.0)]
     pub margin_weight: f64,
-    /// Updates on demonstrations alone before the first episode (with --demos).
-    #[arg(long, default_value_t = 6000)]
+    /// Updates on demonstrations alone before the first episode (with --demos); 0 = the
+    /// length given by --pretrain-epochs.
+    #[arg(long, default_value_t = 0)]
     pub pretrain_updates: usize,
+    /// Pre-training length in passes over the demonstration transitions (used when
+    /// --pretrain-updates is 0, so the length scales with the number of demonstrations).
+    #[arg(long, default_value_t = 10.0)]
+    pub pretrain_epochs: f64,
+    /// Agent transitions stored before the first update during the episodes (replay warm-up).
+    #[arg(long, default_value_t = 500)]
+    pub warmup: usize,
+    /// Certified optima from `sapo demos` instead of solving them here (the validation
+    /// pairings in it are skipped); --demos N then uses N of them (0 = all).
+    #[arg(long)]
+    pub demos_file: Option<PathBuf>,
+    /// Which gaps of --demos-file to use (generated gaps also join the training pairs).
+    #[arg(long, value_enum, default_value = "all", requires = "demos_file")]
+    pub demo_kinds: rl::DemoKinds,
     /// Orders in which each optimal set is demonstrated (the first is the greedy order, the
     /// others random).
     #[arg(long, default_value_t = 1)]
@@ -253,6 +268,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         MethodArg::SapoRees => Method::SapoRees,
         MethodArg::Ppo => return run_ppo(&args, &inst),
     };
+    if !(args.pretrain_epochs.is_finite() && args.pretrain_epochs >= 0.0) {
+        return Err(crate::InputError(format!(
+            "--pretrain-epochs must be a non-negative number, got {}",
+            args.pretrain_epochs
+        ))
+        .into());
+    }
+    let demos_file = match &args.demos_file {
+        Some(p) => Some(std::sync::Arc::new(
+            rl::demofile::DemoFile::load(p)
+                .with_context(|| format!("reading --demos-file {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let use_demos = args.demos > 0 || demos_file.is_some();
     let hyper = Hyper {
         hidden: args.hidden,
         lr: args.lr,
@@ -263,12 +293,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         eps_fraction: args.eps_fraction,
         eps_start: args
             .eps_start
-            .unwrap_or(if args.demos > 0 { args.eps_end } else { 1.0 }),
+            .unwrap_or(if use_demos { args.eps_end } else { 1.0 }),
         eps_end: args.eps_end,
         val_pairings: args.val_pairings,
         margin: args.margin,
         margin_weight: args.margin_weight,
         pretrain_updates: args.pretrain_updates,
+        pretrain_epochs: args.pretrain_epochs,
+        warmup: args.warmup,
         demo_orders: args.demo_orders,
         set_margin: args.demo_target == DemoTarget::Set,
         ..Hyper::default()
@@ -282,6 +314,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         features: args.features,
         check_top: args.check_top,
         demos: args.demos,
+        demos_file,
+        demo_kinds: args.demo_kinds,
         eval_every: args.eval_every.unwrap_or((args.episodes / 40).max(1)),
         hyper,
     };
@@ -301,6 +335,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let outcome = rl::train(&inst, &cfg, &mut bar).map_err(|e| match e {
         rl::RlError::Config(s) => anyhow::Error::new(crate::InputError(s)),
+        rl::RlError::DemoFile(e) => anyhow::Error::new(e).context(format!(
+            "--demos-file {}",
+            args.demos_file
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default()
+        )),
         other => anyhow::Error::new(other),
     })?;
     bar.pb.finish_and_clear();
@@ -322,6 +363,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         m.episodes as f64 / t0.elapsed().as_secs_f64(),
         t0.elapsed().as_secs_f64()
     );
+    if m.updates == 0 {
+        eprintln!(
+            "warning: this run learned nothing: no gradient update was made (the replay never held --warmup {} agent transitions and there was no pre-training)",
+            m.hyper.warmup
+        );
+    } else if m.best_episode == 0 && m.episodes > 0 {
+        eprintln!(
+            "warning: the episodes learned nothing: the best checkpoint is the pre-trained network (episode 0); {} episodes never beat it on validation",
+            m.episodes
+        );
+    }
     eprintln!(
         "wrote {} and {}",
         args.out.display(),

@@ -26,7 +26,7 @@ pub fn pick_pairs<R: Rng>(len: usize, count: usize, rng: &mut R) -> Vec<usize> {
 }
 
 /// The members of `set` in greedy order from the empty set of the current episode.
-fn greedy_order(env: &mut PlacementEnv, pair: usize, set: &[u8]) -> Result<Vec<u8>, RlError> {
+pub fn greedy_order(env: &mut PlacementEnv, pair: usize, set: &[u8]) -> Result<Vec<u8>, RlError> {
     env.reset(pair)?;
     let mut left: Vec<u8> = set.to_vec();
     let mut order = Vec::with_capacity(set.len());
@@ -117,8 +117,23 @@ pub fn collect<R: Rng>(
         psis.push(p.psi.as_slice());
     }
     let sets = solve_all(&psis, solve)?;
+    let pair_sets: Vec<(usize, Vec<u8>)> = pairs.iter().copied().zip(sets).collect();
+    walk_sets(env, &pair_sets, orders, n_step, gamma, rng)
+}
+
+/// Demonstration transitions for known optimal sets (`(pair, set)`, e.g. from a
+/// demonstrations file), each walked in `orders` orders (greedy first, then random).
+pub fn walk_sets<R: Rng>(
+    env: &mut PlacementEnv,
+    pair_sets: &[(usize, Vec<u8>)],
+    orders: usize,
+    n_step: usize,
+    gamma: f64,
+    rng: &mut R,
+) -> Result<Vec<Transition>, RlError> {
     let mut out = Vec::new();
-    for (&pair, set) in pairs.iter().zip(sets) {
+    for (pair, set) in pair_sets {
+        let (pair, set) = (*pair, set.clone());
         if set.is_empty() {
             continue;
         }
@@ -185,4 +200,17 @@ pub fn optimal_set(
     }
     .map_err(|e| RlError::Exact(e.to_string()))?;
     Ok(sol.set)
+}
+
+/// The certified optimal set for `psi` under `stop` and its MG (see [`optimal_set`]).
+pub fn optimal_solution(
+    plant: &sapo_core::plant::Plant<f64>,
+    psi: &[f64],
+    stop: super::env::StopRule,
+) -> Result<(Vec<u8>, f64), crate::exact::ExactError> {
+    let sol = match stop.spec {
+        None => crate::exact::exact_count(plant, psi, stop.max),
+        Some(spec) => crate::exact::exact_spec(plant, psi, spec, stop.max),
+    }?;
+    Ok((sol.set, sol.mg))
 }

@@ -10,9 +10,12 @@
 //!   optional n-step returns and an optional DQfD large-margin loss on demonstrations.
 //! - [`rees`]: the reward estimator trained by regression on the observed rewards.
 //! - [`demos`]: demonstrations along certified optimal sets from [`crate::exact`].
+//! - [`demofile`]: those optima as a versioned file (`sapo demos`) and the training-gap
+//!   generator.
 //! - [`trainer`]: the episode loop shared by both methods, epsilon-greedy exploration, the
 //!   periodic evaluation (validation pairings select the checkpoint; test pairs are reported,
 //!   never used for selection) and the outcome.
+//! - [`rank`]: ranking quality (top-1/3/6 recall of the optimal set's next member).
 //! - [`agent`]: a trained network as a core [`sapo_core::policy::Policy`] for evaluation.
 //! - [`checkpoint`]: safetensors + JSON sidecar.
 //!
@@ -25,9 +28,11 @@
 pub mod agent;
 pub mod checkpoint;
 pub mod d3qn;
+pub mod demofile;
 pub mod demos;
 pub mod env;
 pub mod net;
+pub mod rank;
 pub mod rees;
 pub mod replay;
 pub mod trainer;
@@ -97,8 +102,12 @@ pub struct Hyper {
     pub margin: f64,
     /// Weight of the large-margin loss on demonstration samples.
     pub margin_weight: f64,
-    /// Updates on demonstrations only before the first episode (DQfD pre-training).
+    /// Updates on demonstrations only before the first episode (DQfD pre-training); 0 =
+    /// `pretrain_epochs` passes over the demonstration transitions.
     pub pretrain_updates: usize,
+    /// Pre-training length in passes over the demonstrations (minibatches of `batch`), used
+    /// when `pretrain_updates` is 0: the length scales with the number of demonstrations.
+    pub pretrain_epochs: f64,
     /// Orders in which each optimal set is demonstrated (the first is the greedy order).
     pub demo_orders: usize,
     /// DQfD margin towards every unchosen member of the optimal set (true) or towards the
@@ -129,7 +138,8 @@ impl Default for Hyper {
             // Eq. 9 rewards are ~0.03 per step, so TD errors are small: the margin loss needs a
             // large weight to be fitted within a few thousand updates (tuned on validation).
             margin_weight: 10.0,
-            pretrain_updates: 6000,
+            pretrain_updates: 0,
+            pretrain_epochs: 10.0,
             demo_orders: 1,
             set_margin: true,
             val_pairings: 60,
@@ -154,12 +164,28 @@ pub struct TrainConfig {
     pub features: Features,
     /// Top-K LP check at evaluation (0 = plain greedy on the scores).
     pub check_top: u8,
-    /// Training pairings whose certified optima seed the replay (0 = pure RL).
+    /// Training pairings whose certified optima seed the replay (0 = pure RL); with
+    /// `demos_file`, the number of its optima used (0 = all usable ones).
     pub demos: usize,
+    /// Precomputed optima (`sapo demos`) instead of solving `demos` pairings.
+    pub demos_file: Option<std::sync::Arc<demofile::DemoFile>>,
+    /// Which of the file's gaps are used (and, for generated ones, trained on).
+    pub demo_kinds: DemoKinds,
     /// Episodes between evaluations (0 = only at the end).
     pub eval_every: usize,
     /// Hyper-parameters.
     pub hyper: Hyper,
+}
+
+/// Which gaps of a demonstrations file a run uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum DemoKinds {
+    /// Real training pairings and generated gaps (these also join the episodes' pairs).
+    #[default]
+    All,
+    /// Real training pairings only.
+    Pairings,
 }
 
 /// Why training or loading failed.
@@ -192,6 +218,9 @@ pub enum RlError {
     /// A file could not be written or read.
     #[error("I/O: {0}")]
     Io(#[from] std::io::Error),
+    /// A demonstrations file was refused (an input error, exit code 2).
+    #[error("{0}")]
+    DemoFile(#[from] demofile::DemoFileError),
     /// JSON (de)serialisation failed.
     #[error("JSON: {0}")]
     Json(#[from] serde_json::Error),

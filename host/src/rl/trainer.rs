@@ -184,8 +184,52 @@ pub fn train(
     let h = cfg.hyper;
     let surrogate = &inst.surrogate;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let (train_pairs, val_pairs) =
+    let (mut train_pairs, val_pairs) =
         split_pairings(inst.training_pairings(), h.val_pairings, &mut rng)?;
+    // Optima from a demonstrations file: its pairings that are in the training part (the
+    // validation pairings are skipped) and, with `DemoKinds::All`, its generated gaps, which
+    // join the training pairs.
+    let mut file_sets: Vec<(usize, Vec<u8>)> = Vec::new();
+    let mut skipped_val = 0usize;
+    if let Some(file) = &cfg.demos_file {
+        file.check_against(inst, cfg.actuators, cfg.mg_spec)?;
+        let index: std::collections::HashMap<String, usize> = train_pairs
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p.name.clone(), i))
+            .collect();
+        let mut generated = Vec::new();
+        for e in &file.entries {
+            match &e.gap {
+                super::demofile::GapSource::Pairing(name) => match index.get(name) {
+                    Some(&i) => file_sets.push((i, e.set.clone())),
+                    None => skipped_val += 1,
+                },
+                super::demofile::GapSource::Generated(psi) => {
+                    if cfg.demo_kinds == super::DemoKinds::All {
+                        file_sets.push((train_pairs.len() + generated.len(), e.set.clone()));
+                        generated.push(Pair {
+                            name: format!("generated#{}", generated.len()),
+                            split: Split::Train,
+                            psi: psi.clone(),
+                        });
+                    }
+                }
+            }
+        }
+        train_pairs.extend(generated);
+        if cfg.demos > 0 && cfg.demos < file_sets.len() {
+            file_sets.shuffle(&mut rng);
+            file_sets.truncate(cfg.demos);
+            file_sets.sort_by_key(|(i, _)| *i);
+        }
+        if file_sets.is_empty() {
+            return Err(RlError::Config(
+                "the demonstrations file has no optimum of a training pairing of this run".into(),
+            ));
+        }
+    }
+    let use_demos = cfg.demos > 0 || cfg.demos_file.is_some();
     let ds_train: Vec<&Pair> = inst.pairs_of(Some(Split::Train));
     let ds_test: Vec<&Pair> = inst.pairs_of(Some(Split::Test));
     let val_refs: Vec<&Pair> = val_pairs.iter().collect();
@@ -221,37 +265,60 @@ pub fn train(
 
     // Demonstrations from certified optima of training pairings (never validation or test).
     let mut demo_wall_s = 0.0;
-    if cfg.demos > 0 {
+    let mut demo_sets = 0usize;
+    let mut pretrain_updates = h.pretrain_updates;
+    if use_demos {
         let td = Instant::now();
-        let chosen = demos::pick_pairs(train_pairs.len(), cfg.demos, &mut rng);
-        progress.message(&format!(
-            "solving {} training pairings exactly for demonstrations",
-            chosen.len()
-        ));
-        let plant = surrogate.plant()?;
-        let solve = |psi: &[f64]| demos::optimal_set(&plant, psi, stop);
-        let ts = demos::collect(
-            &mut env,
-            &chosen,
-            h.demo_orders,
-            n_step,
-            h.gamma,
-            &mut rng,
-            &solve,
-        )?;
+        let ts = if cfg.demos_file.is_some() {
+            progress.message(&format!(
+                "{} optima from the demonstrations file ({skipped_val} of its pairings are validation pairings, skipped)",
+                file_sets.len()
+            ));
+            demo_sets = file_sets.len();
+            demos::walk_sets(
+                &mut env,
+                &file_sets,
+                h.demo_orders,
+                n_step,
+                h.gamma,
+                &mut rng,
+            )?
+        } else {
+            let chosen = demos::pick_pairs(train_pairs.len(), cfg.demos, &mut rng);
+            progress.message(&format!(
+                "solving {} training pairings exactly for demonstrations",
+                chosen.len()
+            ));
+            demo_sets = chosen.len();
+            let plant = surrogate.plant()?;
+            let solve = |psi: &[f64]| demos::optimal_set(&plant, psi, stop);
+            demos::collect(
+                &mut env,
+                &chosen,
+                h.demo_orders,
+                n_step,
+                h.gamma,
+                &mut rng,
+                &solve,
+            )?
+        };
         for t in ts {
             replay.push_demo(t);
         }
         demo_wall_s = td.elapsed().as_secs_f64();
+        if pretrain_updates == 0 {
+            // Passes over the demonstrations: the length follows their number.
+            pretrain_updates =
+                (h.pretrain_epochs * replay.demo_len() as f64 / h.batch as f64).ceil() as usize;
+        }
         progress.message(&format!(
-            "{} demonstration transitions in {demo_wall_s:.1} s; pre-training {} updates",
+            "{} demonstration transitions in {demo_wall_s:.1} s; pre-training {pretrain_updates} updates",
             replay.demo_len(),
-            h.pretrain_updates
         ));
         // The target network follows at the same rate in updates as during the episodes.
         let sync = (h.target_every / h.update_every).max(1);
         let mut loss_sum = 0.0f64;
-        for u in 0..h.pretrain_updates {
+        for u in 0..pretrain_updates {
             loss_sum += learner
                 .update(&replay, &mut env, &mut rng, true)?
                 .unwrap_or(0.0) as f64;
@@ -335,7 +402,7 @@ pub fn train(
         history.push(point);
         Ok(())
     };
-    if cfg.demos > 0 {
+    if use_demos {
         // The pre-trained network, before any episode of its own.
         eval_point(0, &learner, &mut best, &mut history, progress)?;
     }
@@ -433,8 +500,12 @@ pub fn train(
         check_top: cfg.check_top,
         episodes: cfg.episodes,
         seed: cfg.seed,
-        demos: cfg.demos,
-        hyper: super::Hyper { n_step, ..h },
+        demos: demo_sets,
+        hyper: super::Hyper {
+            n_step,
+            pretrain_updates,
+            ..h
+        },
         data,
         train_pairings: train_pairs.len(),
         val_pairings: val_pairs.len(),

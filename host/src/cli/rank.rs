@@ -1,0 +1,150 @@
+//! `sapo rank`: the ranking quality of trained agents on their own validation pairings
+//! (training shapes only, re-drawn from each agent's seed exactly as `sapo train` held them
+//! out): how often the optimal set's next member is in the agent's top 1 / 3 / 6
+//! ([`crate::rl::rank`]), with one-step greedy on the same states as the reference.
+//!
+//! ```text
+//! sapo rank --data ../shared/data/lutz2024 --demos-file m10.demos \
+//!     models/sapo-rl-m10.safetensors --json rank.json
+//! ```
+//!
+//! The optimal sets come from `--demos-file` when it holds the pairing (it must match the data
+//! and the agent's M), else they are solved here.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::rl::demofile::{DemoFile, GapSource};
+use crate::rl::env::StopRule;
+use crate::rl::rank::{rank_quality, RankReport};
+use crate::rl::trainer::split_pairings;
+use crate::InputError;
+
+/// Arguments of `sapo rank`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Data set directory (default: the built-in fuselage model).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Certified optima (`sapo demos`) to take the validation pairings' optimal sets from.
+    #[arg(long)]
+    pub demos_file: Option<PathBuf>,
+    /// Write the reports as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Agent checkpoints (`FILE` with its `FILE.json` sidecar).
+    #[arg(required = true)]
+    pub agents: Vec<PathBuf>,
+}
+
+#[derive(serde::Serialize)]
+struct Row {
+    agent: String,
+    actuators: usize,
+    features: String,
+    #[serde(flatten)]
+    report: RankReport,
+}
+
+/// Runs `sapo rank`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let inst = match &args.data {
+        Some(dir) => crate::data::load_dataset(dir, None)
+            .with_context(|| format!("loading the data set at {}", dir.display()))?,
+        None => crate::builtin::instance(&crate::builtin::BuiltinConfig::default())?,
+    };
+    let file = match &args.demos_file {
+        Some(p) => Some(
+            DemoFile::load(p).with_context(|| format!("reading --demos-file {}", p.display()))?,
+        ),
+        None => None,
+    };
+    let plant = inst.surrogate.plant()?;
+    let mut rows = Vec::new();
+    for path in &args.agents {
+        let agent = crate::rl::load_agent(path)
+            .map_err(|e| match e {
+                crate::rl::RlError::Input(i) => anyhow::Error::new(i),
+                other => anyhow::Error::new(other),
+            })
+            .with_context(|| format!("loading {}", path.display()))?;
+        let meta = agent
+            .meta()
+            .ok_or_else(|| InputError(format!("{}: no sidecar", path.display())))?
+            .clone();
+        agent.check_plant(inst.surrogate.n, inst.surrogate.m)?;
+        let stop = StopRule {
+            max: meta.actuators,
+            spec: meta.mg_spec,
+        };
+        // The same held-out pairings as training: the seed's first draw.
+        let mut rng = ChaCha8Rng::seed_from_u64(meta.seed);
+        let (_, val) = split_pairings(inst.training_pairings(), meta.hyper.val_pairings, &mut rng)?;
+        let mut known: HashMap<&str, &[u8]> = HashMap::new();
+        if let Some(f) = &file {
+            f.check_against(&inst, meta.actuators, meta.mg_spec)
+                .with_context(|| format!("--demos-file for {}", path.display()))?;
+            for e in &f.entries {
+                if let GapSource::Pairing(name) = &e.gap {
+                    known.insert(name.as_str(), &e.set);
+                }
+            }
+        }
+        let mut sets = Vec::with_capacity(val.len());
+        let mut solved = 0;
+        for p in &val {
+            match known.get(p.name.as_str()) {
+                Some(s) => sets.push(s.to_vec()),
+                None => {
+                    solved += 1;
+                    sets.push(crate::rl::demos::optimal_set(&plant, &p.psi, stop)?);
+                }
+            }
+        }
+        if solved > 0 {
+            eprintln!("{}: solved {solved} validation optima here", path.display());
+        }
+        let report = rank_quality(agent.weights(), &inst.surrogate, &val, &sets, stop)?;
+        rows.push(Row {
+            agent: path.display().to_string(),
+            actuators: meta.actuators,
+            features: meta.arch.features.name().to_string(),
+            report,
+        });
+    }
+    println!(
+        "| agent | M | features | val pairings | states | any top-1 / 3 / 6 | next top-1 / 3 / 6 | greedy any top-1 / 3 / 6 | greedy next top-1 / 3 / 6 |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let pct = |v: [f64; 3]| {
+        format!(
+            "{:.1} / {:.1} / {:.1}",
+            100.0 * v[0],
+            100.0 * v[1],
+            100.0 * v[2]
+        )
+    };
+    for r in &rows {
+        println!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            r.agent,
+            r.actuators,
+            r.features,
+            r.report.pairings,
+            r.report.states,
+            pct(r.report.agent.any),
+            pct(r.report.agent.next),
+            pct(r.report.greedy.any),
+            pct(r.report.greedy.next)
+        );
+    }
+    if let Some(j) = &args.json {
+        std::fs::write(j, serde_json::to_string_pretty(&rows)? + "\n")
+            .with_context(|| format!("writing {}", j.display()))?;
+    }
+    Ok(())
+}

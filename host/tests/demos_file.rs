@@ -1,0 +1,150 @@
+//! `sapo demos` and `sapo train --demos-file` on the built-in model: the file holds the
+//! certified optima (the same as solving them directly, whatever the thread count), the
+//! generated gaps follow the training pairings' initial-MG distribution, and a file for other
+//! data, another M, a truncated or a corrupted one is refused with exit code 2 and a message
+//! that names what is wrong.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use sapo::builtin::{self, BuiltinConfig};
+use sapo::rl::demofile::{fingerprint, DemoFile, GapSource};
+
+type R = Result<(), Box<dyn std::error::Error>>;
+
+fn tmp(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("sapo-demos-test-{}-{name}", std::process::id()))
+}
+
+fn sapo(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_sapo"))
+        .args(args)
+        .output()
+        .expect("the sapo binary runs")
+}
+
+fn demos(out: &Path, m: &str, threads: &str) -> std::process::Output {
+    sapo(&[
+        "demos",
+        "--actuators",
+        m,
+        "--pairings",
+        "14",
+        "--generated",
+        "6",
+        "--seed",
+        "3",
+        "--threads",
+        threads,
+        "--out",
+        out.to_str().expect("utf-8 temp path"),
+    ])
+}
+
+fn train(file: &Path, m: &str) -> std::process::Output {
+    let out = tmp(&format!("agent-{m}.safetensors"));
+    sapo(&[
+        "train",
+        "--actuators",
+        m,
+        "--episodes",
+        "6",
+        "--hidden",
+        "16",
+        "--val-pairings",
+        "8",
+        "--pretrain-epochs",
+        "2",
+        "--warmup",
+        "10",
+        "--demos-file",
+        file.to_str().expect("utf-8 temp path"),
+        "--out",
+        out.to_str().expect("utf-8 temp path"),
+    ])
+}
+
+#[test]
+fn the_file_holds_the_certified_optima_and_bad_files_are_refused() -> R {
+    let inst = builtin::instance(&BuiltinConfig::default())?;
+    let plant = inst.surrogate.plant()?;
+    let (one, two) = (tmp("t1.demos"), tmp("t2.demos"));
+    let o = demos(&one, "3", "1");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(demos(&two, "3", "2").status.success());
+    // Same optima on one or two threads, byte for byte.
+    assert_eq!(std::fs::read(&one)?, std::fs::read(&two)?);
+    let file = DemoFile::load(&one)?;
+    assert_eq!((file.actuators, file.mg_spec), (3, None));
+    assert_eq!(file.fingerprint, fingerprint(&inst));
+    assert_eq!(file.entries.len(), 20);
+    let pairings = inst.training_pairings();
+    let initial: Vec<f64> = pairings
+        .iter()
+        .map(|p| p.psi.iter().fold(0.0f64, |a, v| a.max(v.abs())))
+        .collect();
+    let mut generated = 0;
+    for e in &file.entries {
+        let psi = match &e.gap {
+            GapSource::Pairing(name) => {
+                &pairings
+                    .iter()
+                    .find(|p| &p.name == name)
+                    .ok_or("unknown pairing")?
+                    .psi
+            }
+            GapSource::Generated(psi) => {
+                generated += 1;
+                // Scaled to the initial MG of a real training pairing.
+                let mg = psi.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+                assert!(initial.iter().any(|&i| (i - mg).abs() <= 1e-12 * i));
+                psi
+            }
+        };
+        let exact = sapo::exact::exact_count(&plant, psi, 3)?;
+        assert_eq!(e.set, exact.set);
+        assert!((e.mg - exact.mg).abs() <= 1e-12 * exact.mg.max(1e-300));
+    }
+    assert_eq!(generated, 6);
+
+    // Training reuses it.
+    let o = train(&one, "3");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("optima from the demonstrations file"), "{err}");
+
+    // Another M.
+    let o = train(&one, "4");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("is for M = 3, this run asks for M = 4"));
+    // Other data: the same file with another fingerprint.
+    let other = tmp("other.demos");
+    DemoFile {
+        fingerprint: file.fingerprint ^ 1,
+        ..file.clone()
+    }
+    .save(&other)?;
+    let o = train(&other, "3");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("made from other data"));
+    // Truncated.
+    let bytes = std::fs::read(&one)?;
+    let cut = tmp("cut.demos");
+    std::fs::write(&cut, &bytes[..bytes.len() - 100])?;
+    let o = train(&cut, "3");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("truncated"));
+    // Corrupted: one flipped bit in a generated gap.
+    let mut bad = bytes.clone();
+    let at = bad.len() - 40;
+    bad[at] ^= 0x04;
+    let corrupt = tmp("corrupt.demos");
+    std::fs::write(&corrupt, &bad)?;
+    let o = train(&corrupt, "3");
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("corrupted"));
+    for p in [&one, &two, &other, &cut, &corrupt] {
+        let _ = std::fs::remove_file(p);
+    }
+    Ok(())
+}
