@@ -908,4 +908,29 @@ impl<T: Real> LpSolver<T> {
         self.d = self.max_abs_residual();
         self.solved = true;
     }
+
+    /// The multipliers of the gap rows in the working set at the last solution, signed by
+    /// side: `out[i] = sigma_i lambda_i` for every active row `i` (`sigma = +1` for
+    /// `delta_i = +d`, `-1` for `delta_i = -d`), zero for the other rows and everywhere before
+    /// a solve (`out` has length `n`). At an optimum the `lambda_i` are nonnegative and sum to
+    /// 1; for an actuator `e` outside the set, `|sum_i out[i] U_ie| h_e` is the first-order
+    /// decrease of `f` per unit of its scaled force (the reduced cost of column generation):
+    /// one pass over `U` ranks every candidate.
+    pub fn row_duals(&self, out: &mut [T]) {
+        for v in out.iter_mut() {
+            *v = T::ZERO;
+        }
+        if !self.solved {
+            return;
+        }
+        let k = self.k;
+        for (a, item) in self.work[..k + 1].iter().enumerate() {
+            if let Active::Row { i, neg } = *item {
+                if let Some(o) = out.get_mut(i as usize) {
+                    let lam = -self.binv[k][a];
+                    *o = if neg { -lam } else { lam };
+                }
+            }
+        }
+    }
 }

@@ -117,7 +117,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         });
     }
     println!(
-        "| agent | M | features | val pairings | states | any top-1 / 3 / 6 | next top-1 / 3 / 6 | greedy any top-1 / 3 / 6 | greedy next top-1 / 3 / 6 |"
+        "| agent | M | features | val pairings | states | any top-1 / 3 / 6 | next top-1 / 3 / 6 | greedy any top-1 / 3 / 6 | duals any top-1 / 3 / 6 |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
     let pct = |v: [f64; 3]| {
@@ -139,7 +139,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             pct(r.report.agent.any),
             pct(r.report.agent.next),
             pct(r.report.greedy.any),
-            pct(r.report.greedy.next)
+            pct(r.report.duals.any)
         );
     }
     if let Some(j) = &args.json {

@@ -246,6 +246,25 @@ impl<'a> PlacementEnv<'a> {
         })
     }
 
+    /// The LP's first-order gain of adding each actuator now, `|lambda^T u_e| h_e` from the
+    /// active rows' multipliers ([`LpSolver::row_duals`]); 0 for chosen actuators.
+    pub fn reduced_costs(&self) -> Vec<f64> {
+        let lp = self.ws.lp();
+        let mut lam = vec![0.0; self.n()];
+        lp.row_duals(&mut lam);
+        let chosen = self.chosen();
+        (0..self.m())
+            .map(|e| {
+                if chosen & (1 << e) != 0 {
+                    return 0.0;
+                }
+                let u = self.surrogate.column(e);
+                let g: f64 = lam.iter().zip(u).map(|(l, x)| l * x).sum();
+                g.abs() * 0.5 * (self.surrogate.hi[e] - self.surrogate.lo[e])
+            })
+            .collect()
+    }
+
     /// Appends the current state to `batch` (`batch.rows` must be `m`).
     pub fn write_state(&mut self, batch: &mut StateBatch) -> Result<(), RlError> {
         let (m, features) = (self.m(), self.features);

@@ -3,11 +3,13 @@
 //! unchosen candidates contain
 //!
 //! - **any**: an unchosen member of the optimal set (any of them completes to the optimum), and
-//! - **next**: the member the greedy-order walk takes next (a stricter, order-dependent figure).
+//! - **next**: the member the greedy-order walk takes next (a stricter, order-dependent figure;
+//!   greedy's own ranking has next = any by construction, since the walk is greedy's order).
 //!
 //! Rankers: the agent's scores (its f32 network, the weights the controller's int8 copy is
 //! exported from) and, as a reference, one-step greedy (eq. 7: candidates by the LP's
-//! `f(S + e)`, one LP each). States are the walk's, not the ranker's own trajectory, so every
+//! `f(S + e)`, one LP each) and the LP duals' reduced costs `|lambda^T u_e| h_e` (the
+//! first-order gain of adding `e`, one pass over `U`). States are the walk's, not the ranker's own trajectory, so every
 //! ranker is judged on the same states.
 
 use sapo_core::lp::LpSolver;
@@ -41,6 +43,8 @@ pub struct RankReport {
     pub agent: Recall,
     /// One-step greedy's ranking (reference).
     pub greedy: Recall,
+    /// The LP duals' ranking: reduced cost `|lambda^T u_e| h_e` (reference, one pass over U).
+    pub duals: Recall,
 }
 
 /// Candidates of `scores` (unchosen only, `chosen` mask) by decreasing score, ties by index.
@@ -121,7 +125,7 @@ pub fn rank_quality(
         }
     }
     let k = rep.states.max(1) as f64;
-    for r in [&mut rep.agent, &mut rep.greedy] {
+    for r in [&mut rep.agent, &mut rep.greedy, &mut rep.duals] {
         r.any
             .iter_mut()
             .chain(r.next.iter_mut())
