@@ -67,6 +67,10 @@ fn greedy_reference_matches_a_brute_force_count() -> R {
         }
     }
     assert_eq!(rep.greedy.any[0], hits as f64 / (12 * m) as f64);
+    // The duals' ranking is counted and informative: above the chance of a random top 1
+    // (remaining members / unchosen candidates, 0.15 on average over the four steps here;
+    // measured 0.27).
+    assert!(rep.duals.any[0] > 0.2, "duals top-1 {}", rep.duals.any[0]);
     // Greedy is not perfect here (otherwise the figure tells nothing).
     assert!(
         rep.greedy.any[0] < 1.0,

@@ -118,6 +118,13 @@ pub fn rank_quality(
                 remaining,
                 next as usize,
             );
+            let rc = env.reduced_costs();
+            tally(
+                &mut rep.duals,
+                &order(&rc, chosen),
+                remaining,
+                next as usize,
+            );
             rep.states += 1;
             if env.step(next as usize)?.done {
                 break;
