@@ -28,8 +28,17 @@ fn multipliers_certify_the_optimum_and_bound_every_candidate() -> R {
         let set = &all[..k];
         let mut lp = LpSolver::new();
         lp.solve(&plant, &p.psi, set)?;
-        lp.row_duals(&mut lam);
+        lp.row_duals(&plant, &mut lam);
         let f = lp.mg();
+        // After a snapshot restore (no factorisation kept) the multipliers are the same.
+        if let Some(b) = lp.basis() {
+            let mut again = LpSolver::new();
+            again.restore(&plant, &p.psi, &b)?;
+            let mut lam2 = vec![0.0; s.n];
+            again.row_duals(&plant, &mut lam2);
+            let diff = lam.iter().zip(&lam2).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            assert!(diff < 1e-9, "multipliers after restore differ by {diff}");
+        }
         let sum: f64 = lam.iter().map(|v| v.abs()).sum();
         assert!((sum - 1.0).abs() < 1e-9, "multipliers sum to {sum}");
         // Lagrangian bound with these weights (bounds symmetric: centre 0).

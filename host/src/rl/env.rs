@@ -249,9 +249,10 @@ impl<'a> PlacementEnv<'a> {
     /// The LP's first-order gain of adding each actuator now, `|lambda^T u_e| h_e` from the
     /// active rows' multipliers ([`LpSolver::row_duals`]); 0 for chosen actuators.
     pub fn reduced_costs(&self) -> Vec<f64> {
-        let lp = self.ws.lp();
+        // A copy: `row_duals` refactors the working set (the episode's LP stays untouched).
+        let mut lp = self.ws.lp().clone();
         let mut lam = vec![0.0; self.n()];
-        lp.row_duals(&mut lam);
+        lp.row_duals(&self.plant, &mut lam);
         let chosen = self.chosen();
         (0..self.m())
             .map(|e| {
