@@ -13,8 +13,11 @@
 //! - a node whose bound is not below the incumbent (less a relative `1e-9`) is pruned; a node
 //!   with `|I ∪ R| = M` is a leaf.
 //!
-//! The incumbent starts from greedy (eq. 7) improved by 1-swap local search, which makes the
-//! pruning sharp from the first node. Every LP is the core's exact active-set solver (f64), whose
+//! The incumbent starts from the best heuristic set that is cheap to get, which makes the
+//! pruning sharp from the first node: by default the core planner's ([`sapo_core::planner`])
+//! LP-only beam (greedy ranking, W = 4) followed by best-improvement 1-swaps
+//! ([`Incumbent::Planner`]); [`Incumbent::GreedySwap`] is the earlier greedy (eq. 7) with
+//! first-improvement 1-swaps. Either way the result is the same optimum; only the work differs. Every LP is the core's exact active-set solver (f64), whose
 //! solutions are certificate-checked in the tests; the result is therefore the optimum up to the
 //! relative tolerance `1e-9`.
 //!
@@ -27,6 +30,19 @@ use sapo_core::plant::Plant;
 use sapo_core::policy::Greedy;
 use sapo_core::M_MAX;
 
+/// The heuristic set the branch and bound starts from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Incumbent {
+    /// The planner: LP-only beam of width [`INCUMBENT_BEAM`], then best-improvement 1-swaps.
+    #[default]
+    Planner,
+    /// Greedy (eq. 7), then first-improvement 1-swaps (at most 4 passes).
+    GreedySwap,
+}
+
+/// Beam width of the planner's incumbent.
+pub const INCUMBENT_BEAM: u8 = 4;
+
 /// Why the exact search failed.
 #[derive(Debug, thiserror::Error)]
 pub enum ExactError {
@@ -36,6 +52,9 @@ pub enum ExactError {
     /// Greedy (the initial incumbent) failed.
     #[error("exact: initial incumbent: {0}")]
     Episode(#[from] sapo_core::episode::EpisodeError),
+    /// The planner (the initial incumbent) failed.
+    #[error("exact: initial incumbent: {0}")]
+    Planner(#[from] sapo_core::planner::PlannerError),
     /// `M` is zero or larger than the number of actuators.
     #[error("exact: cannot choose {0} of {1} actuators")]
     BadCount(usize, usize),
@@ -142,6 +161,32 @@ fn forces_for(lp: &LpSolver<f64>, set: &[u8]) -> Vec<f64> {
     set.iter().map(|&e| full[e as usize]).collect()
 }
 
+/// The planner's best set (LP-only beam, best-improvement 1-swaps): the initial incumbent.
+fn planner_incumbent(
+    plant: &Plant<f64>,
+    psi: &[f64],
+    count: usize,
+) -> Result<(u32, f64, u64), ExactError> {
+    use sapo_core::planner::{plan, PlannerConfig, PlannerWorkspace, Swap};
+    let mut ws = Box::new(PlannerWorkspace::<f64>::new());
+    let cfg = PlannerConfig {
+        beam: INCUMBENT_BEAM,
+        swap: Swap::Best,
+        ..PlannerConfig::PLAIN
+    };
+    let out = plan(
+        plant,
+        psi,
+        Stop::Count(count as u8),
+        &cfg,
+        &mut Greedy,
+        &mut sapo_core::controller::NoClock,
+        &mut ws,
+    )?;
+    let mask = out.set.iter().fold(0u32, |a, &e| a | (1 << e));
+    Ok((mask, out.mg, out.lp_solves as u64))
+}
+
 /// Greedy followed by first-improvement 1-swap local search: the initial incumbent.
 fn incumbent(plant: &Plant<f64>, psi: &[f64], count: usize) -> Result<(u32, f64, u64), ExactError> {
     let mut ws = EpisodeWorkspace::<f64>::new();
@@ -216,11 +261,21 @@ fn finish(
     })
 }
 
-/// The optimal set of exactly `count` actuators for one pair.
+/// The optimal set of exactly `count` actuators for one pair (planner incumbent).
 pub fn exact_count(
     plant: &Plant<f64>,
     psi: &[f64],
     count: usize,
+) -> Result<ExactSolution, ExactError> {
+    exact_count_with(plant, psi, count, Incumbent::default())
+}
+
+/// [`exact_count`] from the given kind of incumbent (same optimum, different work).
+pub fn exact_count_with(
+    plant: &Plant<f64>,
+    psi: &[f64],
+    count: usize,
+    start: Incumbent,
 ) -> Result<ExactSolution, ExactError> {
     let m = plant.m();
     if count == 0 || count > m {
@@ -231,7 +286,10 @@ pub fn exact_count(
     if count == m {
         return finish(plant, psi, all_mask, 1, 0, true);
     }
-    let (mask, mg, solves) = incumbent(plant, psi, count)?;
+    let (mask, mg, solves) = match start {
+        Incumbent::Planner => planner_incumbent(plant, psi, count)?,
+        Incumbent::GreedySwap => incumbent(plant, psi, count)?,
+    };
     let mut root = LpSolver::new();
     root.solve(plant, psi, &all)?;
     let mut s = Search {

@@ -36,7 +36,11 @@ fn multipliers_certify_the_optimum_and_bound_every_candidate() -> R {
             again.restore(&plant, &p.psi, &b)?;
             let mut lam2 = vec![0.0; s.n];
             again.row_duals(&plant, &mut lam2);
-            let diff = lam.iter().zip(&lam2).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            let diff = lam
+                .iter()
+                .zip(&lam2)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
             assert!(diff < 1e-9, "multipliers after restore differ by {diff}");
         }
         let sum: f64 = lam.iter().map(|v| v.abs()).sum();

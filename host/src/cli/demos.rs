@@ -53,6 +53,9 @@ pub struct Args {
     /// Seed of the pairing draw and of the generator.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The branch and bound's initial incumbent (same optima; only the work differs).
+    #[arg(long, value_enum, default_value = "planner")]
+    pub incumbent: crate::exact::Incumbent,
     /// Worker threads (default: every available core).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -159,7 +162,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let plant = inst.surrogate.plant()?;
     let t0 = Instant::now();
-    let solve = |i: usize| crate::rl::demos::optimal_solution(&plant, gaps[i].1, stop);
+    let solve =
+        |i: usize| crate::rl::demos::optimal_solution(&plant, gaps[i].1, stop, args.incumbent);
     let sols = demofile::par_map(gaps.len(), threads, &solve, &tick).map_err(|e| match e {
         ParError::Failed(e) => anyhow::Error::new(e),
         ParError::Panicked => anyhow::anyhow!("an exact-solve worker panicked"),
@@ -168,7 +172,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     pb.finish_and_clear();
     let mut entries = Vec::with_capacity(total);
     let mut initial = Vec::with_capacity(total);
-    for ((src, psi), (set, mg)) in gaps.into_iter().zip(sols) {
+    let lp_solves: u64 = sols.iter().map(|s| s.lp_solves).sum();
+    for ((src, psi), sol) in gaps.into_iter().zip(sols) {
+        let (set, mg) = (sol.set, sol.mg);
         initial.push(psi.iter().fold(0.0f64, |a, v| a.max(v.abs())));
         let gap = match src {
             GapSource::Generated(_) => GapSource::Generated(psi.to_vec()),
@@ -185,11 +191,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     file.save(&args.out)?;
     eprintln!(
-        "{total} optima ({} pairings, {} generated) in {wall:.1} s on {} threads: {:.1} optima per minute",
+        "{total} optima ({} pairings, {} generated) in {wall:.1} s on {} threads: {:.1} optima per minute, {:.0} LP solves per optimum",
         pairings.len(),
         generated.len(),
         threads.min(total),
-        total as f64 * 60.0 / wall
+        total as f64 * 60.0 / wall,
+        lp_solves as f64 / total as f64
     );
     print_validation(&file, &initial, m);
     eprintln!("wrote {}", args.out.display());

@@ -202,15 +202,16 @@ pub fn optimal_set(
     Ok(sol.set)
 }
 
-/// The certified optimal set for `psi` under `stop` and its MG (see [`optimal_set`]).
+/// The certified optimum for `psi` under `stop` (see [`optimal_set`]); count mode starts the
+/// branch and bound from `start`.
 pub fn optimal_solution(
     plant: &sapo_core::plant::Plant<f64>,
     psi: &[f64],
     stop: super::env::StopRule,
-) -> Result<(Vec<u8>, f64), crate::exact::ExactError> {
-    let sol = match stop.spec {
-        None => crate::exact::exact_count(plant, psi, stop.max),
+    start: crate::exact::Incumbent,
+) -> Result<crate::exact::ExactSolution, crate::exact::ExactError> {
+    match stop.spec {
+        None => crate::exact::exact_count_with(plant, psi, stop.max, start),
         Some(spec) => crate::exact::exact_spec(plant, psi, spec, stop.max),
-    }?;
-    Ok((sol.set, sol.mg))
+    }
 }
