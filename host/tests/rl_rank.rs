@@ -71,6 +71,27 @@ fn greedy_reference_matches_a_brute_force_count() -> R {
     // (remaining members / unchosen candidates, 0.15 on average over the four steps here;
     // measured 0.27).
     assert!(rep.duals.any[0] > 0.2, "duals top-1 {}", rep.duals.any[0]);
+    // Greedy's own episodes give greedy's MG (the core's episode, same ties).
+    let mut ws = Box::new(sapo_core::episode::EpisodeWorkspace::<f64>::new());
+    let mut g = 0.0;
+    for p in &pairs {
+        g += sapo_core::episode::run_episode(
+            &plant,
+            &p.psi,
+            sapo_core::episode::Stop::Count(m as u8),
+            &mut sapo_core::policy::Greedy,
+            0,
+            &mut ws,
+        )?
+        .mg;
+    }
+    let g = g / pairs.len() as f64;
+    assert!(
+        (rep.greedy_mg - g).abs() <= 1e-12 * g,
+        "{} vs {g}",
+        rep.greedy_mg
+    );
+    assert!(rep.duals_mg.is_finite() && rep.duals_mg > 0.0);
     // Greedy is not perfect here (otherwise the figure tells nothing).
     assert!(
         rep.greedy.any[0] < 1.0,

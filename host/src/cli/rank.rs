@@ -142,6 +142,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             pct(r.report.duals.any)
         );
     }
+    for r in &rows {
+        println!(
+            "{}: on the same pairings greedy's own episodes MG {:.5}, the duals' (largest reduced cost each step) {:.5}",
+            r.agent, r.report.greedy_mg, r.report.duals_mg
+        );
+    }
     if let Some(j) = &args.json {
         std::fs::write(j, serde_json::to_string_pretty(&rows)? + "\n")
             .with_context(|| format!("writing {}", j.display()))?;

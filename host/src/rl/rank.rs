@@ -45,6 +45,11 @@ pub struct RankReport {
     pub greedy: Recall,
     /// The LP duals' ranking: reduced cost `|lambda^T u_e| h_e` (reference, one pass over U).
     pub duals: Recall,
+    /// Mean final MG of greedy's own episodes on the pairings.
+    pub greedy_mg: f64,
+    /// Mean final MG of the duals' own episodes (each step adds the candidate of largest
+    /// reduced cost; one LP per step).
+    pub duals_mg: f64,
 }
 
 /// Candidates of `scores` (unchosen only, `chosen` mask) by decreasing score, ties by index.
@@ -131,6 +136,37 @@ pub fn rank_quality(
             }
         }
     }
+    // Greedy's and the duals' own episodes.
+    for pair in 0..pairs.len() {
+        for duals in [false, true] {
+            let mut done = env.reset(pair)?;
+            while !done {
+                let chosen = env.chosen();
+                let score = if duals {
+                    env.reduced_costs()
+                } else {
+                    let mut g = vec![f64::NEG_INFINITY; m];
+                    for (e, ge) in g.iter_mut().enumerate() {
+                        if chosen & (1 << e) == 0 {
+                            *ge = env.peek_reward(e, &mut lp)?;
+                        }
+                    }
+                    g
+                };
+                let Some(&a) = order(&score, chosen).first() else {
+                    break;
+                };
+                done = env.step(a)?.done;
+            }
+            if duals {
+                rep.duals_mg += env.mg();
+            } else {
+                rep.greedy_mg += env.mg();
+            }
+        }
+    }
+    rep.greedy_mg /= pairs.len().max(1) as f64;
+    rep.duals_mg /= pairs.len().max(1) as f64;
     let k = rep.states.max(1) as f64;
     for r in [&mut rep.agent, &mut rep.greedy, &mut rep.duals] {
         r.any
