@@ -112,6 +112,20 @@ fn the_file_holds_the_certified_optima_and_bad_files_are_refused() -> R {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     assert!(err.contains("optima from the demonstrations file"), "{err}");
+    // Pre-training length: --pretrain-epochs 2 passes over the demonstration transitions at
+    // the default batch of 64.
+    let line = err
+        .lines()
+        .find(|l| l.contains("demonstration transitions in"))
+        .ok_or("no demonstrations line")?;
+    let num = |before: &str| -> Option<usize> {
+        let head = line.split(before).next()?;
+        head.split_whitespace().last()?.parse().ok()
+    };
+    let transitions = num(" demonstration transitions").ok_or("transitions")?;
+    let updates = num(" updates").ok_or("updates")?;
+    assert!(transitions > 0);
+    assert_eq!(updates, (2 * transitions).div_ceil(64), "{line}");
 
     // Another M.
     let o = train(&one, "4");
@@ -147,4 +161,32 @@ fn the_file_holds_the_certified_optima_and_bad_files_are_refused() -> R {
         let _ = std::fs::remove_file(p);
     }
     Ok(())
+}
+
+#[test]
+fn a_run_without_any_update_says_it_learned_nothing() {
+    let out = tmp("nothing.safetensors");
+    let o = sapo(&[
+        "train",
+        "--actuators",
+        "3",
+        "--episodes",
+        "4",
+        "--hidden",
+        "16",
+        "--val-pairings",
+        "8",
+        "--warmup",
+        "100000",
+        "--out",
+        out.to_str().expect("utf-8 temp path"),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("this run learned nothing: no gradient update"),
+        "{err}"
+    );
+    let _ = std::fs::remove_file(&out);
+    let _ = std::fs::remove_file(sapo::rl::checkpoint::sidecar_path(&out));
 }

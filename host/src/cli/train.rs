@@ -60,7 +60,8 @@ pub struct Args {
     /// At evaluation, LP-check the K best candidates by score and take the best (0 = plain).
     #[arg(long, default_value_t = 0)]
     pub check_top: u8,
-    /// Seed the replay with demonstrations along the certified optima of N training pairings.
+    /// Seed the replay with demonstrations along the certified optima of N training pairings
+    /// (solved here); with --demos-file, use N of the file's optima (0 = all of them).
     #[arg(long, default_value_t = 0)]
     pub demos: usize,
     /// Episodes between evaluations (default: episodes / 40).
