@@ -54,7 +54,7 @@ fn real() -> Result<Option<sapo::Instance>, Box<dyn std::error::Error>> {
 fn default_search_meets_the_targets_with_the_committed_agents() -> R {
     let Some(inst) = real()? else { return Ok(()) };
     let s = PlannerConfig::SEARCH;
-    // M = 10: plain 0.013437, exact 0.008404; target <= 0.0088.
+    // M = 10: plain 0.011759 (the agent of issue 11), exact 0.008404; target <= 0.0088.
     let r10 = agent_report(&inst, "sapo-rl-m10.safetensors", s, Stop::Count(10))?;
     let plain10 = agent_report(
         &inst,
@@ -74,7 +74,7 @@ fn default_search_meets_the_targets_with_the_committed_agents() -> R {
         r10.mean.mg
     );
     assert!(
-        (plain10.mean.mg - 0.013437).abs() < 5e-6,
+        (plain10.mean.mg - 0.011759).abs() < 5e-6,
         "plain M = 10 changed: {}",
         plain10.mean.mg
     );
@@ -93,7 +93,7 @@ fn default_search_meets_the_targets_with_the_committed_agents() -> R {
             a.lp_solves
         );
     }
-    // M = 5: plain 0.027565, exact 0.016579; target <= 0.0185.
+    // M = 5: plain 0.023775 (the agent of issue 11), exact 0.016579; target <= 0.0185.
     let r5 = agent_report(&inst, "sapo-rl-m5.safetensors", s, Stop::Count(5))?;
     assert!(r5.mean.mg <= 0.0185, "M = 5 search mean MG {}", r5.mean.mg);
     // Spec 0.03 with the M = 5 agent: greedy 5.40, exact 3.67; target <= 3.9, every spec met.
@@ -119,12 +119,13 @@ fn default_search_meets_the_targets_with_the_committed_agents() -> R {
 #[test]
 fn plain_and_top_k_are_the_episode_of_before() -> R {
     let Some(inst) = real()? else { return Ok(()) };
-    // The committed figures of `sapo eval` before the planner (README): plain and top-3.
+    // The committed agents' figures of `sapo eval` (the episode; README): plain and top-3
+    // (the agents of issue 11).
     for (agent, stop, k, want) in [
-        ("sapo-rl-m10.safetensors", Stop::Count(10), 1, 0.013437),
-        ("sapo-rl-m10.safetensors", Stop::Count(10), 3, 0.011395),
-        ("sapo-rl-m5.safetensors", Stop::Count(5), 1, 0.027565),
-        ("sapo-rl-m5.safetensors", Stop::Count(5), 3, 0.026164),
+        ("sapo-rl-m10.safetensors", Stop::Count(10), 1, 0.0117592),
+        ("sapo-rl-m10.safetensors", Stop::Count(10), 3, 0.0115045),
+        ("sapo-rl-m5.safetensors", Stop::Count(5), 1, 0.0237748),
+        ("sapo-rl-m5.safetensors", Stop::Count(5), 3, 0.0234840),
     ] {
         let cfg = PlannerConfig {
             check_top: k,
