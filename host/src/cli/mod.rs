@@ -5,9 +5,11 @@ pub mod bench_planner;
 pub mod compare;
 pub mod controller;
 pub mod demo;
+pub mod demos;
 pub mod eval;
 pub mod export;
 pub mod plot;
+pub mod rank;
 pub mod surrogate;
 pub mod train;
 
@@ -18,6 +20,7 @@ pub fn exit_code(e: &anyhow::Error) -> u8 {
         c.is::<crate::data::DataError>()
             || c.is::<crate::InputError>()
             || c.is::<crate::builtin::BuiltinError>()
+            || c.is::<crate::rl::demofile::DemoFileError>()
     }) {
         2
     } else {
