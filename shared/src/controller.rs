@@ -42,7 +42,9 @@ use crate::msg::{
     InfoReply, MeasureReply, MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request,
     SearchCut, Status, StopRule, SwapMode, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
-use crate::planner::{plan, Cut, PlannerConfig, PlannerError, PlannerWorkspace, Swap, BEAM_MAX};
+use crate::planner::{
+    plan, Cut, PlanOutcome, PlannerConfig, PlannerError, PlannerWorkspace, Swap, BEAM_MAX,
+};
 use crate::plant::Plant;
 use crate::policy::{Greedy, Policy};
 use crate::qnet::QNet;
@@ -172,6 +174,65 @@ pub struct Stats {
 }
 
 struct Failure(Status, u32);
+
+/// The plan's forces by actuator, clamped to their bounds and verified (a NaN survives a clamp
+/// and is caught here); an actuator of `exclude` in the plan is a policy failure.
+fn checked_forces(
+    plant: &Plant<'_, f32>,
+    outcome: &PlanOutcome<f32>,
+    exclude: u32,
+) -> Result<[f32; M_MAX], Failure> {
+    let mut forces = [0f32; M_MAX];
+    for &e in outcome.set.iter() {
+        let j = e as usize;
+        if exclude & (1 << j) != 0 {
+            return Err(Failure(Status::Policy, j as u32));
+        }
+        let (lo, hi) = plant.bounds(j);
+        let f = outcome.forces[j].max(lo).min(hi);
+        if !(f.is_finite() && lo <= f && f <= hi) {
+            return Err(Failure(Status::Bounds, j as u32));
+        }
+        forces[j] = f;
+    }
+    Ok(forces)
+}
+
+/// Commands every actuator (the plan's to their checked `forces`, the others to zero) and
+/// builds the reply and the request's figures; `(ticks, ticks_per_us)` of the plan.
+fn command_and_reply<B: ActuatorBank>(
+    id: u32,
+    outcome: &PlanOutcome<f32>,
+    forces: &[f32],
+    (mg_before, mg_after): (f32, f32),
+    (ticks, ticks_per_us): (u64, u64),
+    bank: &mut B,
+) -> Result<(PlanReply, Stats), Failure> {
+    for (j, &f) in forces.iter().enumerate() {
+        if let Err(fault) = bank.command(j, f) {
+            return Err(Failure(Status::Actuator, fault.actuator as u32));
+        }
+    }
+    let mut reply = PlanReply::error(id, Status::Ok, 0);
+    for &e in outcome.set.iter() {
+        // Both fit: at most m <= M_MAX entries.
+        let _ = reply.chosen.push(e);
+        let _ = reply.forces.push(forces[e as usize]);
+    }
+    reply.mg_before = mg_before;
+    reply.mg_after = mg_after;
+    reply.lp_solves = outcome.lp_solves;
+    reply.elapsed_us = (ticks / ticks_per_us.max(1)).min(u32::MAX as u64) as u32;
+    reply.cut = search_cut(outcome.cut);
+    let stats = Stats {
+        lp_solves: outcome.lp_solves,
+        actuators: outcome.set.len() as u8,
+        episode_ticks: ticks,
+        policy_ticks: outcome.policy_ticks,
+        request_ticks: 0,
+    };
+    Ok((reply, stats))
+}
 
 /// The reply's word for why the planner's search stopped early.
 fn search_cut(c: Option<Cut>) -> SearchCut {
@@ -688,19 +749,7 @@ impl<'m> Controller<'m> {
         };
         let outcome = plan(plant, psi, stop, &cfg, policy, clock, ws)?;
         let t1 = clock.now();
-        let mut forces = [0f32; M_MAX];
-        for &e in outcome.set.iter() {
-            let j = e as usize;
-            if exclude & (1 << j) != 0 {
-                return Err(Failure(Status::Policy, j as u32));
-            }
-            let (lo, hi) = plant.bounds(j);
-            let f = outcome.forces[j].max(lo).min(hi);
-            if !(f.is_finite() && lo <= f && f <= hi) {
-                return Err(Failure(Status::Bounds, j as u32));
-            }
-            forces[j] = f;
-        }
+        let forces = checked_forces(plant, &outcome, exclude)?;
         let mg_before = psi.iter().fold(0f32, |a, v| a.max(v.abs()));
         // The prediction in place of the base gap: delta += U F.
         for (j, &f) in forces.iter().enumerate().take(m) {
@@ -711,29 +760,15 @@ impl<'m> Controller<'m> {
             }
         }
         let mg_after = delta[..n].iter().fold(0f32, |a, v| a.max(v.abs()));
-        for (j, &f) in forces.iter().enumerate().take(m) {
-            if let Err(fault) = bank.command(j, f) {
-                return Err(Failure(Status::Actuator, fault.actuator as u32));
-            }
-        }
-        let mut reply = PlanReply::error(id, Status::Ok, 0);
-        for &e in outcome.set.iter() {
-            let _ = reply.chosen.push(e);
-            let _ = reply.forces.push(forces[e as usize]);
-        }
-        reply.mg_before = mg_before;
-        reply.mg_after = mg_after;
-        reply.lp_solves = outcome.lp_solves;
-        let ticks = t1.saturating_sub(t0);
-        reply.elapsed_us = (ticks / clock.ticks_per_us().max(1)).min(u32::MAX as u64) as u32;
-        reply.cut = search_cut(outcome.cut);
-        self.stats = Stats {
-            lp_solves: outcome.lp_solves,
-            actuators: outcome.set.len() as u8,
-            episode_ticks: ticks,
-            policy_ticks: outcome.policy_ticks,
-            request_ticks: 0,
-        };
+        let (reply, stats) = command_and_reply(
+            id,
+            &outcome,
+            &forces[..m],
+            (mg_before, mg_after),
+            (t1.saturating_sub(t0), clock.ticks_per_us()),
+            bank,
+        )?;
+        self.stats = stats;
         // The re-plan is now the applied plan (a further measurement checks it, and a later
         // re-plan keeps these actuators out too).
         self.last = Some(LastPlan {
@@ -825,45 +860,19 @@ impl<'m> Controller<'m> {
         };
         let outcome = plan(plant, psi, stop, &cfg, policy, clock, ws)?;
         let t1 = clock.now();
-        // Clamp to the bounds, then verify (a NaN survives a clamp and is caught here).
-        let mut forces = [0f32; M_MAX];
-        for &e in outcome.set.iter() {
-            let j = e as usize;
-            let (lo, hi) = plant.bounds(j);
-            let f = outcome.forces[j].max(lo).min(hi);
-            if !(f.is_finite() && lo <= f && f <= hi) {
-                return Err(Failure(Status::Bounds, j as u32));
-            }
-            forces[j] = f;
-        }
+        let forces = checked_forces(plant, &outcome, 0)?;
         plant.apply(psi, &forces[..m], &mut delta[..n]);
         let mg_after = delta[..n].iter().fold(0f32, |a, v| a.max(v.abs()));
         let mg_before = psi.iter().fold(0f32, |a, v| a.max(v.abs()));
-        // Command every actuator: the chosen ones to their force, the others to zero.
-        for (j, &f) in forces.iter().enumerate().take(m) {
-            if let Err(fault) = bank.command(j, f) {
-                return Err(Failure(Status::Actuator, fault.actuator as u32));
-            }
-        }
-        let mut reply = PlanReply::error(req.id, Status::Ok, 0);
-        for &e in outcome.set.iter() {
-            // Both fit: at most m <= M_MAX entries.
-            let _ = reply.chosen.push(e);
-            let _ = reply.forces.push(forces[e as usize]);
-        }
-        reply.mg_before = mg_before;
-        reply.mg_after = mg_after;
-        reply.lp_solves = outcome.lp_solves;
-        let ticks = t1.saturating_sub(t0);
-        reply.elapsed_us = (ticks / clock.ticks_per_us().max(1)).min(u32::MAX as u64) as u32;
-        reply.cut = search_cut(outcome.cut);
-        self.stats = Stats {
-            lp_solves: outcome.lp_solves,
-            actuators: outcome.set.len() as u8,
-            episode_ticks: ticks,
-            policy_ticks: outcome.policy_ticks,
-            request_ticks: 0,
-        };
+        let (reply, stats) = command_and_reply(
+            req.id,
+            &outcome,
+            &forces[..m],
+            (mg_before, mg_after),
+            (t1.saturating_sub(t0), clock.ticks_per_us()),
+            bank,
+        )?;
+        self.stats = stats;
         Ok(reply)
     }
 }
