@@ -662,12 +662,13 @@ impl<'m> Controller<'m> {
         if let Some(i) = psi.iter().position(|v| !v.is_finite()) {
             return Err(Failure(Status::BadMeasurement, i as u32));
         }
-        // The residual, in place of the prediction.
+        // The residual, in place of the prediction (whose max gap is the detector's floor).
         let delta = &mut self.mem.delta;
+        let mg_pred = delta[..n].iter().fold(0f32, |a, v| a.max(v.abs()));
         for (r, &a) in delta[..n].iter_mut().zip(psi) {
             *r = a - *r;
         }
-        let fit = crate::residual::force_errors(&self.plant, &delta[..n])
+        let fit = crate::residual::force_errors(&self.plant, &delta[..n], mg_pred)
             .map_err(|_| Failure(Status::Lp, 6))?;
         let mut reply = MeasureReply::error(req.id, Status::Ok, 0);
         reply.sigma = fit.sigma;

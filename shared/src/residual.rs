@@ -9,8 +9,12 @@
 //! is flagged when its force error is both significant and large:
 //!
 //! ```text
-//!   |e_j| > max(MIN_SHARE * (hi_j - lo_j),  SIGMAS * s * sqrt((U^T U)^-1_jj))
+//!   |e_j| > SIGMAS * s * sqrt((U^T U)^-1_jj)                         (significant)
+//!   and ( |e_j| > MIN_SHARE * (hi_j - lo_j)  or  |e_j| max_i |U_ij| > gap_floor )  (large)
 //! ```
+//!
+//! with `gap_floor` the plan's predicted max gap: an error whose own effect on the gap is as
+//! large as the whole predicted gap is worth a re-plan even when the force is small.
 //!
 //! A dead actuator shows `e_j = -F_j`, a stuck one `e_j = f_stuck - F_j`, one that saturates
 //! below its command the shortfall. An actuator commanded to a force it delivers is never
@@ -46,7 +50,11 @@ pub struct Singular;
 /// Fits the residual `r` (length n) over the plant's actuators (see the module docs).
 /// Never inlined: its ~3 KB of locals must only be on the stack while it runs.
 #[inline(never)]
-pub fn force_errors(plant: &Plant<'_, f32>, r: &[f32]) -> Result<ForceErrors, Singular> {
+pub fn force_errors(
+    plant: &Plant<'_, f32>,
+    r: &[f32],
+    gap_floor: f32,
+) -> Result<ForceErrors, Singular> {
     let (n, m) = (plant.n(), plant.m());
     let mut g = [[0f64; M_MAX]; M_MAX];
     let mut b = [0f64; M_MAX];
@@ -122,9 +130,14 @@ pub fn force_errors(plant: &Plant<'_, f32>, r: &[f32]) -> Result<ForceErrors, Si
             inv_jj += z[i] * z[i];
         }
         let (lo, hi) = plant.bounds(j);
-        let limit = (MIN_SHARE * (hi as f64 - lo as f64)).max(SIGMAS * sigma * libm::sqrt(inv_jj));
+        let ej = libm::fabs(e[j]);
+        let significant = ej > SIGMAS * sigma * libm::sqrt(inv_jj);
+        // Large: a share of the force range, or an effect on the gap as large as the plan's
+        // predicted max gap (a small force can matter on a stiff station).
+        let col_max = plant.column(j).iter().fold(0f32, |a, u| a.max(u.abs())) as f64;
+        let large = ej > MIN_SHARE * (hi as f64 - lo as f64) || ej * col_max > gap_floor as f64;
         out.error[j] = e[j] as f32;
-        if libm::fabs(e[j]) > limit {
+        if significant && large {
             out.flagged |= 1 << j;
         }
     }
@@ -161,7 +174,7 @@ mod tests {
                 let w = (noise as f32 / u32::MAX as f32 - 0.5) * 2.0 * amp;
                 *v = (0..M).map(|j| u[j * N + i] * err[j]).sum::<f32>() + w;
             }
-            force_errors(&p, &r).unwrap()
+            force_errors(&p, &r, f32::INFINITY).unwrap()
         };
         // Clean (noise only): nothing flagged, errors near zero.
         let f = residual([0.0; M], 1e-4);
@@ -171,13 +184,17 @@ mod tests {
         let f = residual([0.0, 0.0, -400.0, 0.0, 0.0], 1e-4);
         assert_eq!(f.flagged, 1 << 2);
         assert!((f.error[2] + 400.0).abs() < 20.0, "{}", f.error[2]);
-        // Actuator 4 stuck 250 lbf off, a small 30 lbf error on 0 is not worth a re-plan.
+        // Actuator 4 stuck 250 lbf off, a small 30 lbf error on 0 is not worth a re-plan...
         let f = residual([30.0, 0.0, 0.0, 0.0, 250.0], 1e-5);
         assert_eq!(f.flagged, 1 << 4);
+        // ... unless its effect on the gap is as large as the plan's predicted max gap.
+        let col0 = u[..N].iter().fold(0f32, |a, v| a.max(v.abs()));
+        let g = force_errors(&p, &r, 20.0 * col0).unwrap();
+        assert_eq!(g.flagged, 1 | (1 << 4), "{g:?}");
         // Two actuators that act alike: no fit.
         let mut same = u;
         same.copy_within(0..N, N);
         let q = Plant::new(N, M, &same, &[-1000.0; M], &[1000.0; M]).unwrap();
-        assert_eq!(force_errors(&q, &r), Err(Singular));
+        assert_eq!(force_errors(&q, &r, f32::INFINITY), Err(Singular));
     }
 }
