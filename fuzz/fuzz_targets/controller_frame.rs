@@ -5,7 +5,7 @@
 use libfuzzer_sys::fuzz_target;
 use sapo_core::controller::{ActuatorBank, ActuatorFault, Controller, ControllerMemory, NoClock};
 use sapo_core::frame::{encode_frame, max_frame_len};
-use sapo_core::msg::Status;
+use sapo_core::msg::{Reply, Status};
 use sapo_core::plant::Plant;
 
 struct Bank([f32; 4]);
@@ -37,13 +37,18 @@ fuzz_target!(|data: &[u8]| {
     } else {
         data.to_vec()
     };
-    let reply = c.handle_frame(&mut frame, &mut bank, &mut NoClock);
-    let Some(reply) = reply.into_plan() else {
-        // An info reply: nothing was commanded.
-        assert!(bank.0.iter().all(|&f| f == 7.0));
-        return;
+    let status = match c.handle_frame(&mut frame, &mut bank, &mut NoClock) {
+        Reply::Info(_) => {
+            // An info reply: nothing was commanded.
+            assert!(bank.0.iter().all(|&f| f == 7.0));
+            return;
+        }
+        Reply::Plan(p) => p.status,
+        // A measurement (of no plan here, or of one from this same input): an error zeroes
+        // every actuator like a failed plan.
+        Reply::Measure(m) => m.status,
     };
-    if reply.status != Status::Ok {
+    if status != Status::Ok {
         assert!(bank.0.iter().all(|&f| f == 0.0));
     } else {
         assert!(bank.0.iter().all(|f| f.is_finite() && f.abs() <= 1000.0));
