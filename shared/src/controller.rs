@@ -175,6 +175,32 @@ pub struct Stats {
 
 struct Failure(Status, u32);
 
+/// The core planner with the controller's policy: the int8 network if there is one (its
+/// layer-1 fold already in `bufs`), else greedy.
+#[allow(clippy::too_many_arguments)]
+fn run_planner<C: Clock>(
+    plant: &Plant<'_, f32>,
+    net: Option<QNet<'_>>,
+    bufs: &mut QNetBuffers<f32>,
+    psi: &[f32],
+    stop: Stop<f32>,
+    cfg: &PlannerConfig,
+    clock: &mut C,
+    ws: &mut PlannerWorkspace<f32>,
+) -> Result<PlanOutcome<f32>, Failure> {
+    // One `dyn` policy, so that the planner is compiled once for the image.
+    let mut qnet;
+    let mut greedy = Greedy;
+    let policy: &mut dyn Policy<f32> = match net {
+        Some(q) => {
+            qnet = QNetPolicy::prepared(q, bufs).map_err(EpisodeError::from)?;
+            &mut qnet
+        }
+        None => &mut greedy,
+    };
+    Ok(plan(plant, psi, stop, cfg, policy, clock, ws)?)
+}
+
 /// The plan's forces by actuator, clamped to their bounds and verified (a NaN survives a clamp
 /// and is caught here); an actuator of `exclude` in the plan is a policy failure.
 fn checked_forces(
@@ -739,16 +765,7 @@ impl<'m> Controller<'m> {
             ..
         } = &mut **mem;
         let psi = &delta[..n];
-        let mut qnet;
-        let mut greedy = Greedy;
-        let policy: &mut dyn Policy<f32> = match net {
-            Some(q) => {
-                qnet = QNetPolicy::prepared(*q, bufs).map_err(EpisodeError::from)?;
-                &mut qnet
-            }
-            None => &mut greedy,
-        };
-        let outcome = plan(plant, psi, stop, &cfg, policy, clock, ws)?;
+        let outcome = run_planner(plant, *net, bufs, psi, stop, &cfg, clock, ws)?;
         let t1 = clock.now();
         let forces = checked_forces(plant, &outcome, exclude)?;
         let mg_before = psi.iter().fold(0f32, |a, v| a.max(v.abs()));
@@ -850,16 +867,7 @@ impl<'m> Controller<'m> {
             delta,
             ..
         } = &mut **mem;
-        let mut qnet;
-        let mut greedy = Greedy;
-        let policy: &mut dyn Policy<f32> = match net {
-            Some(q) => {
-                qnet = QNetPolicy::prepared(*q, bufs).map_err(EpisodeError::from)?;
-                &mut qnet
-            }
-            None => &mut greedy,
-        };
-        let outcome = plan(plant, psi, stop, &cfg, policy, clock, ws)?;
+        let outcome = run_planner(plant, *net, bufs, psi, stop, &cfg, clock, ws)?;
         let t1 = clock.now();
         let forces = checked_forces(plant, &outcome, 0)?;
         plant.apply(psi, &forces[..m], &mut delta[..n]);
