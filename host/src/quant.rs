@@ -9,8 +9,10 @@
 //! (`H2 x H1`), `enc2.bias`, `adv.weight` (`1 x H2`), `adv.bias`; any other tensor (the value
 //! head of the dueling net) is ignored: argmax Q = argmax A. The sidecar `FILE.json` gives
 //! `n`, `m` and the feature variant, either flat (`{"n", "m", "in_dim", "hidden": [H1, H2],
-//! "features": "paper" | "paper+delta"}`) or as the trainer writes it (`{"arch": {"n", "m",
-//! "features": "paper" | "delta", "hidden"}, "in_dim", "actuators"}`). Shapes are checked against it;
+//! "features": "paper" | "paper+delta" | "paper+duals" | "paper+delta+duals"}`) or as the
+//! trainer writes it (`{"arch": {"n", "m", "features": "paper" | "delta" | "duals" |
+//! "delta-duals", "hidden"}, "in_dim", "actuators"}`); the `duals` variants also need the
+//! tensor `duals.weight` (`[1]`). Shapes are checked against it;
 //! any mismatch is an [`crate::InputError`] (exit code 2).
 //!
 //! # Calibration
@@ -65,6 +67,9 @@ pub struct FloatNet {
     pub w3: Vec<f32>,
     /// The head's bias.
     pub b3: f32,
+    /// Weight of the LP-duals term of the advantage (`duals.weight`; 0 unless the features
+    /// have it).
+    pub duals: f32,
 }
 
 fn bad(msg: String) -> anyhow::Error {
@@ -93,6 +98,7 @@ impl FloatNet {
             &self.w3,
             self.b3,
         )
+        .and_then(|n| n.with_duals_weight(self.duals))
         .map_err(|e| bad(format!("network: {e}")))
     }
 
@@ -127,6 +133,8 @@ impl FloatNet {
             b2,
             w3,
             b3: b3[0],
+            // A seeded duals network leans on the LP's ranking as a trained one does.
+            duals: if features.duals() { 1.0 } else { 0.0 },
         }
     }
 
@@ -149,9 +157,11 @@ impl FloatNet {
         let features = match field("features").and_then(|x| x.as_str()) {
             Some("paper") => Features::Paper,
             Some("delta") | Some("paper+delta") => Features::PaperDelta,
+            Some("duals") | Some("paper+duals") => Features::PaperDuals,
+            Some("delta-duals") | Some("paper+delta+duals") => Features::PaperDeltaDuals,
             other => {
                 return Err(bad(format!(
-                    "{}: features {other:?}, expected \"paper\" or \"paper+delta\"",
+                    "{}: features {other:?}, expected \"paper\", \"paper+delta\", \"paper+duals\" or \"paper+delta+duals\"",
                     side.display()
                 )))
             }
@@ -208,6 +218,11 @@ impl FloatNet {
         let (b2, _) = get("enc2.bias", Some(h2), None)?;
         let (w3, _) = get("adv.weight", Some(1), Some(h2))?;
         let (b3, _) = get("adv.bias", Some(1), None)?;
+        let duals = if features.duals() {
+            get("duals.weight", Some(1), None)?.0[0]
+        } else {
+            0.0
+        };
         if let Some(h) = v.get("hidden").and_then(|x| x.as_array()) {
             let hs: Vec<u64> = h.iter().filter_map(|x| x.as_u64()).collect();
             if hs.len() < 2 || hs[0] as usize != h1 || hs[1] as usize != h2 {
@@ -228,6 +243,7 @@ impl FloatNet {
             b2,
             w3,
             b3: b3[0],
+            duals,
         };
         net.net()?;
         Ok(net)
@@ -263,13 +279,19 @@ impl FloatNet {
             "adv.bias".to_string(),
             Tensor::from_vec(vec![self.b3], 1, &dev)?,
         );
+        if self.features.duals() {
+            map.insert(
+                "duals.weight".to_string(),
+                Tensor::from_vec(vec![self.duals], 1, &dev)?,
+            );
+        }
         candle_core::safetensors::save(&map, path)?;
         let side = serde_json::json!({
             "n": self.n,
             "m": self.m,
             "in_dim": self.in_dim(),
             "hidden": [h1, h2],
-            "features": match self.features { Features::Paper => "paper", Features::PaperDelta => "paper+delta" },
+            "features": self.features.name(),
             "actuators": self.actuators,
         });
         std::fs::write(

@@ -144,6 +144,11 @@ fn d3qn_delta_features_round_trip() -> R {
 }
 
 #[test]
+fn d3qn_duals_features_round_trip() -> R {
+    round_trip(Method::SapoRl, Features::Duals)
+}
+
+#[test]
 fn reward_estimator_round_trip_and_determinism() -> R {
     round_trip(Method::SapoRees, Features::Paper)
 }

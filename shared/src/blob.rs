@@ -16,15 +16,18 @@
 //! Checks run in this order and the first failure is reported: length >= 16, magic, version,
 //! reserved, `payload_len` against the actual length, CRC, payload decode, payload semantics.
 //!
-//! # Weight payload (`SAPQ` v3): postcard
+//! # Weight payload (`SAPQ` v4): postcard
 //!
 //! Version history: v1 had int8 activations (inputs symmetric int8, hidden activations
 //! asymmetric int8 with zero point `-128`); v2 has int16 activations (inputs and hidden
-//! activations symmetric int16, every activation zero point 0); v3 (this build) is v2 with one
-//! more field at the end, `plant`: the fingerprint of the surrogate the weights were exported
-//! for. The scales and multipliers of a v1 blob mean something else, and a v2 blob says
-//! nothing about its plant, so both are rejected with [`BlobError::UnsupportedVersion`]; a
-//! controller must not guess which plant a network belongs to. Re-export them (`sapo export`).
+//! activations symmetric int16, every activation zero point 0); v3 is v2 with one more field
+//! at the end, `plant`: the fingerprint of the surrogate the weights were exported for; v4
+//! (this build) is v3 with one more field at the end, `duals`, the weight of the LP-duals term
+//! of the advantage (feature codes 2 and 3, see [`Features`]). The scales and multipliers of a
+//! v1 blob mean something else, and a v2 blob says nothing about its plant, so both are
+//! rejected with [`BlobError::UnsupportedVersion`]; a controller must not guess which plant a
+//! network belongs to. Re-export them (`sapo export`). A v3 blob is still read (as `duals =
+//! 0`; a v3 blob with feature code 2 or 3 is refused, as no v3 exporter wrote one).
 //!
 //! # The plant fingerprint
 //!
@@ -43,7 +46,7 @@
 //! |----------------|----------------------|--------------------------------------------------|
 //! | `n`            | `u16`                | gap components per block, `1..=N_MAX`            |
 //! | `m`            | `u8`                 | candidate actuators, `1..=M_MAX`                 |
-//! | `features`     | `u8`                 | 0 = `paper` (`[u, psi]`), 1 = `paper+delta`       |
+//! | `features`     | `u8`                 | 0 = `paper` (`[u, psi]`), 1 = `paper+delta`, 2 = `paper+duals`, 3 = `paper+delta+duals` |
 //! | `in_dim`       | `u16`                | `blocks * n`                                     |
 //! | `lo`, `hi`     | `[f32]` (len `m`)    | force bounds per actuator (lbf), `lo <= 0 <= hi`, `lo < hi` |
 //! | `input_scale`  | `[f32]` (len blocks) | symmetric int16 input scale per block, `> 0`     |
@@ -51,6 +54,7 @@
 //! | `enc1`, `enc2`, `adv` | [`LayerWire`] | the three layers                                 |
 //! | `out_scale`    | `f32`                | advantage per unit of the head accumulator, `> 0` |
 //! | `plant`        | `u64` (varint)       | [`plant_fingerprint`] of the surrogate exported for |
+//! | `duals`        | `f32`                | weight of the LP-duals term (finite; 0 unless code 2 or 3) |
 //!
 //! A [`LayerWire`] is `out_dim: u16, in_dim: u16, s_in: f32, zp_in: i8, s_out: f32, zp_out: i8`,
 //! then five byte strings: `weights` (`out_dim * in_dim` int8, row-major `out x in`, in
@@ -103,9 +107,15 @@ use serde::{Deserialize, Serialize};
 pub const QNET_MAGIC: [u8; 4] = *b"SAPQ";
 /// Magic of the surrogate blob.
 pub const SURROGATE_MAGIC: [u8; 4] = *b"SAPU";
-/// Current weight-blob format version (3: int16 activations and the plant fingerprint; 1 and
-/// 2 are rejected).
-pub const QNET_VERSION: u16 = 3;
+/// Current weight-blob format version (4: v3 and the LP-duals weight; 3 is still read, 1 and 2
+/// are rejected).
+pub const QNET_VERSION: u16 = 4;
+/// The oldest weight-blob version this build reads (v3: no LP-duals term).
+pub const QNET_VERSION_V3: u16 = 3;
+
+fn features_code_has_duals(code: u8) -> bool {
+    Features::from_code(code).is_some_and(Features::duals)
+}
 /// Current surrogate-blob format version.
 pub const SURROGATE_VERSION: u16 = 1;
 /// Size of the common header.
@@ -230,7 +240,8 @@ pub struct QNetWire<'a> {
     pub n: u16,
     /// Candidate actuators.
     pub m: u8,
-    /// 0 = `paper`, 1 = `paper+delta`.
+    /// [`Features::code`]: 0 = `paper`, 1 = `paper+delta`, 2 = `paper+duals`, 3 =
+    /// `paper+delta+duals`.
     pub features: u8,
     /// Row length.
     pub in_dim: u16,
@@ -255,10 +266,63 @@ pub struct QNetWire<'a> {
     pub out_scale: f32,
     /// [`plant_fingerprint`] of the surrogate the weights were exported for.
     pub plant: u64,
+    /// Weight of the LP-duals term of the advantage (v4; 0 unless the features have it).
+    pub duals: f32,
+}
+
+/// The v3 payload: [`QNetWire`] without `duals` (read for old blobs, never written).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+struct QNetWireV3<'a> {
+    n: u16,
+    m: u8,
+    features: u8,
+    in_dim: u16,
+    lo: heapless::Vec<f32, M_MAX>,
+    hi: heapless::Vec<f32, M_MAX>,
+    input_scale: heapless::Vec<f32, BLOCKS_MAX>,
+    block_mult: heapless::Vec<(i32, i8), BLOCKS_MAX>,
+    #[serde(borrow)]
+    enc1: LayerWire<'a>,
+    #[serde(borrow)]
+    enc2: LayerWire<'a>,
+    #[serde(borrow)]
+    adv: LayerWire<'a>,
+    out_scale: f32,
+    plant: u64,
+}
+
+impl<'a> From<QNetWireV3<'a>> for QNetWire<'a> {
+    fn from(w: QNetWireV3<'a>) -> Self {
+        QNetWire {
+            n: w.n,
+            m: w.m,
+            features: w.features,
+            in_dim: w.in_dim,
+            lo: w.lo,
+            hi: w.hi,
+            input_scale: w.input_scale,
+            block_mult: w.block_mult,
+            enc1: w.enc1,
+            enc2: w.enc2,
+            adv: w.adv,
+            out_scale: w.out_scale,
+            plant: w.plant,
+            duals: 0.0,
+        }
+    }
 }
 
 /// Checks the common header and the CRC; returns the payload.
 fn read_header(bytes: &[u8], magic: [u8; 4], version: u16) -> Result<&[u8], BlobError> {
+    read_header_any(bytes, magic, version..=version).map(|(p, _)| p)
+}
+
+/// [`read_header`] for any version in `versions`; also returns the version read.
+fn read_header_any(
+    bytes: &[u8],
+    magic: [u8; 4],
+    versions: core::ops::RangeInclusive<u16>,
+) -> Result<(&[u8], u16), BlobError> {
     if bytes.len() < HEADER_LEN {
         return Err(BlobError::TooShort(bytes.len()));
     }
@@ -267,7 +331,7 @@ fn read_header(bytes: &[u8], magic: [u8; 4], version: u16) -> Result<&[u8], Blob
         return Err(BlobError::BadMagic(m));
     }
     let v = u16::from_le_bytes([bytes[4], bytes[5]]);
-    if v != version {
+    if !versions.contains(&v) {
         return Err(BlobError::UnsupportedVersion(v));
     }
     let r = u16::from_le_bytes([bytes[6], bytes[7]]);
@@ -284,7 +348,7 @@ fn read_header(bytes: &[u8], magic: [u8; 4], version: u16) -> Result<&[u8], Blob
     if got != crc {
         return Err(BlobError::BadCrc(crc, got));
     }
-    Ok(payload)
+    Ok((payload, v))
 }
 
 fn write_header(out: &mut [u8], magic: [u8; 4], version: u16, payload_len: usize) {
@@ -316,9 +380,18 @@ pub fn parse_qnet(bytes: &[u8]) -> Result<QNet<'_>, BlobError> {
 
 /// Parses and validates a weight blob; also returns the [`plant_fingerprint`] it records.
 pub fn parse_qnet_bound(bytes: &[u8]) -> Result<(QNet<'_>, u64), BlobError> {
-    let payload = read_header(bytes, QNET_MAGIC, QNET_VERSION)?;
-    let (w, rest): (QNetWire<'_>, &[u8]) =
-        postcard::take_from_bytes(payload).map_err(|_| BlobError::Decode)?;
+    let (payload, version) = read_header_any(bytes, QNET_MAGIC, QNET_VERSION_V3..=QNET_VERSION)?;
+    let (w, rest): (QNetWire<'_>, &[u8]) = if version == QNET_VERSION_V3 {
+        let (w, rest): (QNetWireV3<'_>, &[u8]) =
+            postcard::take_from_bytes(payload).map_err(|_| BlobError::Decode)?;
+        (w.into(), rest)
+    } else {
+        postcard::take_from_bytes(payload).map_err(|_| BlobError::Decode)?
+    };
+    if version == QNET_VERSION_V3 && features_code_has_duals(w.features) {
+        // v3 had no duals weight: such a code cannot come from a v3 exporter.
+        return Err(BlobError::Value("features"));
+    }
     if !rest.is_empty() {
         return Err(BlobError::TrailingBytes(rest.len()));
     }
@@ -401,6 +474,9 @@ fn qnet_from_wire<'a>(w: &QNetWire<'a>) -> Result<QNet<'a>, BlobError> {
     if !(w.out_scale.is_finite() && w.out_scale > 0.0) {
         return Err(BlobError::Value("out_scale"));
     }
+    if !w.duals.is_finite() || (!features.duals() && w.duals != 0.0) {
+        return Err(BlobError::Value("duals weight"));
+    }
     Ok(QNet {
         n,
         m,
@@ -414,6 +490,7 @@ fn qnet_from_wire<'a>(w: &QNetWire<'a>) -> Result<QNet<'a>, BlobError> {
         l2,
         head,
         out_scale: w.out_scale,
+        duals: w.duals,
     })
 }
 

@@ -89,29 +89,54 @@ pub const H_MAX: usize = 128;
 /// Largest number of input blocks (`u`, `psi`, `delta`).
 pub const BLOCKS_MAX: usize = 3;
 
-/// Which input blocks the network reads.
+/// Which input blocks the network reads, and whether its advantage has the LP-duals term.
+///
+/// The `duals` variants add the LP's first-order gain of each candidate
+/// ([`crate::lp::LpSolver::first_order_gains`], the reduced cost `|lambda^T u_e| h_e` of
+/// column generation) as a per-candidate feature: `r_e = g_e / max_{e'} g_{e'}` over the
+/// unchosen candidates (in `[0, 1]`; 0 for all when every gain is 0). It enters the advantage
+/// linearly, `A_e = MLP(x_e) + w_r r_e` ([`QNet::duals_weight`]), not layer 1: the
+/// feature is one scalar per row, and a layer-1 column beside the `n`-value blocks would
+/// share their per-channel int8 weight scale, which one large weight would coarsen for all.
+/// The int8 path is unchanged; the term is added to the dequantised advantage in f32.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Features {
     /// `[u_e | psi]` (the paper's features, `in_dim = 2 n`).
     Paper,
     /// `[u_e | psi | delta]` (`in_dim = 3 n`).
     PaperDelta,
+    /// `[u_e | psi]` and the duals term.
+    PaperDuals,
+    /// `[u_e | psi | delta]` and the duals term.
+    PaperDeltaDuals,
 }
 
 impl Features {
     /// Number of `n`-value blocks in a row.
     pub const fn blocks(self) -> usize {
         match self {
-            Features::Paper => 2,
-            Features::PaperDelta => 3,
+            Features::Paper | Features::PaperDuals => 2,
+            Features::PaperDelta | Features::PaperDeltaDuals => 3,
         }
     }
 
-    /// The wire code (0 or 1).
+    /// Whether the row has the `delta` block.
+    pub const fn delta(self) -> bool {
+        matches!(self, Features::PaperDelta | Features::PaperDeltaDuals)
+    }
+
+    /// Whether the advantage has the LP-duals term.
+    pub const fn duals(self) -> bool {
+        matches!(self, Features::PaperDuals | Features::PaperDeltaDuals)
+    }
+
+    /// The wire code (0 to 3).
     pub const fn code(self) -> u8 {
         match self {
             Features::Paper => 0,
             Features::PaperDelta => 1,
+            Features::PaperDuals => 2,
+            Features::PaperDeltaDuals => 3,
         }
     }
 
@@ -120,7 +145,20 @@ impl Features {
         match c {
             0 => Some(Features::Paper),
             1 => Some(Features::PaperDelta),
+            2 => Some(Features::PaperDuals),
+            3 => Some(Features::PaperDeltaDuals),
             _ => None,
+        }
+    }
+
+    /// The name used in sidecars and on the command line (`paper`, `paper+delta`,
+    /// `paper+duals`, `paper+delta+duals`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Features::Paper => "paper",
+            Features::PaperDelta => "paper+delta",
+            Features::PaperDuals => "paper+duals",
+            Features::PaperDeltaDuals => "paper+delta+duals",
         }
     }
 }
@@ -656,6 +694,8 @@ pub struct QNet<'a> {
     pub(crate) head: QLayer<'a>,
     /// Real advantage per unit of the head accumulator (`s_h2 s_w3`).
     pub(crate) out_scale: f32,
+    /// Weight of the LP-duals term of the advantage (0 without it; see [`Features`]).
+    pub(crate) duals: f32,
 }
 
 /// One channel's folded bias, Q31 multiplier and shift.
@@ -813,6 +853,12 @@ impl<'a> QNet<'a> {
     /// Real advantage per unit of the head accumulator.
     pub fn out_scale(&self) -> f32 {
         self.out_scale
+    }
+
+    /// Weight `w_r` of the LP-duals term `w_r r_e` added to the advantage (0 unless
+    /// [`Features::duals`]).
+    pub fn duals_weight(&self) -> f32 {
+        self.duals
     }
 
     /// Prepares a step: quantises the shared blocks (`psi`, then `delta` in the `paper+delta`
@@ -1299,6 +1345,7 @@ pub struct F32Net<'a> {
     b2: &'a [f32],
     w3: &'a [f32],
     b3: f32,
+    duals: f32,
 }
 
 impl<'a> F32Net<'a> {
@@ -1352,7 +1399,22 @@ impl<'a> F32Net<'a> {
             b2,
             w3,
             b3,
+            duals: 0.0,
         })
+    }
+
+    /// The same network with the weight `w_r` of the LP-duals term of the advantage (see
+    /// [`Features`]; [`F32Net::forward`] itself never adds it, the policy does).
+    pub fn with_duals_weight(self, w: f32) -> Result<Self, QNetError> {
+        if !w.is_finite() {
+            return Err(QNetError::NonFinite("duals.weight", 0));
+        }
+        Ok(F32Net { duals: w, ..self })
+    }
+
+    /// Weight of the LP-duals term (0 unless set by [`F32Net::with_duals_weight`]).
+    pub fn duals_weight(&self) -> f32 {
+        self.duals
     }
 
     /// Row length.

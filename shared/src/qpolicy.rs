@@ -4,8 +4,10 @@
 //!
 //! Both read the projection state of the step ([`crate::state::ProjectionState`]): the row of
 //! candidate `e` is `features_row(e, delta)` = `[u_o,norm^e | psi_o,norm (| delta_norm)]`, with
-//! `delta` the gap of the current LP solution in the `paper+delta` variant. The score of `e` is
-//! its advantage (argmax Q = argmax A), so with `check_top = 1` the episode takes the argmax.
+//! `delta` the gap of the current LP solution in the `paper+delta` variants. The score of `e` is
+//! its advantage (argmax Q = argmax A), so with `check_top = 1` the episode takes the argmax; in
+//! the `duals` variants the advantage has the LP-duals term `w_r r_e` (see
+//! [`crate::qnet::Features`]), added here in f32 after the network.
 //!
 //! **Note:** the quantised policy computes the shared blocks' layer-1 product once per step
 //! ([`QNet::begin_step`]) and gets the `u` block's through a fold of layer 1 with `U` and the
@@ -15,6 +17,7 @@
 //! the f32 policy keeps its own (it runs on the host).
 
 use crate::episode::StepContext;
+use crate::lp::LpSolver;
 use crate::plant::Plant;
 use crate::policy::{Policy, PolicyError};
 use crate::qnet::{
@@ -52,11 +55,57 @@ fn prepare<'c, T: Real>(
     }
     let all = if m >= 32 { u32::MAX } else { (1u32 << m) - 1 };
     let candidates = !ctx.chosen & all;
-    let delta = match features {
-        Features::PaperDelta => Some(ctx.lp.delta()),
-        Features::Paper => None,
-    };
+    let delta = features.delta().then(|| ctx.lp.delta());
     Ok((candidates, delta))
+}
+
+/// The LP-duals feature of the `duals` variants (see [`Features`]): `out[e] = g_e / max g`
+/// for the candidates (bits of `candidates`), 0 for the others, `g` the LP's first-order
+/// gains ([`LpSolver::first_order_gains`], `O(k^3 + k m)`). All 0 when the LP has no
+/// factorable solution (it always has one after a successful solve) or every gain is 0: the
+/// network's own scores then decide. The trainer computes its feature with this same function.
+pub fn duals_feature<T: Real>(
+    plant: &Plant<'_, T>,
+    lp: &LpSolver<T>,
+    candidates: u32,
+    out: &mut [f32; M_MAX],
+) {
+    *out = [0.0; M_MAX];
+    let m = plant.m().min(M_MAX);
+    let mut g = [T::ZERO; M_MAX];
+    if !lp.first_order_gains(plant, &mut g[..m]) {
+        return;
+    }
+    let mut top = T::ZERO;
+    for (e, &v) in g[..m].iter().enumerate() {
+        if candidates & (1 << e) != 0 && v > top {
+            top = v;
+        }
+    }
+    if !(top > T::ZERO) {
+        return;
+    }
+    for (e, &v) in g[..m].iter().enumerate() {
+        if candidates & (1 << e) != 0 {
+            out[e] = (v / top).to_f32().clamp(0.0, 1.0);
+        }
+    }
+}
+
+/// Adds the LP-duals term `w r_e` ([`duals_feature`]) to the candidates' scores.
+fn add_duals_term<T: Real>(
+    ctx: &StepContext<'_, T>,
+    candidates: u32,
+    w: f32,
+    scores: &mut [T; M_MAX],
+) {
+    let mut r = [0f32; M_MAX];
+    duals_feature(ctx.plant, ctx.lp, candidates, &mut r);
+    for (e, (s, &r)) in scores.iter_mut().zip(&r).enumerate() {
+        if candidates & (1 << e) != 0 {
+            *s += T::from_f32(w * r);
+        }
+    }
 }
 
 /// The working memory of [`QNetPolicy`], separate from the policy so that the controller can
@@ -282,6 +331,9 @@ impl<T: Real> Policy<T> for QNetPolicy<'_, '_, T> {
                     .map_err(model_error)?,
             );
         }
+        if features.duals() {
+            add_duals_term(ctx, candidates, self.net.duals_weight(), scores);
+        }
         Ok(())
     }
 }
@@ -310,6 +362,11 @@ impl<'a, T: Real> F32NetPolicy<'a, T> {
         }
         if net.in_dim() != features.blocks() * n {
             return Err(PolicyError::Mismatch("in_dim != blocks * n"));
+        }
+        if !features.duals() && net.duals_weight() != 0.0 {
+            return Err(PolicyError::Mismatch(
+                "duals weight without the duals features",
+            ));
         }
         Ok(F32NetPolicy {
             net,
@@ -358,6 +415,9 @@ impl<T: Real> Policy<T> for F32NetPolicy<'_, T> {
             let row = self.row_of(ctx, e)?;
             let a = net.forward(row, None, None).map_err(model_error)?;
             scores[e] = T::from_f32(a);
+        }
+        if self.features.duals() {
+            add_duals_term(ctx, candidates, self.net.duals_weight(), scores);
         }
         Ok(())
     }

@@ -236,6 +236,9 @@ pub fn quantise_rounded<'s>(
     if cal.rows == 0 {
         return Err(QuantError::NoCalibration);
     }
+    if !spec.features.duals() && net.duals_weight() != 0.0 {
+        return Err(QuantError::Shape("duals weight without the duals features"));
+    }
     let (h1, h2) = net.hidden();
     let sizes = StoreSizes::new(in_dim, h1, h2);
     for (st, sz) in store.layers.iter().zip(sizes.layers.iter()) {
@@ -305,6 +308,8 @@ pub fn quantise_rounded<'s>(
         out_scale,
         // Unbound until the exporter names the surrogate (`QNetWire::plant`).
         plant: 0,
+        // The duals term is added to the dequantised advantage in f32 (see `Features`).
+        duals: net.duals_weight(),
     })
 }
 

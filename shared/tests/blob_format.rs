@@ -86,6 +86,7 @@ fn tiny_wire(t: &Tiny) -> QNetWire<'_> {
         adv: mk(1, 1, 0.2, 0, 0.0, 0, l(&t.l3)),
         out_scale: 0.4,
         plant: 0x0123_4567_89AB_CDEF,
+        duals: 0.0,
     }
 }
 
@@ -133,7 +134,20 @@ fn tiny_payload_by_hand(t: &Tiny) -> Vec<u8> {
     p.extend(0.4f32.to_le_bytes());
     // plant = 0x0123456789ABCDEF as a LEB128 varint (7 bits per byte, low first).
     p.extend([0xEF, 0x9B, 0xAF, 0xCD, 0xF8, 0xAC, 0xD1, 0x91, 0x01]);
+    // duals weight (v4), f32 LE.
+    p.extend(0.0f32.to_le_bytes());
     p
+}
+
+/// A v3 blob (no duals field) with the given payload.
+fn v3_blob(payload: &[u8]) -> Vec<u8> {
+    let mut b = b"SAPQ".to_vec();
+    b.extend(3u16.to_le_bytes());
+    b.extend([0, 0]);
+    b.extend((payload.len() as u32).to_le_bytes());
+    b.extend(crc32(payload).to_le_bytes());
+    b.extend(payload);
+    b
 }
 
 #[test]
@@ -145,7 +159,7 @@ fn tiny_blob_has_the_specified_bytes() {
     let payload = tiny_payload_by_hand(&t);
     assert_eq!(&buf[HEADER_LEN..len], &payload[..]);
     assert_eq!(&buf[0..4], b"SAPQ");
-    assert_eq!(&buf[4..6], &[3, 0]);
+    assert_eq!(&buf[4..6], &[4, 0]);
     assert_eq!(&buf[6..8], &[0, 0]);
     assert_eq!(&buf[8..12], &(payload.len() as u32).to_le_bytes());
     assert_eq!(&buf[12..16], &crc32(&payload).to_le_bytes());
@@ -165,6 +179,73 @@ fn tiny_blob_has_the_specified_bytes() {
     assert_eq!(l3.requant(0), (0, 0));
     assert_eq!(q.out_scale(), 0.4);
     assert_eq!(q.input_scale(1), 0.02);
+    assert_eq!(q.duals_weight(), 0.0);
+}
+
+#[test]
+fn v3_blobs_still_load_and_cannot_claim_the_duals_term() {
+    let t = tiny();
+    let mut v3 = tiny_payload_by_hand(&t);
+    v3.truncate(v3.len() - 4); // v3 ends at the plant fingerprint
+    let b = v3_blob(&v3);
+    let (q, bound) = sapo_core::blob::parse_qnet_bound(&b).unwrap();
+    assert_eq!(bound, 0x0123_4567_89AB_CDEF);
+    assert_eq!((q.features(), q.duals_weight()), (Features::Paper, 0.0));
+    let mut s = QScratch::new();
+    assert_eq!(
+        q.score_row(&[1.0, 0.0, 0.0, 0.0], &mut s).unwrap(),
+        0.4f32 * 8595.0
+    );
+    // A v3 payload with the duals field appended has trailing bytes.
+    let mut long = v3.clone();
+    long.extend(0.0f32.to_le_bytes());
+    assert_eq!(
+        parse_qnet(&v3_blob(&long)).unwrap_err(),
+        BlobError::TrailingBytes(4)
+    );
+    // v3 had no duals weight, so a v3 blob naming a duals variant is refused.
+    let mut duals = v3.clone();
+    duals[2] = Features::PaperDuals.code();
+    assert_eq!(
+        parse_qnet(&v3_blob(&duals)).unwrap_err(),
+        BlobError::Value("features")
+    );
+}
+
+#[test]
+fn the_duals_weight_round_trips_and_is_checked() {
+    let t = tiny();
+    let mut wire = tiny_wire(&t);
+    wire.features = Features::PaperDuals.code();
+    wire.duals = 2.5;
+    let mut buf = [0u8; 512];
+    let len = encode_qnet(&wire, &mut buf).unwrap();
+    let q = parse_qnet(&buf[..len]).unwrap();
+    assert_eq!(
+        (q.features(), q.duals_weight()),
+        (Features::PaperDuals, 2.5)
+    );
+    for (features, w) in [
+        (Features::PaperDuals.code(), f32::NAN),
+        (Features::PaperDuals.code(), f32::INFINITY),
+        (Features::Paper.code(), 1.0),
+    ] {
+        wire.features = features;
+        wire.duals = w;
+        let len = encode_qnet(&wire, &mut buf).unwrap();
+        assert_eq!(
+            parse_qnet(&buf[..len]).unwrap_err(),
+            BlobError::Value("duals weight"),
+            "features {features}, weight {w}"
+        );
+    }
+    wire.features = 4;
+    wire.duals = 0.0;
+    let len = encode_qnet(&wire, &mut buf).unwrap();
+    assert_eq!(
+        parse_qnet(&buf[..len]).unwrap_err(),
+        BlobError::Value("features")
+    );
 }
 
 #[test]
@@ -243,14 +324,14 @@ fn header_rejections_are_typed() {
     b[0] = b'X';
     assert_eq!(parse_qnet(&b).unwrap_err(), BlobError::BadMagic(*b"XAPQ"));
     let mut b = good.clone();
-    b[4] = 4;
+    b[4] = 5;
     assert_eq!(
         parse_qnet(&b).unwrap_err(),
-        BlobError::UnsupportedVersion(4)
+        BlobError::UnsupportedVersion(5)
     );
     // Blobs of the old formats (v1: int8 activations; v2: no plant binding) are refused, not
     // misread or run unbound.
-    assert_eq!(sapo_core::blob::QNET_VERSION, 3);
+    assert_eq!(sapo_core::blob::QNET_VERSION, 4);
     for old in [1, 2] {
         let mut b = good.clone();
         b[4] = old;

@@ -19,7 +19,6 @@ use crate::rl::net::Features as FeatureArg;
 use crate::Split;
 use anyhow::Context;
 use sapo_core::blob::parse_qnet;
-use sapo_core::qnet::Features;
 use std::path::PathBuf;
 
 /// Export an agent for the controller.
@@ -99,11 +98,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 ))
                 .into());
             }
-            let f = match args.features {
-                FeatureArg::Paper => Features::Paper,
-                FeatureArg::Delta => Features::PaperDelta,
-            };
-            FloatNet::seeded(s.n, s.m, f, (args.hidden, args.hidden), seed)
+            FloatNet::seeded(
+                s.n,
+                s.m,
+                args.features.core(),
+                (args.hidden, args.hidden),
+                seed,
+            )
         }
         (None, None) => {
             return Err(crate::InputError("give --agent FILE or --seeded SEED".into()).into())

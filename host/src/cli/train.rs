@@ -54,7 +54,9 @@ pub struct Args {
     /// Checkpoint to write (safetensors; the sidecar is FILE.json).
     #[arg(long)]
     pub out: PathBuf,
-    /// Row features: the paper's [u, psi] or with the normalised gap vector appended.
+    /// State features: the paper's [u, psi] (`paper`), with the normalised gap vector
+    /// appended (`delta`), with the LP-duals term of the advantage (`duals`: each candidate's
+    /// first-order gain |lambda^T u_e| h_e over the largest), or both (`delta-duals`).
     #[arg(long, value_enum, default_value = "paper")]
     pub features: Features,
     /// At evaluation, LP-check the K best candidates by score and take the best (0 = plain).

@@ -84,6 +84,12 @@ impl Agent {
             ));
         }
         self.batch.clear();
+        let duals = a.features.duals().then(|| {
+            let mut r = [0f32; M_MAX];
+            let all = (1u32 << a.m) - 1;
+            sapo_core::qpolicy::duals_feature(ctx.plant, ctx.lp, !ctx.chosen & all, &mut r);
+            r
+        });
         write_rows(
             state,
             ctx.lp.delta(),
@@ -93,6 +99,7 @@ impl Agent {
             &mut self.row,
             &mut self.batch,
             None,
+            duals.as_ref(),
         )?;
         let s = self.weights.scores(&self.batch)?;
         for (o, &v) in out.iter_mut().zip(&s[0]) {

@@ -156,6 +156,9 @@ impl Weights {
             out.push((format!("{name}.weight"), flat[2 * i].copy()?));
             out.push((format!("{name}.bias"), flat[2 * i + 1].copy()?));
         }
+        if let Some(d) = self.tensor("duals.weight") {
+            out.push(("duals.weight".into(), d.copy()?));
+        }
         Ok(out)
     }
 }

@@ -203,9 +203,22 @@ impl<'a> PlacementEnv<'a> {
         let mut s = Snapshot {
             set: self.chosen(),
             forces: [0.0; M_MAX],
+            duals: [0.0; M_MAX],
         };
         self.ws.lp().forces_full(&mut s.forces[..self.m()]);
+        if self.features.duals() {
+            s.duals = self.duals_feature();
+        }
         s
+    }
+
+    /// The LP-duals feature of the current state (the controller's
+    /// [`sapo_core::qpolicy::duals_feature`]).
+    fn duals_feature(&self) -> [f32; M_MAX] {
+        let mut r = [0f32; M_MAX];
+        let all = (1u32 << self.m()) - 1;
+        sapo_core::qpolicy::duals_feature(&self.plant, self.ws.lp(), !self.chosen() & all, &mut r);
+        r
     }
 
     /// Adds actuator `a` (must be unchosen).
@@ -249,26 +262,21 @@ impl<'a> PlacementEnv<'a> {
     /// The LP's first-order gain of adding each actuator now, `|lambda^T u_e| h_e` from the
     /// active rows' multipliers ([`LpSolver::row_duals`]); 0 for chosen actuators.
     pub fn reduced_costs(&self) -> Vec<f64> {
-        // A copy: `row_duals` refactors the working set (the episode's LP stays untouched).
-        let mut lp = self.ws.lp().clone();
-        let mut lam = vec![0.0; self.n()];
-        lp.row_duals(&self.plant, &mut lam);
+        let mut g = vec![0.0; self.m()];
+        self.ws.lp().first_order_gains(&self.plant, &mut g);
         let chosen = self.chosen();
-        (0..self.m())
-            .map(|e| {
-                if chosen & (1 << e) != 0 {
-                    return 0.0;
-                }
-                let u = self.surrogate.column(e);
-                let g: f64 = lam.iter().zip(u).map(|(l, x)| l * x).sum();
-                g.abs() * 0.5 * (self.surrogate.hi[e] - self.surrogate.lo[e])
-            })
-            .collect()
+        for (e, v) in g.iter_mut().enumerate() {
+            if chosen & (1 << e) != 0 {
+                *v = 0.0;
+            }
+        }
+        g
     }
 
     /// Appends the current state to `batch` (`batch.rows` must be `m`).
     pub fn write_state(&mut self, batch: &mut StateBatch) -> Result<(), RlError> {
         let (m, features) = (self.m(), self.features);
+        let duals = features.duals().then(|| self.duals_feature());
         let ws = &self.ws;
         write_rows(
             ws.state(),
@@ -279,6 +287,7 @@ impl<'a> PlacementEnv<'a> {
             &mut self.row,
             batch,
             None,
+            duals.as_ref(),
         )
     }
 
@@ -315,9 +324,10 @@ impl<'a> PlacementEnv<'a> {
             .psi;
         let (m, features) = (self.m(), self.features);
         self.rebuild(pair, t.state.set)?;
-        if features == Features::Delta {
+        if features.delta() {
             self.plant.apply(psi, &t.state.forces[..m], &mut self.delta);
         }
+        let duals = |snap: &Snapshot| features.duals().then_some(snap.duals);
         write_rows(
             &self.scratch,
             &self.delta,
@@ -327,6 +337,7 @@ impl<'a> PlacementEnv<'a> {
             &mut self.row,
             s,
             None,
+            duals(&t.state).as_ref(),
         )?;
         if t.done {
             let (n, cb) = (self.n(), features.context_blocks());
@@ -334,6 +345,9 @@ impl<'a> PlacementEnv<'a> {
             s2.u.extend_from_slice(&s.u[ul - m * n..]);
             s2.ctx.extend_from_slice(&s.ctx[cl - cb * n..]);
             s2.mask.extend_from_slice(&s.mask[s.mask.len() - m..]);
+            if features.duals() {
+                s2.r.extend_from_slice(&s.r[s.r.len() - m..]);
+            }
             s2.b += 1;
             return Ok(());
         }
@@ -348,7 +362,7 @@ impl<'a> PlacementEnv<'a> {
                 self.scratch.push(e as u8)?;
             }
         }
-        if features == Features::Delta {
+        if features.delta() {
             self.plant.apply(psi, &t.next.forces[..m], &mut self.delta);
         }
         write_rows(
@@ -360,6 +374,7 @@ impl<'a> PlacementEnv<'a> {
             &mut self.row,
             s2,
             None,
+            duals(&t.next).as_ref(),
         )
     }
 
@@ -373,7 +388,7 @@ impl<'a> PlacementEnv<'a> {
         batch: &mut StateBatch,
     ) -> Result<(), RlError> {
         self.rebuild(pair, snap.set)?;
-        if self.features == Features::Delta {
+        if self.features.delta() {
             let psi = &self.pairs[pair].psi;
             self.plant
                 .apply(psi, &snap.forces[..self.m()], &mut self.delta);
@@ -388,12 +403,15 @@ impl<'a> PlacementEnv<'a> {
             &mut self.row,
             batch,
             only,
+            features.duals().then_some(snap.duals).as_ref(),
         )
     }
 }
 
-/// Lays out one state: candidate columns (zero when chosen), context, mask. `row` has the
+/// Lays out one state: candidate columns (zero when chosen), context, mask, and with the
+/// `duals` features the LP-duals feature of each row (`duals`, required then). `row` has the
 /// length of one full row (`features.blocks() x n`).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn write_rows(
     proj: &ProjectionState<f64>,
     delta: &[f64],
@@ -403,8 +421,14 @@ pub(crate) fn write_rows(
     row: &mut [f64],
     batch: &mut StateBatch,
     only: Option<usize>,
+    duals: Option<&[f32; M_MAX]>,
 ) -> Result<(), RlError> {
     let n = proj.n();
+    if features.duals() != duals.is_some() {
+        return Err(RlError::Config(
+            "the LP-duals feature is given exactly for the duals features".into(),
+        ));
+    }
     let want = if only.is_some() { 1 } else { m };
     if want != batch.rows || row.len() != features.blocks() * n {
         return Err(RlError::Config(format!(
@@ -414,10 +438,7 @@ pub(crate) fn write_rows(
             row.len()
         )));
     }
-    let delta = match features {
-        Features::Paper => None,
-        Features::Delta => Some(&delta[..n]),
-    };
+    let delta = features.delta().then(|| &delta[..n]);
     let rows = match only {
         Some(e) => e..e + 1,
         None => 0..m,
@@ -429,6 +450,9 @@ pub(crate) fn write_rows(
         batch
             .mask
             .push(if chosen & (1 << e) == 0 { 1.0 } else { 0.0 });
+        if let Some(r) = duals {
+            batch.r.push(r[e]);
+        }
         if e == first {
             // The context blocks are the same on every row.
             batch.ctx.extend(row[n..].iter().map(|&x| x as f32));

@@ -32,22 +32,46 @@ use serde::{Deserialize, Serialize};
 
 use super::RlError;
 
-/// Which blocks make up one candidate's row.
+/// Which blocks make up one candidate's row, and whether the advantage has the LP-duals term
+/// (the core's [`sapo_core::qnet::Features`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum Features {
     /// The paper's `[u_o,norm^e, psi_o,norm]`, `2n` values.
     Paper,
     /// The paper's blocks plus the current gap vector `delta_S` normalised to unit L2, `3n`.
     Delta,
+    /// The paper's blocks plus the LP-duals feature `r_e` (the candidate's first-order gain
+    /// `|lambda^T u_e| h_e` over the largest), which enters the advantage as `w_r r_e`.
+    Duals,
+    /// `delta` and `duals` together.
+    DeltaDuals,
 }
 
 impl Features {
     /// Number of length-`n` blocks in a row.
     pub fn blocks(self) -> usize {
+        self.core().blocks()
+    }
+
+    /// Whether the row has the `delta_S` block.
+    pub fn delta(self) -> bool {
+        self.core().delta()
+    }
+
+    /// Whether the advantage has the LP-duals term.
+    pub fn duals(self) -> bool {
+        self.core().duals()
+    }
+
+    /// The controller's variant.
+    pub fn core(self) -> sapo_core::qnet::Features {
+        use sapo_core::qnet::Features as F;
         match self {
-            Features::Paper => 2,
-            Features::Delta => 3,
+            Features::Paper => F::Paper,
+            Features::Delta => F::PaperDelta,
+            Features::Duals => F::PaperDuals,
+            Features::DeltaDuals => F::PaperDeltaDuals,
         }
     }
 
@@ -61,6 +85,8 @@ impl Features {
         match self {
             Features::Paper => "paper",
             Features::Delta => "delta",
+            Features::Duals => "duals",
+            Features::DeltaDuals => "delta-duals",
         }
     }
 }
@@ -188,6 +214,8 @@ pub struct Weights {
     adv_b: Tensor,
     /// `(val1.w, val1.b, val2.w, val2.b)` for the dueling net.
     val: Option<(Tensor, Tensor, Tensor, Tensor)>,
+    /// `duals.weight` (shape `[1]`), the weight of the LP-duals term, for the `duals` features.
+    duals: Option<Tensor>,
 }
 
 /// A batch of states in the layout the encoder reads.
@@ -206,6 +234,8 @@ pub struct StateBatch {
     pub ctx: Vec<f32>,
     /// `b * rows` values.
     pub mask: Vec<f32>,
+    /// `b * rows` values of the LP-duals feature (`duals` features only, else empty).
+    pub r: Vec<f32>,
 }
 
 impl StateBatch {
@@ -223,6 +253,7 @@ impl StateBatch {
         self.u.clear();
         self.ctx.clear();
         self.mask.clear();
+        self.r.clear();
     }
 }
 
@@ -292,6 +323,16 @@ impl Weights {
         } else {
             None
         };
+        // The duals term starts at 0: the network begins as the plain MLP and learns how much
+        // the LP's ranking is worth.
+        let duals = if arch.features.duals() {
+            let w = Var::from_tensor(&Tensor::zeros(1, DType::F32, &dev)?)?;
+            let t = w.as_tensor().clone();
+            data.insert("duals.weight".into(), w);
+            Some(t)
+        } else {
+            None
+        };
         Ok(Weights {
             arch,
             enc1_w,
@@ -301,6 +342,7 @@ impl Weights {
             adv_w,
             adv_b,
             val,
+            duals,
         })
     }
 
@@ -332,6 +374,11 @@ impl Weights {
         } else {
             None
         };
+        let duals = if arch.features.duals() {
+            Some(load("duals.weight", &[1])?)
+        } else {
+            None
+        };
         Ok(Weights {
             arch,
             enc1_w: load("enc1.weight", &[h, arch.in_dim()])?,
@@ -341,6 +388,7 @@ impl Weights {
             adv_w: load("adv.weight", &[1, h])?,
             adv_b: load("adv.bias", &[1])?,
             val,
+            duals,
         })
     }
 
@@ -356,12 +404,27 @@ impl Weights {
         if let Some((a, b, c, d)) = &self.val {
             v.extend([a, b, c, d]);
         }
+        if let Some(d) = &self.duals {
+            v.push(d);
+        }
         v
+    }
+
+    /// The weight of the LP-duals term (`duals` features), as a number.
+    pub fn duals_weight(&self) -> Result<Option<f32>, RlError> {
+        match &self.duals {
+            Some(t) => Ok(Some(t.flatten_all()?.to_vec1::<f32>()?[0])),
+            None => Ok(None),
+        }
     }
 
     fn map(&self, f: &dyn Fn(&Tensor) -> Result<Tensor, RlError>) -> Result<Weights, RlError> {
         let val = match &self.val {
             Some((a, b, c, d)) => Some((f(a)?, f(b)?, f(c)?, f(d)?)),
+            None => None,
+        };
+        let duals = match &self.duals {
+            Some(d) => Some(f(d)?),
             None => None,
         };
         Ok(Weights {
@@ -373,11 +436,15 @@ impl Weights {
             adv_w: f(&self.adv_w)?,
             adv_b: f(&self.adv_b)?,
             val,
+            duals,
         })
     }
 
     /// The tensor stored under `name` (`enc1.weight`, ..., as in the checkpoint).
     pub fn tensor(&self, name: &str) -> Option<&Tensor> {
+        if name == "duals.weight" {
+            return self.duals.as_ref();
+        }
         let layers = self.arch.layers();
         let flat = self.tensors();
         layers.iter().enumerate().find_map(|(i, (l, _, _))| {
@@ -452,8 +519,17 @@ impl Weights {
         }
         let (b, rows) = (t.b, t.rows);
         let h2 = self.encode(t)?; // (b rows, h)
-        let adv =
+        let mut adv =
             (h2.matmul(&self.adv_w.t()?)? + t.ones_r.matmul(&self.adv_b.reshape((1, 1))?)?)?;
+        match (&self.duals, &t.r) {
+            (Some(w), Some(r)) => adv = (adv + r.matmul(&w.reshape((1, 1))?)?)?,
+            (None, None) => {}
+            _ => {
+                return Err(RlError::Config(
+                    "state batch's duals feature does not match the network".into(),
+                ))
+            }
+        }
         let Some((v1w, v1b, v2w, v2b)) = &self.val else {
             return Ok(adv.reshape((b, rows))?);
         };
@@ -486,6 +562,8 @@ pub struct BatchTensors {
     u: Tensor,
     ctx: Tensor,
     mask: Tensor,
+    /// The LP-duals feature `(b rows, 1)`, for the `duals` features.
+    r: Option<Tensor>,
     ones_r: Tensor,
     ones_b: Tensor,
     expand: Tensor,
@@ -497,17 +575,20 @@ impl BatchTensors {
     pub fn new(arch: &Arch, batch: &StateBatch) -> Result<Self, RlError> {
         let (n, rows, b) = (arch.n, batch.rows, batch.b);
         let cb = arch.features.context_blocks();
+        let nr = if arch.features.duals() { b * rows } else { 0 };
         if b == 0
             || rows == 0
             || batch.u.len() != b * rows * n
             || batch.ctx.len() != b * cb * n
             || batch.mask.len() != b * rows
+            || batch.r.len() != nr
         {
             return Err(RlError::Config(format!(
-                "state batch has inconsistent sizes (b = {b}, rows = {rows}, u = {}, ctx = {}, mask = {})",
+                "state batch has inconsistent sizes (b = {b}, rows = {rows}, u = {}, ctx = {}, mask = {}, duals = {})",
                 batch.u.len(),
                 batch.ctx.len(),
-                batch.mask.len()
+                batch.mask.len(),
+                batch.r.len()
             )));
         }
         let dev = Device::Cpu;
@@ -531,6 +612,11 @@ impl BatchTensors {
             u: Tensor::from_slice(&batch.u, (r, n), &dev)?,
             ctx: Tensor::from_slice(&batch.ctx, (b, cb * n), &dev)?,
             mask: Tensor::from_slice(&batch.mask, (b, rows), &dev)?,
+            r: if nr > 0 {
+                Some(Tensor::from_slice(&batch.r, (b * rows, 1), &dev)?)
+            } else {
+                None
+            },
             ones_r: Tensor::ones((r, 1), DType::F32, &dev)?,
             ones_b: Tensor::ones((b, 1), DType::F32, &dev)?,
             expand: Tensor::from_vec(expand, (r, b), &dev)?,

@@ -3,8 +3,8 @@
 //! A state of the placement MDP is a deterministic function of the pair and the chosen set
 //! (the projection off `span(U_S)` does not depend on the order of the picks), plus, for the
 //! `delta` features, the LP's gap vector `delta_S = psi + U F_S`. A transition therefore stores
-//! the pair index, the two chosen sets and the two force vectors ([`Snapshot`]), about 330
-//! bytes, instead of two `m x 2n` feature matrices (100 KB in f32): the replay of 50,000
+//! the pair index, the two chosen sets and the two force vectors ([`Snapshot`]; with the `duals`
+//! features also the two LP-duals feature vectors), about 330 (470) bytes, instead of two `m x 2n` feature matrices (100 KB in f32): the replay of 50,000
 //! transitions takes 16 MB, and the features are rebuilt when a batch is sampled.
 //!
 //! Demonstrations (transitions along certified optimal sets) are kept in a separate,
@@ -21,14 +21,19 @@ pub struct Snapshot {
     pub set: u32,
     /// The LP's optimal forces for `set` (lbf, zero for unused actuators).
     pub forces: [f64; M_MAX],
+    /// The LP-duals feature of every actuator at this state
+    /// ([`sapo_core::qpolicy::duals_feature`]; zeros unless the features have it): it needs
+    /// the LP's working set, which the forces alone do not give.
+    pub duals: [f32; M_MAX],
 }
 
 impl Snapshot {
-    /// The empty set (delta = psi).
+    /// The empty set (delta = psi), with no duals feature.
     pub fn empty() -> Self {
         Snapshot {
             set: 0,
             forces: [0.0; M_MAX],
+            duals: [0.0; M_MAX],
         }
     }
 

@@ -67,6 +67,8 @@ impl TrainOutcome {
     }
 }
 
+// One learner per run, never in a collection: the size difference costs nothing.
+#[allow(clippy::large_enum_variant)]
 enum Learner {
     D3qn(D3qn),
     Rees(Rees),

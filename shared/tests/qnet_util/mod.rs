@@ -159,9 +159,22 @@ pub struct Fixture {
 }
 
 pub fn fixture(n: usize, m: usize, h1: usize, h2: usize, features: Features, seed: u64) -> Fixture {
+    fixture_with_duals(n, m, h1, h2, features, 0.0, seed)
+}
+
+/// [`fixture`] with the weight `w` of the LP-duals term (features with `duals` only).
+pub fn fixture_with_duals(
+    n: usize,
+    m: usize,
+    h1: usize,
+    h2: usize,
+    features: Features,
+    w: f32,
+    seed: u64,
+) -> Fixture {
     let in_dim = features.blocks() * n;
     let weights = Weights::seeded(in_dim, h1, h2, seed);
-    let net = weights.net();
+    let net = weights.net().with_duals_weight(w).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xCA11);
     let mut cal = Calibrator::new(n, features);
     // 200 calibration rows from 25 random steps of 8 candidates.
