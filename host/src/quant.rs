@@ -646,7 +646,6 @@ pub fn quant_cost(
     let mut qp = QNetPolicy::new(q, &p, &mut qbufs).map_err(|e| bad(format!("{e}")))?;
     let mut ws = Box::new(EpisodeWorkspace::<f64>::new());
     let mut ws_q = Box::new(EpisodeWorkspace::<f64>::new());
-    let mut rowbuf = vec![0f32; net.in_dim()];
     let stop = Stop::Count(actuators);
     let mut c = QuantCost {
         pairs: pairs.len(),
@@ -673,14 +672,15 @@ pub fn quant_cost(
                 chosen: ws.chosen(),
                 step: ws.count(),
             };
+            // The f32 policy's scores (the network and, with the duals features, its LP-duals
+            // term), as the episode ranks them.
+            let mut f64s = [f64::NEG_INFINITY; M_MAX];
+            fp.rank(&ctx, &mut f64s)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
             let mut fs = [f32::NEG_INFINITY; M_MAX];
             for e in 0..net.m {
                 if candidates & (1 << e) != 0 {
-                    let row = fp.row_of(&ctx, e).map_err(|e| anyhow::anyhow!("{e}"))?;
-                    rowbuf.copy_from_slice(row);
-                    fs[e] = f32net
-                        .forward(&rowbuf, None, None)
-                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    fs[e] = f64s[e] as f32;
                 }
             }
             // The quantised scores exactly as the controller computes them.

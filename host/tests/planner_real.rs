@@ -54,7 +54,8 @@ fn real() -> Result<Option<sapo::Instance>, Box<dyn std::error::Error>> {
 fn default_search_meets_the_targets_with_the_committed_agents() -> R {
     let Some(inst) = real()? else { return Ok(()) };
     let s = PlannerConfig::SEARCH;
-    // M = 10: plain 0.011759 (the agent of issue 11), exact 0.008404; target <= 0.0088.
+    // M = 10: plain 0.009494 (the agent with the LP-duals feature), search 0.008517, exact
+    // 0.008404; target <= 0.0088.
     let r10 = agent_report(&inst, "sapo-rl-m10.safetensors", s, Stop::Count(10))?;
     let plain10 = agent_report(
         &inst,
@@ -74,7 +75,7 @@ fn default_search_meets_the_targets_with_the_committed_agents() -> R {
         r10.mean.mg
     );
     assert!(
-        (plain10.mean.mg - 0.011759).abs() < 5e-6,
+        (plain10.mean.mg - 0.009494).abs() < 5e-6,
         "plain M = 10 changed: {}",
         plain10.mean.mg
     );
@@ -93,10 +94,12 @@ fn default_search_meets_the_targets_with_the_committed_agents() -> R {
             a.lp_solves
         );
     }
-    // M = 5: plain 0.023775 (the agent of issue 11), exact 0.016579; target <= 0.0185.
+    // M = 5: plain 0.023900 (the agent with the LP-duals feature), search 0.017167, exact
+    // 0.016579; target <= 0.0185.
     let r5 = agent_report(&inst, "sapo-rl-m5.safetensors", s, Stop::Count(5))?;
     assert!(r5.mean.mg <= 0.0185, "M = 5 search mean MG {}", r5.mean.mg);
-    // Spec 0.03 with the M = 5 agent: greedy 5.40, exact 3.67; target <= 3.9, every spec met.
+    // Spec 0.03 with the M = 5 agent: greedy 5.40, exact 3.67, search 3.70; target <= 3.9,
+    // every spec met.
     let sp = agent_report(
         &inst,
         "sapo-rl-m5.safetensors",
@@ -120,12 +123,12 @@ fn default_search_meets_the_targets_with_the_committed_agents() -> R {
 fn plain_and_top_k_are_the_episode_of_before() -> R {
     let Some(inst) = real()? else { return Ok(()) };
     // The committed agents' figures of `sapo eval` (the episode; README): plain and top-3
-    // (the agents of issue 11).
+    // (the agents of issue 11 with the LP-duals feature).
     for (agent, stop, k, want) in [
-        ("sapo-rl-m10.safetensors", Stop::Count(10), 1, 0.0117592),
-        ("sapo-rl-m10.safetensors", Stop::Count(10), 3, 0.0115045),
-        ("sapo-rl-m5.safetensors", Stop::Count(5), 1, 0.0237748),
-        ("sapo-rl-m5.safetensors", Stop::Count(5), 3, 0.0234840),
+        ("sapo-rl-m10.safetensors", Stop::Count(10), 1, 0.0094939),
+        ("sapo-rl-m10.safetensors", Stop::Count(10), 3, 0.0096205),
+        ("sapo-rl-m5.safetensors", Stop::Count(5), 1, 0.0238998),
+        ("sapo-rl-m5.safetensors", Stop::Count(5), 3, 0.0250431),
     ] {
         let cfg = PlannerConfig {
             check_top: k,

@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::rl::demofile::{DemoFile, GapSource};
 use crate::rl::env::StopRule;
-use crate::rl::rank::{rank_quality, RankReport};
+use crate::rl::rank::{rank_quality, spec_counts, RankReport, SpecCounts};
 use crate::rl::trainer::split_pairings;
 use crate::InputError;
 
@@ -33,6 +33,11 @@ pub struct Args {
     /// Certified optima (`sapo demos`) to take the validation pairings' optimal sets from.
     #[arg(long)]
     pub demos_file: Option<PathBuf>,
+    /// Also report spec mode on the validation pairings: the mean number of actuators the
+    /// agent's plain policy, greedy and the duals need to reach this max gap (inches; at most
+    /// every actuator).
+    #[arg(long, value_name = "X")]
+    pub mg_spec: Option<f64>,
     /// Write the reports as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -48,6 +53,10 @@ struct Row {
     features: String,
     #[serde(flatten)]
     report: RankReport,
+    /// The agent's own plain episodes on the validation pairings, M actuators (count mode).
+    agent_mg: f64,
+    /// Spec mode on the validation pairings (`--mg-spec`).
+    spec: Option<SpecCounts>,
 }
 
 /// Runs `sapo rank`.
@@ -63,6 +72,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ),
         None => None,
     };
+    if let Some(x) = args.mg_spec {
+        if !(x.is_finite() && x > 0.0) {
+            return Err(InputError(format!("--mg-spec must be a positive number, got {x}")).into());
+        }
+    }
     let plant = inst.surrogate.plant()?;
     let mut rows = Vec::new();
     for path in &args.agents {
@@ -109,11 +123,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             eprintln!("{}: solved {solved} validation optima here", path.display());
         }
         let report = rank_quality(agent.weights(), &inst.surrogate, &val, &sets, stop)?;
+        let refs: Vec<&crate::problem::Pair> = val.iter().collect();
+        let count_mode = StopRule {
+            max: meta.actuators,
+            spec: None,
+        };
+        let agent_mg =
+            crate::rl::agent::evaluate(&agent, &inst.surrogate, &refs, count_mode, 1)?.mg;
+        let spec = match args.mg_spec {
+            Some(x) => Some(spec_counts(&agent, &inst.surrogate, &val, x)?),
+            None => None,
+        };
         rows.push(Row {
             agent: path.display().to_string(),
             actuators: meta.actuators,
             features: meta.arch.features.name().to_string(),
             report,
+            agent_mg,
+            spec,
         });
     }
     println!(
@@ -144,9 +171,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     for r in &rows {
         println!(
-            "{}: on the same pairings greedy's own episodes MG {:.5}, the duals' (largest reduced cost each step) {:.5}",
-            r.agent, r.report.greedy_mg, r.report.duals_mg
+            "{}: on the same pairings the agent's own episodes MG {:.5}, greedy's {:.5}, the duals' (largest reduced cost each step) {:.5}",
+            r.agent, r.agent_mg, r.report.greedy_mg, r.report.duals_mg
         );
+        if let Some(c) = &r.spec {
+            println!(
+                "{}: spec {} mean actuators: agent {:.2}, greedy {:.2}, duals {:.2}",
+                r.agent, c.spec, c.agent, c.greedy, c.duals
+            );
+        }
     }
     if let Some(j) = &args.json {
         std::fs::write(j, serde_json::to_string_pretty(&rows)? + "\n")

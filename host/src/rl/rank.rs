@@ -52,6 +52,82 @@ pub struct RankReport {
     pub duals_mg: f64,
 }
 
+/// Mean actuator counts in spec mode (stop at the first `f(S) <= spec`, at most `m`) on a set
+/// of pairings, for the plain agent and the two references.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct SpecCounts {
+    /// The spec (inches).
+    pub spec: f64,
+    /// The agent's plain policy.
+    pub agent: f64,
+    /// One-step greedy.
+    pub greedy: f64,
+    /// The duals' ranking (largest reduced cost each step).
+    pub duals: f64,
+}
+
+/// Greedy's and the duals' own episode from the start of `pair` under the env's stop rule;
+/// returns the final MG and the number of actuators.
+fn reference_episode(
+    env: &mut PlacementEnv<'_>,
+    pair: usize,
+    duals: bool,
+    lp: &mut LpSolver<f64>,
+) -> Result<(f64, usize), RlError> {
+    let m = env.m();
+    let mut done = env.reset(pair)?;
+    while !done {
+        let chosen = env.chosen();
+        let score = if duals {
+            env.reduced_costs()
+        } else {
+            let mut g = vec![f64::NEG_INFINITY; m];
+            for (e, ge) in g.iter_mut().enumerate() {
+                if chosen & (1 << e) == 0 {
+                    *ge = env.peek_reward(e, lp)?;
+                }
+            }
+            g
+        };
+        let Some(&a) = order(&score, chosen).first() else {
+            break;
+        };
+        done = env.step(a)?.done;
+    }
+    Ok((env.mg(), env.picks()))
+}
+
+/// The spec-mode counts of `agent`, greedy and the duals on `pairs` (spec `spec`, at most `m`
+/// actuators).
+pub fn spec_counts(
+    agent: &super::Agent,
+    surrogate: &Surrogate,
+    pairs: &[Pair],
+    spec: f64,
+) -> Result<SpecCounts, RlError> {
+    let stop = StopRule {
+        max: surrogate.m,
+        spec: Some(spec),
+    };
+    let refs: Vec<&Pair> = pairs.iter().collect();
+    let a = super::agent::evaluate(agent, surrogate, &refs, stop, 1)?;
+    let mut env = PlacementEnv::new(surrogate, pairs, stop, agent.arch().features)?;
+    let mut lp = Box::new(LpSolver::<f64>::new());
+    let mut out = SpecCounts {
+        spec,
+        agent: a.count,
+        ..Default::default()
+    };
+    for pair in 0..pairs.len() {
+        out.greedy += reference_episode(&mut env, pair, false, &mut lp)?.1 as f64;
+        out.duals += reference_episode(&mut env, pair, true, &mut lp)?.1 as f64;
+    }
+    let k = pairs.len().max(1) as f64;
+    out.greedy /= k;
+    out.duals /= k;
+    Ok(out)
+}
+
 /// Candidates of `scores` (unchosen only, `chosen` mask) by decreasing score, ties by index.
 fn order(scores: &[f64], chosen: u32) -> Vec<usize> {
     let mut idx: Vec<usize> = (0..scores.len())
@@ -138,32 +214,8 @@ pub fn rank_quality(
     }
     // Greedy's and the duals' own episodes.
     for pair in 0..pairs.len() {
-        for duals in [false, true] {
-            let mut done = env.reset(pair)?;
-            while !done {
-                let chosen = env.chosen();
-                let score = if duals {
-                    env.reduced_costs()
-                } else {
-                    let mut g = vec![f64::NEG_INFINITY; m];
-                    for (e, ge) in g.iter_mut().enumerate() {
-                        if chosen & (1 << e) == 0 {
-                            *ge = env.peek_reward(e, &mut lp)?;
-                        }
-                    }
-                    g
-                };
-                let Some(&a) = order(&score, chosen).first() else {
-                    break;
-                };
-                done = env.step(a)?.done;
-            }
-            if duals {
-                rep.duals_mg += env.mg();
-            } else {
-                rep.greedy_mg += env.mg();
-            }
-        }
+        rep.greedy_mg += reference_episode(&mut env, pair, false, &mut lp)?.0;
+        rep.duals_mg += reference_episode(&mut env, pair, true, &mut lp)?.0;
     }
     rep.greedy_mg /= pairs.len().max(1) as f64;
     rep.duals_mg /= pairs.len().max(1) as f64;

@@ -374,11 +374,14 @@ pub fn train(
         val_pairs.len()
     ));
     let mut history = Vec::new();
-    let mut best: Option<(f64, usize, Weights)> = None;
+    // The checkpoint kept: the best validation mean MG, or in spec mode the fewest actuators
+    // on validation (then the best MG among those): `(count, mg)` compared in that order.
+    let spec_mode = cfg.mg_spec.is_some();
+    let mut best: Option<(f64, f64, usize, Weights)> = None;
     let mut eval_clock = 0.0f64;
     let mut eval_point = |episode: usize,
                           learner: &Learner,
-                          best: &mut Option<(f64, usize, Weights)>,
+                          best: &mut Option<(f64, f64, usize, Weights)>,
                           history: &mut Vec<EvalPoint>,
                           progress: &mut dyn Progress|
      -> Result<(), RlError> {
@@ -396,9 +399,12 @@ pub fn train(
             // Training time: evaluations excluded (as the PPO curves count it).
             wall_s: t0.elapsed().as_secs_f64() - eval_clock,
         };
-        let improved = best.as_ref().is_none_or(|(b, _, _)| v.mg < *b);
+        let count = if spec_mode { v.count } else { 0.0 };
+        let improved = best
+            .as_ref()
+            .is_none_or(|(bc, bm, _, _)| count < *bc || (count == *bc && v.mg < *bm));
         if improved {
-            *best = Some((v.mg, episode, learner.weights().frozen_copy()?));
+            *best = Some((count, v.mg, episode, learner.weights().frozen_copy()?));
         }
         progress.eval(&point, improved);
         history.push(point);
@@ -481,8 +487,13 @@ pub fn train(
             eval_point(ep + 1, &learner, &mut best, &mut history, progress)?;
         }
     }
-    let (best_val_mg, best_episode, weights) =
+    let (best_val_count, best_val_mg, best_episode, weights) =
         best.ok_or_else(|| RlError::Config("no evaluation was run".into()))?;
+    if spec_mode {
+        progress.message(&format!(
+            "spec mode: the checkpoint kept has the fewest actuators on validation, {best_val_count:.2} on average (MG {best_val_mg:.5})"
+        ));
+    }
     let data = match &inst.source {
         Source::DataSet(p) => p.display().to_string(),
         Source::Builtin { seed } => format!("builtin:{seed}"),
