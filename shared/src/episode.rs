@@ -17,6 +17,7 @@
 
 use crate::lp::{LpError, LpSolver};
 use crate::plant::{Plant, PlantError};
+pub use crate::policy::StepContext;
 use crate::policy::{Policy, PolicyError};
 use crate::real::Real;
 use crate::state::{ProjectionState, StateError};
@@ -118,23 +119,6 @@ impl From<StateError> for EpisodeError {
     fn from(e: StateError) -> Self {
         EpisodeError::State(e)
     }
-}
-
-/// What a policy sees at one step.
-#[derive(Debug)]
-pub struct StepContext<'a, T: Real> {
-    /// The plant.
-    pub plant: &'a Plant<'a, T>,
-    /// The measured gap.
-    pub psi: &'a [T],
-    /// The projection state, if the policy asked for it ([`Policy::needs_state`]).
-    pub state: Option<&'a ProjectionState<T>>,
-    /// The LP solution for the current set (its `delta()` is the current gap `delta_S`).
-    pub lp: &'a LpSolver<T>,
-    /// Bit `e` set for chosen actuators.
-    pub chosen: u32,
-    /// Number of actuators chosen so far.
-    pub step: usize,
 }
 
 /// The result of an episode.

@@ -8,8 +8,10 @@
 //! Fixed layouts (`uniform`, `all`) are not sequential policies: [`uniform_layout`] and
 //! [`all_layout`] give the sets, and [`crate::episode::run_layout`] solves them.
 
-use crate::episode::StepContext;
+use crate::lp::LpSolver;
+use crate::plant::Plant;
 use crate::real::Real;
+use crate::state::ProjectionState;
 use crate::M_MAX;
 use core::fmt;
 
@@ -42,6 +44,24 @@ impl fmt::Display for PolicyError {
 
 #[cfg(feature = "std")]
 impl std::error::Error for PolicyError {}
+
+/// What a policy sees at one step (built by the episode and the planner; re-exported as
+/// `crate::episode::StepContext`).
+#[derive(Debug)]
+pub struct StepContext<'a, T: Real> {
+    /// The plant.
+    pub plant: &'a Plant<'a, T>,
+    /// The measured gap.
+    pub psi: &'a [T],
+    /// The projection state, if the policy asked for it ([`Policy::needs_state`]).
+    pub state: Option<&'a ProjectionState<T>>,
+    /// The LP solution for the current set (its `delta()` is the current gap `delta_S`).
+    pub lp: &'a LpSolver<T>,
+    /// Bit `e` set for chosen actuators.
+    pub chosen: u32,
+    /// Number of actuators chosen so far.
+    pub step: usize,
+}
 
 /// A sequential placement policy.
 pub trait Policy<T: Real> {

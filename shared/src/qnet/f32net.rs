@@ -75,7 +75,7 @@ impl<'a> F32Net<'a> {
     }
 
     /// The same network with the weight `w_r` of the LP-duals term of the advantage (see
-    /// [`Features`]; [`F32Net::forward`] itself never adds it, the policy does).
+    /// [`super::Features`]; [`F32Net::forward`] itself never adds it, the policy does).
     pub fn with_duals_weight(self, w: f32) -> Result<Self, QNetError> {
         if !w.is_finite() {
             return Err(QNetError::NonFinite("duals.weight", 0));
