@@ -38,6 +38,10 @@ pub struct Args {
     /// default, to keep the demo short).
     #[arg(long, default_value_t = 1500)]
     pretrain_updates: usize,
+    /// State features of the agent (`sapo train --features`; the LP-duals feature by default,
+    /// as the committed agents).
+    #[arg(long, value_enum, default_value = "duals")]
+    features: crate::rl::Features,
     /// Training seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -96,6 +100,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             &a.demos.to_string(),
             "--pretrain-updates",
             &a.pretrain_updates.to_string(),
+            "--features",
+            a.features.name(),
             "--out",
             &s(&agent),
             "--curves",
