@@ -12,6 +12,7 @@ pub mod data;
 pub mod eval;
 pub mod exact;
 pub mod link;
+pub mod lpcampaign;
 pub mod plot;
 pub mod ppo;
 pub mod problem;

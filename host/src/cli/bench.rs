@@ -24,6 +24,29 @@ pub enum Command {
     /// The planner's W x K x swap grid: mean MG, LP solves and host time per plan, against the
     /// plain policy, greedy, uniform and exact, all in one run (CSV for `sapo plot planner`).
     Planner(super::bench_planner::PlannerArgs),
+    /// The LP property campaign (`sapo::lpcampaign`): seeded families of scaled and degenerate
+    /// instances, f64 and f32, cold and warm, each checked by the certificate and clarabel; the
+    /// family table on stdout, a progress bar on stderr.
+    LpCampaign(CampaignArgs),
+}
+
+/// Options of `sapo bench lp-campaign`.
+#[derive(clap::Args, Debug)]
+pub struct CampaignArgs {
+    /// Data set directory for the real-data families (training pairs only); without it those
+    /// two families are skipped and the table says so.
+    #[arg(long, value_name = "DIR")]
+    data: Option<std::path::PathBuf>,
+    /// Instances in total (spread evenly over the families; each is solved four times:
+    /// f64/f32 x cold/warm).
+    #[arg(long, default_value_t = 100_000)]
+    instances: u64,
+    /// Seed of the instance generator.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Also write the table as JSON.
+    #[arg(long, value_name = "FILE")]
+    json: Option<std::path::PathBuf>,
 }
 
 /// Options of `sapo bench lp`.
@@ -47,6 +70,7 @@ pub fn run(c: Command) -> anyhow::Result<()> {
     match c {
         Command::Lp(a) => bench_lp(a),
         Command::Planner(a) => super::bench_planner::run(a),
+        Command::LpCampaign(a) => bench_campaign(a),
     }
 }
 
@@ -261,6 +285,46 @@ fn bench_lp(a: LpArgs) -> anyhow::Result<()> {
             ])?;
         }
         w.flush()?;
+    }
+    Ok(())
+}
+
+fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
+    use crate::lpcampaign::{run_campaign, Family, RealData};
+    let real = match &a.data {
+        Some(dir) => {
+            let inst = crate::data::load_dataset(dir, None)?;
+            Some(
+                RealData::from_instance(&inst)
+                    .context("the data set has no training pairs for the real-data families")?,
+            )
+        }
+        None => None,
+    };
+    let fams = Family::ALL
+        .iter()
+        .filter(|f| real.is_some() || !matches!(f, Family::Real | Family::RealRounded))
+        .count() as u64;
+    anyhow::ensure!(
+        a.instances >= fams,
+        "--instances must be at least {fams} (one per family)"
+    );
+    let per = a.instances / fams;
+    let bar = indicatif::ProgressBar::new(per * fams);
+    let t = Instant::now();
+    let rep = run_campaign(per, a.seed, real.as_ref(), || bar.inc(1));
+    bar.finish_and_clear();
+    println!(
+        "LP campaign: seed {}, {} instances per family x {} families, each f64/f32 x cold/warm ({:.0} s)",
+        a.seed,
+        per,
+        fams,
+        t.elapsed().as_secs_f64()
+    );
+    print!("{}", rep.table());
+    if let Some(path) = &a.json {
+        std::fs::write(path, serde_json::to_string_pretty(&rep)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }
