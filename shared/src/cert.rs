@@ -9,6 +9,7 @@
 //!   Lagrangian lower bound `L = sum lambda_i sigma_i psi'_i - sum_j |sum_i lambda_i sigma_i a_ij|`,
 //!   valid for *any* such weights (minimising over `x` in the box in closed form). The gap
 //!   `mg - L` is therefore a rigorous bound on suboptimality (up to round-off in evaluating it).
+//!   `L` is clipped to 0 (`f(S) >= 0` always), which certifies an optimum of zero on its own.
 //!
 //! Tests run this on every solve; the host can run it in production at `O(nk)` cost.
 
@@ -39,10 +40,14 @@ pub struct Certificate<T> {
 impl<T: Real> Certificate<T> {
     /// True when the gap is within `rel` of `mg` (plus `abs`) and the multipliers have the
     /// right signs to `sign_tol`.
+    ///
+    /// A max gap `mg <= abs` is within `abs` of the optimum whatever the multipliers (`f(S) >= 0`,
+    /// the trivial bound below), so the sign test is waived there: at an optimum of zero every
+    /// row is active on both sides and the working set's multipliers are as degenerate as can be.
     pub fn is_optimal(&self, rel: T, abs: T, sign_tol: T) -> bool {
         self.gap <= rel * self.mg + abs
-            && self.min_multiplier >= -sign_tol
-            && self.max_free_multiplier <= sign_tol
+            && ((self.min_multiplier >= -sign_tol && self.max_free_multiplier <= sign_tol)
+                || self.mg <= abs)
     }
 }
 
@@ -127,9 +132,11 @@ pub fn certify<T: Real>(lp: &LpSolver<T>, plant: &Plant<T>, psi: &[T]) -> Option
             }
         }
     }
+    // `f(S) >= 0` (a max of absolute values) is itself a lower bound: the Lagrangian one is
+    // clipped to it.
     let dual_bound = if wsum > T::ZERO {
         let l1 = g[..k].iter().fold(T::ZERO, |a, &v| a + v.abs());
-        (base - l1) / wsum
+        ((base - l1) / wsum).max(T::ZERO)
     } else {
         T::ZERO
     };

@@ -29,8 +29,22 @@
 //!   for `e` is added, so a few pivots finish the job.
 //! - **Anti-cycling:** after `2 (k+1)` pivots without progress the solver refactors and switches to
 //!   Bland's rule (smallest index leaves and enters) until progress resumes.
+//! - **Scale:** the iteration runs on `psi / sigma` and `A / sigma` for a power of two `sigma`
+//!   within a factor 2 of the data's scale `max(|psi|_inf, max_j h_j |U_j|_inf)` (1 when that is
+//!   in `[1/16, 16]`, as on the real data), so every tolerance below is relative to the data's
+//!   scale: `U` or `psi` scaled by 1e-8..1e8 is solved as well as at scale 1. The scaling is
+//!   exact (bit for bit the arithmetic of the unscaled problem) and undone on output: `mg`,
+//!   `delta` and the forces are in the caller's units.
+//! - **Degeneracy:** a working set that becomes singular (dependent rows in f32, duplicate
+//!   columns) is first restarted at the current point (up to 3 times), then *repaired*: the item
+//!   that left no pivot for variable `j` is replaced by `j`'s free item and the pivot that made
+//!   it singular is not priced again until progress resumes. An optimum of zero (psi in the
+//!   range of U, psi = 0: every row active on both sides) is recognised when `d` is within
+//!   round-off of the bound `f >= 0`.
 //! - **Termination:** optimal when no multiplier has the wrong sign; an iteration cap of
-//!   `30 (k+1) + 100` pivots returns [`LpError::IterationLimit`], never a wrong answer.
+//!   `30 (k+1) + 100` pivots restarts once from the better of the current point and the
+//!   least-squares forces, with a fresh working set and thrice the cap; a second failure returns
+//!   [`LpError::IterationLimit`] (or [`LpError::Singular`]), never a wrong answer.
 //!
 //! The reported optimum is recomputed from the final forces (`delta = psi + U F`,
 //! `d = max |delta_i|`), so round-off in the iteration cannot produce an infeasible answer.
@@ -210,6 +224,15 @@ pub struct LpSolver<T: Real> {
     /// Force centre and half-range per variable.
     c: [T; M_MAX],
     h: [T; M_MAX],
+    /// Force bounds per variable (the reported forces are clamped to them exactly).
+    lo: [T; M_MAX],
+    hi: [T; M_MAX],
+    /// `h_j max_i |U_ij|`: the largest change of the gap variable `j` can make.
+    colmax: [T; M_MAX],
+    /// `h_j / sigma`: the half-ranges in the solver's internal units (see `set_scale`).
+    hs: [T; M_MAX],
+    /// `1 / sigma`, a power of two: `r` and `d` are held divided by `sigma` while iterating.
+    inv_sigma: T,
     d: T,
     /// Residual `r = psi + U F`.
     r: [T; N_MAX],
@@ -219,6 +242,8 @@ pub struct LpSolver<T: Real> {
     /// `B^-1`, row-major, `(k+1) x (k+1)` used.
     binv: [[T; K_MAX]; K_MAX],
     pivots: u32,
+    /// Set by a repair that could not supply the missing pivot.
+    repair_failed: bool,
     solved: bool,
     /// Start [`LpSolver::solve_from`] at the clamped least-squares forces instead of zero.
     cold_start: bool,
@@ -240,12 +265,18 @@ impl<T: Real> LpSolver<T> {
             x: [zero; M_MAX],
             c: [zero; M_MAX],
             h: [zero; M_MAX],
+            lo: [zero; M_MAX],
+            hi: [zero; M_MAX],
+            colmax: [zero; M_MAX],
+            hs: [zero; M_MAX],
+            inv_sigma: zero,
             d: zero,
             r: [zero; N_MAX],
             row_flags: [0; N_MAX],
             work: [Active::Row { i: 0, neg: false }; K_MAX], // all-zero bytes: a static solver stays in .bss
             binv: [[zero; K_MAX]; K_MAX],
             pivots: 0,
+            repair_failed: false,
             solved: false,
             cold_start: false,
         }
@@ -302,9 +333,7 @@ impl<T: Real> LpSolver<T> {
         self.r[..n].copy_from_slice(psi);
         for j in 0..self.k {
             let (lo, hi) = plant.bounds(set[j] as usize);
-            let two = T::ONE + T::ONE;
-            self.c[j] = (lo + hi) / two;
-            self.h[j] = (hi - lo) / two;
+            self.set_bounds(plant, j, lo, hi);
             let f = forces.get(j).copied().unwrap_or(T::ZERO);
             let f = if f.is_finite() {
                 f.max(lo).min(hi)
@@ -312,11 +341,18 @@ impl<T: Real> LpSolver<T> {
                 T::ZERO
             };
             self.x[j] = ((f - self.c[j]) / self.h[j]).max(-T::ONE).min(T::ONE);
-            let fj = self.c[j] + self.h[j] * self.x[j];
+            let fj = self.force(j);
             if fj != T::ZERO {
                 for (r, &u) in self.r[..n].iter_mut().zip(plant.column(set[j] as usize)) {
                     *r += u * fj;
                 }
+            }
+        }
+        self.set_scale(psi);
+        if self.inv_sigma != T::ONE {
+            // Exact (a power of two): the same residual in the internal units.
+            for r in self.r[..n].iter_mut() {
+                *r *= self.inv_sigma;
             }
         }
         // f32 keeps the zero start: from the least-squares point it lands on nearly singular
@@ -326,9 +362,85 @@ impl<T: Real> LpSolver<T> {
             self.least_squares_start(plant, psi);
         }
         self.start(plant)?;
-        self.iterate(plant, psi)?;
+        self.iterate_or_restart(plant, psi)?;
         self.finish(plant, psi);
         Ok(())
+    }
+
+    /// Stores the bounds of variable `j` and its column's reach `h_j max |U_j|`.
+    fn set_bounds(&mut self, plant: &Plant<T>, j: usize, lo: T, hi: T) {
+        let two = T::ONE + T::ONE;
+        self.lo[j] = lo;
+        self.hi[j] = hi;
+        self.c[j] = (lo + hi) / two;
+        self.h[j] = (hi - lo) / two;
+        let col = plant.column(self.set[j] as usize);
+        self.colmax[j] = self.h[j] * col.iter().fold(T::ZERO, |a, &v| a.max(v.abs()));
+    }
+
+    /// Chooses the internal unit `sigma`, a power of two within a factor 2 of the data's scale
+    /// `S = max(|psi|_inf, max_j h_j |U_j|_inf)`, and the internal half-ranges `h_j / sigma`.
+    /// The iteration then runs on `psi / sigma` and `A / sigma`, whose largest entry is near 1,
+    /// so its tolerances (absolute on that scale) are relative to the data's: a problem scaled by
+    /// 1e8 is solved as the same problem at scale 1. Multiplying by a power of two is exact, so
+    /// the iteration's arithmetic is that of the unscaled problem bit for bit (barring
+    /// underflow), and `S` in `[1/16, 16]` keeps `sigma = 1` (the tolerances were chosen on data
+    /// of that scale; the real data's results are untouched).
+    fn set_scale(&mut self, psi: &[T]) {
+        let mut s = psi.iter().fold(T::ZERO, |a, &v| a.max(v.abs()));
+        for &v in &self.colmax[..self.k] {
+            s = s.max(v);
+        }
+        let two = T::ONE + T::ONE;
+        let half = T::ONE / two;
+        let mut inv = T::ONE;
+        if s > T::from_f64(16.0) {
+            // At most 2^-100: representable in f32, far beyond any finite data's scale.
+            for _ in 0..100 {
+                if s * inv <= two {
+                    break;
+                }
+                inv *= half;
+            }
+        } else if s > T::ZERO && s < T::from_f64(1.0 / 16.0) {
+            for _ in 0..100 {
+                if s * inv >= half {
+                    break;
+                }
+                inv *= two;
+            }
+        }
+        self.inv_sigma = inv;
+        for j in 0..self.k {
+            self.hs[j] = self.h[j] * inv;
+        }
+    }
+
+    /// Runs the iteration; on a breakdown (`Singular`, `IterationLimit`) restarts once before
+    /// giving up: from the better (smaller max gap) of the current point and the clamped
+    /// least-squares forces, with a fresh working set and factorisation and a pivot cap three
+    /// times the first. The least-squares point is the optimum itself when `psi` is in the range
+    /// of `U`, where the walk over the breakpoints from elsewhere is longest (hundreds of pivots
+    /// of decreasing length); any point is a valid start.
+    fn iterate_or_restart(&mut self, plant: &Plant<T>, psi: &[T]) -> Result<(), LpError> {
+        match self.iterate(plant, psi, 1) {
+            Err(LpError::Singular | LpError::IterationLimit) => {
+                let first = self.pivots;
+                self.recompute_residual(plant, psi);
+                let here = self.max_abs_residual();
+                let saved = self.x;
+                self.least_squares_start(plant, psi);
+                if !(self.max_abs_residual() < here) {
+                    self.x = saved;
+                    self.recompute_residual(plant, psi);
+                }
+                self.start(plant)?;
+                let r = self.iterate(plant, psi, 3);
+                self.pivots = self.pivots.saturating_add(first);
+                r
+            }
+            r => r,
+        }
     }
 
     /// Moves the start to the least-squares forces `argmin |psi + A x|_2`, clamped to the box.
@@ -343,12 +455,12 @@ impl<T: Real> LpSolver<T> {
             let ca = plant.column(self.set[a] as usize);
             for b in a..k {
                 let cb = plant.column(self.set[b] as usize);
-                let v = crate::state::dot(ca, cb) * self.h[a] * self.h[b];
+                let v = crate::state::dot(ca, cb) * self.hs[a] * self.hs[b];
                 g[a][b] = v;
                 g[b][a] = v;
             }
             // Right-hand side: -A^T r(x = 0), r at the current start.
-            g[a][k] = -crate::state::dot(ca, &self.r[..n]) * self.h[a];
+            g[a][k] = -crate::state::dot(ca, &self.r[..n]) * self.hs[a];
         }
         let Some(dx) = crate::cert::gauss_solve(&mut g, k) else {
             return;
@@ -382,12 +494,11 @@ impl<T: Real> LpSolver<T> {
         // The residual is recomputed from psi so that no drift accumulates across warm starts.
         let j = self.k;
         let (lo, hi) = plant.bounds(e as usize);
-        let two = T::ONE + T::ONE;
         self.set[j] = e;
-        self.c[j] = (lo + hi) / two;
-        self.h[j] = (hi - lo) / two;
+        self.set_bounds(plant, j, lo, hi);
         self.x[j] = (-self.c[j] / self.h[j]).max(-T::ONE).min(T::ONE);
         self.k += 1;
+        self.set_scale(psi);
         self.recompute_residual(plant, psi);
         // Keep the previous working set; append the free item of the new variable.
         // The old working set (k_old + 1 items) stays at 0..=k_old; the new item goes last.
@@ -399,7 +510,7 @@ impl<T: Real> LpSolver<T> {
             // Fall back to a fresh start at the same point.
             self.start(plant)?;
         }
-        self.iterate(plant, psi)?;
+        self.iterate_or_restart(plant, psi)?;
         self.finish(plant, psi);
         Ok(())
     }
@@ -425,7 +536,10 @@ impl<T: Real> LpSolver<T> {
     /// The force (lbf) of the `j`-th chosen actuator.
     #[inline]
     pub fn force(&self, j: usize) -> T {
-        self.c[j] + self.h[j] * self.x[j]
+        // Clamped: `c + h` can round one ulp past a bound that is not symmetric about zero.
+        (self.c[j] + self.h[j] * self.x[j])
+            .max(self.lo[j])
+            .min(self.hi[j])
     }
 
     /// All forces (lbf) by actuator index into `out` (length >= m); zero for unused actuators.
@@ -471,12 +585,27 @@ impl<T: Real> LpSolver<T> {
 
     // ----------------------------------------------------------------------------------------
 
+    /// `r = (psi + U F) / sigma` (the internal units of the iteration).
     fn recompute_residual(&mut self, plant: &Plant<T>, psi: &[T]) {
+        self.residual_in(plant, psi, self.inv_sigma);
+    }
+
+    /// `r = (psi + U F) inv` for a power of two `inv` (exact scaling).
+    fn residual_in(&mut self, plant: &Plant<T>, psi: &[T], inv: T) {
         let n = self.n;
-        self.r[..n].copy_from_slice(&psi[..n]);
         let mut f = [T::ZERO; M_MAX];
         for (j, fj) in f.iter_mut().enumerate().take(self.k) {
             *fj = self.force(j);
+        }
+        if inv == T::ONE {
+            self.r[..n].copy_from_slice(&psi[..n]);
+        } else {
+            for (r, &p) in self.r[..n].iter_mut().zip(&psi[..n]) {
+                *r = p * inv;
+            }
+            for v in f[..self.k].iter_mut() {
+                *v *= inv;
+            }
         }
         add_columns(plant, &self.set[..self.k], &f[..self.k], &mut self.r[..n]);
     }
@@ -537,7 +666,7 @@ impl<T: Real> LpSolver<T> {
                 let n = self.n;
                 let u = plant.u();
                 for j in 0..k {
-                    let v = self.h[j] * u[self.set[j] as usize * n + i];
+                    let v = self.hs[j] * u[self.set[j] as usize * n + i];
                     out[j] = if neg { -v } else { v };
                 }
                 out[k] = -T::ONE;
@@ -550,6 +679,32 @@ impl<T: Real> LpSolver<T> {
     /// Rebuilds `B^-1` from the working set by Gauss-Jordan with partial pivoting, and the row
     /// flags. Returns `false` if `B` is singular.
     fn refactor(&mut self, plant: &Plant<T>) -> bool {
+        self.factor(plant, false)
+    }
+
+    /// [`Self::refactor`] that repairs a singular working set instead of failing: where the
+    /// elimination finds no pivot for variable `col`, one of the items not yet eliminated (the
+    /// one with the largest entry in that column) is replaced by the free item of `col`, and
+    /// the factorisation starts over. The current point satisfies the new item (a free item pins
+    /// its variable where it is), so the iteration continues from the same point with a
+    /// well-conditioned basis. At most `k + 1` repairs; `false` if that does not suffice or the
+    /// missing pivot is in the `d` column.
+    fn refactor_repair(&mut self, plant: &Plant<T>) -> bool {
+        self.repair_failed = false;
+        for _ in 0..=self.k + 1 {
+            if self.factor(plant, true) {
+                return true;
+            }
+            if self.repair_failed {
+                return false;
+            }
+        }
+        false
+    }
+
+    /// Gauss-Jordan on the working set's normals; with `repair`, a missing pivot replaces an
+    /// item (see [`Self::refactor_repair`]) and returns `false` so that the caller refactors.
+    fn factor(&mut self, plant: &Plant<T>, repair: bool) -> bool {
         let kk = self.k + 1;
         let mut a = [[T::ZERO; K_MAX]; K_MAX];
         let mut nrm = [T::ZERO; K_MAX];
@@ -574,6 +729,11 @@ impl<T: Real> LpSolver<T> {
             row[i] = T::ONE;
         }
         let tiny = T::EPSILON * T::from_f64(64.0) * scale.max(T::ONE);
+        // `orig[pos]`: the working-set item whose normal is at row `pos` (rows are swapped).
+        let mut orig = [0usize; K_MAX];
+        for (i, o) in orig.iter_mut().enumerate().take(kk) {
+            *o = i;
+        }
         for col in 0..kk {
             let mut p = col;
             let mut pv = a[col][col].abs();
@@ -584,10 +744,14 @@ impl<T: Real> LpSolver<T> {
                 }
             }
             if !(pv > tiny) {
+                if repair && !self.repair_item(orig[p], col) {
+                    self.repair_failed = true;
+                }
                 return false;
             }
             a.swap(col, p);
             inv.swap(col, p);
+            orig.swap(col, p);
             let piv = a[col][col];
             for c in 0..kk {
                 a[col][c] = a[col][c] / piv;
@@ -612,25 +776,62 @@ impl<T: Real> LpSolver<T> {
         true
     }
 
-    fn iterate(&mut self, plant: &Plant<T>, psi: &[T]) -> Result<(), LpError> {
+    /// Replaces working-set item `item` by the free item of variable `col` (`col < k`), which
+    /// supplies the missing pivot and holds at the current point. Returns `false` for the `d`
+    /// column (no row is tight by construction there), which the caller reports as singular.
+    fn repair_item(&mut self, item: usize, col: usize) -> bool {
+        if col < self.k {
+            self.work[item] = Active::Free(col as u8);
+            true
+        } else {
+            false
+        }
+    }
+
+    fn iterate(&mut self, plant: &Plant<T>, psi: &[T], cap_mult: u32) -> Result<(), LpError> {
         let tol = Tol::<T>::new();
         let k = self.k;
         let kk = k + 1;
         let n = self.n;
-        let cap = 30 * kk as u32 + 100;
+        let cap = (30 * kk as u32 + 100) * cap_mult;
         let mut since_refactor = 0usize;
         let mut stall = 0usize;
         let mut bland = false;
         let mut restarts = 0u32;
+        // Working-set positions whose last pivot out had to be undone by a repair (the item
+        // that entered made the working set singular): not priced again until a pivot makes
+        // progress, so that a multiplier at noise level cannot pivot into the same singular
+        // working set forever.
+        let mut blocked: u32 = 0;
         self.pivots = 0;
         let mut w = [T::ZERO; N_MAX];
         let mut nq = [T::ZERO; K_MAX];
+        // Size of the terms of `r = psi + A x` other than `A x` at the current point; see below.
+        let psi_inf = psi.iter().fold(T::ZERO, |a, &v| a.max(v.abs())) * self.inv_sigma;
+        let zero_tol = T::from_f64(8.0) * T::EPSILON;
         loop {
+            // An optimum of zero to working precision: `d` is within the round-off of evaluating
+            // `r` (8 eps times the size of its terms), or within 16 times the ratio test's own
+            // feasibility tolerance, of the lower bound `f >= 0`, so no pivot can improve it
+            // measurably (both are far below any real optimum: 1.6e-13 and 1.6e-6 of the data's
+            // scale in f64 and f32). Every row is then active on both sides, the most
+            // degenerate vertex there is (psi in the range of U, psi = 0), where the pivots
+            // otherwise creep towards zero until the cap.
+            let mut terms = psi_inf;
+            for j in 0..k {
+                terms += self.colmax[j] * self.inv_sigma * self.x[j].abs();
+            }
+            if self.d <= (zero_tol * terms).max(T::from_f64(16.0) * tol.feas) {
+                return Ok(());
+            }
             // Multipliers: lambda_a = -binv[k][a].
             let mut leave = usize::MAX;
             let mut best = T::ZERO;
             let mut best_key = u32::MAX;
             for a in 0..kk {
+                if blocked & (1 << a) != 0 {
+                    continue;
+                }
                 let lam = -self.binv[k][a];
                 let viol = match self.work[a] {
                     Active::Free(_) => -lam.abs(),
@@ -658,10 +859,13 @@ impl<T: Real> LpSolver<T> {
                 if !self.refactor(plant) {
                     restarts += 1;
                     if restarts > 3 {
-                        return Err(LpError::Singular);
+                        if !self.refactor_repair(plant) {
+                            return Err(LpError::Singular);
+                        }
+                    } else {
+                        self.recompute_residual(plant, psi);
+                        self.start(plant)?;
                     }
-                    self.recompute_residual(plant, psi);
-                    self.start(plant)?;
                     since_refactor = 0;
                     continue;
                 }
@@ -686,7 +890,7 @@ impl<T: Real> LpSolver<T> {
             }
             let mut sc = [T::ZERO; M_MAX];
             for j in 0..k {
-                sc[j] = p[j] * self.h[j];
+                sc[j] = p[j] * self.hs[j];
             }
             add_columns(plant, &self.set[..k], &sc[..k], &mut w[..n]);
             // Ratio test (two-pass Harris; Bland: smallest ratio, ties by key).
@@ -812,6 +1016,7 @@ impl<T: Real> LpSolver<T> {
             } else {
                 stall = 0;
                 bland = false;
+                blocked = 0;
             }
             // Replace work[leave] by item.
             let old = self.work[leave];
@@ -829,10 +1034,14 @@ impl<T: Real> LpSolver<T> {
                     // the current point, which is always nonsingular; bounded.
                     restarts += 1;
                     if restarts > 3 {
-                        return Err(LpError::Singular);
+                        if !self.refactor_repair(plant) {
+                            return Err(LpError::Singular);
+                        }
+                        blocked |= 1 << leave;
+                    } else {
+                        self.recompute_residual(plant, psi);
+                        self.start(plant)?;
                     }
-                    self.recompute_residual(plant, psi);
-                    self.start(plant)?;
                     since_refactor = 0;
                     continue;
                 }
@@ -857,10 +1066,14 @@ impl<T: Real> LpSolver<T> {
                     if !self.refactor(plant) {
                         restarts += 1;
                         if restarts > 3 {
-                            return Err(LpError::Singular);
+                            if !self.refactor_repair(plant) {
+                                return Err(LpError::Singular);
+                            }
+                            blocked |= 1 << leave;
+                        } else {
+                            self.recompute_residual(plant, psi);
+                            self.start(plant)?;
                         }
-                        self.recompute_residual(plant, psi);
-                        self.start(plant)?;
                     }
                     since_refactor = 0;
                     continue;
@@ -910,7 +1123,7 @@ impl<T: Real> LpSolver<T> {
     /// Recomputes the residual from the final forces (no drift from the incremental updates)
     /// and reports the max gap those forces achieve.
     fn finish(&mut self, plant: &Plant<T>, psi: &[T]) {
-        self.recompute_residual(plant, psi);
+        self.residual_in(plant, psi, T::ONE);
         self.d = self.max_abs_residual();
         self.solved = true;
     }
@@ -967,12 +1180,11 @@ impl<T: Real> LpSolver<T> {
         self.n = n;
         self.k = k;
         self.set[..k].copy_from_slice(&b.set[..k]);
-        let two = T::ONE + T::ONE;
         for j in 0..k {
             let (lo, hi) = plant.bounds(b.set[j] as usize);
-            self.c[j] = (lo + hi) / two;
-            self.h[j] = (hi - lo) / two;
+            self.set_bounds(plant, j, lo, hi);
         }
+        self.set_scale(psi);
         self.x[..k].copy_from_slice(&b.x[..k]);
         self.work[..=k].copy_from_slice(&b.work[..=k]);
         self.pivots = 0;
