@@ -20,11 +20,16 @@
 //!   (clarabel's own accuracy is about `1e-8` of the scale) and 1e-4 for f32 (the f32 instance
 //!   differs from the f64 one by `~1e-7 S` per entry), so an optimum near zero is measured against
 //!   `floor S`. The certified gap in the table is relative to `max(mg, floor S)` likewise.
-//! - **Certificate:** `certify` in the solver's precision must exist and pass `is_optimal(rel,
+//! - **Certificate:** `certify` must exist and pass `is_optimal(rel,
 //!   abs S, sign max(1, A_max))` with f64 `(1e-9, 1e-12, 1e-9)` and f32 `(1e-4, 1e-5, 1e-4)`
 //!   (`A_max = max h_j |U_ij|`: the bound multipliers are in the units of the gap per unit scaled
 //!   force, the row multipliers sum to 1), and no constraint may be violated by more than
-//!   `1e-12 S` (f64) or `1e-5 S` (f32).
+//!   `1e-12 S` (f64) or `1e-5 S` (f32). For an f32 solve the certificate is computed in f64 on
+//!   the f64 instance for the f32 solution (its working set and forces, through
+//!   [`sapo_core::lp::LpBasis::convert`] and `restore`): it proves the forces the controller
+//!   would command near-optimal; the table also counts the certificate computed in f32 on the
+//!   f32 instance ("own precision"), whose elimination in f32 on an ill-conditioned working set
+//!   can fail where the solution is good.
 //! - **Solver error:** any `Err` of `solve`, `add` or `restore`, counted by kind. Every family
 //!   here has an optimum (the LP is feasible at `F = 0` and bounded below by 0), so every error
 //!   is a failure.
@@ -136,7 +141,13 @@ impl Family {
         }
     }
 
-    fn needs_data(self) -> bool {
+    /// The family of a short name ([`Family::name`]).
+    pub fn from_name(name: &str) -> Option<Family> {
+        Family::ALL.into_iter().find(|f| f.name() == name)
+    }
+
+    /// Whether the family draws on the real data.
+    pub fn needs_data(self) -> bool {
         matches!(self, Family::Real | Family::RealRounded)
     }
 }
@@ -505,8 +516,10 @@ pub enum Outcome {
     Solved {
         /// Above clarabel beyond tolerance, or out of bounds.
         wrong: bool,
-        /// The certificate is missing or fails.
+        /// The certificate (in f64 on the f64 instance) is missing or fails.
         cert_fail: bool,
+        /// The certificate in the solver's own precision is missing or fails.
+        native_cert_fail: bool,
         /// `|mg - ref| / max(ref, floor S)`.
         rel_err: f64,
         /// Certified gap relative to `max(mg, floor S)`.
@@ -642,21 +655,45 @@ fn check<T: Real>(
         || !(mg <= reference + tol.wrong_rel * reference + tol.wrong_abs * s);
     let floor = (tol.floor * s).max(f64::MIN_POSITIVE);
     let rel_err = (mg - reference).abs() / reference.max(floor);
-    let (cert_fail, cert_gap) = match certify(&lp, &plant, &psi) {
+    let judge = |ct: Option<sapo_core::cert::Certificate<f64>>| match ct {
         None => (true, f64::INFINITY),
         Some(ct) => {
-            let ok = ct.is_optimal(
-                T::from_f64(tol.cert_rel),
-                T::from_f64(tol.cert_abs * s),
-                T::from_f64(tol.sign * amax.max(1.0)),
-            ) && ct.max_violation.to_f64() <= tol.viol * s;
-            let g = ct.gap.to_f64() / ct.mg.to_f64().max(floor);
-            (!ok, g)
+            let ok = ct.is_optimal(tol.cert_rel, tol.cert_abs * s, tol.sign * amax.max(1.0))
+                && ct.max_violation <= tol.viol * s;
+            (!ok, ct.gap / ct.mg.max(floor))
         }
+    };
+    let widen = |ct: sapo_core::cert::Certificate<T>| sapo_core::cert::Certificate {
+        mg: ct.mg.to_f64(),
+        dual_bound: ct.dual_bound.to_f64(),
+        gap: ct.gap.to_f64(),
+        min_multiplier: ct.min_multiplier.to_f64(),
+        max_free_multiplier: ct.max_free_multiplier.to_f64(),
+        max_active_slack: ct.max_active_slack.to_f64(),
+        max_violation: ct.max_violation.to_f64(),
+    };
+    // In the solver's precision.
+    let (native_fail, native_gap) = judge(certify(&lp, &plant, &psi).map(widen));
+    // The same solution (forces and working set) certified in f64 on the f64 instance.
+    let (cert_fail, cert_gap) = if f32_mode {
+        let p64 = Plant::new(c.n, c.m, &c.u, &c.lo, &c.hi);
+        match (lp.basis(), p64) {
+            (Some(b), Ok(p64)) => {
+                let mut l64 = LpSolver::<f64>::new();
+                match l64.restore(&p64, &c.psi, &b.convert::<f64>()) {
+                    Ok(()) => judge(certify(&l64, &p64, &c.psi)),
+                    Err(_) => (true, f64::INFINITY),
+                }
+            }
+            _ => (true, f64::INFINITY),
+        }
+    } else {
+        (native_fail, native_gap)
     };
     Outcome::Solved {
         wrong,
         cert_fail,
+        native_cert_fail: native_fail,
         rel_err,
         cert_gap,
     }
@@ -675,8 +712,12 @@ pub struct Tally {
     pub iteration_limit: u64,
     /// Other errors.
     pub other: u64,
-    /// Certificate failures (missing or failing).
+    /// Certificate failures (missing or failing), the certificate computed in f64 on the f64
+    /// instance for the solver's forces and working set.
     pub cert_fail: u64,
+    /// Certificate failures with the certificate computed in the solver's precision (the same
+    /// as `cert_fail` for f64; for f32 the f32 certificate of the f32 instance).
+    pub native_cert_fail: u64,
     /// Largest relative error against clarabel.
     pub max_rel_err: f64,
     /// Largest certified relative gap.
@@ -693,11 +734,13 @@ impl Tally {
             Outcome::Solved {
                 wrong,
                 cert_fail,
+                native_cert_fail,
                 rel_err,
                 cert_gap,
             } => {
                 self.wrong += wrong as u64;
                 self.cert_fail += cert_fail as u64;
+                self.native_cert_fail += native_cert_fail as u64;
                 self.max_rel_err = self.max_rel_err.max(rel_err);
                 self.max_cert_gap = self.max_cert_gap.max(cert_gap);
             }
@@ -735,6 +778,7 @@ impl Report {
                 a.iteration_limit += b.iteration_limit;
                 a.other += b.other;
                 a.cert_fail += b.cert_fail;
+                a.native_cert_fail += b.native_cert_fail;
                 a.max_rel_err = a.max_rel_err.max(b.max_rel_err);
                 a.max_cert_gap = a.max_cert_gap.max(b.max_cert_gap);
             }
@@ -747,19 +791,20 @@ impl Report {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "| family | config | instances | wrong | Singular | IterationLimit | other err | cert fail | max rel err vs clarabel | max cert gap |"
+            "| family | config | instances | wrong | Singular | IterationLimit | other err | cert fail | cert fail (own precision) | max rel err vs clarabel | max cert gap |"
         );
-        let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+        let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         let line = |s: &mut String, name: &str, cfg: &str, t: &Tally| {
             let _ = writeln!(
                 s,
-                "| {name} | {cfg} | {} | {} | {} | {} | {} | {} | {:.1e} | {:.1e} |",
+                "| {name} | {cfg} | {} | {} | {} | {} | {} | {} | {} | {:.1e} | {:.1e} |",
                 t.instances,
                 t.wrong,
                 t.singular,
                 t.iteration_limit,
                 t.other,
                 t.cert_fail,
+                t.native_cert_fail,
                 t.max_rel_err,
                 t.max_cert_gap
             );
@@ -791,13 +836,24 @@ pub fn run_campaign(
     per_family: u64,
     seed: u64,
     real: Option<&RealData>,
+    progress: impl FnMut(),
+) -> Report {
+    run_families(&Family::ALL, per_family, seed, real, progress)
+}
+
+/// [`run_campaign`] on the given families only.
+pub fn run_families(
+    families: &[Family],
+    per_family: u64,
+    seed: u64,
+    real: Option<&RealData>,
     mut progress: impl FnMut(),
 ) -> Report {
     let mut rep = Report {
         seed,
         ..Default::default()
     };
-    for fam in Family::ALL {
+    for &fam in families {
         if fam.needs_data() && real.is_none() {
             rep.skipped.push(fam.name().to_string());
             continue;

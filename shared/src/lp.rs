@@ -363,8 +363,7 @@ impl<T: Real> LpSolver<T> {
         }
         self.start(plant)?;
         self.iterate_or_restart(plant, psi)?;
-        self.finish(plant, psi);
-        Ok(())
+        self.finish_checked(plant, psi)
     }
 
     /// Stores the bounds of variable `j` and its column's reach `h_j max |U_j|`.
@@ -511,8 +510,7 @@ impl<T: Real> LpSolver<T> {
             self.start(plant)?;
         }
         self.iterate_or_restart(plant, psi)?;
-        self.finish(plant, psi);
-        Ok(())
+        self.finish_checked(plant, psi)
     }
 
     /// The optimal maximum gap `f(S)` of the last solve.
@@ -824,7 +822,18 @@ impl<T: Real> LpSolver<T> {
             if self.d <= (zero_tol * terms).max(T::from_f64(16.0) * tol.feas) {
                 return Ok(());
             }
-            // Multipliers: lambda_a = -binv[k][a].
+            // Multipliers: lambda_a = -binv[k][a]. On a restart (`cap_mult > 1`, after a
+            // breakdown) the sign tolerance is relative to the largest multiplier, whose
+            // round-off (eps cond(B) |lambda|) is what let the first pass cycle on noise.
+            let dual_tol = if cap_mult > 1 {
+                let mut lmax = T::ONE;
+                for a in 0..kk {
+                    lmax = lmax.max(self.binv[k][a].abs());
+                }
+                tol.dual * T::from_f64(16.0) * lmax
+            } else {
+                tol.dual
+            };
             let mut leave = usize::MAX;
             let mut best = T::ZERO;
             let mut best_key = u32::MAX;
@@ -837,7 +846,7 @@ impl<T: Real> LpSolver<T> {
                     Active::Free(_) => -lam.abs(),
                     _ => lam,
                 };
-                if viol < -tol.dual {
+                if viol < -dual_tol {
                     if bland {
                         let key = self.work[a].key();
                         if key < best_key {
@@ -1120,6 +1129,36 @@ impl<T: Real> LpSolver<T> {
         }
     }
 
+    /// [`Self::finish`], then a check that the working set still describes the point: every
+    /// active row within `1e-4` of the data's scale of tight (the incremental updates drift
+    /// when `B` is ill-conditioned, e.g. f32 with rounded `U`, and an optimality test on a
+    /// working set the point has left means nothing). If not, the solve continues from the
+    /// reported point with a fresh working set (a restart, as after a breakdown).
+    fn finish_checked(&mut self, plant: &Plant<T>, psi: &[T]) -> Result<(), LpError> {
+        self.finish(plant, psi);
+        let lim = T::from_f64(1e-4) / self.inv_sigma;
+        let drifted = self.work[..=self.k].iter().any(|item| match *item {
+            Active::Row { i, neg } => {
+                let ri = self.r[i as usize];
+                let s = if neg { -ri } else { ri };
+                !(self.d - s <= lim)
+            }
+            _ => false,
+        });
+        if !drifted {
+            return Ok(());
+        }
+        self.solved = false;
+        let first = self.pivots;
+        self.recompute_residual(plant, psi);
+        self.start(plant)?;
+        let r = self.iterate(plant, psi, 3);
+        self.pivots = self.pivots.saturating_add(first);
+        r?;
+        self.finish(plant, psi);
+        Ok(())
+    }
+
     /// Recomputes the residual from the final forces (no drift from the incremental updates)
     /// and reports the max gap those forces achieve.
     fn finish(&mut self, plant: &Plant<T>, psi: &[T]) {
@@ -1235,5 +1274,19 @@ impl<T: Copy> LpBasis<T> {
     /// The actuators of the set, in the order they were added.
     pub fn set(&self) -> &[u8] {
         &self.set[..self.k as usize]
+    }
+}
+
+impl<T: Real> LpBasis<T> {
+    /// The same snapshot in another precision (the scaled forces converted): e.g. an f32
+    /// solution restored into an f64 solver on the f64 plant, to certify the f32 controller's
+    /// forces and working set in f64 arithmetic.
+    pub fn convert<U: Real>(&self) -> LpBasis<U> {
+        LpBasis {
+            k: self.k,
+            set: self.set,
+            x: self.x.map(|v| U::from_f64(v.to_f64())),
+            work: self.work,
+        }
     }
 }

@@ -47,6 +47,9 @@ pub struct CampaignArgs {
     /// Also write the table as JSON.
     #[arg(long, value_name = "FILE")]
     json: Option<std::path::PathBuf>,
+    /// Run only these families (their names in the table, e.g. "tied |psi|"; repeatable).
+    #[arg(long, value_name = "NAME")]
+    family: Vec<String>,
 }
 
 /// Options of `sapo bench lp`.
@@ -290,7 +293,7 @@ fn bench_lp(a: LpArgs) -> anyhow::Result<()> {
 }
 
 fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
-    use crate::lpcampaign::{run_campaign, Family, RealData};
+    use crate::lpcampaign::{run_families, Family, RealData};
     let real = match &a.data {
         Some(dir) => {
             let inst = crate::data::load_dataset(dir, None)?;
@@ -301,10 +304,24 @@ fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let fams = Family::ALL
+    let chosen: Vec<Family> = if a.family.is_empty() {
+        Family::ALL.to_vec()
+    } else {
+        a.family
+            .iter()
+            .map(|n| {
+                Family::from_name(n).with_context(|| {
+                    let all: Vec<&str> = Family::ALL.iter().map(|f| f.name()).collect();
+                    format!("unknown family {n:?} (one of: {})", all.join(", "))
+                })
+            })
+            .collect::<anyhow::Result<_>>()?
+    };
+    let fams = chosen
         .iter()
-        .filter(|f| real.is_some() || !matches!(f, Family::Real | Family::RealRounded))
+        .filter(|f| real.is_some() || !f.needs_data())
         .count() as u64;
+    anyhow::ensure!(fams > 0, "the families chosen need the data set (--data)");
     anyhow::ensure!(
         a.instances >= fams,
         "--instances must be at least {fams} (one per family)"
@@ -312,7 +329,7 @@ fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
     let per = a.instances / fams;
     let bar = indicatif::ProgressBar::new(per * fams);
     let t = Instant::now();
-    let rep = run_campaign(per, a.seed, real.as_ref(), || bar.inc(1));
+    let rep = run_families(&chosen, per, a.seed, real.as_ref(), || bar.inc(1));
     bar.finish_and_clear();
     println!(
         "LP campaign: seed {}, {} instances per family x {} families, each f64/f32 x cold/warm ({:.0} s)",
