@@ -1,39 +1,82 @@
-//! Arbitrary bytes as a weight blob and as a surrogate blob. Nothing may panic; a blob that
-//! parses must run a forward pass on any finite row without panicking.
+//! Arbitrary bytes as a weight blob and as a surrogate blob, in the formats of this build
+//! ([`QNET_VERSION`], [`SURROGATE_VERSION`]). Nothing may panic; a weight blob that parses must
+//! run a forward pass on any finite row, and a surrogate blob that parses must give a plant (or
+//! a typed error) and a fingerprint.
+//!
+//! The raw input goes through both parsers as it is (header checks). Then its bytes after the
+//! header become the payload of a blob with a correct header (magic, current version, length,
+//! CRC), so that the fuzzer reaches the payload decoders: seeded with the real blobs
+//! (`fuzz/seeds/blob_parse/`, written by `fuzz/make-seeds.sh`), its mutations are mutations of
+//! real payloads.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use sapo_core::blob::{parse_qnet, parse_surrogate, HEADER_LEN};
+use sapo_core::blob::{
+    parse_qnet, parse_qnet_bound, parse_surrogate, plant_fingerprint, HEADER_LEN, QNET_MAGIC,
+    QNET_VERSION, SURROGATE_MAGIC, SURROGATE_VERSION,
+};
 use sapo_core::crc::crc32;
 use sapo_core::qnet::QScratch;
 
-fuzz_target!(|data: &[u8]| {
-    let _ = parse_qnet(data);
-    // Fix up the header so that the fuzzer reaches the payload decoder, not only the CRC.
-    if data.len() >= HEADER_LEN {
-        let mut b = data.to_vec();
-        b[..4].copy_from_slice(b"SAPQ");
-        b[4..8].copy_from_slice(&[1, 0, 0, 0]);
-        let len = (b.len() - HEADER_LEN) as u32;
-        b[8..12].copy_from_slice(&len.to_le_bytes());
-        let crc = crc32(&b[HEADER_LEN..]);
-        b[12..16].copy_from_slice(&crc.to_le_bytes());
-        if let Ok(q) = parse_qnet(&b) {
-            let row = vec![0.25f32; q.in_dim()];
-            let mut s = Box::new(QScratch::new());
-            let _ = q.score_row(&row, &mut s);
-            let _ = q.forward_dequantised(&row, None, None);
-        }
-        // The same bytes as a surrogate blob (aligned copy).
-        b[..4].copy_from_slice(b"SAPU");
-        let words: Vec<u32> = b
-            .chunks(4)
-            .map(|c| c.iter().rev().fold(0u32, |a, &x| (a << 8) | x as u32))
-            .collect();
-        // SAFETY: u8 has no alignment or validity requirements; the length is within the Vec.
-        let bytes = unsafe { std::slice::from_raw_parts(words.as_ptr() as *const u8, b.len()) };
-        if let Ok(s) = parse_surrogate(bytes) {
-            let _ = s.plant();
+/// `payload` behind a valid header, in a 4-byte aligned buffer (the surrogate view borrows
+/// `U` as `&[f32]` in place).
+fn with_header(magic: [u8; 4], version: u16, payload: &[u8]) -> Vec<u32> {
+    let mut b = Vec::with_capacity(HEADER_LEN + payload.len());
+    b.extend_from_slice(&magic);
+    b.extend_from_slice(&version.to_le_bytes());
+    b.extend_from_slice(&[0, 0]);
+    b.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    b.extend_from_slice(&crc32(payload).to_le_bytes());
+    b.extend_from_slice(payload);
+    let mut words = vec![0u32; b.len().div_ceil(4)];
+    for (w, c) in words.iter_mut().zip(b.chunks(4)) {
+        let mut q = [0u8; 4];
+        q[..c.len()].copy_from_slice(c);
+        *w = u32::from_ne_bytes(q);
+    }
+    words
+}
+
+fn bytes_of(words: &[u32], len: usize) -> &[u8] {
+    // SAFETY: u8 has no alignment or validity requirements; `len <= 4 * words.len()`.
+    unsafe { std::slice::from_raw_parts(words.as_ptr() as *const u8, len) }
+}
+
+fn weights(b: &[u8]) {
+    let _ = parse_qnet_bound(b);
+    if let Ok(q) = parse_qnet(b) {
+        let row = vec![0.25f32; q.in_dim()];
+        let mut s = Box::new(QScratch::new());
+        let _ = q.score_row(&row, &mut s);
+        let _ = q.forward_dequantised(&row, None, None);
+    }
+}
+
+fn surrogate(b: &[u8]) {
+    let _ = plant_fingerprint(b);
+    if let Ok(s) = parse_surrogate(b) {
+        if let Ok(p) = s.plant() {
+            let _ = (p.n(), p.m());
         }
     }
+}
+
+fuzz_target!(|data: &[u8]| {
+    // The input as it is, aligned.
+    let mut words = vec![0u32; data.len().div_ceil(4)];
+    for (w, c) in words.iter_mut().zip(data.chunks(4)) {
+        let mut q = [0u8; 4];
+        q[..c.len()].copy_from_slice(c);
+        *w = u32::from_ne_bytes(q);
+    }
+    let aligned = bytes_of(&words, data.len());
+    weights(aligned);
+    surrogate(aligned);
+    // Its payload behind correct headers of both kinds.
+    let payload = data.get(HEADER_LEN..).unwrap_or(&[]);
+    let len = HEADER_LEN + payload.len();
+    let q = with_header(QNET_MAGIC, QNET_VERSION, payload);
+    weights(bytes_of(&q, len));
+    let s = with_header(SURROGATE_MAGIC, SURROGATE_VERSION, payload);
+    surrogate(bytes_of(&s, len));
 });
