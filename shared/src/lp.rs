@@ -131,6 +131,21 @@ fn add_columns<T: Real>(plant: &Plant<T>, set: &[u8], s: &[T], out: &mut [T]) {
     }
 }
 
+/// [`Plant::check_psi`] (the same errors) and `max |psi_i|`, in one pass.
+fn check_psi_max<T: Real>(plant: &Plant<T>, psi: &[T]) -> Result<T, LpError> {
+    if psi.len() != plant.n() {
+        return Err(PlantError::Length("psi", plant.n(), psi.len()).into());
+    }
+    let mut m = T::ZERO;
+    for (i, &v) in psi.iter().enumerate() {
+        if !v.is_finite() {
+            return Err(PlantError::NonFinite("psi", i).into());
+        }
+        m = m.max(v.abs());
+    }
+    Ok(m)
+}
+
 /// Every actuator of `set` exists in `plant` and appears once.
 fn check_set<T: Real>(plant: &Plant<T>, set: &[u8]) -> Result<(), LpError> {
     let mut seen: u32 = 0;
@@ -233,6 +248,8 @@ pub struct LpSolver<T: Real> {
     hs: [T; M_MAX],
     /// `1 / sigma`, a power of two: `r` and `d` are held divided by `sigma` while iterating.
     inv_sigma: T,
+    /// `max |psi_i|` of the last solve.
+    psi_inf: T,
     d: T,
     /// Residual `r = psi + U F`.
     r: [T; N_MAX],
@@ -270,6 +287,7 @@ impl<T: Real> LpSolver<T> {
             colmax: [zero; M_MAX],
             hs: [zero; M_MAX],
             inv_sigma: zero,
+            psi_inf: zero,
             d: zero,
             r: [zero; N_MAX],
             row_flags: [0; N_MAX],
@@ -321,7 +339,7 @@ impl<T: Real> LpSolver<T> {
         forces: &[T],
     ) -> Result<(), LpError> {
         self.solved = false;
-        plant.check_psi(psi)?;
+        self.psi_inf = check_psi_max(plant, psi)?;
         if set.len() > M_MAX {
             return Err(LpError::TooManyActuators);
         }
@@ -348,7 +366,7 @@ impl<T: Real> LpSolver<T> {
                 }
             }
         }
-        self.set_scale(psi);
+        self.set_scale();
         if self.inv_sigma != T::ONE {
             // Exact (a power of two): the same residual in the internal units.
             for r in self.r[..n].iter_mut() {
@@ -385,8 +403,8 @@ impl<T: Real> LpSolver<T> {
     /// the iteration's arithmetic is that of the unscaled problem bit for bit (barring
     /// underflow), and `S` in `[1/16, 16]` keeps `sigma = 1` (the tolerances were chosen on data
     /// of that scale; the real data's results are untouched).
-    fn set_scale(&mut self, psi: &[T]) {
-        let mut s = psi.iter().fold(T::ZERO, |a, &v| a.max(v.abs()));
+    fn set_scale(&mut self) {
+        let mut s = self.psi_inf;
         for &v in &self.colmax[..self.k] {
             s = s.max(v);
         }
@@ -488,7 +506,7 @@ impl<T: Real> LpSolver<T> {
         if self.k >= M_MAX {
             return Err(LpError::TooManyActuators);
         }
-        plant.check_psi(psi)?;
+        self.psi_inf = check_psi_max(plant, psi)?;
         self.solved = false;
         // The residual is recomputed from psi so that no drift accumulates across warm starts.
         let j = self.k;
@@ -497,7 +515,7 @@ impl<T: Real> LpSolver<T> {
         self.set_bounds(plant, j, lo, hi);
         self.x[j] = (-self.c[j] / self.h[j]).max(-T::ONE).min(T::ONE);
         self.k += 1;
-        self.set_scale(psi);
+        self.set_scale();
         self.recompute_residual(plant, psi);
         // Keep the previous working set; append the free item of the new variable.
         // The old working set (k_old + 1 items) stays at 0..=k_old; the new item goes last.
@@ -805,7 +823,7 @@ impl<T: Real> LpSolver<T> {
         let mut w = [T::ZERO; N_MAX];
         let mut nq = [T::ZERO; K_MAX];
         // Size of the terms of `r = psi + A x` other than `A x` at the current point; see below.
-        let psi_inf = psi.iter().fold(T::ZERO, |a, &v| a.max(v.abs())) * self.inv_sigma;
+        let psi_inf = self.psi_inf * self.inv_sigma;
         let zero_tol = T::from_f64(8.0) * T::EPSILON;
         loop {
             // An optimum of zero to working precision: `d` is within the round-off of evaluating
@@ -815,22 +833,14 @@ impl<T: Real> LpSolver<T> {
             // scale in f64 and f32). Every row is then active on both sides, the most
             // degenerate vertex there is (psi in the range of U, psi = 0), where the pivots
             // otherwise creep towards zero until the cap.
-            let mut terms = psi_inf;
-            for j in 0..k {
-                terms += self.colmax[j] * self.inv_sigma * self.x[j].abs();
-            }
-            if self.d <= (zero_tol * terms).max(T::from_f64(16.0) * tol.feas) {
+            if self.at_zero(psi_inf, zero_tol, tol.feas) {
                 return Ok(());
             }
             // Multipliers: lambda_a = -binv[k][a]. On a restart (`cap_mult > 1`, after a
             // breakdown) the sign tolerance is relative to the largest multiplier, whose
             // round-off (eps cond(B) |lambda|) is what let the first pass cycle on noise.
             let dual_tol = if cap_mult > 1 {
-                let mut lmax = T::ONE;
-                for a in 0..kk {
-                    lmax = lmax.max(self.binv[k][a].abs());
-                }
-                tol.dual * T::from_f64(16.0) * lmax
+                self.relative_dual_tol(tol.dual)
             } else {
                 tol.dual
             };
@@ -1105,6 +1115,28 @@ impl<T: Real> LpSolver<T> {
         }
     }
 
+    /// Whether `d` is within round-off of the bound `f >= 0` (see `iterate`). Kept out of line:
+    /// the pivot loop's registers are the ratio test's.
+    #[inline(never)]
+    fn at_zero(&self, psi_inf: T, zero_tol: T, feas: T) -> bool {
+        let mut terms = psi_inf;
+        for j in 0..self.k {
+            terms += self.colmax[j] * self.inv_sigma * self.x[j].abs();
+        }
+        self.d <= (zero_tol * terms).max(T::from_f64(16.0) * feas)
+    }
+
+    /// The restart's sign tolerance: `16 dual max(1, max |lambda|)`.
+    #[inline(never)]
+    fn relative_dual_tol(&self, dual: T) -> T {
+        let k = self.k;
+        let mut lmax = T::ONE;
+        for a in 0..=k {
+            lmax = lmax.max(self.binv[k][a].abs());
+        }
+        dual * T::from_f64(16.0) * lmax
+    }
+
     /// Every item of the ratio test, in its fixed order, as `(item, slack, rate)`: each row not
     /// fully in the working set by index, its `+` side then its `-` side (`delta_i = +-d`;
     /// slack `d -+ r_i`, rate `+-w_i - p_d`), then every variable's upper and lower bound
@@ -1197,7 +1229,7 @@ impl<T: Real> LpSolver<T> {
     /// working-set item naming a missing variable or row) is refused.
     pub fn restore(&mut self, plant: &Plant<T>, psi: &[T], b: &LpBasis<T>) -> Result<(), LpError> {
         self.solved = false;
-        plant.check_psi(psi)?;
+        self.psi_inf = check_psi_max(plant, psi)?;
         let k = b.k as usize;
         if k > M_MAX {
             return Err(LpError::TooManyActuators);
@@ -1223,7 +1255,7 @@ impl<T: Real> LpSolver<T> {
             let (lo, hi) = plant.bounds(b.set[j] as usize);
             self.set_bounds(plant, j, lo, hi);
         }
-        self.set_scale(psi);
+        self.set_scale();
         self.x[..k].copy_from_slice(&b.x[..k]);
         self.work[..=k].copy_from_slice(&b.work[..=k]);
         self.pivots = 0;
