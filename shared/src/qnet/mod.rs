@@ -89,29 +89,54 @@ pub const H_MAX: usize = 128;
 /// Largest number of input blocks (`u`, `psi`, `delta`).
 pub const BLOCKS_MAX: usize = 3;
 
-/// Which input blocks the network reads.
+/// Which input blocks the network reads, and whether its advantage has the LP-duals term.
+///
+/// The `duals` variants add the LP's first-order gain of each candidate
+/// ([`crate::lp::LpSolver::first_order_gains`], the reduced cost `|lambda^T u_e| h_e` of
+/// column generation) as a per-candidate feature: `r_e = g_e / max_{e'} g_{e'}` over the
+/// unchosen candidates (in `[0, 1]`; 0 for all when every gain is 0). It enters the advantage
+/// linearly, `A_e = MLP(x_e) + w_r r_e` ([`QNet::duals_weight`]), not layer 1: the
+/// feature is one scalar per row, and a layer-1 column beside the `n`-value blocks would
+/// share their per-channel int8 weight scale, which one large weight would coarsen for all.
+/// The int8 path is unchanged; the term is added to the dequantised advantage in f32.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Features {
     /// `[u_e | psi]` (the paper's features, `in_dim = 2 n`).
     Paper,
     /// `[u_e | psi | delta]` (`in_dim = 3 n`).
     PaperDelta,
+    /// `[u_e | psi]` and the duals term.
+    PaperDuals,
+    /// `[u_e | psi | delta]` and the duals term.
+    PaperDeltaDuals,
 }
 
 impl Features {
     /// Number of `n`-value blocks in a row.
     pub const fn blocks(self) -> usize {
         match self {
-            Features::Paper => 2,
-            Features::PaperDelta => 3,
+            Features::Paper | Features::PaperDuals => 2,
+            Features::PaperDelta | Features::PaperDeltaDuals => 3,
         }
     }
 
-    /// The wire code (0 or 1).
+    /// Whether the row has the `delta` block.
+    pub const fn delta(self) -> bool {
+        matches!(self, Features::PaperDelta | Features::PaperDeltaDuals)
+    }
+
+    /// Whether the advantage has the LP-duals term.
+    pub const fn duals(self) -> bool {
+        matches!(self, Features::PaperDuals | Features::PaperDeltaDuals)
+    }
+
+    /// The wire code (0 to 3).
     pub const fn code(self) -> u8 {
         match self {
             Features::Paper => 0,
             Features::PaperDelta => 1,
+            Features::PaperDuals => 2,
+            Features::PaperDeltaDuals => 3,
         }
     }
 
@@ -120,7 +145,20 @@ impl Features {
         match c {
             0 => Some(Features::Paper),
             1 => Some(Features::PaperDelta),
+            2 => Some(Features::PaperDuals),
+            3 => Some(Features::PaperDeltaDuals),
             _ => None,
+        }
+    }
+
+    /// The name used in sidecars and on the command line (`paper`, `paper+delta`,
+    /// `paper+duals`, `paper+delta+duals`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Features::Paper => "paper",
+            Features::PaperDelta => "paper+delta",
+            Features::PaperDuals => "paper+duals",
+            Features::PaperDeltaDuals => "paper+delta+duals",
         }
     }
 }
@@ -153,404 +191,16 @@ impl fmt::Display for QNetError {
 #[cfg(feature = "std")]
 impl std::error::Error for QNetError {}
 
-// ------------------------------------------------------------------------------------------
-// Fixed-point helpers (TFLite / gemmlowp reference semantics).
+mod f32net;
+pub mod fixed;
+pub mod kernel;
 
-/// Splits a positive real multiplier into a Q31 mantissa and a power-of-two shift, as TFLite's
-/// `QuantizeMultiplier`: `m ~= q * 2^(shift - 31)` with `q` in `[2^30, 2^31)`. Returns `(0, 0)`
-/// for `m <= 0` or non-finite `m`, and for multipliers below `2^-31` (they round to zero).
-///
-/// ```
-/// use sapo_core::qnet::quantize_multiplier;
-/// assert_eq!(quantize_multiplier(0.5), (1 << 30, 0));
-/// assert_eq!(quantize_multiplier(1.0), (1 << 30, 1));
-/// let (q, s) = quantize_multiplier(0.0123);
-/// assert!((q as f64 * 2f64.powi(s - 31) - 0.0123).abs() < 1e-11);
-/// ```
-pub fn quantize_multiplier(m: f64) -> (i32, i32) {
-    if !(m > 0.0) || !m.is_finite() {
-        return (0, 0);
-    }
-    // frexp: m = frac * 2^exp, frac in [0.5, 1).
-    let mut exp = 0i32;
-    let mut frac = m;
-    while frac >= 1.0 {
-        frac *= 0.5;
-        exp += 1;
-    }
-    while frac < 0.5 {
-        frac *= 2.0;
-        exp -= 1;
-    }
-    // frac * 2^31, rounded half away from zero like TfLiteRound.
-    let mut q = libm::round(frac * (1u64 << 31) as f64) as i64;
-    if q == 1i64 << 31 {
-        q /= 2;
-        exp += 1;
-    }
-    if exp < -31 {
-        return (0, 0);
-    }
-    if exp > 30 {
-        // TFLite caps the left shift at 30; a multiplier that large is a broken calibration.
-        return (i32::MAX, 30);
-    }
-    (q as i32, exp)
-}
-
-/// `round(a * b / 2^31)` with gemmlowp's saturation of the single overflow case.
-#[inline]
-pub fn saturating_rounding_doubling_high_mul(a: i32, b: i32) -> i32 {
-    if a == i32::MIN && b == i32::MIN {
-        return i32::MAX;
-    }
-    let ab = a as i64 * b as i64;
-    let nudge: i64 = if ab >= 0 { 1 << 30 } else { 1 - (1 << 30) };
-    // Division truncating toward zero, as in gemmlowp (not an arithmetic shift).
-    ((ab + nudge) / (1i64 << 31)) as i32
-}
-
-/// `x / 2^exponent` rounded half away from zero (gemmlowp `RoundingDivideByPOT`).
-#[inline]
-pub fn rounding_divide_by_pot(x: i32, exponent: i32) -> i32 {
-    if exponent <= 0 {
-        return x;
-    }
-    let e = exponent.min(31) as u32;
-    let mask: i32 = ((1i64 << e) - 1) as i32;
-    let remainder = x & mask;
-    let threshold = (mask >> 1) + (x < 0) as i32;
-    (x >> e) + (remainder > threshold) as i32
-}
-
-/// TFLite's `MultiplyByQuantizedMultiplier`: `x * q * 2^(shift - 31)` with round-to-nearest.
-/// A positive shift is applied (saturating) before the high multiply, a negative one after.
-#[inline]
-pub fn multiply_by_quantized_multiplier(x: i32, q: i32, shift: i32) -> i32 {
-    let left = if shift > 0 { shift.min(30) } else { 0 };
-    let right = if shift > 0 { 0 } else { -shift };
-    let xs = x.saturating_mul(1i32 << left);
-    rounding_divide_by_pot(saturating_rounding_doubling_high_mul(xs, q), right)
-}
-
-/// Symmetric int8 quantisation of one weight (`inv_scale = 1 / s`), rounding half away from
-/// zero and saturating at `+-127`. The offline quantiser ([`crate::quantise`]) uses it for the
-/// weights. The caller guarantees `v` is finite.
-#[inline]
-pub fn quantize_symmetric(v: f32, inv_scale: f32) -> i8 {
-    // The clamp keeps the range symmetric.
-    round_half_away(v * inv_scale).clamp(-127, 127) as i8
-}
-
-/// `t` rounded half away from zero to an `i32`, saturating (`as` saturates and maps NaN to 0):
-/// the rounding of every quantiser here (weights, activations, folded accumulators), as in
-/// TFLite's `TfLiteRound`.
-#[inline]
-pub fn round_half_away(t: f32) -> i32 {
-    (if t >= 0.0 { t + 0.5 } else { t - 0.5 }) as i32
-}
-
-/// Largest int16 activation code: inputs are symmetric in `[-ACT_MAX, ACT_MAX]`, hidden
-/// activations (after the fused ReLU) in `[0, ACT_MAX]`.
-pub const ACT_MAX: i16 = 32767;
-
-/// Symmetric int16 quantisation of one activation (`inv_scale = 1 / s`), rounding half away
-/// from zero and saturating at `+-32767` (never `-32768`, so the range stays symmetric and the
-/// accumulator bound of the module docs holds). The host exporter and the tests use this very
-/// function. The caller guarantees `v` is finite (a NaN would map to 0).
-#[inline]
-pub fn quantize_symmetric_i16(v: f32, inv_scale: f32) -> i16 {
-    // The clamp keeps the range symmetric.
-    round_half_away(v * inv_scale).clamp(-(ACT_MAX as i32), ACT_MAX as i32) as i16
-}
-
-// ------------------------------------------------------------------------------------------
-
-/// The int8-weight x int16-activation inner-product kernels (see the module docs for the packing).
-pub mod kernel {
-    /// Bit-exact software versions of `SXTB16`, `SXTB16 ROR #8` and `SMLAD`, used on every
-    /// target that is not ARM and by the tests that check the packing on the host.
-    pub mod emulated {
-        /// `SXTB16`: sign-extends bytes 0 and 2 into the low and high halfwords.
-        #[inline(always)]
-        pub fn sxtb16(x: u32) -> u32 {
-            let lo = (x as u8 as i8 as i16) as u16 as u32;
-            let hi = ((x >> 16) as u8 as i8 as i16) as u16 as u32;
-            lo | (hi << 16)
-        }
-
-        /// `SXTB16 ..., ROR #8`: sign-extends bytes 1 and 3.
-        #[inline(always)]
-        pub fn sxtb16_ror8(x: u32) -> u32 {
-            sxtb16(x.rotate_right(8))
-        }
-
-        /// `SMLAD`: `acc + lo(a) lo(b) + hi(a) hi(b)` on signed halfwords, wrapping.
-        #[inline(always)]
-        pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
-            let p0 = (a as u16 as i16 as i32) * (b as u16 as i16 as i32);
-            let p1 = ((a >> 16) as u16 as i16 as i32) * ((b >> 16) as u16 as i16 as i32);
-            acc.wrapping_add(p0).wrapping_add(p1)
-        }
-    }
-
-    #[cfg(target_arch = "arm")]
-    mod isa {
-        use core::arch::asm;
-
-        #[inline(always)]
-        pub fn sxtb16(x: u32) -> u32 {
-            let r: u32;
-            // SAFETY: a pure register-to-register instruction of ARMv7E-M (DSP extension).
-            unsafe {
-                asm!("sxtb16 {0}, {1}", out(reg) r, in(reg) x, options(pure, nomem, nostack, preserves_flags))
-            };
-            r
-        }
-
-        #[inline(always)]
-        pub fn sxtb16_ror8(x: u32) -> u32 {
-            let r: u32;
-            // SAFETY: as above.
-            unsafe {
-                asm!("sxtb16 {0}, {1}, ror #8", out(reg) r, in(reg) x, options(pure, nomem, nostack, preserves_flags))
-            };
-            r
-        }
-
-        #[inline(always)]
-        pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
-            let r: i32;
-            // SAFETY: register-only; it may set the sticky Q flag, which nothing reads (so the
-            // asm does not claim to preserve flags).
-            unsafe {
-                asm!("smlad {0}, {1}, {2}, {3}", out(reg) r, in(reg) a, in(reg) b, in(reg) acc, options(pure, nomem, nostack))
-            };
-            r
-        }
-    }
-
-    #[cfg(not(target_arch = "arm"))]
-    use emulated as isa;
-
-    /// Whether the kernels use the real DSP instructions (`true` on ARM).
-    pub const NATIVE_DSP: bool = cfg!(target_arch = "arm");
-
-    /// Words needed to pack `len` values (two per group of four; the tail stays `i16`).
-    #[inline]
-    pub const fn packed_words(len: usize) -> usize {
-        (len / 4) * 2
-    }
-
-    /// Packs `x` into SXTB16 order: for group `g`, `out[2g] = (x[4g], x[4g+2])` and
-    /// `out[2g+1] = (x[4g+1], x[4g+3])` as signed 16-bit halves (low, high). The last
-    /// `len % 4` values are not packed (the kernels read them from `x`).
-    ///
-    /// Returns the number of words written; `out` must hold [`packed_words`]`(x.len())`
-    /// (extra values of `x` are not packed if it is shorter).
-    pub fn pack(x: &[i16], out: &mut [u32]) -> usize {
-        let mut w = 0;
-        for (g, o) in x.chunks_exact(4).zip(out.chunks_exact_mut(2)) {
-            o[0] = pair(g[0], g[2]);
-            o[1] = pair(g[1], g[3]);
-            w += 2;
-        }
-        w
-    }
-
-    /// Packs two vectors of equal length interleaved for [`dot_pair_packed`]: group `g` is
-    /// `[a02, a13, b02, b13]` (four words). Returns the words written.
-    pub fn pack_pair(xa: &[i16], xb: &[i16], out: &mut [u32]) -> usize {
-        let mut w = 0;
-        for ((ga, gb), o) in xa
-            .chunks_exact(4)
-            .zip(xb.chunks_exact(4))
-            .zip(out.chunks_exact_mut(4))
-        {
-            o[0] = pair(ga[0], ga[2]);
-            o[1] = pair(ga[1], ga[3]);
-            o[2] = pair(gb[0], gb[2]);
-            o[3] = pair(gb[1], gb[3]);
-            w += 4;
-        }
-        w
-    }
-
-    #[inline(always)]
-    pub(crate) fn pair(lo: i16, hi: i16) -> u32 {
-        (lo as u16 as u32) | ((hi as u16 as u32) << 16)
-    }
-
-    #[inline(always)]
-    fn word(w: &[i8]) -> u32 {
-        // Four weights as one little-endian word (one LDR on ARMv7E-M, which allows unaligned
-        // word loads from normal memory).
-        u32::from_le_bytes([w[0] as u8, w[1] as u8, w[2] as u8, w[3] as u8])
-    }
-
-    /// The portable reference `sum_i w_i x_i` of int8 weights and int16 activations (four
-    /// independent accumulators; exact, i.e. no overflow, while `len * 127 * 32768 < 2^31`,
-    /// which holds for `len <= N_MAX`, see the module docs).
-    pub fn dot_ref(w: &[i8], x: &[i16]) -> i32 {
-        let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
-        let mut wc = w.chunks_exact(4);
-        let mut xc = x.chunks_exact(4);
-        for (a, b) in (&mut wc).zip(&mut xc) {
-            a0 = a0.wrapping_add(a[0] as i32 * b[0] as i32);
-            a1 = a1.wrapping_add(a[1] as i32 * b[1] as i32);
-            a2 = a2.wrapping_add(a[2] as i32 * b[2] as i32);
-            a3 = a3.wrapping_add(a[3] as i32 * b[3] as i32);
-        }
-        let tail = wc
-            .remainder()
-            .iter()
-            .zip(xc.remainder())
-            .fold(0i32, |s, (&a, &b)| s.wrapping_add(a as i32 * b as i32));
-        a0.wrapping_add(a1)
-            .wrapping_add(a2)
-            .wrapping_add(a3)
-            .wrapping_add(tail)
-    }
-
-    /// `(wa . x, wb . x)` with `x` given packed (`xp`, from [`pack`]) plus its unpacked tail
-    /// values (`xt = &x[4 * (len / 4)..]`). `wa`, `wb` have the length of `x`.
-    #[inline]
-    pub fn dot2_packed(wa: &[i8], wb: &[i8], xp: &[u32], xt: &[i16]) -> (i32, i32) {
-        // One index over slices cut to a common length, so that the bounds checks fold away
-        // and the loop keeps its two accumulators and three pointers in registers.
-        let groups = (wa.len() / 4).min(wb.len() / 4).min(xp.len() / 2);
-        let (a4, at) = wa.split_at(4 * groups);
-        let (b4, bt) = wb.split_at(4 * groups);
-        let x2 = &xp[..2 * groups];
-        let (mut sa, mut sb) = (0i32, 0i32);
-        for g in 0..groups {
-            let (x02, x13) = (x2[2 * g], x2[2 * g + 1]);
-            let wa = word(&a4[4 * g..4 * g + 4]);
-            let wb = word(&b4[4 * g..4 * g + 4]);
-            sa = isa::smlad(isa::sxtb16(wa), x02, sa);
-            sa = isa::smlad(isa::sxtb16_ror8(wa), x13, sa);
-            sb = isa::smlad(isa::sxtb16(wb), x02, sb);
-            sb = isa::smlad(isa::sxtb16_ror8(wb), x13, sb);
-        }
-        for ((&a, &b), &x) in at.iter().zip(bt).zip(xt) {
-            sa = sa.wrapping_add(a as i32 * x as i32);
-            sb = sb.wrapping_add(b as i32 * x as i32);
-        }
-        (sa, sb)
-    }
-
-    /// `(w . xa, w . xb)`: one weight row against two inputs packed by [`pack_pair`] (tails
-    /// `ta`, `tb` unpacked). Each weight word is loaded and split once for both inputs, which
-    /// is what makes scoring two candidates together cheaper than one at a time.
-    #[inline(always)]
-    pub fn dot_pair_packed(w: &[i8], xp: &[u32], ta: &[i16], tb: &[i16]) -> (i32, i32) {
-        let groups = (w.len() / 4).min(xp.len() / 4);
-        let (w4, wt) = w.split_at(4 * groups);
-        let x4 = &xp[..4 * groups];
-        let (mut sa, mut sb) = pair_groups(w4, x4);
-        for ((&a, &x), &y) in wt.iter().zip(ta).zip(tb) {
-            sa = sa.wrapping_add(a as i32 * x as i32);
-            sb = sb.wrapping_add(a as i32 * y as i32);
-        }
-        (sa, sb)
-    }
-
-    /// The group loop of [`dot_pair_packed`] (`w.len() = 4 g`, `x.len() = 4 g`), portable.
-    #[cfg(not(target_arch = "arm"))]
-    #[inline(always)]
-    fn pair_groups(w4: &[i8], x4: &[u32]) -> (i32, i32) {
-        pair_groups_portable(w4, x4)
-    }
-
-    #[inline(always)]
-    fn pair_groups_portable(w4: &[i8], x4: &[u32]) -> (i32, i32) {
-        let groups = (w4.len() / 4).min(x4.len() / 4);
-        let (mut sa, mut sb) = (0i32, 0i32);
-        for g in 0..groups {
-            let ww = word(&w4[4 * g..4 * g + 4]);
-            let (lo, hi) = (isa::sxtb16(ww), isa::sxtb16_ror8(ww));
-            sa = isa::smlad(lo, x4[4 * g], sa);
-            sa = isa::smlad(hi, x4[4 * g + 1], sa);
-            sb = isa::smlad(lo, x4[4 * g + 2], sb);
-            sb = isa::smlad(hi, x4[4 * g + 3], sb);
-        }
-        (sa, sb)
-    }
-
-    /// The group loop of [`dot_pair_packed`] on the Cortex-M4: two groups (16 MACs) in 18
-    /// instructions. `LDR` may read the weights unaligned (allowed on ARMv7-M); `LDM` reads the
-    /// word-aligned packed inputs; the odd last group runs in the portable loop.
-    #[cfg(target_arch = "arm")]
-    #[inline(always)]
-    fn pair_groups(w4: &[i8], x4: &[u32]) -> (i32, i32) {
-        let groups = (w4.len() / 4).min(x4.len() / 4);
-        let pairs = groups / 2;
-        let (mut sa, mut sb) = (0i32, 0i32);
-        if pairs > 0 {
-            // SAFETY: the loop reads 8 * pairs bytes of `w4` and 8 * pairs words of `x4`, both
-            // within the slices (pairs <= groups / 2); it writes only registers. `subs` sets
-            // the flags, so they are not declared preserved.
-            unsafe {
-                core::arch::asm!(
-                    "2:",
-                    "ldr {w}, [{wp}], #4",
-                    "ldm {xp}!, {{r0, r1, r2, r3}}",
-                    "sxtb16 {lo}, {w}",
-                    "sxtb16 {w}, {w}, ror #8",
-                    "smlad {sa}, {lo}, r0, {sa}",
-                    "smlad {sa}, {w}, r1, {sa}",
-                    "smlad {sb}, {lo}, r2, {sb}",
-                    "smlad {sb}, {w}, r3, {sb}",
-                    "ldr {w}, [{wp}], #4",
-                    "ldm {xp}!, {{r0, r1, r2, r3}}",
-                    "sxtb16 {lo}, {w}",
-                    "sxtb16 {w}, {w}, ror #8",
-                    "smlad {sa}, {lo}, r0, {sa}",
-                    "smlad {sa}, {w}, r1, {sa}",
-                    "smlad {sb}, {lo}, r2, {sb}",
-                    "smlad {sb}, {w}, r3, {sb}",
-                    "subs {cnt}, {cnt}, #1",
-                    "bne 2b",
-                    wp = inout(reg) w4.as_ptr() => _,
-                    xp = inout(reg) x4.as_ptr() => _,
-                    cnt = inout(reg) pairs => _,
-                    w = out(reg) _,
-                    lo = out(reg) _,
-                    sa = inout(reg) sa,
-                    sb = inout(reg) sb,
-                    out("r0") _,
-                    out("r1") _,
-                    out("r2") _,
-                    out("r3") _,
-                    options(nostack, readonly),
-                );
-            }
-        }
-        if groups % 2 == 1 {
-            let g = groups - 1;
-            let (a, b) = pair_groups_portable(&w4[4 * g..4 * g + 4], &x4[4 * g..4 * g + 4]);
-            sa = sa.wrapping_add(a);
-            sb = sb.wrapping_add(b);
-        }
-        (sa, sb)
-    }
-
-    /// `w . x` with `x` packed as for [`dot2_packed`].
-    #[inline]
-    pub fn dot1_packed(w: &[i8], xp: &[u32], xt: &[i16]) -> i32 {
-        let mut s = 0i32;
-        let mut c = w.chunks_exact(4);
-        for (a, x) in (&mut c).zip(xp.chunks_exact(2)) {
-            let wa = word(a);
-            s = isa::smlad(isa::sxtb16(wa), x[0], s);
-            s = isa::smlad(isa::sxtb16_ror8(wa), x[1], s);
-        }
-        for (&a, &x) in c.remainder().iter().zip(xt) {
-            s = s.wrapping_add(a as i32 * x as i32);
-        }
-        s
-    }
-}
+pub use f32net::F32Net;
+pub use fixed::{
+    multiply_by_quantized_multiplier, quantize_multiplier, quantize_symmetric,
+    quantize_symmetric_i16, round_half_away, rounding_divide_by_pot,
+    saturating_rounding_doubling_high_mul, ACT_MAX,
+};
 
 // ------------------------------------------------------------------------------------------
 
@@ -656,6 +306,8 @@ pub struct QNet<'a> {
     pub(crate) head: QLayer<'a>,
     /// Real advantage per unit of the head accumulator (`s_h2 s_w3`).
     pub(crate) out_scale: f32,
+    /// Weight of the LP-duals term of the advantage (0 without it; see [`Features`]).
+    pub(crate) duals: f32,
 }
 
 /// One channel's folded bias, Q31 multiplier and shift.
@@ -813,6 +465,12 @@ impl<'a> QNet<'a> {
     /// Real advantage per unit of the head accumulator.
     pub fn out_scale(&self) -> f32 {
         self.out_scale
+    }
+
+    /// Weight `w_r` of the LP-duals term `w_r r_e` added to the advantage (0 unless
+    /// [`Features::duals`]).
+    pub fn duals_weight(&self) -> f32 {
+        self.duals
     }
 
     /// Prepares a step: quantises the shared blocks (`psi`, then `delta` in the `paper+delta`
@@ -1282,149 +940,6 @@ fn dequant_layer(l: &QLayer<'_>, x: &[f32], y: &mut [f32], relu: bool) {
         let v = acc * sw + b;
         y[c] = if relu && v < 0.0 { 0.0 } else { v };
     }
-}
-
-// ------------------------------------------------------------------------------------------
-
-/// The same network with f32 weights (the host's reference and the exporter's calibration),
-/// borrowing PyTorch-convention row-major (`out x in`) weights.
-#[derive(Clone, Copy, Debug)]
-pub struct F32Net<'a> {
-    in_dim: usize,
-    h1: usize,
-    h2: usize,
-    w1: &'a [f32],
-    b1: &'a [f32],
-    w2: &'a [f32],
-    b2: &'a [f32],
-    w3: &'a [f32],
-    b3: f32,
-}
-
-impl<'a> F32Net<'a> {
-    /// Checks shapes: `w1: h1 x in_dim`, `b1: h1`, `w2: h2 x h1`, `b2: h2`, `w3: h2`, and that
-    /// the hidden widths fit [`H_MAX`]; weights must be finite.
-    pub fn new(
-        in_dim: usize,
-        w1: &'a [f32],
-        b1: &'a [f32],
-        w2: &'a [f32],
-        b2: &'a [f32],
-        w3: &'a [f32],
-        b3: f32,
-    ) -> Result<Self, QNetError> {
-        let h1 = b1.len();
-        let h2 = b2.len();
-        if h1 == 0 || h1 > H_MAX {
-            return Err(QNetError::Length("enc1.bias", H_MAX, h1));
-        }
-        if h2 == 0 || h2 > H_MAX {
-            return Err(QNetError::Length("enc2.bias", H_MAX, h2));
-        }
-        if w1.len() != h1 * in_dim {
-            return Err(QNetError::Length("enc1.weight", h1 * in_dim, w1.len()));
-        }
-        if w2.len() != h2 * h1 {
-            return Err(QNetError::Length("enc2.weight", h2 * h1, w2.len()));
-        }
-        if w3.len() != h2 {
-            return Err(QNetError::Length("adv.weight", h2, w3.len()));
-        }
-        for (what, v) in [
-            ("enc1.weight", w1),
-            ("enc1.bias", b1),
-            ("enc2.weight", w2),
-            ("enc2.bias", b2),
-            ("adv.weight", w3),
-        ] {
-            check_finite(what, v)?;
-        }
-        if !b3.is_finite() {
-            return Err(QNetError::NonFinite("adv.bias", 0));
-        }
-        Ok(F32Net {
-            in_dim,
-            h1,
-            h2,
-            w1,
-            b1,
-            w2,
-            b2,
-            w3,
-            b3,
-        })
-    }
-
-    /// Row length.
-    pub fn in_dim(&self) -> usize {
-        self.in_dim
-    }
-    /// Hidden widths.
-    pub fn hidden(&self) -> (usize, usize) {
-        (self.h1, self.h2)
-    }
-    #[allow(clippy::type_complexity)]
-    /// The weights: `(w1, b1, w2, b2, w3, b3)`.
-    pub fn params(&self) -> (&'a [f32], &'a [f32], &'a [f32], &'a [f32], &'a [f32], f32) {
-        (self.w1, self.b1, self.w2, self.b2, self.w3, self.b3)
-    }
-
-    /// The advantage of one row, writing the hidden activations if asked.
-    pub fn forward(
-        &self,
-        x: &[f32],
-        h1_out: Option<&mut [f32]>,
-        h2_out: Option<&mut [f32]>,
-    ) -> Result<f32, QNetError> {
-        if x.len() != self.in_dim {
-            return Err(QNetError::Length("row", self.in_dim, x.len()));
-        }
-        check_finite("row", x)?;
-        let mut a1 = [0f32; H_MAX];
-        let mut a2 = [0f32; H_MAX];
-        for c in 0..self.h1 {
-            let row = &self.w1[c * self.in_dim..(c + 1) * self.in_dim];
-            let v = dot_f32(row, x) + self.b1[c];
-            a1[c] = v.max(0.0);
-        }
-        for c in 0..self.h2 {
-            let row = &self.w2[c * self.h1..(c + 1) * self.h1];
-            let v = dot_f32(row, &a1[..self.h1]) + self.b2[c];
-            a2[c] = v.max(0.0);
-        }
-        let a = dot_f32(self.w3, &a2[..self.h2]) + self.b3;
-        if let Some(h) = h1_out {
-            for (o, &v) in h.iter_mut().zip(&a1[..self.h1]) {
-                *o = v;
-            }
-        }
-        if let Some(h) = h2_out {
-            for (o, &v) in h.iter_mut().zip(&a2[..self.h2]) {
-                *o = v;
-            }
-        }
-        Ok(a)
-    }
-}
-
-#[inline]
-fn dot_f32(a: &[f32], b: &[f32]) -> f32 {
-    let mut s = [0f32; 4];
-    let mut ca = a.chunks_exact(4);
-    let mut cb = b.chunks_exact(4);
-    for (x, y) in (&mut ca).zip(&mut cb) {
-        s[0] += x[0] * y[0];
-        s[1] += x[1] * y[1];
-        s[2] += x[2] * y[2];
-        s[3] += x[3] * y[3];
-    }
-    let t: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    (s[0] + s[1]) + (s[2] + s[3]) + t
 }
 
 #[cfg(test)]
