@@ -652,7 +652,8 @@ fn check<T: Real>(
     let mg = delta.iter().fold(0f64, |a, v| a.max(v.abs()));
     let wrong = out_of_bounds
         || lp.set() != c.set.as_slice()
-        || !(mg <= reference + tol.wrong_rel * reference + tol.wrong_abs * s);
+        || mg.is_nan()
+        || mg > reference + tol.wrong_rel * reference + tol.wrong_abs * s;
     let floor = (tol.floor * s).max(f64::MIN_POSITIVE);
     let rel_err = (mg - reference).abs() / reference.max(floor);
     let judge = |ct: Option<sapo_core::cert::Certificate<f64>>| match ct {
