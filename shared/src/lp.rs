@@ -236,16 +236,12 @@ pub struct LpSolver<T: Real> {
     k: usize,
     /// Scaled forces.
     x: [T; M_MAX],
-    /// Force centre and half-range per variable.
-    c: [T; M_MAX],
-    h: [T; M_MAX],
-    /// Force bounds per variable (the reported forces are clamped to them exactly).
+    /// Force bounds per variable (centre `c_j` and half-range `h_j` are computed from them;
+    /// the reported forces are clamped to them exactly).
     lo: [T; M_MAX],
     hi: [T; M_MAX],
-    /// `h_j max_i |U_ij|`: the largest change of the gap variable `j` can make.
-    colmax: [T; M_MAX],
-    /// `h_j / sigma`: the half-ranges in the solver's internal units (see `set_scale`).
-    hs: [T; M_MAX],
+    /// `max_j h_j max_i |U_ij|`: the largest change of the gap one variable can make.
+    col_s: T,
     /// `1 / sigma`, a power of two: `r` and `d` are held divided by `sigma` while iterating.
     inv_sigma: T,
     /// `max |psi_i|` of the last solve.
@@ -280,12 +276,9 @@ impl<T: Real> LpSolver<T> {
             set: [0; M_MAX],
             k: 0,
             x: [zero; M_MAX],
-            c: [zero; M_MAX],
-            h: [zero; M_MAX],
             lo: [zero; M_MAX],
             hi: [zero; M_MAX],
-            colmax: [zero; M_MAX],
-            hs: [zero; M_MAX],
+            col_s: zero,
             inv_sigma: zero,
             psi_inf: zero,
             d: zero,
@@ -358,7 +351,7 @@ impl<T: Real> LpSolver<T> {
             } else {
                 T::ZERO
             };
-            self.x[j] = ((f - self.c[j]) / self.h[j]).max(-T::ONE).min(T::ONE);
+            self.x[j] = ((f - self.cj(j)) / self.hj(j)).max(-T::ONE).min(T::ONE);
             let fj = self.force(j);
             if fj != T::ZERO {
                 for (r, &u) in self.r[..n].iter_mut().zip(plant.column(set[j] as usize)) {
@@ -389,10 +382,31 @@ impl<T: Real> LpSolver<T> {
         let two = T::ONE + T::ONE;
         self.lo[j] = lo;
         self.hi[j] = hi;
-        self.c[j] = (lo + hi) / two;
-        self.h[j] = (hi - lo) / two;
         let col = plant.column(self.set[j] as usize);
-        self.colmax[j] = self.h[j] * col.iter().fold(T::ZERO, |a, &v| a.max(v.abs()));
+        let reach = (hi - lo) / two * col.iter().fold(T::ZERO, |a, &v| a.max(v.abs()));
+        if j == 0 {
+            self.col_s = reach;
+        } else {
+            self.col_s = self.col_s.max(reach);
+        }
+    }
+
+    /// Force centre of variable `j`.
+    #[inline(always)]
+    fn cj(&self, j: usize) -> T {
+        (self.lo[j] + self.hi[j]) / (T::ONE + T::ONE)
+    }
+
+    /// Force half-range of variable `j`.
+    #[inline(always)]
+    fn hj(&self, j: usize) -> T {
+        (self.hi[j] - self.lo[j]) / (T::ONE + T::ONE)
+    }
+
+    /// Half-range of variable `j` in the internal units (`h_j / sigma`).
+    #[inline(always)]
+    fn hsj(&self, j: usize) -> T {
+        self.hj(j) * self.inv_sigma
     }
 
     /// Chooses the internal unit `sigma`, a power of two within a factor 2 of the data's scale
@@ -405,8 +419,8 @@ impl<T: Real> LpSolver<T> {
     /// of that scale; the real data's results are untouched).
     fn set_scale(&mut self) {
         let mut s = self.psi_inf;
-        for &v in &self.colmax[..self.k] {
-            s = s.max(v);
+        if self.k > 0 {
+            s = s.max(self.col_s);
         }
         let two = T::ONE + T::ONE;
         let half = T::ONE / two;
@@ -428,9 +442,6 @@ impl<T: Real> LpSolver<T> {
             }
         }
         self.inv_sigma = inv;
-        for j in 0..self.k {
-            self.hs[j] = self.h[j] * inv;
-        }
     }
 
     /// Runs the iteration; on a breakdown (`Singular`, `IterationLimit`) restarts once before
@@ -472,12 +483,12 @@ impl<T: Real> LpSolver<T> {
             let ca = plant.column(self.set[a] as usize);
             for b in a..k {
                 let cb = plant.column(self.set[b] as usize);
-                let v = crate::state::dot(ca, cb) * self.hs[a] * self.hs[b];
+                let v = crate::state::dot(ca, cb) * self.hsj(a) * self.hsj(b);
                 g[a][b] = v;
                 g[b][a] = v;
             }
             // Right-hand side: -A^T r(x = 0), r at the current start.
-            g[a][k] = -crate::state::dot(ca, &self.r[..n]) * self.hs[a];
+            g[a][k] = -crate::state::dot(ca, &self.r[..n]) * self.hsj(a);
         }
         let Some(dx) = crate::cert::gauss_solve(&mut g, k) else {
             return;
@@ -513,7 +524,7 @@ impl<T: Real> LpSolver<T> {
         let (lo, hi) = plant.bounds(e as usize);
         self.set[j] = e;
         self.set_bounds(plant, j, lo, hi);
-        self.x[j] = (-self.c[j] / self.h[j]).max(-T::ONE).min(T::ONE);
+        self.x[j] = (-self.cj(j) / self.hj(j)).max(-T::ONE).min(T::ONE);
         self.k += 1;
         self.set_scale();
         self.recompute_residual(plant, psi);
@@ -553,7 +564,7 @@ impl<T: Real> LpSolver<T> {
     #[inline]
     pub fn force(&self, j: usize) -> T {
         // Clamped: `c + h` can round one ulp past a bound that is not symmetric about zero.
-        (self.c[j] + self.h[j] * self.x[j])
+        (self.cj(j) + self.hj(j) * self.x[j])
             .max(self.lo[j])
             .min(self.hi[j])
     }
@@ -596,7 +607,7 @@ impl<T: Real> LpSolver<T> {
 
     /// Scaled half-range `h_j` and centre `c_j` of variable `j` (for the certificate).
     pub fn scaling(&self, j: usize) -> (T, T) {
-        (self.c[j], self.h[j])
+        (self.cj(j), self.hj(j))
     }
 
     // ----------------------------------------------------------------------------------------
@@ -682,7 +693,7 @@ impl<T: Real> LpSolver<T> {
                 let n = self.n;
                 let u = plant.u();
                 for j in 0..k {
-                    let v = self.hs[j] * u[self.set[j] as usize * n + i];
+                    let v = self.hsj(j) * u[self.set[j] as usize * n + i];
                     out[j] = if neg { -v } else { v };
                 }
                 out[k] = -T::ONE;
@@ -909,7 +920,7 @@ impl<T: Real> LpSolver<T> {
             }
             let mut sc = [T::ZERO; M_MAX];
             for j in 0..k {
-                sc[j] = p[j] * self.hs[j];
+                sc[j] = p[j] * self.hsj(j);
             }
             add_columns(plant, &self.set[..k], &sc[..k], &mut w[..n]);
             // Ratio test (two-pass Harris; Bland: smallest ratio, ties by key).
@@ -1120,9 +1131,11 @@ impl<T: Real> LpSolver<T> {
     #[inline(never)]
     fn at_zero(&self, psi_inf: T, zero_tol: T, feas: T) -> bool {
         let mut terms = psi_inf;
+        let mut xs = T::ZERO;
         for j in 0..self.k {
-            terms += self.colmax[j] * self.inv_sigma * self.x[j].abs();
+            xs += self.x[j].abs();
         }
+        terms += self.col_s * self.inv_sigma * xs;
         self.d <= (zero_tol * terms).max(T::from_f64(16.0) * feas)
     }
 
