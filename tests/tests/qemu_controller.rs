@@ -88,7 +88,7 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
     eprintln!("sapo controller --qemu info:\n{out}");
     assert!(out.contains("plant     n = 354, m = 18"), "{out}");
     assert!(
-        out.contains("int8 Q-network, features paper+delta"),
+        out.contains("int8 Q-network, features paper+duals"),
         "{out}"
     );
     assert!(

@@ -134,11 +134,9 @@ fn print_info(i: &InfoReply) {
         PolicyInfo::Greedy => println!("policy    greedy (no weights)"),
         PolicyInfo::QNet { features, hidden } => println!(
             "policy    int8 Q-network, features {}, hidden {} x {}",
-            match features {
-                0 => "paper",
-                1 => "paper+delta",
-                _ => "unknown",
-            },
+            sapo_core::qnet::Features::from_code(features)
+                .map(sapo_core::qnet::Features::name)
+                .unwrap_or("unknown"),
             hidden.0,
             hidden.1
         ),
