@@ -1,5 +1,5 @@
 //! A model bound to its plant: an agent's JSON sidecar records the plant fingerprint of the
-//! data set it was trained on (`"plant"`: [`crate::quant::plant_fingerprint`] of the surrogate
+//! data set it was trained on (`"plant"`: [`crate::agent::plant_fingerprint`] of the surrogate
 //! fitted from it, 16 hex digits), and `sapo export`, `eval` and `sim` refuse to use an agent
 //! on a plant with another fingerprint unless told `--allow-other-plant`. The exporter then
 //! writes the fingerprint of the surrogate it exports for into the weight blob, and the
@@ -73,7 +73,7 @@ pub fn record_agent_plant(agent: &Path, fp: u64) -> anyhow::Result<()> {
 /// Checks that `agent` was trained on the plant of `surrogate` (see the module docs);
 /// `allow` (`--allow-other-plant`) turns a mismatch into a warning.
 pub fn check_agent_plant(agent: &Path, surrogate: &Surrogate, allow: bool) -> anyhow::Result<()> {
-    let here = crate::quant::plant_fingerprint(surrogate)?;
+    let here = crate::agent::plant_fingerprint(surrogate)?;
     match agent_plant(agent)? {
         Some(fp) if fp == here => Ok(()),
         Some(fp) => {

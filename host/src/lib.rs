@@ -5,6 +5,7 @@
 //! ([`exact`]), evaluation of policies ([`eval`]), training and export of agents, figures, and
 //! the `sapo` CLI ([`cli`]).
 
+pub mod agent;
 pub mod binding;
 pub mod builtin;
 pub mod cli;
@@ -15,8 +16,6 @@ pub mod link;
 pub mod plot;
 pub mod ppo;
 pub mod problem;
-pub mod ptq;
-pub mod quant;
 pub mod reference;
 pub mod rl;
 pub mod search;

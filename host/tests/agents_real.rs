@@ -6,9 +6,9 @@
 
 mod common;
 
+use sapo::agent::{export_blob, quant_cost, FloatNet, Rounding, CALIBRATION_STATES};
 use sapo::eval::{evaluate, EpisodePlanner};
 use sapo::problem::Split;
-use sapo::quant::{export_blob, quant_cost, FloatNet, Rounding, CALIBRATION_STATES};
 use sapo_core::episode::Stop;
 use std::path::PathBuf;
 

@@ -4,7 +4,7 @@
 
 mod common;
 
-use sapo::quant::{calibrate, quant_cost, weight_blob, FloatNet};
+use sapo::agent::{calibrate, quant_cost, weight_blob, FloatNet};
 use sapo_core::blob::parse_qnet;
 use sapo_core::qnet::{Features, QScratch};
 
@@ -19,12 +19,13 @@ fn checkpoint_round_trip_and_export() {
     net.save(&path).unwrap();
     let back = FloatNet::load(&path).unwrap();
     assert_eq!(back, net);
-    // The trainer's nested sidecar is accepted too.
+    // A nested `arch` without the trainer's format tag and fields is refused (it was read
+    // with guessed fields before; `tests/agent_checks.rs` has the rest).
     let side = serde_json::json!({"arch": {"n": s.n, "m": s.m, "features": "delta", "hidden": 32}, "in_dim": 3 * s.n, "actuators": 8});
     std::fs::write(dir.join("agent.safetensors.json"), side.to_string()).unwrap();
-    let nested = FloatNet::load(&path).unwrap();
-    assert_eq!(nested.actuators, 8);
-    assert_eq!(nested.w1, net.w1);
+    let err = FloatNet::load(&path).unwrap_err();
+    assert!(err.is::<sapo::agent::CheckpointError>(), "{err:#}");
+    net.save(&path).unwrap();
     // Export and compare the int8 network with the f32 one on calibration-like rows.
     let train = inst.training_pairings();
     let cal = calibrate(&net, s, &train, 50).unwrap();
@@ -63,6 +64,6 @@ fn checkpoint_round_trip_and_export() {
     )
     .unwrap();
     let err = FloatNet::load(&path).unwrap_err();
-    assert!(err.is::<sapo::InputError>(), "{err:#}");
+    assert!(err.is::<sapo::agent::CheckpointError>(), "{err:#}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

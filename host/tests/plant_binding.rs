@@ -28,7 +28,7 @@ fn sapo(args: &[&str]) -> (Option<i32>, String) {
 #[test]
 fn the_committed_agents_record_the_real_plant_and_the_builtin_plant_differs() {
     let inst = sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default()).unwrap();
-    let fp = sapo::quant::plant_fingerprint(&inst.surrogate).unwrap();
+    let fp = sapo::agent::plant_fingerprint(&inst.surrogate).unwrap();
     assert_eq!(sapo::binding::hex(fp), BUILTIN);
     for a in ["sapo-rl-m10", "sapo-rl-m5"] {
         let p = agent().with_file_name(format!("{a}.safetensors"));

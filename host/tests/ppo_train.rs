@@ -152,12 +152,14 @@ fn checkpoint_round_trip_and_rejection() {
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&bad, &bytes[..bytes.len() / 2]).unwrap();
     assert!(PpoAgent::load(&bad).unwrap_err().is_input());
-    // No sidecar at all.
+    // No sidecar and a truncated file: nothing to read the metadata from.
     std::fs::remove_file(ppo::sidecar_path(&bad)).unwrap();
-    assert!(matches!(
-        PpoAgent::load(&bad).unwrap_err(),
-        PpoError::Io { .. }
-    ));
+    let e = PpoAgent::load(&bad).unwrap_err();
+    assert!(matches!(e, PpoError::Checkpoint(_)) && e.is_input(), "{e}");
+    // No sidecar beside a whole file: the header's copy of it is used.
+    std::fs::copy(&path, &bad).unwrap();
+    let alone = PpoAgent::load(&bad).unwrap();
+    assert_eq!(alone.meta, agent.meta);
     // Wrong gap length.
     assert!(matches!(
         agent.act(&[0.0; 5]).unwrap_err(),

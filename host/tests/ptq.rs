@@ -1,4 +1,4 @@
-//! Host-side post-training quantisation ([`sapo::ptq`]): the head fold preserves the network's
+//! Host-side post-training quantisation ([`sapo::agent::ptq`]): the head fold preserves the network's
 //! function and makes the head exact in int8; GPTQ rounding stays on the exporter's grid,
 //! lowers the layers' output error against nearest rounding, and keeps more of the f32
 //! agent's decisions; the layer-2 split preserves the function and puts layer 2 on a finer
@@ -7,8 +7,8 @@
 
 mod common;
 
-use sapo::ptq::{equalise, round_net, round_net_split, split_layer2, SPLIT};
-use sapo::quant::{calibration_rows, export_blob, quant_cost, FloatNet, Rounding};
+use sapo::agent::ptq::{equalise, round_net, round_net_split, split_layer2, SPLIT};
+use sapo::agent::{calibration_rows, export_blob, quant_cost, FloatNet, Rounding};
 use sapo_core::blob::parse_qnet;
 use sapo_core::qnet::Features;
 use sapo_core::quantise::weight_scale;
@@ -68,7 +68,7 @@ fn gptq_codes_lie_on_the_grid_and_cut_the_output_error() {
 fn second_keeps_at_least_firsts_decisions(
     first: Rounding,
     second: Rounding,
-) -> (sapo::quant::Exported, sapo::quant::Exported) {
+) -> (sapo::agent::Exported, sapo::agent::Exported) {
     let inst = common::builtin_instance();
     let s = &inst.surrogate;
     let net = FloatNet::seeded(s.n, s.m, Features::Paper, (64, 64), 1);

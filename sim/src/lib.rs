@@ -21,8 +21,8 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+use sapo::agent::FloatNet;
 use sapo::problem::{Metrics, Pair, Surrogate};
-use sapo::quant::FloatNet;
 use sapo_core::blob::{parse_qnet, parse_surrogate};
 use sapo_core::controller::{
     ActuatorBank, ActuatorFault, Controller, ControllerMemory, Link, LinkError, NoClock,
@@ -358,7 +358,7 @@ pub fn run(
     cfg: &SimConfig,
 ) -> Result<Vec<PairResult>, SimError> {
     let sb =
-        sapo::quant::surrogate_blob(surrogate).map_err(|e| SimError::Setup(format!("{e:#}")))?;
+        sapo::agent::surrogate_blob(surrogate).map_err(|e| SimError::Setup(format!("{e:#}")))?;
     // U is borrowed as f32 from the blob: give it 4-byte aligned storage.
     let mut words = vec![0u32; sb.len().div_ceil(4)];
     for (i, b) in sb.iter().enumerate() {
@@ -747,7 +747,7 @@ pub fn fault_matrix(
     exact: bool,
 ) -> Result<(Vec<FaultRow>, Vec<LoopResult>), SimError> {
     let sb =
-        sapo::quant::surrogate_blob(surrogate).map_err(|e| SimError::Setup(format!("{e:#}")))?;
+        sapo::agent::surrogate_blob(surrogate).map_err(|e| SimError::Setup(format!("{e:#}")))?;
     let mut words = vec![0u32; sb.len().div_ceil(4)];
     for (i, b) in sb.iter().enumerate() {
         words[i / 4] |= (*b as u32) << (8 * (i % 4));

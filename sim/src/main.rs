@@ -5,8 +5,8 @@
 //! ```
 
 use clap::Parser;
+use sapo::agent::{export_blob, FloatNet, Rounding, CALIBRATION_STATES};
 use sapo::cli::eval::SwapArg;
-use sapo::quant::{export_blob, FloatNet, Rounding, CALIBRATION_STATES};
 use sapo_core::msg::{StopRule, SwapMode};
 use sapo_core::planner::BEAM_MAX;
 use sapo_core::qnet::Features;

@@ -2,7 +2,7 @@
 //! and the visible cost of a dead actuator.
 #![allow(clippy::unwrap_used)]
 
-use sapo::quant::{calibrate, weight_blob, FloatNet};
+use sapo::agent::{calibrate, weight_blob, FloatNet};
 use sapo_core::msg::StopRule;
 use sapo_core::qnet::Features;
 use sim::{run, Fault, SimConfig};

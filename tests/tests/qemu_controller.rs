@@ -14,7 +14,7 @@
 //! prints a notice and passes, unless `CI` is set.
 #![allow(clippy::unwrap_used)]
 
-use sapo::quant::{
+use sapo::agent::{
     export_blob, plant_fingerprint, surrogate_blob, FloatNet, Rounding, CALIBRATION_STATES,
 };
 use sapo_core::blob::{parse_qnet_bound, parse_surrogate, weights_fingerprint};

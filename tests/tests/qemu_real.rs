@@ -16,7 +16,7 @@
 //! thumb target: without them the test prints a notice and passes, unless `CI` is set.
 #![allow(clippy::unwrap_used)]
 
-use sapo::quant::{export_blob, surrogate_blob, FloatNet, Rounding, CALIBRATION_STATES};
+use sapo::agent::{export_blob, surrogate_blob, FloatNet, Rounding, CALIBRATION_STATES};
 use sapo_core::blob::{parse_qnet, parse_surrogate};
 use sapo_core::controller::{Controller, ControllerMemory, NoClock};
 use sapo_core::msg::{PlanReply, PlanRequest, SearchCut, Status, StopRule, SwapMode};

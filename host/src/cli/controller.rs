@@ -252,7 +252,7 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
     let inst = p.data.load()?;
     let s = &inst.surrogate;
     let stop = p.stop.to_stop(p.max_actuators, s.m)?;
-    let here = crate::quant::plant_fingerprint(s)?;
+    let here = crate::agent::plant_fingerprint(s)?;
     if info.n as usize != s.n || info.m as usize != s.m {
         return Err(crate::InputError(format!(
             "the controller's plant has n = {}, m = {}; the data's n = {}, m = {}",

@@ -278,11 +278,20 @@ pub fn planner(
             let path = need_agent()?;
             let a = crate::rl::load_agent(path)
                 .map_err(|e| crate::InputError(format!("{}: {e}", path.display())))?;
-            let name = if policy == PolicyArg::SapoRl {
-                "sapo-rl"
+            let method = if policy == PolicyArg::SapoRl {
+                crate::rl::Method::SapoRl
             } else {
-                "sapo-rees"
+                crate::rl::Method::SapoRees
             };
+            let name = method.name();
+            if let Some(found) = a.meta().map(|m| m.method).filter(|&m| m != method) {
+                return Err(crate::InputError(format!(
+                    "{}: a `{}` checkpoint, but --policy {name} needs a `{name}` one",
+                    path.display(),
+                    found.name()
+                ))
+                .into());
+            }
             Box::new(EpisodePlanner::with_config(a, label_of(name, &cfg), cfg))
         }
         PolicyArg::Ppo => {

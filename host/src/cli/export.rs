@@ -14,7 +14,7 @@
 //! bytes.
 
 use super::DataArgs;
-use crate::quant::{export_blob, quant_cost, surrogate_blob, FloatNet, Rounding};
+use crate::agent::{export_blob, quant_cost, surrogate_blob, FloatNet, Rounding};
 use crate::rl::net::Features as FeatureArg;
 use crate::Split;
 use anyhow::Context;
@@ -50,7 +50,7 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     surrogate_out: Option<PathBuf>,
     /// Calibration states (episodes of the f32 agent on training pairings).
-    #[arg(long, value_name = "N", default_value_t = crate::quant::CALIBRATION_STATES)]
+    #[arg(long, value_name = "N", default_value_t = crate::agent::CALIBRATION_STATES)]
     calib_states: usize,
     /// How the int8 codes are chosen: GPTQ with the head folded into layer 2 and every
     /// layer-2 channel split into two int8 channels (default), the same without the split, or
@@ -139,7 +139,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .collect();
     println!(
         "bound to plant {} (the surrogate exported for)",
-        crate::binding::hex(crate::quant::plant_fingerprint(s)?)
+        crate::binding::hex(crate::agent::plant_fingerprint(s)?)
     );
     println!(
         "input scales per block [{}], hidden scales {:.3e} / {:.3e}",

@@ -19,6 +19,7 @@ pub fn exit_code(e: &anyhow::Error) -> u8 {
     if e.chain().any(|c| {
         c.is::<crate::data::DataError>()
             || c.is::<crate::InputError>()
+            || c.is::<crate::agent::CheckpointError>()
             || c.is::<crate::builtin::BuiltinError>()
             || c.is::<crate::rl::demofile::DemoFileError>()
     }) {

@@ -353,7 +353,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // Bind the agent to the plant it was trained on (`crate::binding`).
     crate::binding::record_agent_plant(
         &args.out,
-        crate::quant::plant_fingerprint(&inst.surrogate)?,
+        crate::agent::plant_fingerprint(&inst.surrogate)?,
     )
     .with_context(|| format!("writing the plant fingerprint of {}", args.out.display()))?;
     if let Some(c) = &args.curves {

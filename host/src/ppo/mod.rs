@@ -390,8 +390,8 @@ pub struct AgentMeta {
     pub stats: TrainStats,
 }
 
-/// `format` field of the sidecar.
-pub const CHECKPOINT_FORMAT: &str = "sapo-agent/1";
+/// `format` field of the sidecar (the shared one).
+pub use crate::agent::checkpoint::FORMAT as CHECKPOINT_FORMAT;
 
 /// A trained PPO policy.
 #[derive(Debug)]
@@ -402,12 +402,7 @@ pub struct PpoAgent {
     pub meta: AgentMeta,
 }
 
-/// The sidecar path of a checkpoint: `FILE.json`.
-pub fn sidecar_path(path: &Path) -> PathBuf {
-    let mut s = path.as_os_str().to_owned();
-    s.push(".json");
-    PathBuf::from(s)
-}
+pub use crate::agent::checkpoint::sidecar_path;
 
 impl PpoAgent {
     /// Number of gap components the agent expects.
@@ -472,25 +467,21 @@ impl PpoAgent {
             .collect())
     }
 
-    /// Writes `path` (safetensors) and `path.json` (the [`AgentMeta`]).
+    /// Writes `path` (safetensors, with the [`AgentMeta`] in its header) and `path.json` (the
+    /// [`AgentMeta`]), in the shared format ([`crate::agent::checkpoint`]).
     pub fn save(&self, path: &Path) -> Result<(), PpoError> {
-        candle_core::safetensors::save(&self.net.named_tensors(), path)?;
-        let side = sidecar_path(path);
-        let json = serde_json::to_string_pretty(&self.meta)
-            .map_err(|e| PpoError::Checkpoint(format!("serialising the sidecar: {e}")))?;
-        std::fs::write(&side, json).map_err(|source| PpoError::Io { path: side, source })
+        crate::agent::checkpoint::write(path, &self.net.named_tensors(), &self.meta)
+            .map_err(|e| PpoError::Checkpoint(e.to_string()))
     }
 
     /// Reads a checkpoint written by [`PpoAgent::save`]; every tensor and the sidecar are
     /// checked against each other.
     pub fn load(path: &Path) -> Result<PpoAgent, PpoError> {
-        let side = sidecar_path(path);
-        let text = std::fs::read_to_string(&side).map_err(|source| PpoError::Io {
-            path: side.clone(),
-            source,
-        })?;
-        let meta: AgentMeta = serde_json::from_str(&text)
-            .map_err(|e| PpoError::Checkpoint(format!("{}: {e}", side.display())))?;
+        let ck = |e: crate::agent::CheckpointError| PpoError::Checkpoint(e.to_string());
+        let cp = crate::agent::checkpoint::read(path).map_err(ck)?;
+        cp.expect_method(&["ppo"]).map_err(ck)?;
+        let meta: AgentMeta = cp.meta_as().map_err(ck)?;
+        let side = cp.meta_path.clone();
         if meta.format != CHECKPOINT_FORMAT || meta.method != "ppo" {
             return Err(PpoError::Checkpoint(format!(
                 "{}: format `{}` method `{}`, expected `{CHECKPOINT_FORMAT}` `ppo`",
@@ -517,13 +508,7 @@ impl PpoAgent {
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let net = ActorCritic::new(arch.clone(), 0.0, &mut rng)
             .map_err(|e| PpoError::Checkpoint(format!("{}: {e}", side.display())))?;
-        let bytes = std::fs::read(path).map_err(|source| PpoError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let tensors = candle_core::safetensors::load_buffer(&bytes, net.device())
-            .map_err(|e| PpoError::Checkpoint(format!("{}: {e}", path.display())))?;
-        net.load_tensors(&tensors)?;
+        net.load_tensors(&cp.tensors)?;
         Ok(PpoAgent { net, map, meta })
     }
 }

@@ -2,21 +2,22 @@
 //! fixed by [`super::net`]) and a JSON sidecar `FILE.json` (the checkpoint path with `.json`
 //! appended) that records the architecture, the training settings and the outcome.
 //!
-//! The sidecar is required to load an agent: it says which network the tensors form. Every
-//! tensor's shape is checked against it on load, and a mismatch is an [`crate::InputError`]
-//! (exit code 2), like any malformed input file.
+//! The format and the reader are the shared ones ([`crate::agent::checkpoint`]): the metadata
+//! (the sidecar, or its copy in the safetensors header) says which network the tensors form;
+//! every tensor's shape is checked against it on load, and a mismatch is bad input (exit
+//! code 2), like any malformed input file.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use candle_core::{Device, Tensor};
+use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
 use super::net::{Arch, Weights};
 use super::{Hyper, Method, RlError};
 
-/// The sidecar's format tag.
-pub const FORMAT: &str = "sapo-agent/1";
+/// The sidecar's format tag (the shared one).
+pub use crate::agent::checkpoint::FORMAT;
 
 /// One periodic evaluation (also written to the curves CSV).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -100,36 +101,33 @@ pub struct CheckpointMeta {
     pub history: Vec<EvalPoint>,
 }
 
-/// The sidecar path of a checkpoint: `FILE.json`.
-pub fn sidecar_path(path: &Path) -> PathBuf {
-    let mut s = path.as_os_str().to_owned();
-    s.push(".json");
-    PathBuf::from(s)
-}
+pub use crate::agent::checkpoint::sidecar_path;
 
-/// Writes the weights (safetensors) and the sidecar.
+/// Writes the weights (safetensors, with the sidecar in its header) and the sidecar.
 pub fn save(path: &Path, weights: &Weights, meta: &CheckpointMeta) -> Result<(), RlError> {
-    let names = weights.named()?;
-    let map: HashMap<String, Tensor> = names.into_iter().collect();
-    candle_core::safetensors::save(&map, path)?;
-    let json = serde_json::to_string_pretty(meta)?;
-    std::fs::write(sidecar_path(path), json + "\n")?;
-    Ok(())
+    let map: HashMap<String, Tensor> = weights.named()?.into_iter().collect();
+    crate::agent::checkpoint::write(path, &map, meta)
+        .map_err(|e| RlError::checkpoint(e.to_string()))
 }
 
-/// Reads a checkpoint written by [`save`].
+/// Reads a SAPO-RL or SAPO-ReEs checkpoint through the shared reader
+/// ([`crate::agent::checkpoint::read`]: format, dtype, finiteness) and checks every tensor's
+/// shape against the architecture.
 pub fn load(path: &Path) -> Result<(Weights, CheckpointMeta), RlError> {
-    let side = sidecar_path(path);
-    let text = std::fs::read_to_string(&side).map_err(|e| {
-        RlError::checkpoint(format!("cannot read the sidecar {}: {e}", side.display()))
-    })?;
-    let meta: CheckpointMeta = serde_json::from_str(&text)
-        .map_err(|e| RlError::checkpoint(format!("{}: {e}", side.display())))?;
-    if meta.format != FORMAT {
+    let cp =
+        crate::agent::checkpoint::read(path).map_err(|e| RlError::checkpoint(e.to_string()))?;
+    cp.expect_method(&["sapo-rl", "sapo-rees"])
+        .map_err(|e| RlError::checkpoint(e.to_string()))?;
+    let meta: CheckpointMeta = cp
+        .meta_as()
+        .map_err(|e| RlError::checkpoint(e.to_string()))?;
+    let side = &cp.meta_path;
+    if meta.arch.hidden == 0 || meta.arch.hidden > sapo_core::qnet::H_MAX {
         return Err(RlError::checkpoint(format!(
-            "{}: format `{}`, expected `{FORMAT}`",
+            "{}: hidden width {}, expected 1..={}",
             side.display(),
-            meta.format
+            meta.arch.hidden,
+            sapo_core::qnet::H_MAX
         )));
     }
     if meta.in_dim != meta.arch.in_dim() {
@@ -140,9 +138,8 @@ pub fn load(path: &Path) -> Result<(Weights, CheckpointMeta), RlError> {
             meta.arch.in_dim()
         )));
     }
-    let tensors = candle_core::safetensors::load(path, &Device::Cpu)
+    let weights = Weights::from_named(meta.arch, &|name| cp.tensors.get(name).cloned())
         .map_err(|e| RlError::checkpoint(format!("{}: {e}", path.display())))?;
-    let weights = Weights::from_named(meta.arch, &|name| tensors.get(name).cloned())?;
     Ok((weights, meta))
 }
 

@@ -52,7 +52,7 @@
 //! of its scales, which [`sapo_core::quantise::quantise_rounded`] turns into the blob (the
 //! controller's format and kernels are unchanged).
 
-use crate::quant::FloatNet;
+use super::FloatNet;
 use nalgebra::DMatrix;
 use sapo_core::quantise::weight_scale;
 
