@@ -175,10 +175,22 @@ impl Planner for Layout {
         let out = match self {
             Layout::Uniform => run_layout(&plant, psi, stop, |c| uniform_layout(m, c), &mut ws)?,
             Layout::All => {
-                let stop = match stop {
-                    Stop::Count(_) => Stop::Count(m as u8),
-                    Stop::Spec { mg, .. } => Stop::Spec { mg, max: m as u8 },
-                };
+                // "All" is m actuators: a smaller count or cap is refused, not replaced.
+                match stop {
+                    Stop::Count(c) if c as usize != m => {
+                        return Err(crate::InputError(format!(
+                            "-M {c}: the `all` policy uses all {m} actuators (give -M {m} or --mg-spec)"
+                        ))
+                        .into())
+                    }
+                    Stop::Spec { max, .. } if (max as usize) < m => {
+                        return Err(crate::InputError(format!(
+                            "--max-actuators {max}: the `all` policy uses all {m} actuators"
+                        ))
+                        .into())
+                    }
+                    _ => {}
+                }
                 // In spec mode "all" still means all m (or none if psi already meets it).
                 run_layout(
                     &plant,

@@ -43,6 +43,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    cli::default_sigpipe();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(a) => cli::eval::run(a),

@@ -169,6 +169,15 @@ pub struct Metrics {
 impl Metrics {
     /// Metrics of an interleaved gap vector.
     pub fn of(delta: &[f64]) -> Metrics {
+        // NaN-aware: `f64::max` drops a NaN operand, which reported a NaN gap as MG 0; a NaN
+        // anywhere makes every metric NaN instead.
+        if delta.iter().any(|d| d.is_nan()) {
+            return Metrics {
+                mg: f64::NAN,
+                rmsg: f64::NAN,
+                max_node: f64::NAN,
+            };
+        }
         let mg = delta.iter().fold(0.0f64, |a, &d| a.max(d.abs()));
         let rmsg = if delta.is_empty() {
             0.0
@@ -180,5 +189,22 @@ impl Metrics {
             .map(|c| (c[0] * c[0] + c[1] * c[1]).sqrt())
             .fold(0.0f64, f64::max);
         Metrics { mg, rmsg, max_node }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Metrics;
+
+    #[test]
+    fn a_nan_gap_is_not_reported_as_mg_0() {
+        // `f64::max` drops NaN: main reported MG 0.1 (and max node 0.1) here.
+        let m = Metrics::of(&[0.1, f64::NAN, -0.05, 0.02]);
+        assert!(
+            m.mg.is_nan() && m.rmsg.is_nan() && m.max_node.is_nan(),
+            "{m:?}"
+        );
+        let m = Metrics::of(&[0.1, 0.0, -0.3, 0.4]);
+        assert_eq!((m.mg, m.max_node), (0.4, 0.5));
     }
 }

@@ -288,6 +288,58 @@ fn nan_in_a_shape() -> TestResult {
 }
 
 #[test]
+fn absurd_value_in_a_shape() -> TestResult {
+    // A finite 1e308 gave `mean.mg: null`, exit 0.
+    with_copy(|c| {
+        c.edit_bytes(SHAPE, |b| {
+            let at = DATA_START + 8 * 41;
+            b[at..at + 8].copy_from_slice(&1e308f64.to_le_bytes());
+        })?;
+        let e = c.load().err().ok_or("accepted")?;
+        assert!(
+            matches!(e, DataError::OutOfRange { index: 41, value, what: "length", .. } if value == 1e308),
+            "{e:?}"
+        );
+        names(&e, "SolutionInputDP05.npy");
+        assert!(e.to_string().contains("1e308"), "{e}");
+        Ok(())
+    })
+}
+
+#[test]
+fn absurd_value_in_the_fe_runs() -> TestResult {
+    // A 1e300 in y_train.csv fitted a surrogate with a NaN error, exit 0.
+    with_copy(|c| {
+        c.edit_line("fea/y_train.csv", 2, |l| {
+            let mut cells: Vec<&str> = l.split(',').collect();
+            cells[3] = "1e300";
+            cells.join(",")
+        })?;
+        let e = c.load().err().ok_or("accepted")?;
+        assert!(
+            matches!(e, DataError::OutOfRange { index, value, .. } if index == 354 + 3 && value == 1e300),
+            "{e:?}"
+        );
+        names(&e, "y_train.csv");
+        assert!(e.to_string().contains("1e300"), "{e}");
+        // A force beyond 1e6 lbf in X_test.csv likewise.
+        c.edit_line("fea/y_train.csv", 2, |l| l.replace("1e300", "0.0"))?;
+        c.edit_line("fea/X_test.csv", 1, |l| {
+            let mut cells: Vec<&str> = l.split(',').collect();
+            cells[0] = "-2e6";
+            cells.join(",")
+        })?;
+        let e = c.load().err().ok_or("accepted")?;
+        assert!(
+            matches!(e, DataError::OutOfRange { what: "force", .. }),
+            "{e:?}"
+        );
+        names(&e, "X_test.csv");
+        Ok(())
+    })
+}
+
+#[test]
 fn ragged_csv_row() -> TestResult {
     with_copy(|c| {
         c.edit_line("fea/X_train.csv", 3, |l| {

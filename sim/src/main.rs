@@ -92,6 +92,7 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         None => sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default())?,
     };
     let s = &inst.surrogate;
+    check_options(&args, s.m)?;
     let net = match (&args.agent, args.seeded) {
         (Some(p), _) => {
             sapo::binding::check_agent_plant(p, s, args.allow_other_plant)?;
@@ -119,7 +120,18 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
             let (j, f) = spec
                 .split_once(':')
                 .ok_or_else(|| sapo::InputError("--stuck wants J:FORCE".into()))?;
-            Some(Fault::Stuck(j.parse()?, f.parse()?))
+            let bad = || sapo::InputError(format!("--stuck {spec}: wants J:FORCE"));
+            let j: usize = j.trim().parse().map_err(|_| bad())?;
+            let f: f32 = f.trim().parse().map_err(|_| bad())?;
+            check_actuator("--stuck", j, s.m)?;
+            if !f.is_finite() || f64::from(f.abs()) > sapo::data::FORCE_LIMIT {
+                return Err(sapo::InputError(format!(
+                    "--stuck {spec}: the force must be finite, at most {:e} lbf in magnitude",
+                    sapo::data::FORCE_LIMIT
+                ))
+                .into());
+            }
+            Some(Fault::Stuck(j, f))
         }
         (None, None) => None,
     };
@@ -233,7 +245,43 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Refuses options outside the instance (`m` actuators) or without meaning: every option is
+/// honoured or refused, none is silently ignored.
+fn check_options(args: &Args, m: usize) -> anyhow::Result<()> {
+    let bad = |msg: String| -> anyhow::Result<()> { Err(sapo::InputError(msg).into()) };
+    if args.actuators == 0 || args.actuators as usize > m {
+        return bad(format!(
+            "-M {}: the actuator count must be in 1..={m}",
+            args.actuators
+        ));
+    }
+    if let Some(j) = args.dead {
+        check_actuator("--dead", j, m)?;
+    }
+    let limit = sapo::data::LENGTH_LIMIT;
+    if !(args.noise.is_finite() && args.noise >= 0.0 && args.noise <= limit) {
+        return bad(format!(
+            "--noise {}: the standard deviation must be in 0..={limit:e} inches",
+            args.noise
+        ));
+    }
+    Ok(())
+}
+
+/// An actuator index of the instance.
+fn check_actuator(option: &str, j: usize, m: usize) -> anyhow::Result<()> {
+    if j >= m {
+        return Err(sapo::InputError(format!(
+            "{option} {j}: actuators are numbered 0..={}",
+            m - 1
+        ))
+        .into());
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
+    sapo::cli::default_sigpipe();
     match main_inner(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

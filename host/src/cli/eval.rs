@@ -205,7 +205,24 @@ impl Planner for PpoPlanner {
     fn name(&self) -> String {
         "ppo".into()
     }
-    fn plan(&mut self, _s: &Surrogate, psi: &[f64], _stop: Stop<f64>) -> anyhow::Result<Plan> {
+    fn plan(&mut self, _s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
+        // The agent's count is fixed by training: -M must say it, and a spec cannot be met.
+        let trained = self.0.meta.n_actuators;
+        match stop {
+            Stop::Count(c) if c as usize == trained => {}
+            Stop::Count(c) => {
+                return Err(crate::InputError(format!(
+                    "-M {c}: this PPO agent was trained for {trained} actuators (give -M {trained})"
+                ))
+                .into())
+            }
+            Stop::Spec { .. } => {
+                return Err(crate::InputError(format!(
+                    "--mg-spec: a PPO agent sets a fixed count of actuators ({trained}); give -M {trained}"
+                ))
+                .into())
+            }
+        }
         let f = self.0.act(psi)?;
         let actuators: Vec<u8> = (0..f.len() as u8)
             .filter(|&e| f[e as usize] != 0.0)

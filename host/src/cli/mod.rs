@@ -29,6 +29,22 @@ pub fn exit_code(e: &anyhow::Error) -> u8 {
     }
 }
 
+/// Lets a closed standard output end the process quietly, as it ends `cat` or `head`.
+///
+/// Rust starts programs with SIGPIPE ignored, so a write to a closed pipe (`sapo eval ... |
+/// true`) returns `EPIPE` and `println!` panics (exit 101 and a panic message). The CLIs print
+/// results as they go, so the conventional Unix behaviour is the right one: the default action,
+/// under which the process ends silently at the first write to a pipe nobody reads. Call it
+/// first thing in `main`.
+pub fn default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: `signal` with `SIG_DFL` only resets a disposition; it runs before any other
+    // thread exists, and no handler of ours is replaced.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 /// Where the pairs come from, shared by every subcommand that reads a problem.
 #[derive(clap::Args, Debug, Clone)]
 pub struct DataArgs {
@@ -103,9 +119,15 @@ impl StopArgs {
     ) -> anyhow::Result<sapo_core::episode::Stop<f64>> {
         use sapo_core::episode::Stop;
         let cap = max.unwrap_or(m as u8);
-        if cap as usize > m {
+        if cap == 0 || cap as usize > m {
             return Err(crate::InputError(format!(
-                "--max-actuators {cap} exceeds the {m} actuators"
+                "--max-actuators {cap}: the cap must be in 1..={m}"
+            ))
+            .into());
+        }
+        if let (Some(c), Some(cap)) = (self.actuators, max) {
+            return Err(crate::InputError(format!(
+                "--max-actuators {cap} caps --mg-spec; with -M {c} the count is fixed"
             ))
             .into());
         }

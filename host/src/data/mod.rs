@@ -40,6 +40,14 @@ pub const ACTUATORS: usize = 18;
 pub const RADIUS: f64 = 108.0;
 /// Force bound per actuator (lbf): `-FORCE_BOUND <= F_j <= FORCE_BOUND`.
 pub const FORCE_BOUND: f64 = 1000.0;
+/// Largest length magnitude accepted in a data file (inches): shape coordinates and FE
+/// displacements. The real set's largest is 110 in (a coordinate of the 108-inch edge) and its
+/// largest displacement 3.6 in; 100 times the section's size is no fuselage, and values near
+/// `f64::MAX` overflow the metrics and the fit (a 1e308 gave `mean.mg: null`).
+pub const LENGTH_LIMIT: f64 = 1e4;
+/// Largest force magnitude accepted in an FE input file (lbf): 1,000 times the actuators'
+/// bound [`FORCE_BOUND`] (the real set's largest is 199 lbf).
+pub const FORCE_LIMIT: f64 = 1e6;
 /// Angle of actuator 0 (degrees, convention in the module docs).
 pub const ACTUATOR_FIRST_DEG: f64 = 12.0;
 /// Angle of the last actuator (degrees).
@@ -142,6 +150,21 @@ pub enum DataError {
         index: usize,
         /// The value.
         value: f64,
+    },
+    /// A finite value beyond the magnitude a data file can hold ([`LENGTH_LIMIT`],
+    /// [`FORCE_LIMIT`]).
+    #[error("{path}: value {value:e} at flat index {index} exceeds the {what} limit {limit:e}", path = .path.display())]
+    OutOfRange {
+        /// The file.
+        path: PathBuf,
+        /// Row-major index of the value.
+        index: usize,
+        /// The value.
+        value: f64,
+        /// What the file holds (`length` or `force`).
+        what: &'static str,
+        /// The limit on its magnitude.
+        limit: f64,
     },
     /// A bad CSV cell (not a number, NaN, empty) or a CSV syntax error (`col` 0 = whole line).
     #[error("{path}: line {line}, column {col}: {msg}", path = .path.display())]
@@ -388,7 +411,9 @@ fn read_runs(
     n: usize,
 ) -> Result<(DMatrix<f64>, DMatrix<f64>), DataError> {
     let x = table::read_numeric(xp, m)?;
+    within(xp, &x.data, "force", FORCE_LIMIT)?;
     let y = table::read_numeric(yp, n)?;
+    within(yp, &y.data, "length", LENGTH_LIMIT)?;
     if x.rows != y.rows {
         return Err(DataError::RowMismatch {
             path: yp.to_path_buf(),
@@ -405,11 +430,26 @@ fn read_runs(
 /// Reads one shape file of `nodes` nodes.
 pub fn load_shape(path: &Path, nodes: usize, split: Split) -> Result<Shape, DataError> {
     let coords = npy::read_f64_matrix(path, nodes, 2)?;
+    within(path, &coords, "length", LENGTH_LIMIT)?;
     Ok(Shape {
         name: shape_name(path),
         split,
         coords,
     })
+}
+
+/// Refuses the first value of `values` whose magnitude exceeds `limit`.
+fn within(path: &Path, values: &[f64], what: &'static str, limit: f64) -> Result<(), DataError> {
+    match values.iter().position(|v| v.abs() > limit) {
+        None => Ok(()),
+        Some(index) => Err(DataError::OutOfRange {
+            path: path.to_path_buf(),
+            index,
+            value: values[index],
+            what,
+            limit,
+        }),
+    }
 }
 
 /// The nominal (design) shape `shapes/SolutionInputUndeformed.npy` (its split is irrelevant and
