@@ -32,7 +32,6 @@ use super::{DataArgs, SplitArg, StopArgs};
 use crate::eval::{evaluate, Plan, Planner};
 use crate::link::Client;
 use crate::problem::{Pair, Surrogate};
-use anyhow::Context;
 use sapo_core::episode::Stop;
 use sapo_core::msg::{InfoReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule};
 use std::path::{Path, PathBuf};
@@ -308,17 +307,25 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
         label,
     };
     let report = evaluate(&mut planner, s, &pairs, stop)?;
-    if p.quiet {
-        print!("{}", report.table().lines().last().unwrap_or_default());
-        println!();
+    let table = if p.quiet {
+        format!("{}\n", report.table().lines().last().unwrap_or_default())
     } else {
-        print!("{}", report.table());
+        report.table()
+    };
+    // With `--json -` the JSON is the result on stdout and the table goes to stderr.
+    match &p.json {
+        Some(path) if super::is_stdout(path) => eprint!("{table}"),
+        _ => print!("{table}"),
     }
     if let Some(path) = &p.json {
-        let f =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        serde_json::to_writer_pretty(std::io::BufWriter::new(f), &report)
-            .with_context(|| format!("writing {}", path.display()))?;
+        let provenance = super::Provenance::of(&p.data, &inst, None)?;
+        super::write_json(
+            path,
+            &super::WithProvenance {
+                provenance: &provenance,
+                result: &report,
+            },
+        )?;
     }
     Ok(())
 }

@@ -5,7 +5,6 @@
 use super::{DataArgs, SplitArg, StopArgs};
 use crate::eval::{config_label, evaluate, EpisodePlanner, Exact, Layout, Plan, Planner};
 use crate::problem::Surrogate;
-use anyhow::Context;
 use sapo_core::episode::Stop;
 use sapo_core::planner::{PlannerConfig, Swap, BEAM_MAX};
 use sapo_core::policy::Greedy;
@@ -332,18 +331,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         crate::binding::check_agent_plant(a, &inst.surrogate, args.allow_other_plant)?;
     }
     let mut p = planner(args.policy, args.agent.as_deref(), &args.search)?;
+    let provenance = super::Provenance::of(&args.data, &inst, args.agent.as_deref())?;
     let report = evaluate(p.as_mut(), &inst.surrogate, &pairs, stop)?;
-    if args.quiet {
-        print!("{}", report.table().lines().last().unwrap_or_default());
-        println!();
+    let table = if args.quiet {
+        format!("{}\n", report.table().lines().last().unwrap_or_default())
     } else {
-        print!("{}", report.table());
+        report.table()
+    };
+    // With `--json -` the JSON is the result on stdout and the table goes to stderr.
+    match &args.json {
+        Some(path) if super::is_stdout(path) => eprint!("{table}"),
+        _ => print!("{table}"),
     }
     if let Some(path) = &args.json {
-        let f =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        serde_json::to_writer_pretty(std::io::BufWriter::new(f), &report)
-            .with_context(|| format!("writing {}", path.display()))?;
+        super::write_json(
+            path,
+            &super::WithProvenance {
+                provenance: &provenance,
+                result: &report,
+            },
+        )?;
     }
     Ok(())
 }

@@ -193,8 +193,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             reports.push(c);
         }
         if let Some(j) = &args.json {
-            std::fs::write(j, serde_json::to_string_pretty(&reports)? + "\n")
-                .with_context(|| format!("writing {}", j.display()))?;
+            let provenance = super::Provenance::of(&args.data, &inst, args.agent.as_deref())?;
+            super::write_json(
+                j,
+                &serde_json::json!({"provenance": provenance, "reports": reports}),
+            )?;
         }
     }
     Ok(())

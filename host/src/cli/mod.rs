@@ -55,8 +55,8 @@ pub struct DataArgs {
     /// A pairs CSV in the `pairs.csv` format (paths relative to the data set's `shapes/`).
     #[arg(long, value_name = "FILE", requires = "data")]
     pub pairs: Option<std::path::PathBuf>,
-    /// Seed of the built-in model's shape generator (ignored with --data).
-    #[arg(long, default_value_t = 2024)]
+    /// Seed of the built-in model's shape generator (refused with --data).
+    #[arg(long, default_value_t = 2024, conflicts_with = "data")]
     pub model_seed: u64,
 }
 
@@ -73,6 +73,91 @@ impl DataArgs {
                 Ok(crate::builtin::instance(&cfg)?)
             }
         }
+    }
+}
+
+/// Where a JSON result came from: the program, the data (path and plant fingerprint), the
+/// agent (path and the CRC-64 of its checkpoint file) and the seed. Every `--json` of the CLI
+/// carries it under `provenance`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Provenance {
+    /// `sapo` version.
+    pub version: &'static str,
+    /// The data set directory, or `builtin`.
+    pub data: String,
+    /// The pairs file, if not the data set's own.
+    pub pairs: Option<String>,
+    /// Seed of the built-in model's shapes (`None` with a data set).
+    pub model_seed: Option<u64>,
+    /// Plant fingerprint of the surrogate (hex; what blobs and sidecars record).
+    pub plant: String,
+    /// The agent checkpoint, if any.
+    pub agent: Option<String>,
+    /// CRC-64 of the agent's checkpoint file (hex).
+    pub agent_crc64: Option<String>,
+}
+
+impl Provenance {
+    /// The provenance of a run on `inst` (loaded from `data`) with `agent`.
+    pub fn of(
+        data: &DataArgs,
+        inst: &crate::Instance,
+        agent: Option<&std::path::Path>,
+    ) -> anyhow::Result<Provenance> {
+        let agent_crc64 = match agent {
+            Some(p) => {
+                let bytes = std::fs::read(p).map_err(|e| crate::agent::CheckpointError::Io {
+                    path: p.to_path_buf(),
+                    reason: e.to_string(),
+                })?;
+                Some(crate::binding::hex(sapo_core::blob::weights_fingerprint(
+                    &bytes,
+                )))
+            }
+            None => None,
+        };
+        Ok(Provenance {
+            version: env!("CARGO_PKG_VERSION"),
+            data: data
+                .data
+                .as_ref()
+                .map_or("builtin".into(), |d| d.display().to_string()),
+            pairs: data.pairs.as_ref().map(|p| p.display().to_string()),
+            model_seed: data.data.is_none().then_some(data.model_seed),
+            plant: crate::binding::hex(crate::agent::plant_fingerprint(&inst.surrogate)?),
+            agent: agent.map(|p| p.display().to_string()),
+            agent_crc64,
+        })
+    }
+}
+
+/// A JSON result with its provenance beside the result's own fields.
+#[derive(Debug, serde::Serialize)]
+pub struct WithProvenance<'a, T: serde::Serialize> {
+    /// Where it came from.
+    pub provenance: &'a Provenance,
+    /// The result.
+    #[serde(flatten)]
+    pub result: &'a T,
+}
+
+/// Whether a `--json` path means standard output (`-`).
+pub fn is_stdout(path: &std::path::Path) -> bool {
+    path.as_os_str() == "-"
+}
+
+/// Writes `value` as pretty JSON to `path`, or to standard output for `-`.
+pub fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
+    use anyhow::Context;
+    use std::io::Write;
+    let text = serde_json::to_string_pretty(value)? + "\n";
+    if is_stdout(path) {
+        let mut out = std::io::stdout().lock();
+        out.write_all(text.as_bytes())
+            .and_then(|()| out.flush())
+            .context("writing the JSON to standard output")
+    } else {
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
     }
 }
 

@@ -182,8 +182,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     if let Some(j) = &args.json {
-        std::fs::write(j, serde_json::to_string_pretty(&rows)? + "\n")
-            .with_context(|| format!("writing {}", j.display()))?;
+        super::write_json(j, &rows)?;
     }
     Ok(())
 }
