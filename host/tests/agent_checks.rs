@@ -47,10 +47,10 @@ fn edit_tensors(path: &Path, f: impl FnOnce(&mut HashMap<String, Tensor>)) {
 /// `(exit code, stderr)` of `sapo ARGS` (`SAPO_BIN` names another build to run the cases
 /// against, e.g. one of an older commit to see the defects).
 fn sapo(args: &[&str]) -> (i32, String) {
-    let bin = std::env::var_os("SAPO_BIN")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_sapo")));
-    let out = Command::new(bin).args(args).output().unwrap();
+    let out = Command::new(common::sapo_bin())
+        .args(args)
+        .output()
+        .unwrap();
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stderr).into_owned(),

@@ -5,19 +5,14 @@
 mod common;
 
 use sapo::ppo::{self, PpoConfig};
-use std::path::PathBuf;
 use std::process::{Command, Stdio};
-
-/// The binary under test (`SAPO_BIN` names another build, e.g. an older commit's).
-fn bin() -> PathBuf {
-    std::env::var_os("SAPO_BIN")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_sapo")))
-}
 
 /// `(exit code, stdout, stderr)` of `sapo ARGS`.
 fn sapo(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(bin()).args(args).output().unwrap();
+    let out = Command::new(common::sapo_bin())
+        .args(args)
+        .output()
+        .unwrap();
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -123,7 +118,7 @@ fn closed_pipe(mut cmd: Command) {
 
 #[test]
 fn a_closed_pipe_ends_eval_quietly() {
-    let mut cmd = Command::new(bin());
+    let mut cmd = Command::new(common::sapo_bin());
     cmd.args(["eval", "--policy", "greedy", "-M", "3"]);
     closed_pipe(cmd);
 }

@@ -105,7 +105,7 @@ fn wall_axis_and_log_scale() {
     let w = plot_curves(&fig, &out("curves-wall-log")).unwrap();
     let svg = std::fs::read_to_string(&w.svg).unwrap();
     // 400 episodes x 0.25 s = 100 s: the axis stays in seconds.
-    assert!(svg.contains("training time (s)"));
+    assert!(svg.contains("training wall-clock time (s)"));
     assert!(svg.contains("moving mean of 5 points"));
     assert_eq!(png_size(&std::fs::read(&w.png).unwrap()), (1200, 500));
 }

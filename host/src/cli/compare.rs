@@ -671,6 +671,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for (split, stem) in [(Split::Test, "curves_test"), (Split::Train, "curves_train")] {
         let mut fig = CurvesFigure::new(plot_runs.clone(), Vec::new(), split);
         fig.x = XAxis::Wall;
+        fig.clock = match args.clock {
+            TimeBase::Wall => "wall-clock",
+            TimeBase::Cpu => "CPU",
+        };
         fig.log_y = true;
         fig.title = Some(format!(
             "{} pairs, M = {}, equal budget {} s{}",

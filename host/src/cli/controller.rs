@@ -306,26 +306,7 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
         check_top: p.check_top,
         label,
     };
+    let provenance = super::Provenance::of(&p.data, &inst, None)?;
     let report = evaluate(&mut planner, s, &pairs, stop)?;
-    let table = if p.quiet {
-        format!("{}\n", report.table().lines().last().unwrap_or_default())
-    } else {
-        report.table()
-    };
-    // With `--json -` the JSON is the result on stdout and the table goes to stderr.
-    match &p.json {
-        Some(path) if super::is_stdout(path) => eprint!("{table}"),
-        _ => print!("{table}"),
-    }
-    if let Some(path) = &p.json {
-        let provenance = super::Provenance::of(&p.data, &inst, None)?;
-        super::write_json(
-            path,
-            &super::WithProvenance {
-                provenance: &provenance,
-                result: &report,
-            },
-        )?;
-    }
-    Ok(())
+    super::emit_report(&report, p.quiet, p.json.as_deref(), &provenance)
 }

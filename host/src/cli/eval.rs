@@ -333,24 +333,5 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut p = planner(args.policy, args.agent.as_deref(), &args.search)?;
     let provenance = super::Provenance::of(&args.data, &inst, args.agent.as_deref())?;
     let report = evaluate(p.as_mut(), &inst.surrogate, &pairs, stop)?;
-    let table = if args.quiet {
-        format!("{}\n", report.table().lines().last().unwrap_or_default())
-    } else {
-        report.table()
-    };
-    // With `--json -` the JSON is the result on stdout and the table goes to stderr.
-    match &args.json {
-        Some(path) if super::is_stdout(path) => eprint!("{table}"),
-        _ => print!("{table}"),
-    }
-    if let Some(path) = &args.json {
-        super::write_json(
-            path,
-            &super::WithProvenance {
-                provenance: &provenance,
-                result: &report,
-            },
-        )?;
-    }
-    Ok(())
+    super::emit_report(&report, args.quiet, args.json.as_deref(), &provenance)
 }

@@ -141,6 +141,36 @@ pub struct WithProvenance<'a, T: serde::Serialize> {
     pub result: &'a T,
 }
 
+/// Prints an evaluation report (the table, or only its means with `quiet`) and writes its JSON
+/// with `provenance` to `json`; with `--json -` the JSON is the result on standard output and
+/// the table goes to standard error.
+pub fn emit_report(
+    report: &crate::eval::EvalReport,
+    quiet: bool,
+    json: Option<&std::path::Path>,
+    provenance: &Provenance,
+) -> anyhow::Result<()> {
+    let table = if quiet {
+        format!("{}\n", report.table().lines().last().unwrap_or_default())
+    } else {
+        report.table()
+    };
+    match json {
+        Some(path) if is_stdout(path) => eprint!("{table}"),
+        _ => print!("{table}"),
+    }
+    match json {
+        Some(path) => write_json(
+            path,
+            &WithProvenance {
+                provenance,
+                result: report,
+            },
+        ),
+        None => Ok(()),
+    }
+}
+
 /// Whether a `--json` path means standard output (`-`).
 pub fn is_stdout(path: &std::path::Path) -> bool {
     path.as_os_str() == "-"

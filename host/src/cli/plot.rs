@@ -80,9 +80,17 @@ pub struct CurvesArgs {
     /// Which pairs' means to draw.
     #[arg(long, value_enum, default_value_t = SplitChoice::Both)]
     pub split: SplitChoice,
-    /// A baseline line: `LABEL=MG[:RMSG]` (inches) or `LABEL=EVAL.json` (its mean MG and RMSG).
+    /// A baseline line of the test pairs' figure: `LABEL=MG[:RMSG]` (inches) or
+    /// `LABEL=EVAL.json` (its mean MG and RMSG), test-pair means (`sapo eval --split test`).
     #[arg(long = "reference", value_name = "LABEL=MG[:RMSG]|LABEL=FILE.json")]
     pub references: Vec<String>,
+    /// A baseline line of the training pairs' figure, as `--reference` but of training-pair
+    /// means (`sapo eval --split train`): a test mean is not drawn on the training figure.
+    #[arg(
+        long = "train-reference",
+        value_name = "LABEL=MG[:RMSG]|LABEL=FILE.json"
+    )]
+    pub train_references: Vec<String>,
     /// X axis.
     #[arg(long, value_enum, default_value_t = XChoice::Episode)]
     pub x: XChoice,
@@ -121,8 +129,8 @@ pub struct SectionArgs {
     /// The real data set directory; without it, the built-in model.
     #[arg(long, value_name = "DIR")]
     pub data: Option<PathBuf>,
-    /// Seed of the built-in model (ignored with --data).
-    #[arg(long)]
+    /// Seed of the built-in model (refused with --data).
+    #[arg(long, conflicts_with = "data")]
     pub seed: Option<u64>,
     /// The pair `SOURCE->TARGET` (default: the first pair of the first --eval file).
     #[arg(long)]
@@ -257,16 +265,27 @@ fn parse_reference(arg: &str) -> anyhow::Result<Reference> {
 }
 
 fn run_curves(a: CurvesArgs) -> anyhow::Result<Vec<Written>> {
+    let mut out = Vec::new();
+    for (fig, prefix) in curves_figures(&a)? {
+        out.push(curves::plot_curves(&fig, &prefix).map_err(plot_err)?);
+    }
+    Ok(out)
+}
+
+/// The figures of `sapo plot curves` and their output prefixes: one per split, each with the
+/// references of its own split and, with `--split both`, a title naming its split.
+pub fn curves_figures(a: &CurvesArgs) -> anyhow::Result<Vec<(CurvesFigure, PathBuf)>> {
     let mut runs = Vec::new();
     for r in &a.runs {
         let (label, file) = label_and_value(r);
         runs.push(Run::read_csv(&label, Path::new(&file)).map_err(plot_err)?);
     }
-    let references = a
-        .references
-        .iter()
-        .map(|r| parse_reference(r))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let parse = |refs: &[String]| {
+        refs.iter()
+            .map(|r| parse_reference(r))
+            .collect::<anyhow::Result<Vec<_>>>()
+    };
+    let (test_refs, train_refs) = (parse(&a.references)?, parse(&a.train_references)?);
     let splits: Vec<(Split, PathBuf)> = match a.split {
         SplitChoice::Train => vec![(Split::Train, a.out.clone())],
         SplitChoice::Test => vec![(Split::Test, a.out.clone())],
@@ -275,19 +294,43 @@ fn run_curves(a: CurvesArgs) -> anyhow::Result<Vec<Written>> {
             (Split::Test, suffixed(&a.out, "-test")),
         ],
     };
+    if a.split == SplitChoice::Train && !a.references.is_empty() {
+        return Err(bad_input(
+            "--reference draws test-pair means; the training figure takes --train-reference".into(),
+        ));
+    }
+    if a.split == SplitChoice::Test && !a.train_references.is_empty() {
+        return Err(bad_input(
+            "--train-reference applies to the training figure (--split train or both)".into(),
+        ));
+    }
     let mut out = Vec::new();
     for (split, prefix) in splits {
-        let mut fig = CurvesFigure::new(runs.clone(), references.clone(), split);
+        let refs = match split {
+            Split::Train => train_refs.clone(),
+            Split::Test => test_refs.clone(),
+        };
+        let mut fig = CurvesFigure::new(runs.clone(), refs, split);
         fig.x = match a.x {
             XChoice::Episode => XAxis::Episode,
             XChoice::Wall => XAxis::Wall,
         };
         fig.log_y = a.log_y;
         fig.smooth = a.smooth;
-        fig.title = a.title.clone();
+        // One title for two files would not say which split each one shows.
+        fig.title = match (&a.title, a.split) {
+            (Some(t), SplitChoice::Both) => Some(format!(
+                "{t} ({} pairs)",
+                match split {
+                    Split::Train => "training",
+                    Split::Test => "test",
+                }
+            )),
+            (t, _) => t.clone(),
+        };
         fig.width = a.width;
         fig.height = a.height;
-        out.push(curves::plot_curves(&fig, &prefix).map_err(plot_err)?);
+        out.push((fig, prefix));
     }
     Ok(out)
 }
@@ -424,6 +467,64 @@ fn run_counts(a: CountsArgs) -> anyhow::Result<Written> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    /// The `plot curves` options for a one-run log written to a temporary file.
+    fn curves_args(tag: &str, split: SplitChoice) -> CurvesArgs {
+        let dir = std::env::temp_dir().join(format!("sapo-plot-{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let csv = dir.join("run.csv");
+        std::fs::write(
+            &csv,
+            "episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s\n0,0.02,0.01,0.03,0.02,1\n10,0.015,0.008,0.02,0.01,200\n",
+        )
+        .unwrap();
+        CurvesArgs {
+            runs: vec![format!("rl={}", csv.display())],
+            split,
+            references: vec!["greedy=0.011".into()],
+            train_references: Vec::new(),
+            x: XChoice::Wall,
+            log_y: false,
+            smooth: 1,
+            title: Some("Budget".into()),
+            width: 800,
+            height: 400,
+            out: dir.join("curves"),
+        }
+    }
+
+    #[test]
+    fn each_split_has_its_title_and_its_own_references() {
+        // On main both files had the title "Budget" and the train panel drew the test means.
+        let mut a = curves_args("both", SplitChoice::Both);
+        a.train_references = vec!["greedy=0.013".into()];
+        let figs = curves_figures(&a).unwrap();
+        let (train, test) = (&figs[0].0, &figs[1].0);
+        assert_eq!(train.title.as_deref(), Some("Budget (training pairs)"));
+        assert_eq!(test.title.as_deref(), Some("Budget (test pairs)"));
+        assert_eq!(
+            train.references.iter().map(|r| r.mg).collect::<Vec<_>>(),
+            [0.013]
+        );
+        assert_eq!(
+            test.references.iter().map(|r| r.mg).collect::<Vec<_>>(),
+            [0.011]
+        );
+        // Test means on the training figure alone are refused, not drawn.
+        let a = curves_args("train", SplitChoice::Train);
+        assert!(curves_figures(&a).is_err());
+        // The time axis names its clock.
+        let mut fig = curves_figures(&curves_args("test", SplitChoice::Test))
+            .unwrap()
+            .remove(0)
+            .0;
+        fig.clock = "CPU";
+        let prefix = std::env::temp_dir().join(format!("sapo-plot-cpu-{}", std::process::id()));
+        let w = curves::plot_curves(&fig, &prefix).unwrap();
+        let svg = std::fs::read_to_string(&w.svg).unwrap();
+        assert!(svg.contains("training CPU time (min)"), "no CPU label");
+        assert!(!svg.contains("wall-clock"));
+    }
 
     #[test]
     fn references_parse() {

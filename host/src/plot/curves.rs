@@ -206,6 +206,8 @@ pub struct CurvesFigure {
     pub smooth: usize,
     /// Overall title; `None` gives a default naming the split.
     pub title: Option<String>,
+    /// What clock the `wall_s` column measured (`wall-clock` or `CPU`), named on the time axis.
+    pub clock: &'static str,
     /// Width in pixels.
     pub width: u32,
     /// Height in pixels.
@@ -223,6 +225,7 @@ impl CurvesFigure {
             log_y: false,
             smooth: 1,
             title: None,
+            clock: "wall-clock",
             width: 1200,
             height: 500,
         }
@@ -419,7 +422,7 @@ impl Figure for CurvesFigure {
         let (unit, _) = self.x_unit();
         let x_desc = match self.x {
             XAxis::Episode => "episode".to_string(),
-            XAxis::Wall => format!("training time ({unit})"),
+            XAxis::Wall => format!("training {} time ({unit})", self.clock),
         };
         let mut mg_panel = Panel {
             caption: "Maximum gap (MG)",

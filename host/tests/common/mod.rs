@@ -32,3 +32,11 @@ pub fn builtin_instance() -> sapo::Instance {
     sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default())
         .expect("the built-in model builds")
 }
+
+/// The `sapo` binary under test; `SAPO_BIN` names another build to run a test's cases
+/// against (how the defects a test guards were shown on an older commit).
+pub fn sapo_bin() -> PathBuf {
+    std::env::var_os("SAPO_BIN")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_sapo")))
+}
