@@ -20,14 +20,11 @@ pub fn hex(fp: u64) -> String {
     format!("{fp:016x}")
 }
 
-/// The plant fingerprint an agent's sidecar records, if it records one.
+/// The plant fingerprint an agent's metadata records (its sidecar, or the copy in the
+/// checkpoint's header when there is no sidecar), if it records one.
 pub fn agent_plant(agent: &Path) -> anyhow::Result<Option<u64>> {
-    let side = crate::rl::checkpoint::sidecar_path(agent);
-    let text = std::fs::read_to_string(&side).map_err(|e| {
-        crate::InputError(format!("cannot read the sidecar {}: {e}", side.display()))
-    })?;
-    let v: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| crate::InputError(format!("{}: {e}", side.display())))?;
+    let side = crate::agent::checkpoint::sidecar_path(agent);
+    let v = crate::agent::checkpoint::read_metadata(agent)?;
     match v.get(KEY) {
         None | Some(serde_json::Value::Null) => Ok(None),
         Some(serde_json::Value::String(s)) => u64::from_str_radix(s, 16).map(Some).map_err(|_| {
@@ -67,6 +64,11 @@ pub fn record_agent_plant(agent: &Path, fp: u64) -> anyhow::Result<()> {
         format!("{body},\n  \"{KEY}\": \"{}\"\n}}\n", hex(fp))
     };
     std::fs::write(&side, out)?;
+    // The header's copy says the same (a checkpoint alone stays bound to its plant).
+    if agent.is_file() {
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&side)?)?;
+        crate::agent::checkpoint::rewrite_header(agent, &v)?;
+    }
     Ok(())
 }
 

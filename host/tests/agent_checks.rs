@@ -185,6 +185,14 @@ fn a_checkpoint_alone_is_usable_and_flat_sidecars_still_load() {
     assert!(text.contains("\"format\": \"sapo-agent/1\""), "{text}");
     std::fs::remove_file(&side).unwrap();
     assert_eq!(FloatNet::load(&path).unwrap(), net);
+    // The plant binding reads the header's copy too, and recording the plant keeps the
+    // header and the sidecar the same.
+    assert_eq!(sapo::binding::agent_plant(&path).unwrap(), None);
+    net.save(&path).unwrap();
+    sapo::binding::record_agent_plant(&path, 0x1234).unwrap();
+    std::fs::remove_file(&side).unwrap();
+    assert_eq!(sapo::binding::agent_plant(&path).unwrap(), Some(0x1234));
+    assert_eq!(FloatNet::load(&path).unwrap(), net);
     // The first flat sidecar (no format tag) still loads.
     let old = serde_json::json!({"n": s.n, "m": s.m, "in_dim": 2 * s.n, "hidden": [16, 12],
         "features": "paper+duals", "actuators": 10});

@@ -170,18 +170,14 @@ pub fn flat_values(t: &Tensor) -> Result<Vec<f32>, String> {
         .map_err(|e| e.to_string())
 }
 
-/// Reads a checkpoint and its metadata, and applies the checks every command shares (see the
-/// module docs).
-pub fn read(path: &Path) -> Result<Checkpoint, CheckpointError> {
-    let bytes = std::fs::read(path).map_err(|e| CheckpointError::Io {
-        path: path.to_path_buf(),
-        reason: format!("cannot read the checkpoint: {e}"),
-    })?;
+/// The metadata of the checkpoint `path` whose bytes are `bytes`: the sidecar when it exists,
+/// else the header's copy; with the path it was read from. Format and layout checked.
+fn read_meta(path: &Path, bytes: &[u8]) -> Result<(PathBuf, serde_json::Value), CheckpointError> {
     let bad_file = |reason: String| CheckpointError::Sidecar {
         path: path.to_path_buf(),
         reason,
     };
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
         .map_err(|e| bad_file(format!("not a safetensors file: {e}")))?;
     let side = sidecar_path(path);
     let (meta_path, text) = match std::fs::read_to_string(&side) {
@@ -222,6 +218,81 @@ pub fn read(path: &Path) -> Result<Checkpoint, CheckpointError> {
         Some(f) => return Err(bad_meta(format!("format {f}, expected \"{FORMAT}\""))),
         None => return Err(bad_meta(format!("no `format` (expected \"{FORMAT}\")"))),
     }
+    Ok((meta_path, meta))
+}
+
+fn read_bytes(path: &Path) -> Result<Vec<u8>, CheckpointError> {
+    std::fs::read(path).map_err(|e| CheckpointError::Io {
+        path: path.to_path_buf(),
+        reason: format!("cannot read the checkpoint: {e}"),
+    })
+}
+
+/// The metadata JSON of a checkpoint (the sidecar, else the header's copy), without reading
+/// the tensors and without the format checks (the loaders make them): what the plant binding
+/// ([`crate::binding`]) looks at before loading.
+pub fn read_metadata(path: &Path) -> Result<serde_json::Value, CheckpointError> {
+    let side = sidecar_path(path);
+    let (from, text) = if side.is_file() {
+        let t = std::fs::read_to_string(&side).map_err(|e| CheckpointError::Io {
+            path: side.clone(),
+            reason: format!("cannot read the sidecar: {e}"),
+        })?;
+        (side, t)
+    } else {
+        let bytes = read_bytes(path)?;
+        let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| {
+            CheckpointError::Sidecar {
+                path: path.to_path_buf(),
+                reason: format!("not a safetensors file: {e}"),
+            }
+        })?;
+        let t = header
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get(METADATA_KEY))
+            .cloned()
+            .ok_or_else(|| CheckpointError::Sidecar {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "no sidecar {} and no `{METADATA_KEY}` metadata in the header",
+                    side.display()
+                ),
+            })?;
+        (path.to_path_buf(), t)
+    };
+    serde_json::from_str(&text).map_err(|e| CheckpointError::Sidecar {
+        path: from,
+        reason: e.to_string(),
+    })
+}
+
+/// Replaces the header's copy of the metadata with `meta` (the tensors are written back
+/// unchanged): for a sidecar edited after [`write`], so both stay the same.
+pub fn rewrite_header(path: &Path, meta: &serde_json::Value) -> Result<(), CheckpointError> {
+    let bytes = read_bytes(path)?;
+    let bad = |reason: String| CheckpointError::Sidecar {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
+        .map_err(|e| bad(e.to_string()))?;
+    let json = serde_json::to_string_pretty(meta).map_err(|e| bad(e.to_string()))?;
+    let header = HashMap::from([(METADATA_KEY.to_string(), json)]);
+    let mut sorted: Vec<(&String, &Tensor)> = tensors.iter().collect();
+    sorted.sort_by(|a, b| a.0.cmp(b.0));
+    safetensors::serialize_to_file(sorted, Some(header), path).map_err(|e| bad(e.to_string()))
+}
+
+/// Reads a checkpoint and its metadata, and applies the checks every command shares (see the
+/// module docs).
+pub fn read(path: &Path) -> Result<Checkpoint, CheckpointError> {
+    let bytes = read_bytes(path)?;
+    let bad_file = |reason: String| CheckpointError::Sidecar {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let (meta_path, meta) = read_meta(path, &bytes)?;
     let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)
         .map_err(|e| bad_file(e.to_string()))?;
     let cp = Checkpoint {
