@@ -122,3 +122,13 @@ fn a_closed_pipe_ends_eval_quietly() {
     cmd.args(["eval", "--policy", "greedy", "-M", "3"]);
     closed_pipe(cmd);
 }
+
+#[test]
+fn minus_m_is_the_actuator_count_everywhere() {
+    // On main `train`, `demos` and `compare` took only `--actuators`.
+    for sub in ["eval", "train", "demos", "compare", "export", "demo"] {
+        let (code, out, err) = sapo(&[sub, "--help"]);
+        assert_eq!(code, 0, "{sub}: {err}");
+        assert!(out.contains("-M, --actuators"), "sapo {sub} --help:\n{out}");
+    }
+}

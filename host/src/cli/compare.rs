@@ -69,7 +69,7 @@ pub struct Args {
     #[arg(long)]
     pub budget_secs: f64,
     /// Actuators per solution (M).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, short = 'M', value_name = "M", default_value_t = 10)]
     pub actuators: usize,
     /// Seed of both trainings.
     #[arg(long, default_value_t = 1)]

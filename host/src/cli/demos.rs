@@ -32,7 +32,7 @@ pub struct Args {
     #[arg(long)]
     pub data: Option<PathBuf>,
     /// Actuators M (the cap with --mg-spec).
-    #[arg(long)]
+    #[arg(long, short = 'M', value_name = "M")]
     pub actuators: usize,
     /// Spec mode: the smallest optimal set meeting this max gap (at most M actuators).
     #[arg(long)]

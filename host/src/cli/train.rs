@@ -40,7 +40,7 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "sapo-rl")]
     pub method: MethodArg,
     /// Actuators per episode M (the cap with --mg-spec).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, short = 'M', value_name = "M", default_value_t = 10)]
     pub actuators: usize,
     /// End each episode as soon as the max gap is at or below this (paper 4.4).
     #[arg(long)]
