@@ -1,5 +1,5 @@
 //! A model bound to its plant: an agent's JSON sidecar records the plant fingerprint of the
-//! data set it was trained on (`"plant"`: [`crate::quant::plant_fingerprint`] of the surrogate
+//! data set it was trained on (`"plant"`: [`crate::agent::plant_fingerprint`] of the surrogate
 //! fitted from it, 16 hex digits), and `sapo export`, `eval` and `sim` refuse to use an agent
 //! on a plant with another fingerprint unless told `--allow-other-plant`. The exporter then
 //! writes the fingerprint of the surrogate it exports for into the weight blob, and the
@@ -20,14 +20,11 @@ pub fn hex(fp: u64) -> String {
     format!("{fp:016x}")
 }
 
-/// The plant fingerprint an agent's sidecar records, if it records one.
+/// The plant fingerprint an agent's metadata records (its sidecar, or the copy in the
+/// checkpoint's header when there is no sidecar), if it records one.
 pub fn agent_plant(agent: &Path) -> anyhow::Result<Option<u64>> {
-    let side = crate::rl::checkpoint::sidecar_path(agent);
-    let text = std::fs::read_to_string(&side).map_err(|e| {
-        crate::InputError(format!("cannot read the sidecar {}: {e}", side.display()))
-    })?;
-    let v: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| crate::InputError(format!("{}: {e}", side.display())))?;
+    let side = crate::agent::checkpoint::sidecar_path(agent);
+    let v = crate::agent::checkpoint::read_metadata(agent)?;
     match v.get(KEY) {
         None | Some(serde_json::Value::Null) => Ok(None),
         Some(serde_json::Value::String(s)) => u64::from_str_radix(s, 16).map(Some).map_err(|_| {
@@ -67,13 +64,18 @@ pub fn record_agent_plant(agent: &Path, fp: u64) -> anyhow::Result<()> {
         format!("{body},\n  \"{KEY}\": \"{}\"\n}}\n", hex(fp))
     };
     std::fs::write(&side, out)?;
+    // The header's copy says the same (a checkpoint alone stays bound to its plant).
+    if agent.is_file() {
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&side)?)?;
+        crate::agent::checkpoint::rewrite_header(agent, &v)?;
+    }
     Ok(())
 }
 
 /// Checks that `agent` was trained on the plant of `surrogate` (see the module docs);
 /// `allow` (`--allow-other-plant`) turns a mismatch into a warning.
 pub fn check_agent_plant(agent: &Path, surrogate: &Surrogate, allow: bool) -> anyhow::Result<()> {
-    let here = crate::quant::plant_fingerprint(surrogate)?;
+    let here = crate::agent::plant_fingerprint(surrogate)?;
     match agent_plant(agent)? {
         Some(fp) if fp == here => Ok(()),
         Some(fp) => {

@@ -32,7 +32,6 @@ use super::{DataArgs, SplitArg, StopArgs};
 use crate::eval::{evaluate, Plan, Planner};
 use crate::link::Client;
 use crate::problem::{Pair, Surrogate};
-use anyhow::Context;
 use sapo_core::episode::Stop;
 use sapo_core::msg::{InfoReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule};
 use std::path::{Path, PathBuf};
@@ -250,7 +249,7 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
     let inst = p.data.load()?;
     let s = &inst.surrogate;
     let stop = p.stop.to_stop(p.max_actuators, s.m)?;
-    let here = crate::quant::plant_fingerprint(s)?;
+    let here = crate::agent::plant_fingerprint(s)?;
     if info.n as usize != s.n || info.m as usize != s.m {
         return Err(crate::InputError(format!(
             "the controller's plant has n = {}, m = {}; the data's n = {}, m = {}",
@@ -305,18 +304,7 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
         check_top: p.check_top,
         label,
     };
+    let provenance = super::Provenance::of(&p.data, &inst, None)?;
     let report = evaluate(&mut planner, s, &pairs, stop)?;
-    if p.quiet {
-        print!("{}", report.table().lines().last().unwrap_or_default());
-        println!();
-    } else {
-        print!("{}", report.table());
-    }
-    if let Some(path) = &p.json {
-        let f =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        serde_json::to_writer_pretty(std::io::BufWriter::new(f), &report)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    Ok(())
+    super::emit_report(&report, p.quiet, p.json.as_deref(), &provenance)
 }

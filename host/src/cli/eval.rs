@@ -5,7 +5,6 @@
 use super::{DataArgs, SplitArg, StopArgs};
 use crate::eval::{config_label, evaluate, EpisodePlanner, Exact, Layout, Plan, Planner};
 use crate::problem::Surrogate;
-use anyhow::Context;
 use sapo_core::episode::Stop;
 use sapo_core::planner::{PlannerConfig, Swap, BEAM_MAX};
 use sapo_core::policy::Greedy;
@@ -205,7 +204,24 @@ impl Planner for PpoPlanner {
     fn name(&self) -> String {
         "ppo".into()
     }
-    fn plan(&mut self, _s: &Surrogate, psi: &[f64], _stop: Stop<f64>) -> anyhow::Result<Plan> {
+    fn plan(&mut self, _s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
+        // The agent's count is fixed by training: -M must say it, and a spec cannot be met.
+        let trained = self.0.meta.n_actuators;
+        match stop {
+            Stop::Count(c) if c as usize == trained => {}
+            Stop::Count(c) => {
+                return Err(crate::InputError(format!(
+                    "-M {c}: this PPO agent was trained for {trained} actuators (give -M {trained})"
+                ))
+                .into())
+            }
+            Stop::Spec { .. } => {
+                return Err(crate::InputError(format!(
+                    "--mg-spec: a PPO agent sets a fixed count of actuators ({trained}); give -M {trained}"
+                ))
+                .into())
+            }
+        }
         let f = self.0.act(psi)?;
         let actuators: Vec<u8> = (0..f.len() as u8)
             .filter(|&e| f[e as usize] != 0.0)
@@ -278,11 +294,20 @@ pub fn planner(
             let path = need_agent()?;
             let a = crate::rl::load_agent(path)
                 .map_err(|e| crate::InputError(format!("{}: {e}", path.display())))?;
-            let name = if policy == PolicyArg::SapoRl {
-                "sapo-rl"
+            let method = if policy == PolicyArg::SapoRl {
+                crate::rl::Method::SapoRl
             } else {
-                "sapo-rees"
+                crate::rl::Method::SapoRees
             };
+            let name = method.name();
+            if let Some(found) = a.meta().map(|m| m.method).filter(|&m| m != method) {
+                return Err(crate::InputError(format!(
+                    "{}: a `{}` checkpoint, but --policy {name} needs a `{name}` one",
+                    path.display(),
+                    found.name()
+                ))
+                .into());
+            }
             Box::new(EpisodePlanner::with_config(a, label_of(name, &cfg), cfg))
         }
         PolicyArg::Ppo => {
@@ -306,18 +331,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         crate::binding::check_agent_plant(a, &inst.surrogate, args.allow_other_plant)?;
     }
     let mut p = planner(args.policy, args.agent.as_deref(), &args.search)?;
+    let provenance = super::Provenance::of(&args.data, &inst, args.agent.as_deref())?;
     let report = evaluate(p.as_mut(), &inst.surrogate, &pairs, stop)?;
-    if args.quiet {
-        print!("{}", report.table().lines().last().unwrap_or_default());
-        println!();
-    } else {
-        print!("{}", report.table());
-    }
-    if let Some(path) = &args.json {
-        let f =
-            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-        serde_json::to_writer_pretty(std::io::BufWriter::new(f), &report)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    Ok(())
+    super::emit_report(&report, args.quiet, args.json.as_deref(), &provenance)
 }

@@ -40,7 +40,7 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "sapo-rl")]
     pub method: MethodArg,
     /// Actuators per episode M (the cap with --mg-spec).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, short = 'M', value_name = "M", default_value_t = 10)]
     pub actuators: usize,
     /// End each episode as soon as the max gap is at or below this (paper 4.4).
     #[arg(long)]
@@ -353,7 +353,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // Bind the agent to the plant it was trained on (`crate::binding`).
     crate::binding::record_agent_plant(
         &args.out,
-        crate::quant::plant_fingerprint(&inst.surrogate)?,
+        crate::agent::plant_fingerprint(&inst.surrogate)?,
     )
     .with_context(|| format!("writing the plant fingerprint of {}", args.out.display()))?;
     if let Some(c) = &args.curves {
