@@ -1309,8 +1309,9 @@ impl<T: Real> LpSolver<T> {
     /// half-range of `e`'s bounds). By LP duality `f(S + e) >= f(S) - gains[e]`, and the
     /// largest gain ranks the candidates as column generation would. Unlike
     /// [`LpSolver::row_duals`] it leaves the solver untouched and costs `O(k^3 + k m)`, not a
-    /// pass over `n`: the multipliers come from a fresh solve of `B^T y = e_k` on the stack
-    /// (exact after a solve, `add` or [`LpSolver::restore`] alike), and only the `<= k + 1`
+    /// pass over `n`: the multipliers come from a fresh solve of `B^T lambda = -e_d` on the
+    /// stack with the certificate's elimination (exact after a solve, `add` or
+    /// [`LpSolver::restore`] alike), and only the `<= k + 1`
     /// active rows of `U` are read. Chosen actuators get a value too (about zero for a free
     /// one; the caller masks them). Returns `false`, with `gains` zeroed, when there is no
     /// solution or the working set is singular. `gains` has length `m`; extra entries are
@@ -1323,23 +1324,19 @@ impl<T: Real> LpSolver<T> {
             return false;
         }
         let kk = self.k + 1;
-        // A^T y = e_k, rows of A the normals of the working set (see `refactor`).
-        let mut at = [[T::ZERO; K_MAX]; K_MAX];
+        // B^T lambda = -e_d, rows of B the normals of the working set, as the certificate does.
+        let mut bt = [[T::ZERO; K_MAX + 1]; K_MAX];
         let mut nrm = [T::ZERO; K_MAX];
-        let mut scale = T::ZERO;
-        for (r, item) in self.work[..kk].iter().enumerate() {
+        for (a, item) in self.work[..kk].iter().enumerate() {
             self.normal(plant, *item, &mut nrm);
-            for c in 0..kk {
-                at[c][r] = nrm[c];
-                scale = scale.max(nrm[c].abs());
+            for r in 0..kk {
+                bt[r][a] = nrm[r];
             }
         }
-        let mut y = [T::ZERO; K_MAX];
-        y[self.k] = T::ONE;
-        let tiny = T::EPSILON * T::from_f64(64.0) * scale.max(T::ONE);
-        if !solve_dense(&mut at, &mut y, kk, tiny) {
+        bt[self.k][kk] = -T::ONE;
+        let Some(lam) = crate::cert::gauss_solve(&mut bt, kk) else {
             return false;
-        }
+        };
         let (n, m) = (self.n, plant.m().min(gains.len()));
         let u = plant.u();
         let two = T::ONE + T::ONE;
@@ -1347,9 +1344,9 @@ impl<T: Real> LpSolver<T> {
             let mut s = T::ZERO;
             for (a, item) in self.work[..kk].iter().enumerate() {
                 if let Active::Row { i, neg } = *item {
-                    // lambda_a = -y_a; sigma = -1 on the negative side.
-                    let v = y[a] * u[e * n + i as usize];
-                    s += if neg { v } else { -v };
+                    // sigma = -1 on the negative side.
+                    let v = lam[a] * u[e * n + i as usize];
+                    s += if neg { -v } else { v };
                 }
             }
             let (lo, hi) = plant.bounds(e);
@@ -1357,50 +1354,6 @@ impl<T: Real> LpSolver<T> {
         }
         true
     }
-}
-
-/// Solves `a x = b` in place (`kk x kk` used; `b` becomes `x`) by Gaussian elimination with
-/// partial pivoting; `false` if a pivot is not above `tiny`.
-fn solve_dense<T: Real>(
-    a: &mut [[T; K_MAX]; K_MAX],
-    b: &mut [T; K_MAX],
-    kk: usize,
-    tiny: T,
-) -> bool {
-    for col in 0..kk {
-        let mut p = col;
-        let mut pv = a[col][col].abs();
-        for r in col + 1..kk {
-            if a[r][col].abs() > pv {
-                pv = a[r][col].abs();
-                p = r;
-            }
-        }
-        if !(pv > tiny) {
-            return false;
-        }
-        a.swap(col, p);
-        b.swap(col, p);
-        for r in col + 1..kk {
-            let f = a[r][col] / a[col][col];
-            if f != T::ZERO {
-                for c in col..kk {
-                    let v = a[col][c];
-                    a[r][c] -= f * v;
-                }
-                let v = b[col];
-                b[r] -= f * v;
-            }
-        }
-    }
-    for col in (0..kk).rev() {
-        let mut s = b[col];
-        for c in col + 1..kk {
-            s -= a[col][c] * b[c];
-        }
-        b[col] = s / a[col][col];
-    }
-    true
 }
 
 /// A solved LP in compact form: the set in order, the scaled forces and the working set
