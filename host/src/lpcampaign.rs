@@ -524,8 +524,61 @@ pub enum Outcome {
         rel_err: f64,
         /// Certified gap relative to `max(mg, floor S)`.
         cert_gap: f64,
+        /// Max gap of the core's forces (f64 on the f64 instance).
+        mg: f64,
+        /// Smallest multiplier of the f64 certificate (`NaN` without one).
+        min_multiplier: f64,
     },
 }
+
+impl Outcome {
+    /// What failed, if anything: the solver error, or the first failed check.
+    pub fn failure(&self) -> Option<&'static str> {
+        match *self {
+            Outcome::Error(ErrKind::Singular) => Some("Singular"),
+            Outcome::Error(ErrKind::IterationLimit) => Some("IterationLimit"),
+            Outcome::Error(ErrKind::Other) => Some("other error"),
+            Outcome::Solved { wrong: true, .. } => Some("wrong"),
+            Outcome::Solved {
+                cert_fail: true, ..
+            } => Some("cert"),
+            Outcome::Solved {
+                native_cert_fail: true,
+                ..
+            } => Some("cert (own precision)"),
+            Outcome::Solved { .. } => None,
+        }
+    }
+}
+
+/// One failed check, kept so that it can be rerun ([`make_case`] with the family, seed and
+/// index).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Failure {
+    /// Family name.
+    pub family: String,
+    /// Configuration ([`CONFIGS`] name).
+    pub config: &'static str,
+    /// Instance index within the family.
+    pub index: u64,
+    /// What failed ([`Outcome::failure`]).
+    pub what: &'static str,
+    /// Set size.
+    pub k: usize,
+    /// The core's max gap (`NaN` on a solver error).
+    pub mg: f64,
+    /// clarabel's.
+    pub reference: f64,
+    /// The instance's scale `S`.
+    pub scale: f64,
+    /// Certified relative gap (`NaN` on a solver error).
+    pub cert_gap: f64,
+    /// Smallest multiplier of the f64 certificate (`NaN` without one).
+    pub min_multiplier: f64,
+}
+
+/// At most this many failures are kept in a [`Report`].
+pub const MAX_FAILURES: usize = 1000;
 
 /// Precision and start of a solve: f64/f32 x cold/warm.
 pub const CONFIGS: [(&str, bool, bool); 4] = [
@@ -675,6 +728,7 @@ fn check<T: Real>(
     };
     // In the solver's precision.
     let (native_fail, native_gap) = judge(certify(&lp, &plant, &psi).map(widen));
+    let mut min_multiplier = f64::NAN;
     // The same solution (forces and working set) certified in f64 on the f64 instance.
     let (cert_fail, cert_gap) = if f32_mode {
         let p64 = Plant::new(c.n, c.m, &c.u, &c.lo, &c.hi);
@@ -682,13 +736,22 @@ fn check<T: Real>(
             (Some(b), Ok(p64)) => {
                 let mut l64 = LpSolver::<f64>::new();
                 match l64.restore(&p64, &c.psi, &b.convert::<f64>()) {
-                    Ok(()) => judge(certify(&l64, &p64, &c.psi)),
+                    Ok(()) => {
+                        let ct = certify(&l64, &p64, &c.psi);
+                        if let Some(ct) = &ct {
+                            min_multiplier = ct.min_multiplier;
+                        }
+                        judge(ct)
+                    }
                     Err(_) => (true, f64::INFINITY),
                 }
             }
             _ => (true, f64::INFINITY),
         }
     } else {
+        if let Some(ct) = certify(&lp, &plant, &psi) {
+            min_multiplier = ct.min_multiplier.to_f64();
+        }
         (native_fail, native_gap)
     };
     Outcome::Solved {
@@ -697,7 +760,40 @@ fn check<T: Real>(
         native_cert_fail: native_fail,
         rel_err,
         cert_gap,
+        mg,
+        min_multiplier,
     }
+}
+
+/// One instance checked in every configuration.
+#[derive(Clone, Copy, Debug)]
+pub struct Checked {
+    /// The instance's scale `S`.
+    pub scale: f64,
+    /// clarabel's max gap.
+    pub reference: f64,
+    /// Per configuration, in [`CONFIGS`] order.
+    pub outcomes: [Outcome; 4],
+}
+
+/// Solves and checks `c` in every configuration ([`CONFIGS`]); `None` if clarabel fails on it.
+/// With [`make_case`] it reruns any instance of a report's `failures` on its own.
+pub fn check_case(c: &Case) -> Option<Checked> {
+    let (s, amax) = scales(c);
+    let reference = reference_mg(c, s).ok()?;
+    let mut outcomes = [Outcome::Error(ErrKind::Other); 4];
+    for (o, &(_, f32_mode, warm)) in outcomes.iter_mut().zip(CONFIGS.iter()) {
+        *o = if f32_mode {
+            check::<f32>(c, true, warm, s, amax, reference)
+        } else {
+            check::<f64>(c, false, warm, s, amax, reference)
+        };
+    }
+    Some(Checked {
+        scale: s,
+        reference,
+        outcomes,
+    })
 }
 
 /// One row of the family table: one family in one configuration.
@@ -738,6 +834,7 @@ impl Tally {
                 native_cert_fail,
                 rel_err,
                 cert_gap,
+                ..
             } => {
                 self.wrong += wrong as u64;
                 self.cert_fail += cert_fail as u64;
@@ -765,6 +862,8 @@ pub struct Report {
     pub reference_failures: Vec<(String, u64)>,
     /// Families skipped for want of the real data.
     pub skipped: Vec<String>,
+    /// The first [`MAX_FAILURES`] failed checks, in run order.
+    pub failures: Vec<Failure>,
 }
 
 impl Report {
@@ -827,6 +926,21 @@ impl Report {
         for f in &self.skipped {
             let _ = writeln!(s, "\n{f}: skipped (no data set)");
         }
+        if !self.failures.is_empty() {
+            let _ = writeln!(
+                s,
+                "\nfailures (family, config, instance index: what, k, mg / clarabel, scale, certified gap, min multiplier); the first {} of {} kept:",
+                self.failures.len().min(20),
+                self.failures.len()
+            );
+            for f in self.failures.iter().take(20) {
+                let _ = writeln!(
+                    s,
+                    "- {} | {} | {}: {}, k {}, {:.6e} / {:.6e}, S {:.3e}, gap {:.1e}, min mult {:.1e}",
+                    f.family, f.config, f.index, f.what, f.k, f.mg, f.reference, f.scale, f.cert_gap, f.min_multiplier
+                );
+            }
+        }
         s
     }
 }
@@ -866,18 +980,38 @@ pub fn run_families(
             let Some(c) = make_case(fam, seed, idx, real) else {
                 continue;
             };
-            let (s, amax) = scales(&c);
-            let Ok(reference) = reference_mg(&c, s) else {
+            let Some(checked) = check_case(&c) else {
                 ref_fail += 1;
                 continue;
             };
-            for (q, &(_, f32_mode, warm)) in CONFIGS.iter().enumerate() {
-                let o = if f32_mode {
-                    check::<f32>(&c, true, warm, s, amax, reference)
-                } else {
-                    check::<f64>(&c, false, warm, s, amax, reference)
-                };
+            let (s, reference) = (checked.scale, checked.reference);
+            for (q, &o) in checked.outcomes.iter().enumerate() {
                 row[q].add(o);
+                if let Some(what) = o.failure() {
+                    if rep.failures.len() < MAX_FAILURES {
+                        let (mg, cert_gap, min_multiplier) = match o {
+                            Outcome::Solved {
+                                mg,
+                                cert_gap,
+                                min_multiplier,
+                                ..
+                            } => (mg, cert_gap, min_multiplier),
+                            Outcome::Error(_) => (f64::NAN, f64::NAN, f64::NAN),
+                        };
+                        rep.failures.push(Failure {
+                            family: fam.name().to_string(),
+                            config: CONFIGS[q].0,
+                            index: idx,
+                            what,
+                            k: c.set.len(),
+                            mg,
+                            reference,
+                            scale: s,
+                            cert_gap,
+                            min_multiplier,
+                        });
+                    }
+                }
             }
         }
         if ref_fail > 0 {

@@ -99,3 +99,52 @@ fn seeded_campaign_has_no_failures_in_f64_and_at_most_two_per_configuration_in_f
         );
     }
 }
+
+/// The campaign's two wrong f32 answers before the LP snapped its point to the vertex of its
+/// working set (seed 1 of `sapo bench lp-campaign`): a real-data instance (k = 13, cold) whose
+/// f32 forces had drifted 0.9 % above the optimum from an optimal, well-conditioned working set,
+/// and a large-scale instance (k = 15, warm after a restore, 4.2e-4 above). Both must now be
+/// within the f32 tolerance of clarabel, with the certificate passing.
+#[test]
+fn f32_points_drifted_off_their_optimal_working_set_are_snapped_back() {
+    use sapo::lpcampaign::{check_case, make_case, Family, Outcome};
+    let real = real_data();
+    let mut cases = vec![(Family::ScaleBothLarge, 1746u64)];
+    if real.is_some() {
+        cases.push((Family::Real, 1382));
+    }
+    for (family, index) in cases {
+        let c = make_case(family, 1, index, real.as_ref()).unwrap();
+        let checked = check_case(&c).unwrap();
+        for (q, o) in checked.outcomes.iter().enumerate() {
+            let Outcome::Solved {
+                wrong,
+                cert_fail,
+                mg,
+                ..
+            } = *o
+            else {
+                panic!("{} {index} {}: {o:?}", family.name(), CONFIGS[q].0);
+            };
+            let rel = (mg - checked.reference) / checked.reference;
+            eprintln!(
+                "{} {index} {}: mg {mg:.9e}, clarabel {:.9e}, rel {rel:.1e}",
+                family.name(),
+                CONFIGS[q].0,
+                checked.reference
+            );
+            assert!(
+                !wrong && !cert_fail,
+                "{} {index} {}: {o:?}",
+                family.name(),
+                CONFIGS[q].0
+            );
+            assert!(
+                rel < 2e-4,
+                "{} {index} {}: rel {rel}",
+                family.name(),
+                CONFIGS[q].0
+            );
+        }
+    }
+}

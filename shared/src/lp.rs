@@ -382,8 +382,7 @@ impl<T: Real> LpSolver<T> {
         let two = T::ONE + T::ONE;
         self.lo[j] = lo;
         self.hi[j] = hi;
-        let col = plant.column(self.set[j] as usize);
-        let reach = (hi - lo) / two * col.iter().fold(T::ZERO, |a, &v| a.max(v.abs()));
+        let reach = (hi - lo) / two * plant.column_inf(self.set[j] as usize);
         if j == 0 {
             self.col_s = reach;
         } else {
@@ -1181,15 +1180,21 @@ impl<T: Real> LpSolver<T> {
     /// reported point with a fresh working set (a restart, as after a breakdown).
     fn finish_checked(&mut self, plant: &Plant<T>, psi: &[T]) -> Result<(), LpError> {
         self.finish(plant, psi);
+        // Slack of the loosest working-set row at the reported point (caller units; NaN-safe:
+        // a NaN slack counts as drifted).
+        let slack = self.max_row_slack();
+        let scale = self.psi_inf.max(self.col_s);
+        let f64_like = T::EPSILON < T::from_f64(1e-10);
+        let snap_rel = if f64_like {
+            T::from_f64(1e-11)
+        } else {
+            T::from_f64(16.0) * T::EPSILON
+        };
+        if !(slack <= snap_rel * scale) {
+            self.snap_to_vertex(plant, psi);
+        }
         let lim = T::from_f64(1e-4) / self.inv_sigma;
-        let drifted = self.work[..=self.k].iter().any(|item| match *item {
-            Active::Row { i, neg } => {
-                let ri = self.r[i as usize];
-                let s = if neg { -ri } else { ri };
-                !(self.d - s <= lim)
-            }
-            _ => false,
-        });
+        let drifted = !(self.max_row_slack() <= lim);
         if !drifted {
             return Ok(());
         }
@@ -1202,6 +1207,77 @@ impl<T: Real> LpSolver<T> {
         r?;
         self.finish(plant, psi);
         Ok(())
+    }
+
+    /// `max (d - sigma_i r_i)` over the working set's rows after [`Self::finish`] (caller
+    /// units): how far the point has drifted from the vertex its working set describes (0 at
+    /// the vertex; `NaN` propagates as "drifted" in the callers' `!(x <= lim)` tests).
+    fn max_row_slack(&self) -> T {
+        let mut worst = T::ZERO;
+        for item in &self.work[..=self.k] {
+            if let Active::Row { i, neg } = *item {
+                let ri = self.r[i as usize];
+                let s = self.d - if neg { -ri } else { ri };
+                if !(s <= worst) {
+                    worst = s;
+                }
+            }
+        }
+        worst
+    }
+
+    /// Moves the point to the vertex of its working set, `z = B^-1 b` on a fresh factorisation,
+    /// if that lowers the max gap (else the point stays). The incremental updates of `x` drift
+    /// off the vertex when many pivots run between refactorisations in f32, and at an optimal
+    /// working set the drift is lost gap (measured: 0.9 % on a real-data instance of the
+    /// campaign); the vertex is the optimum the multipliers certify. Costs a refactorisation
+    /// and a residual, only when the drift exceeds the round-off of evaluating `r` (see
+    /// [`Self::finish_checked`]).
+    fn snap_to_vertex(&mut self, plant: &Plant<T>, psi: &[T]) {
+        let k = self.k;
+        let kk = k + 1;
+        if !self.refactor(plant) {
+            return;
+        }
+        // Right-hand sides of the working set's equations in the internal units:
+        // row `s (psi'_i + sum_j a_ij x_j) = d` with `psi' = psi + U c`, bound `+-x_j = 1`,
+        // free item `x_j = x_j`.
+        let mut rhs = [T::ZERO; K_MAX];
+        let u = plant.u();
+        let n = self.n;
+        for (a, item) in self.work[..kk].iter().enumerate() {
+            rhs[a] = match *item {
+                Active::Row { i, neg } => {
+                    let i = i as usize;
+                    let mut v = psi[i];
+                    for j in 0..k {
+                        v += self.cj(j) * u[self.set[j] as usize * n + i];
+                    }
+                    let v = v * self.inv_sigma;
+                    if neg {
+                        v
+                    } else {
+                        -v
+                    }
+                }
+                Active::Upper(_) | Active::Lower(_) => T::ONE,
+                Active::Free(j) => self.x[j as usize],
+            };
+        }
+        let saved_x = self.x;
+        let saved_d = self.d;
+        for j in 0..k {
+            let mut z = T::ZERO;
+            for (a, &b) in rhs[..kk].iter().enumerate() {
+                z += self.binv[j][a] * b;
+            }
+            self.x[j] = z.max(-T::ONE).min(T::ONE);
+        }
+        self.finish(plant, psi);
+        if !(self.d < saved_d) {
+            self.x = saved_x;
+            self.finish(plant, psi);
+        }
     }
 
     /// Recomputes the residual from the final forces (no drift from the incremental updates)

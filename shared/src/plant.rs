@@ -52,6 +52,8 @@ pub struct Plant<'a, T: Real> {
     u: &'a [T],
     lo: [T; M_MAX],
     hi: [T; M_MAX],
+    /// `max_i |U_ij|` per column (the LP's scale and reach without a pass over `n`).
+    col_inf: [T; M_MAX],
 }
 
 impl<'a, T: Real> Plant<'a, T> {
@@ -79,8 +81,14 @@ impl<'a, T: Real> Plant<'a, T> {
         if hi.len() != m {
             return Err(PlantError::Length("upper bounds", m, hi.len()));
         }
-        if let Some(i) = u.iter().position(|v| !v.is_finite()) {
-            return Err(PlantError::NonFinite("U", i));
+        let mut col_inf = [T::ZERO; M_MAX];
+        for (j, c) in col_inf.iter_mut().enumerate().take(m) {
+            for (i, &v) in u[j * n..(j + 1) * n].iter().enumerate() {
+                if !v.is_finite() {
+                    return Err(PlantError::NonFinite("U", j * n + i));
+                }
+                *c = c.max(v.abs());
+            }
         }
         let mut l = [T::ZERO; M_MAX];
         let mut h = [T::ZERO; M_MAX];
@@ -98,6 +106,7 @@ impl<'a, T: Real> Plant<'a, T> {
             u,
             lo: l,
             hi: h,
+            col_inf,
         })
     }
 
@@ -123,6 +132,13 @@ impl<'a, T: Real> Plant<'a, T> {
     #[inline]
     pub fn u(&self) -> &'a [T] {
         self.u
+    }
+
+    /// `max_i |U_ij|`: the largest entry of column `j` in absolute value (computed once, in
+    /// [`Plant::new`]).
+    #[inline]
+    pub fn column_inf(&self, j: usize) -> T {
+        self.col_inf[j]
     }
 
     /// `(lo, hi)` of actuator `j`.

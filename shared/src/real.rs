@@ -113,9 +113,11 @@ impl Real for f64 {
     fn to_f32(self) -> f32 {
         self as f32
     }
-    #[inline]
+    #[inline(always)]
     fn abs(self) -> Self {
-        libm::fabs(self)
+        // The sign bit cleared: what `fabs` does, without the call `libm::fabs` compiles to
+        // when it is not inlined across crates.
+        f64::from_bits(self.to_bits() & !(1 << 63))
     }
     #[inline]
     fn sqrt(self) -> Self {
@@ -147,9 +149,11 @@ impl Real for f32 {
     fn to_f32(self) -> f32 {
         self
     }
-    #[inline]
+    #[inline(always)]
     fn abs(self) -> Self {
-        libm::fabsf(self)
+        // The sign bit cleared: what `fabsf` does, without the call `libm::fabsf` compiled to
+        // in the LP's loops on the Cortex-M4F (one per element of the pivot's `|w|` scan).
+        f32::from_bits(self.to_bits() & !(1 << 31))
     }
     #[inline]
     fn sqrt(self) -> Self {
