@@ -27,7 +27,14 @@
 //!   `1e-12 S` (f64) or `1e-5 S` (f32). For an f32 solve the certificate is computed in f64 on
 //!   the f64 instance for the f32 solution (its working set and forces, through
 //!   [`sapo_core::lp::LpBasis::convert`] and `restore`): it proves the forces the controller
-//!   would command near-optimal; the table also counts the certificate computed in f32 on the
+//!   would command near-optimal. Where the f32 working set is not an optimal basis at f64
+//!   precision (a degenerate vertex: many tied rows, the working set's conditioning beyond
+//!   `1 / eps_f32`, so f32 cannot tell its multipliers' signs) although the forces are optimal,
+//!   the **point certificate** takes over: the Lagrangian bound of any nonnegative row weights
+//!   is a lower bound on the optimum (weak duality), so the multipliers of an f64 solve started
+//!   at the f32 forces bound it, and the f32 forces pass when their max gap is within
+//!   `rel mg + abs S` of that bound; the table counts these ("of which f32 basis only").
+//!   The table also counts the certificate computed in f32 on the
 //!   f32 instance ("own precision"), whose elimination in f32 on an ill-conditioned working set
 //!   can fail where the solution is good.
 //! - **Solver error:** any `Err` of `solve`, `add` or `restore`, counted by kind. Every family
@@ -516,8 +523,13 @@ pub enum Outcome {
     Solved {
         /// Above clarabel beyond tolerance, or out of bounds.
         wrong: bool,
-        /// The certificate (in f64 on the f64 instance) is missing or fails.
+        /// The certificate (in f64 on the f64 instance) is missing or fails: for an f32 solve,
+        /// neither the f32 working set's multipliers nor those of an f64 re-solve started at
+        /// the f32 forces bound the optimum to within the tolerance of the f32 forces' max gap.
         cert_fail: bool,
+        /// The f32 working set's own certificate (in f64) fails: the working set is not an
+        /// optimal basis at f64 precision, whatever the forces (always `cert_fail` for f64).
+        basis_cert_fail: bool,
         /// The certificate in the solver's own precision is missing or fails.
         native_cert_fail: bool,
         /// `|mg - ref| / max(ref, floor S)`.
@@ -542,6 +554,10 @@ impl Outcome {
             Outcome::Solved {
                 cert_fail: true, ..
             } => Some("cert"),
+            Outcome::Solved {
+                basis_cert_fail: true,
+                ..
+            } => Some("cert (f32 basis)"),
             Outcome::Solved {
                 native_cert_fail: true,
                 ..
@@ -730,33 +746,64 @@ fn check<T: Real>(
     let (native_fail, native_gap) = judge(certify(&lp, &plant, &psi).map(widen));
     let mut min_multiplier = f64::NAN;
     // The same solution (forces and working set) certified in f64 on the f64 instance.
-    let (cert_fail, cert_gap) = if f32_mode {
-        let p64 = Plant::new(c.n, c.m, &c.u, &c.lo, &c.hi);
-        match (lp.basis(), p64) {
-            (Some(b), Ok(p64)) => {
+    let (cert_fail, basis_cert_fail, cert_gap) = if f32_mode {
+        let Ok(p64) = Plant::new(c.n, c.m, &c.u, &c.lo, &c.hi) else {
+            return Outcome::Error(ErrKind::Other);
+        };
+        let basis = lp.basis().and_then(|b| {
+            let mut l64 = LpSolver::<f64>::new();
+            l64.restore(&p64, &c.psi, &b.convert::<f64>()).ok()?;
+            certify(&l64, &p64, &c.psi)
+        });
+        if let Some(ct) = &basis {
+            min_multiplier = ct.min_multiplier;
+        }
+        let (basis_fail, basis_gap) = judge(basis);
+        if basis_fail {
+            // The point certificate: the Lagrangian bound of any nonnegative row weights is a
+            // lower bound on the optimum (weak duality; `certify` clips the multipliers at
+            // zero), so the multipliers of an f64 solve started at the f32 forces bound it as
+            // well as the f32 working set's would. The f32 forces are certified when their max
+            // gap (f64, on the f64 instance) is within the tolerance of that bound.
+            // A cold f64 solve is the fallback when the warm one's working set proves less.
+            let forces: Vec<f64> = (0..lp.set().len()).map(|j| lp.force(j).to_f64()).collect();
+            let passes = |bound: f64| {
+                let gap = (mg - bound).max(0.0);
+                (
+                    !out_of_bounds && gap <= tol.cert_rel * mg + tol.cert_abs * s,
+                    gap,
+                )
+            };
+            let f64_bound = |warm: bool| {
                 let mut l64 = LpSolver::<f64>::new();
-                match l64.restore(&p64, &c.psi, &b.convert::<f64>()) {
-                    Ok(()) => {
-                        let ct = certify(&l64, &p64, &c.psi);
-                        if let Some(ct) = &ct {
-                            min_multiplier = ct.min_multiplier;
-                        }
-                        judge(ct)
-                    }
-                    Err(_) => (true, f64::INFINITY),
-                }
+                let r = if warm {
+                    l64.solve_from(&p64, &c.psi, &c.set, &forces)
+                } else {
+                    l64.solve(&p64, &c.psi, &c.set)
+                };
+                r.ok()
+                    .and_then(|()| certify(&l64, &p64, &c.psi))
+                    .map_or(0.0, |ct| ct.dual_bound)
+            };
+            let mut bound = basis.map_or(0.0, |ct| ct.dual_bound).max(f64_bound(true));
+            if !passes(bound).0 {
+                bound = bound.max(f64_bound(false));
             }
-            _ => (true, f64::INFINITY),
+            let (ok, gap) = passes(bound);
+            (!ok, true, gap / mg.max(floor))
+        } else {
+            (false, false, basis_gap)
         }
     } else {
         if let Some(ct) = certify(&lp, &plant, &psi) {
             min_multiplier = ct.min_multiplier.to_f64();
         }
-        (native_fail, native_gap)
+        (native_fail, native_fail, native_gap)
     };
     Outcome::Solved {
         wrong,
         cert_fail,
+        basis_cert_fail,
         native_cert_fail: native_fail,
         rel_err,
         cert_gap,
@@ -812,6 +859,9 @@ pub struct Tally {
     /// Certificate failures (missing or failing), the certificate computed in f64 on the f64
     /// instance for the solver's forces and working set.
     pub cert_fail: u64,
+    /// f32 solves whose working set alone does not certify (in f64) but whose forces the point
+    /// certificate does (see [`Outcome::Solved`]); 0 for f64.
+    pub basis_only_fail: u64,
     /// Certificate failures with the certificate computed in the solver's precision (the same
     /// as `cert_fail` for f64; for f32 the f32 certificate of the f32 instance).
     pub native_cert_fail: u64,
@@ -831,6 +881,7 @@ impl Tally {
             Outcome::Solved {
                 wrong,
                 cert_fail,
+                basis_cert_fail,
                 native_cert_fail,
                 rel_err,
                 cert_gap,
@@ -838,6 +889,7 @@ impl Tally {
             } => {
                 self.wrong += wrong as u64;
                 self.cert_fail += cert_fail as u64;
+                self.basis_only_fail += (basis_cert_fail && !cert_fail) as u64;
                 self.native_cert_fail += native_cert_fail as u64;
                 self.max_rel_err = self.max_rel_err.max(rel_err);
                 self.max_cert_gap = self.max_cert_gap.max(cert_gap);
@@ -878,6 +930,7 @@ impl Report {
                 a.iteration_limit += b.iteration_limit;
                 a.other += b.other;
                 a.cert_fail += b.cert_fail;
+                a.basis_only_fail += b.basis_only_fail;
                 a.native_cert_fail += b.native_cert_fail;
                 a.max_rel_err = a.max_rel_err.max(b.max_rel_err);
                 a.max_cert_gap = a.max_cert_gap.max(b.max_cert_gap);
@@ -891,19 +944,23 @@ impl Report {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "| family | config | instances | wrong | Singular | IterationLimit | other err | cert fail | cert fail (own precision) | max rel err vs clarabel | max cert gap |"
+            "| family | config | instances | wrong | Singular | IterationLimit | other err | cert fail | of which f32 basis only | cert fail (own precision) | max rel err vs clarabel | max cert gap |"
         );
-        let _ = writeln!(s, "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+        let _ = writeln!(
+            s,
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        );
         let line = |s: &mut String, name: &str, cfg: &str, t: &Tally| {
             let _ = writeln!(
                 s,
-                "| {name} | {cfg} | {} | {} | {} | {} | {} | {} | {} | {:.1e} | {:.1e} |",
+                "| {name} | {cfg} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1e} | {:.1e} |",
                 t.instances,
                 t.wrong,
                 t.singular,
                 t.iteration_limit,
                 t.other,
                 t.cert_fail,
+                t.basis_only_fail,
                 t.native_cert_fail,
                 t.max_rel_err,
                 t.max_cert_gap
@@ -945,25 +1002,30 @@ impl Report {
     }
 }
 
-/// Runs `per_family` instances of every family (`real` enables the real-data families),
-/// calling `progress` after each instance.
+/// Runs `per_family` instances of every family (`real` enables the real-data families) on
+/// every core, calling `progress` after each instance.
 pub fn run_campaign(
     per_family: u64,
     seed: u64,
     real: Option<&RealData>,
-    progress: impl FnMut(),
+    progress: impl Fn() + Sync,
 ) -> Report {
-    run_families(&Family::ALL, per_family, seed, real, progress)
+    let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
+    run_families(&Family::ALL, per_family, seed, real, jobs, progress)
 }
 
-/// [`run_campaign`] on the given families only.
+/// [`run_campaign`] on the given families only, on `jobs` threads (at least 1). Each thread
+/// takes every `jobs`-th instance; the report is merged in instance order, so it is the same
+/// for any `jobs`.
 pub fn run_families(
     families: &[Family],
     per_family: u64,
     seed: u64,
     real: Option<&RealData>,
-    mut progress: impl FnMut(),
+    jobs: usize,
+    progress: impl Fn() + Sync,
 ) -> Report {
+    let jobs = jobs.max(1) as u64;
     let mut rep = Report {
         seed,
         ..Default::default()
@@ -975,12 +1037,41 @@ pub fn run_families(
         }
         let mut row: [Tally; 4] = Default::default();
         let mut ref_fail = 0u64;
-        for idx in 0..per_family {
+        // Per instance: `None` when the family has no instance at that index, else the set
+        // size and the checked outcomes (`None` when clarabel failed).
+        type Slot = Option<(usize, Option<Checked>)>;
+        let run_one = |idx: u64| -> Slot {
             progress();
-            let Some(c) = make_case(fam, seed, idx, real) else {
+            let c = make_case(fam, seed, idx, real)?;
+            Some((c.set.len(), check_case(&c)))
+        };
+        let mut slots: Vec<Slot> = vec![None; per_family as usize];
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..jobs)
+                .map(|t| {
+                    let run_one = &run_one;
+                    scope.spawn(move || {
+                        (t..per_family)
+                            .step_by(jobs as usize)
+                            .map(|idx| (idx, run_one(idx)))
+                            .collect::<Vec<_>>()
+                    })
+                })
+                .collect();
+            for h in handles {
+                // A worker that panicked is a bug in the core or the reference: re-raise it.
+                let part = h.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
+                for (idx, slot) in part {
+                    slots[idx as usize] = slot;
+                }
+            }
+        });
+        for (idx, slot) in slots.into_iter().enumerate() {
+            let idx = idx as u64;
+            let Some((k, checked)) = slot else {
                 continue;
             };
-            let Some(checked) = check_case(&c) else {
+            let Some(checked) = checked else {
                 ref_fail += 1;
                 continue;
             };
@@ -1003,7 +1094,7 @@ pub fn run_families(
                             config: CONFIGS[q].0,
                             index: idx,
                             what,
-                            k: c.set.len(),
+                            k,
                             mg,
                             reference,
                             scale: s,

@@ -461,13 +461,48 @@ impl<T: Real> LpSolver<T> {
                     self.x = saved;
                     self.recompute_residual(plant, psi);
                 }
+                let from = self.x;
                 self.start(plant)?;
-                let r = self.iterate(plant, psi, 3);
+                let r = match self.iterate(plant, psi, 3) {
+                    Err(LpError::Singular | LpError::IterationLimit) => {
+                        let second = self.pivots;
+                        self.x = from;
+                        let r = self.perturbed_iterate(plant, psi);
+                        self.pivots = self.pivots.saturating_add(second);
+                        r
+                    }
+                    r => r,
+                };
                 self.pivots = self.pivots.saturating_add(first);
                 r
             }
             r => r,
         }
+    }
+
+    /// The last resort of [`Self::iterate_or_restart`]: iterates on `psi` perturbed by distinct
+    /// offsets of at most `32 eps S` (a fixed hash of the row index), from the forces in `x`.
+    /// A vertex where many rows tie (equal `|psi_i|`, so many rows reach the max gap at once)
+    /// is degenerate, and where the working set's conditioning is beyond `1 / eps` the
+    /// multipliers' signs are round-off and the walk can cycle whatever the pivot rule; the
+    /// perturbation separates the tied rows, so the vertex is simple (the classic cure of
+    /// degeneracy, as the bound shifting of simplex codes). An optimal working set of the
+    /// perturbed problem is one of the original for a small enough perturbation; the caller's
+    /// [`Self::finish_checked`] evaluates the forces on the original `psi` and snaps them to
+    /// that working set's vertex. Measured on the campaign's tied-`|psi|` family in f32: 10 of
+    /// 33,338 cold solves reached here, all solved; on the real data it is never reached.
+    fn perturbed_iterate(&mut self, plant: &Plant<T>, psi: &[T]) -> Result<(), LpError> {
+        let n = self.n;
+        let mut shifted = [T::ZERO; N_MAX];
+        let eta = T::from_f64(64.0) * T::EPSILON * self.psi_inf.max(self.col_s);
+        for (i, (p, &v)) in shifted[..n].iter_mut().zip(psi).enumerate() {
+            // Knuth's multiplicative hash: 24 well-mixed bits, centred on zero.
+            let h = (i as u32).wrapping_mul(0x9E37_79B9) >> 8;
+            *p = v + eta * (T::from_f64(h as f64 / 16_777_216.0) - T::from_f64(0.5));
+        }
+        self.recompute_residual(plant, &shifted[..n]);
+        self.start(plant)?;
+        self.iterate(plant, &shifted[..n], 3)
     }
 
     /// Moves the start to the least-squares forces `argmin |psi + A x|_2`, clamped to the box.

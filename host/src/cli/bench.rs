@@ -50,6 +50,9 @@ pub struct CampaignArgs {
     /// Run only these families (their names in the table, e.g. "tied |psi|"; repeatable).
     #[arg(long, value_name = "NAME")]
     family: Vec<String>,
+    /// Worker threads (default: every core); the table is the same for any count.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=256))]
+    jobs: Option<u32>,
 }
 
 /// Options of `sapo bench lp`.
@@ -329,7 +332,11 @@ fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
     let per = a.instances / fams;
     let bar = indicatif::ProgressBar::new(per * fams);
     let t = Instant::now();
-    let rep = run_families(&chosen, per, a.seed, real.as_ref(), || bar.inc(1));
+    let jobs = a.jobs.map_or_else(
+        || std::thread::available_parallelism().map_or(1, |n| n.get()),
+        |j| j as usize,
+    );
+    let rep = run_families(&chosen, per, a.seed, real.as_ref(), jobs, || bar.inc(1));
     bar.finish_and_clear();
     println!(
         "LP campaign: seed {}, {} instances per family x {} families, each f64/f32 x cold/warm ({:.0} s)",
