@@ -1,7 +1,8 @@
 //! An independent optimality certificate for a solution of the max-gap LP.
 //!
 //! Given the solver's final working set, the multipliers are recomputed from scratch (Gaussian
-//! elimination on `B^T lambda = -e_d`, not the solver's running inverse) and checked:
+//! elimination on `B^T lambda = -e_d` by [`crate::linalg::gauss_solve`], not the solver's
+//! running inverse) and checked:
 //!
 //! - **dual feasibility:** multipliers of real constraints `>= -tol`, free items `~ 0`;
 //! - **complementary slackness:** every working-set constraint is tight at the reported point;
@@ -13,6 +14,7 @@
 //!
 //! Tests run this on every solve; the host can run it in production at `O(nk)` cost.
 
+use crate::linalg;
 use crate::lp::{Active, LpSolver};
 use crate::plant::Plant;
 use crate::real::Real;
@@ -84,7 +86,7 @@ pub fn certify<T: Real>(lp: &LpSolver<T>, plant: &Plant<T>, psi: &[T]) -> Option
     }
     // Solve B^T lambda = -e_d.
     let work = lp.working_set();
-    let mut bt = [[T::ZERO; K_MAX + 1]; K_MAX];
+    let mut bt: linalg::Augmented<T> = [[T::ZERO; K_MAX + 1]; K_MAX];
     let mut nrm = [T::ZERO; K_MAX];
     for (a, item) in work.iter().enumerate() {
         lp.normal(plant, *item, &mut nrm);
@@ -93,7 +95,7 @@ pub fn certify<T: Real>(lp: &LpSolver<T>, plant: &Plant<T>, psi: &[T]) -> Option
         }
     }
     bt[k][kk] = -T::ONE;
-    let lam = gauss_solve(&mut bt, kk)?;
+    let lam = linalg::gauss_solve(&mut bt, kk)?;
     let mut min_multiplier = T::ZERO;
     let mut max_free = T::ZERO;
     let mut max_active_slack = T::ZERO;
@@ -149,42 +151,4 @@ pub fn certify<T: Real>(lp: &LpSolver<T>, plant: &Plant<T>, psi: &[T]) -> Option
         max_active_slack,
         max_violation,
     })
-}
-
-/// Solves the `kk x kk` system held in `a` (augmented with the right-hand side in column `kk`)
-/// by Gaussian elimination with partial pivoting.
-pub(crate) fn gauss_solve<T: Real>(
-    a: &mut [[T; K_MAX + 1]; K_MAX],
-    kk: usize,
-) -> Option<[T; K_MAX]> {
-    for col in 0..kk {
-        let mut p = col;
-        for r in col + 1..kk {
-            if a[r][col].abs() > a[p][col].abs() {
-                p = r;
-            }
-        }
-        if !(a[p][col].abs() > T::EPSILON) {
-            return None;
-        }
-        a.swap(col, p);
-        for r in col + 1..kk {
-            let f = a[r][col] / a[col][col];
-            if f != T::ZERO {
-                for c in col..=kk {
-                    let v = a[col][c];
-                    a[r][c] -= f * v;
-                }
-            }
-        }
-    }
-    let mut x = [T::ZERO; K_MAX];
-    for r in (0..kk).rev() {
-        let mut s = a[r][kk];
-        for c in r + 1..kk {
-            s -= a[r][c] * x[c];
-        }
-        x[r] = s / a[r][r];
-    }
-    Some(x)
 }

@@ -8,6 +8,8 @@
 //! - [`lp`]: the max-gap force LP (eq. 6 of the SAPO-RL paper), an exact bounded primal
 //!   active-set method on the `k + 1 <= 19` variables, warm-started as actuators are added.
 //! - [`cert`]: an optimality certificate (dual feasibility, complementary slackness, gap).
+//! - [`linalg`]: the dense kernels the LP, the certificate and the state share (dot product,
+//!   Gaussian elimination, Gauss-Jordan inverse, product-form update).
 //! - [`state`]: the MDP state of SAPO-RL (U and psi projected off span(U_S), normalised).
 //! - [`policy`]: greedy (eq. 7), fixed orders, uniform/all layouts; the [`policy::Policy`] trait.
 //! - [`episode`]: one placement episode (to M actuators or an MG spec, optional top-K LP check).
@@ -29,6 +31,7 @@ pub mod controller;
 pub mod crc;
 pub mod episode;
 pub mod frame;
+pub mod linalg;
 pub mod lp;
 pub mod msg;
 pub mod planner;

@@ -16,7 +16,8 @@
 //!   or a *free* item that pins a variable at its current value (not a real constraint: its
 //!   multiplier must be zero at the optimum, either sign may leave). The `(k+1) x (k+1)` matrix `B`
 //!   of their normals is kept as an explicit inverse, updated by a rank-one (product form) update
-//!   per pivot and refactored (Gauss-Jordan, partial pivoting) every `k + 1` pivots.
+//!   per pivot and refactored (Gauss-Jordan, partial pivoting) every `k + 1` pivots; both dense
+//!   kernels are in [`crate::linalg`].
 //! - **Pivot:** multipliers `lambda = -B^-T e_d` (the `d` row of `B^-1`); the item with the most
 //!   negative multiplier (free items: `-|lambda|`) leaves; the direction is the matching column of
 //!   `B^-1`; `w = A p_x` is the only `O(nk)` step; a two-pass Harris ratio test over both signs of
@@ -54,6 +55,7 @@
 //! (greedy tries every candidate from the same `S`). It is `~ (n + (k+1)^2) x size_of::<T>()`
 //! bytes, all inline: no heap.
 
+use crate::linalg::{self, NoPivot};
 use crate::plant::{Plant, PlantError};
 use crate::real::Real;
 use crate::{K_MAX, M_MAX, N_MAX};
@@ -253,7 +255,7 @@ pub struct LpSolver<T: Real> {
     row_flags: [u8; N_MAX],
     work: [Active; K_MAX],
     /// `B^-1`, row-major, `(k+1) x (k+1)` used.
-    binv: [[T; K_MAX]; K_MAX],
+    binv: linalg::Mat<T>,
     pivots: u32,
     /// Set by a repair that could not supply the missing pivot.
     repair_failed: bool,
@@ -477,19 +479,19 @@ impl<T: Real> LpSolver<T> {
     fn least_squares_start(&mut self, plant: &Plant<T>, psi: &[T]) {
         let k = self.k;
         let n = self.n;
-        let mut g = [[T::ZERO; K_MAX + 1]; K_MAX];
+        let mut g: linalg::Augmented<T> = [[T::ZERO; K_MAX + 1]; K_MAX];
         for a in 0..k {
             let ca = plant.column(self.set[a] as usize);
             for b in a..k {
                 let cb = plant.column(self.set[b] as usize);
-                let v = crate::state::dot(ca, cb) * self.hsj(a) * self.hsj(b);
+                let v = linalg::dot(ca, cb) * self.hsj(a) * self.hsj(b);
                 g[a][b] = v;
                 g[b][a] = v;
             }
             // Right-hand side: -A^T r(x = 0), r at the current start.
-            g[a][k] = -crate::state::dot(ca, &self.r[..n]) * self.hsj(a);
+            g[a][k] = -linalg::dot(ca, &self.r[..n]) * self.hsj(a);
         }
-        let Some(dx) = crate::cert::gauss_solve(&mut g, k) else {
+        let Some(dx) = linalg::gauss_solve(&mut g, k) else {
             return;
         };
         if dx[..k].iter().any(|v| !v.is_finite()) {
@@ -755,45 +757,12 @@ impl<T: Real> LpSolver<T> {
             row[i] = T::ONE;
         }
         let tiny = T::EPSILON * T::from_f64(64.0) * scale.max(T::ONE);
-        // `orig[pos]`: the working-set item whose normal is at row `pos` (rows are swapped).
-        let mut orig = [0usize; K_MAX];
-        for (i, o) in orig.iter_mut().enumerate().take(kk) {
-            *o = i;
-        }
-        for col in 0..kk {
-            let mut p = col;
-            let mut pv = a[col][col].abs();
-            for r in col + 1..kk {
-                if a[r][col].abs() > pv {
-                    pv = a[r][col].abs();
-                    p = r;
-                }
+        if let Err(NoPivot { col, row }) = linalg::gauss_jordan_inverse(&mut a, &mut inv, kk, tiny)
+        {
+            if repair && !self.repair_item(row, col) {
+                self.repair_failed = true;
             }
-            if !(pv > tiny) {
-                if repair && !self.repair_item(orig[p], col) {
-                    self.repair_failed = true;
-                }
-                return false;
-            }
-            a.swap(col, p);
-            inv.swap(col, p);
-            orig.swap(col, p);
-            let piv = a[col][col];
-            for c in 0..kk {
-                a[col][c] = a[col][c] / piv;
-                inv[col][c] = inv[col][c] / piv;
-            }
-            for r in 0..kk {
-                if r != col {
-                    let f = a[r][col];
-                    if f != T::ZERO {
-                        for c in 0..kk {
-                            a[r][c] -= f * a[col][c];
-                            inv[r][c] -= f * inv[col][c];
-                        }
-                    }
-                }
-            }
+            return false;
         }
         // `inv` is A^-1 where row `row` of A is the normal of work[row]; we need B^-1 with the
         // same convention (B's rows are the normals), so `binv = inv` directly: B^-1 e_a is
@@ -1082,14 +1051,7 @@ impl<T: Real> LpSolver<T> {
             } else {
                 // Product-form update: alpha = n_q . col_leave.
                 self.normal(plant, item, &mut nq);
-                let mut row = [T::ZERO; K_MAX]; // n_q^T B^-1
-                for c in 0..kk {
-                    let mut s = T::ZERO;
-                    for r in 0..kk {
-                        s += nq[r] * self.binv[r][c];
-                    }
-                    row[c] = s;
-                }
+                let row = linalg::row_times(&nq, &self.binv, kk); // n_q^T B^-1
                 let alpha = row[leave];
                 if !(alpha.abs() > piv_tol * T::from_f64(1e-3)) {
                     if !self.refactor(plant) {
@@ -1107,20 +1069,7 @@ impl<T: Real> LpSolver<T> {
                     since_refactor = 0;
                     continue;
                 }
-                for r in 0..kk {
-                    self.binv[r][leave] = self.binv[r][leave] / alpha;
-                }
-                for c in 0..kk {
-                    if c != leave {
-                        let f = row[c];
-                        if f != T::ZERO {
-                            for r in 0..kk {
-                                let v = self.binv[r][leave];
-                                self.binv[r][c] -= f * v;
-                            }
-                        }
-                    }
-                }
+                linalg::product_form_update(&mut self.binv, &row, leave, alpha, kk);
             }
         }
     }
@@ -1267,10 +1216,7 @@ impl<T: Real> LpSolver<T> {
         let saved_x = self.x;
         let saved_d = self.d;
         for j in 0..k {
-            let mut z = T::ZERO;
-            for (a, &b) in rhs[..kk].iter().enumerate() {
-                z += self.binv[j][a] * b;
-            }
+            let z = linalg::row_dot(&self.binv, j, &rhs[..kk]);
             self.x[j] = z.max(-T::ONE).min(T::ONE);
         }
         self.finish(plant, psi);
@@ -1386,9 +1332,9 @@ impl<T: Real> LpSolver<T> {
     /// largest gain ranks the candidates as column generation would. Unlike
     /// [`LpSolver::row_duals`] it leaves the solver untouched and costs `O(k^3 + k m)`, not a
     /// pass over `n`: the multipliers come from a fresh solve of `B^T lambda = -e_d` on the
-    /// stack with the certificate's elimination (exact after a solve, `add` or
-    /// [`LpSolver::restore`] alike), and only the `<= k + 1`
-    /// active rows of `U` are read. Chosen actuators get a value too (about zero for a free
+    /// stack by [`linalg::gauss_solve`], the certificate's elimination (exact after a solve,
+    /// `add` or [`LpSolver::restore`] alike), and only the `<= k + 1` active rows of `U` are
+    /// read. Chosen actuators get a value too (about zero for a free
     /// one; the caller masks them). Returns `false`, with `gains` zeroed, when there is no
     /// solution or the working set is singular. `gains` has length `m`; extra entries are
     /// zeroed.
@@ -1400,8 +1346,8 @@ impl<T: Real> LpSolver<T> {
             return false;
         }
         let kk = self.k + 1;
-        // B^T lambda = -e_d, rows of B the normals of the working set, as the certificate does.
-        let mut bt = [[T::ZERO; K_MAX + 1]; K_MAX];
+        // B^T lambda = -e_d, rows of B the normals of the working set, as the certificate solves.
+        let mut bt: linalg::Augmented<T> = [[T::ZERO; K_MAX + 1]; K_MAX];
         let mut nrm = [T::ZERO; K_MAX];
         for (a, item) in self.work[..kk].iter().enumerate() {
             self.normal(plant, *item, &mut nrm);
@@ -1410,7 +1356,7 @@ impl<T: Real> LpSolver<T> {
             }
         }
         bt[self.k][kk] = -T::ONE;
-        let Some(lam) = crate::cert::gauss_solve(&mut bt, kk) else {
+        let Some(lam) = linalg::gauss_solve(&mut bt, kk) else {
             return false;
         };
         let (n, m) = (self.n, plant.m().min(gains.len()));

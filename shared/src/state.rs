@@ -26,6 +26,7 @@
 //!
 //! **Note:** memory is `(N_MAX x M_MAX + N_MAX) x size_of::<T>()`, 38 KB for f32; no heap.
 
+use crate::linalg;
 use crate::plant::{Plant, PlantError};
 use crate::real::Real;
 use crate::{M_MAX, N_MAX};
@@ -168,14 +169,10 @@ impl<T: Real> ProjectionState<T> {
             let col = &mut self.p[j * n..(j + 1) * n];
             let a = dot(&q[..n], col);
             self.basis_coef[k][j] = a;
-            for (c, &qi) in col.iter_mut().zip(&q[..n]) {
-                *c -= a * qi;
-            }
+            linalg::sub_scaled(col, &q[..n], a);
         }
         let a = dot(&q[..n], &self.psi_o[..n]);
-        for (c, &qi) in self.psi_o[..n].iter_mut().zip(&q[..n]) {
-            *c -= a * qi;
-        }
+        linalg::sub_scaled(&mut self.psi_o[..n], &q[..n], a);
         Ok(())
     }
 
@@ -364,24 +361,9 @@ impl<T: Real> ProjectionState<T> {
     }
 }
 
-/// Dot product with four independent accumulators (pipelines well on an FPU).
-#[inline]
-pub fn dot<T: Real>(a: &[T], b: &[T]) -> T {
-    let len = a.len().min(b.len());
-    let (mut s0, mut s1, mut s2, mut s3) = (T::ZERO, T::ZERO, T::ZERO, T::ZERO);
-    let chunks = len / 4;
-    for c in 0..chunks {
-        let i = 4 * c;
-        s0 += a[i] * b[i];
-        s1 += a[i + 1] * b[i + 1];
-        s2 += a[i + 2] * b[i + 2];
-        s3 += a[i + 3] * b[i + 3];
-    }
-    for i in 4 * chunks..len {
-        s0 += a[i] * b[i];
-    }
-    (s0 + s1) + (s2 + s3)
-}
+/// The dot product of the state's Gram-Schmidt products, [`crate::linalg::dot`] (kept here
+/// for callers that named it `state::dot`).
+pub use crate::linalg::dot;
 
 #[cfg(test)]
 mod tests {
