@@ -229,6 +229,47 @@ impl<T: Real> Tol<T> {
     }
 }
 
+/// The anti-cycling and breakdown bookkeeping of one `LpSolver::iterate` run.
+#[derive(Clone, Copy, Debug)]
+struct Progress {
+    /// Pivots since `B^-1` was last factored from scratch (`usize::MAX`: refactor at the next
+    /// pivot, set when Bland's rule starts).
+    since_refactor: usize,
+    /// Consecutive pivots without measurable progress.
+    stall: usize,
+    /// Bland's rule (smallest key leaves and enters) in force.
+    bland: bool,
+    /// Singular factorisations restarted at the current point; past 3 they are repaired.
+    restarts: u32,
+    /// Working-set positions whose last pivot out had to be undone by a repair (the item
+    /// that entered made the working set singular): not priced again until a pivot makes
+    /// progress, so that a multiplier at noise level cannot pivot into the same singular
+    /// working set forever.
+    blocked: u32,
+}
+
+impl Progress {
+    /// Anti-cycling after a step of length `t` along `p_d` to the gap `d`: a decrease of the
+    /// gap `-t p_d` of at most `1e-9 max(d, 1e-9)` is a stall, and `2 (k+1)` stalls in a row
+    /// switch to Bland's rule (which cannot cycle) with a refactorisation at once; any real
+    /// decrease ends Bland's rule and unblocks every position.
+    #[inline]
+    fn note_step<T: Real>(&mut self, t: T, pd: T, d: T, kk: usize) {
+        let gain = -(t * pd);
+        if gain <= T::from_f64(1e-9) * d.max(T::from_f64(1e-9)) {
+            self.stall += 1;
+            if self.stall >= 2 * kk && !self.bland {
+                self.bland = true;
+                self.since_refactor = usize::MAX; // force a refactor after this pivot
+            }
+        } else {
+            self.stall = 0;
+            self.bland = false;
+            self.blocked = 0;
+        }
+    }
+}
+
 /// The max-gap LP solver and its last solution (the warm start for the next solve).
 #[derive(Clone, Debug)]
 pub struct LpSolver<T: Real> {
@@ -783,24 +824,29 @@ impl<T: Real> LpSolver<T> {
         }
     }
 
+    /// The active-set iteration from the current point and working set (`B^-1` factored) to an
+    /// optimum, in at most `(30 (k+1) + 100) cap_mult` pivots. Each pass runs the phases in
+    /// turn: the zero test ([`Self::at_zero`]); pricing ([`Self::price`]), where no leaving
+    /// item means optimal once a fresh factorisation confirms it; the direction and its rates
+    /// `w = A p_x` ([`Self::direction`]); the ratio test ([`Self::ratio_test`]); the step
+    /// ([`Self::step`]); the anti-cycling bookkeeping ([`Progress::note_step`]); and the
+    /// working-set and inverse update ([`Self::swap_item`], [`Self::update_inverse`]). A
+    /// breakdown is [`LpError::Singular`] or [`LpError::IterationLimit`], for
+    /// [`Self::iterate_or_restart`] to restart from.
     fn iterate(&mut self, plant: &Plant<T>, psi: &[T], cap_mult: u32) -> Result<(), LpError> {
         let tol = Tol::<T>::new();
-        let k = self.k;
-        let kk = k + 1;
+        let kk = self.k + 1;
         let n = self.n;
         let cap = (30 * kk as u32 + 100) * cap_mult;
-        let mut since_refactor = 0usize;
-        let mut stall = 0usize;
-        let mut bland = false;
-        let mut restarts = 0u32;
-        // Working-set positions whose last pivot out had to be undone by a repair (the item
-        // that entered made the working set singular): not priced again until a pivot makes
-        // progress, so that a multiplier at noise level cannot pivot into the same singular
-        // working set forever.
-        let mut blocked: u32 = 0;
+        let mut pr = Progress {
+            since_refactor: 0,
+            stall: 0,
+            bland: false,
+            restarts: 0,
+            blocked: 0,
+        };
         self.pivots = 0;
         let mut w = [T::ZERO; N_MAX];
-        let mut nq = [T::ZERO; K_MAX];
         // Size of the terms of `r = psi + A x` other than `A x` at the current point; see below.
         let psi_inf = self.psi_inf * self.inv_sigma;
         let zero_tol = T::from_f64(8.0) * T::EPSILON;
@@ -815,263 +861,378 @@ impl<T: Real> LpSolver<T> {
             if self.at_zero(psi_inf, zero_tol, tol.feas) {
                 return Ok(());
             }
-            // Multipliers: lambda_a = -binv[k][a]. On a restart (`cap_mult > 1`, after a
-            // breakdown) the sign tolerance is relative to the largest multiplier, whose
-            // round-off (eps cond(B) |lambda|) is what let the first pass cycle on noise.
+            // On a restart (`cap_mult > 1`, after a breakdown) the sign tolerance is relative to
+            // the largest multiplier, whose round-off (eps cond(B) |lambda|) is what let the
+            // first pass cycle on noise.
             let dual_tol = if cap_mult > 1 {
                 self.relative_dual_tol(tol.dual)
             } else {
                 tol.dual
             };
-            let mut leave = usize::MAX;
-            let mut best = T::ZERO;
-            let mut best_key = u32::MAX;
-            for a in 0..kk {
-                if blocked & (1 << a) != 0 {
-                    continue;
-                }
-                let lam = -self.binv[k][a];
-                let viol = match self.work[a] {
-                    Active::Free(_) => -lam.abs(),
-                    _ => lam,
-                };
-                if viol < -dual_tol {
-                    if bland {
-                        let key = self.work[a].key();
-                        if key < best_key {
-                            best_key = key;
-                            leave = a;
-                        }
-                    } else if viol < best {
-                        best = viol;
-                        leave = a;
-                    }
-                }
-            }
-            if leave == usize::MAX {
+            let Some(leave) = self.price(dual_tol, pr.bland, pr.blocked) else {
                 // Confirm optimality on a freshly factored B^-1 (the product-form updates
                 // accumulate error in the multipliers).
-                if since_refactor == 0 {
+                if pr.since_refactor == 0 {
                     return Ok(());
                 }
-                if !self.refactor(plant) {
-                    restarts += 1;
-                    if restarts > 3 {
-                        if !self.refactor_repair(plant) {
-                            return Err(LpError::Singular);
-                        }
-                    } else {
-                        self.recompute_residual(plant, psi);
-                        self.start(plant)?;
-                    }
-                    since_refactor = 0;
-                    continue;
-                }
-                since_refactor = 0;
+                self.refactor_or_recover(plant, psi, &mut pr, None)?;
                 continue;
-            }
+            };
             if self.pivots >= cap {
                 return Err(LpError::IterationLimit);
             }
             self.pivots += 1;
-            let lam = -self.binv[k][leave];
-            // Direction p = -B^-1 e_leave (lambda < 0), +B^-1 e_leave (free with lambda > 0).
-            let sgn = if lam < T::ZERO { -T::ONE } else { T::ONE };
-            let mut p = [T::ZERO; K_MAX];
-            for r in 0..kk {
-                p[r] = sgn * self.binv[r][leave];
-            }
-            let pd = p[k];
-            // w = A p_x
-            for v in w[..n].iter_mut() {
-                *v = T::ZERO;
-            }
-            let mut sc = [T::ZERO; M_MAX];
-            for j in 0..k {
-                sc[j] = p[j] * self.hsj(j);
-            }
-            add_columns(plant, &self.set[..k], &sc[..k], &mut w[..n]);
-            // Ratio test (two-pass Harris; Bland: smallest ratio, ties by key).
+            let (p, pd) = self.direction(plant, leave, &mut w);
             let feas = tol.feas * self.d.max(T::ONE);
-            let mut wmax = pd.abs();
-            for &v in &w[..n] {
-                wmax = wmax.max(v.abs());
+            let piv_tol = tol.pivot * self.rate_scale(&w[..n], &p, pd);
+            let (item, t) = self.ratio_test(&w[..n], pd, &p, piv_tol, feas, pr.bland)?;
+            self.step(item, t, &p, pd, &w[..n]);
+            pr.note_step(t, pd, self.d, kk);
+            self.swap_item(leave, item);
+            self.update_inverse(plant, psi, leave, item, piv_tol, &mut pr)?;
+        }
+    }
+
+    /// Pricing: the working-set position that leaves, `None` at an optimum. The multipliers are
+    /// `lambda_a = -binv[k][a]` (the `d` row of `B^-1`); a real constraint is wrong-signed at
+    /// `lambda_a < -dual_tol`, a free item (not a constraint: its multiplier must vanish) at
+    /// `|lambda_a| > dual_tol`. The most negative violation leaves (Dantzig), or under Bland's
+    /// rule the violated item of smallest [`Active::key`]; positions in `blocked` (see
+    /// [`Progress::blocked`]) are skipped.
+    #[inline]
+    fn price(&self, dual_tol: T, bland: bool, blocked: u32) -> Option<usize> {
+        let k = self.k;
+        let mut leave = usize::MAX;
+        let mut best = T::ZERO;
+        let mut best_key = u32::MAX;
+        for a in 0..k + 1 {
+            if blocked & (1 << a) != 0 {
+                continue;
             }
-            for &v in &p[..k] {
-                wmax = wmax.max(v.abs());
-            }
-            let piv_tol = tol.pivot * wmax;
-            // Pass 1: the relaxed step bound `tmax` (Harris). It also notes, in order, every
-            // item whose exact ratio is within the running bound (a superset of those within
-            // the final one), so that pass 2 reads that short list instead of all 2n rows;
-            // a list that overflows falls back to the full scan (the same choice either way).
-            let mut tmax = T::ZERO;
-            let mut have = false;
-            let loose = T::ONE + T::from_f64(16.0) * T::EPSILON;
-            // `tmax * loose`: an item with `slack > tl * rate` can neither lower the bound nor
-            // be noted (its `s = slack > 0` exceeds `tmax * rate * loose` up to a rounding far
-            // inside `loose`, and `s + feas` exceeds `tmax * rate`), so it is rejected with
-            // one multiply and one compare; most of the 2n rows are.
-            let mut tl = T::ZERO;
-            let mut cand = [(Active::Free(0), T::ZERO, T::ZERO); RATIO_LIST];
-            let mut nc = 0usize;
-            let mut overflow = false;
-            // `(s + feas) / rate < tmax` is tested as `s + feas < tmax * rate` (rate > 0), so
-            // the division runs only when the bound improves (a few times per pass).
-            let consider = |item: Active, slack: T, rate: T| {
-                if rate > piv_tol {
-                    if have && slack > tl * rate {
-                        return;
-                    }
-                    let s = slack.max(T::ZERO);
-                    let lhs = s + feas;
-                    let tr = tmax * rate;
-                    let note = if !have || lhs < tr {
-                        tmax = lhs / rate;
-                        tl = tmax * loose;
-                        have = true;
-                        true
-                    } else {
-                        s <= tr * loose
-                    };
-                    if note {
-                        if nc < RATIO_LIST {
-                            cand[nc] = (item, s, rate);
-                            nc += 1;
-                        } else {
-                            overflow = true;
-                        }
-                    }
-                }
+            let lam = -self.binv[k][a];
+            let viol = match self.work[a] {
+                Active::Free(_) => -lam.abs(),
+                _ => lam,
             };
-            self.ratio_items(&w[..n], pd, &p[..k], consider);
-            if !have {
-                // Cannot happen for n >= 1 (d decreases, some row side must block); treat as a
-                // breakdown rather than trusting an unbounded step.
-                return Err(LpError::Singular);
-            }
-            // Pass 2: among items whose exact ratio is within tmax, the largest rate (Bland: the
-            // smallest ratio, smallest key).
-            let mut enter: Option<(Active, T, T)> = None; // (item, step, rate)
-            let pick = |item: Active, slack: T, rate: T, enter: &mut Option<(Active, T, T)>| {
-                if rate > piv_tol {
-                    let s = slack.max(T::ZERO);
-                    let t = s / rate;
-                    if t <= tmax {
-                        let better = match *enter {
-                            None => true,
-                            Some((it, bt, br)) => {
-                                if bland {
-                                    t < bt || (t == bt && item.key() < it.key())
-                                } else {
-                                    rate > br
-                                }
-                            }
-                        };
-                        if better {
-                            *enter = Some((item, t, rate));
-                        }
+            if viol < -dual_tol {
+                if bland {
+                    let key = self.work[a].key();
+                    if key < best_key {
+                        best_key = key;
+                        leave = a;
                     }
+                } else if viol < best {
+                    best = viol;
+                    leave = a;
                 }
-            };
-            if !overflow {
-                for &(item, slack, rate) in &cand[..nc] {
-                    pick(item, slack, rate, &mut enter);
-                }
-            } else {
-                self.ratio_items(&w[..n], pd, &p[..k], |item, slack, rate| {
-                    pick(item, slack, rate, &mut enter)
-                });
-            }
-            let Some((item, t, _rate)) = enter else {
-                return Err(LpError::Singular);
-            };
-            // Step.
-            if t > T::ZERO {
-                for j in 0..k {
-                    self.x[j] += t * p[j];
-                }
-                T::mul_add1(&mut self.r[..n], &w[..n], t);
-                self.d += t * pd;
-            }
-            // Snap the entering bound exactly.
-            match item {
-                Active::Upper(j) => self.x[j as usize] = T::ONE,
-                Active::Lower(j) => self.x[j as usize] = -T::ONE,
-                _ => {}
-            }
-            for j in 0..k {
-                self.x[j] = self.x[j].max(-T::ONE).min(T::ONE);
-            }
-            // Progress bookkeeping for the anti-cycling rule.
-            let gain = -(t * pd);
-            if gain <= T::from_f64(1e-9) * self.d.max(T::from_f64(1e-9)) {
-                stall += 1;
-                if stall >= 2 * kk && !bland {
-                    bland = true;
-                    since_refactor = usize::MAX; // force a refactor below
-                }
-            } else {
-                stall = 0;
-                bland = false;
-                blocked = 0;
-            }
-            // Replace work[leave] by item.
-            let old = self.work[leave];
-            if let Active::Row { i, neg } = old {
-                self.row_flags[i as usize] &= !(if neg { 2 } else { 1 });
-            }
-            if let Active::Row { i, neg } = item {
-                self.row_flags[i as usize] |= if neg { 2 } else { 1 };
-            }
-            self.work[leave] = item;
-            since_refactor = since_refactor.saturating_add(1);
-            if since_refactor >= kk {
-                if !self.refactor(plant) {
-                    // Nearly dependent rows (adjacent nodes, f32): restart the working set at
-                    // the current point, which is always nonsingular; bounded.
-                    restarts += 1;
-                    if restarts > 3 {
-                        if !self.refactor_repair(plant) {
-                            return Err(LpError::Singular);
-                        }
-                        blocked |= 1 << leave;
-                    } else {
-                        self.recompute_residual(plant, psi);
-                        self.start(plant)?;
-                    }
-                    since_refactor = 0;
-                    continue;
-                }
-                // The residual is not recomputed here: the incremental updates of x and r are
-                // consistent with each other and with the working set, and re-levelling either
-                // alone (or snapping to the vertex through an ill-conditioned f32 B^-1) was
-                // measured to lose more than the drift does; `finish` recomputes r from x.
-                since_refactor = 0;
-            } else {
-                // Product-form update: alpha = n_q . col_leave.
-                self.normal(plant, item, &mut nq);
-                let row = linalg::row_times(&nq, &self.binv, kk); // n_q^T B^-1
-                let alpha = row[leave];
-                if !(alpha.abs() > piv_tol * T::from_f64(1e-3)) {
-                    if !self.refactor(plant) {
-                        restarts += 1;
-                        if restarts > 3 {
-                            if !self.refactor_repair(plant) {
-                                return Err(LpError::Singular);
-                            }
-                            blocked |= 1 << leave;
-                        } else {
-                            self.recompute_residual(plant, psi);
-                            self.start(plant)?;
-                        }
-                    }
-                    since_refactor = 0;
-                    continue;
-                }
-                linalg::product_form_update(&mut self.binv, &row, leave, alpha, kk);
             }
         }
+        if leave == usize::MAX {
+            None
+        } else {
+            Some(leave)
+        }
+    }
+
+    /// The direction solve for the leaving position `leave`: `p = -B^-1 e_leave` when its
+    /// multiplier is negative (the constraint is released towards its feasible side), `+B^-1
+    /// e_leave` for a free item with a positive one, read off the column of `B^-1`; returns
+    /// `(p, p_d)` and writes the rates of the gap rows `w = A p_x` into `w[..n]`, the only
+    /// `O(nk)` step of a pivot (the columns added in set order, [`add_columns`]).
+    #[inline]
+    fn direction(&self, plant: &Plant<T>, leave: usize, w: &mut [T; N_MAX]) -> ([T; K_MAX], T) {
+        let k = self.k;
+        let n = self.n;
+        let lam = -self.binv[k][leave];
+        let sgn = if lam < T::ZERO { -T::ONE } else { T::ONE };
+        let mut p = [T::ZERO; K_MAX];
+        for r in 0..k + 1 {
+            p[r] = sgn * self.binv[r][leave];
+        }
+        let pd = p[k];
+        for v in w[..n].iter_mut() {
+            *v = T::ZERO;
+        }
+        let mut sc = [T::ZERO; M_MAX];
+        for j in 0..k {
+            sc[j] = p[j] * self.hsj(j);
+        }
+        add_columns(plant, &self.set[..k], &sc[..k], &mut w[..n]);
+        (p, pd)
+    }
+
+    /// The scale of the direction's rates, `max(|p_d|, max_i |w_i|, max_j |p_j|)`: the pivot
+    /// tolerance is relative to it, so that the ratio test's "too small a rate" means the same
+    /// at every step length.
+    #[inline]
+    fn rate_scale(&self, w: &[T], p: &[T; K_MAX], pd: T) -> T {
+        let mut wmax = pd.abs();
+        for &v in w {
+            wmax = wmax.max(v.abs());
+        }
+        for &v in &p[..self.k] {
+            wmax = wmax.max(v.abs());
+        }
+        wmax
+    }
+
+    /// The ratio test: the item that enters and the step `t` to it, by a two-pass Harris test
+    /// over [`Self::ratio_items`] (rates at most `piv_tol` never block). Pass 1
+    /// ([`Self::harris_bound`]) finds the relaxed step bound, pass 2
+    /// ([`Self::choose_entering`]) the item with the largest rate among those whose exact ratio
+    /// is within it (Bland: the smallest ratio, then the smallest key): a larger pivot at a
+    /// step a feasibility tolerance away keeps `B` well-conditioned. No blocking item is a
+    /// breakdown ([`LpError::Singular`]) rather than an unbounded step.
+    #[inline]
+    fn ratio_test(
+        &self,
+        w: &[T],
+        pd: T,
+        p: &[T; K_MAX],
+        piv_tol: T,
+        feas: T,
+        bland: bool,
+    ) -> Result<(Active, T), LpError> {
+        let p = &p[..self.k];
+        let mut cand = [(Active::Free(0), T::ZERO, T::ZERO); RATIO_LIST];
+        let Some((tmax, nc, overflow)) = self.harris_bound(w, pd, p, piv_tol, feas, &mut cand)
+        else {
+            // Cannot happen for n >= 1 (d decreases, some row side must block); treat as a
+            // breakdown rather than trusting an unbounded step.
+            return Err(LpError::Singular);
+        };
+        let list = if overflow { None } else { Some(&cand[..nc]) };
+        match self.choose_entering(w, pd, p, piv_tol, tmax, bland, list) {
+            Some((item, t, _rate)) => Ok((item, t)),
+            None => Err(LpError::Singular),
+        }
+    }
+
+    /// Pass 1 of the ratio test: the relaxed step bound `tmax = min (max(slack, 0) + feas) /
+    /// rate` over the items with `rate > piv_tol` (Harris), or `None` when no item blocks. It
+    /// also notes in `cand`, in order, every item whose exact ratio is within the running bound
+    /// (a superset of those within the final one), so that pass 2 reads that short list
+    /// instead of all 2n rows; returns `(tmax, listed, overflowed)`, and a list that overflows
+    /// sends pass 2 back to the full scan (the same choice either way).
+    #[inline]
+    fn harris_bound(
+        &self,
+        w: &[T],
+        pd: T,
+        p: &[T],
+        piv_tol: T,
+        feas: T,
+        cand: &mut [(Active, T, T); RATIO_LIST],
+    ) -> Option<(T, usize, bool)> {
+        let mut tmax = T::ZERO;
+        let mut have = false;
+        let loose = T::ONE + T::from_f64(16.0) * T::EPSILON;
+        // `tmax * loose`: an item with `slack > tl * rate` can neither lower the bound nor
+        // be noted (its `s = slack > 0` exceeds `tmax * rate * loose` up to a rounding far
+        // inside `loose`, and `s + feas` exceeds `tmax * rate`), so it is rejected with
+        // one multiply and one compare; most of the 2n rows are.
+        let mut tl = T::ZERO;
+        let mut nc = 0usize;
+        let mut overflow = false;
+        // `(s + feas) / rate < tmax` is tested as `s + feas < tmax * rate` (rate > 0), so
+        // the division runs only when the bound improves (a few times per pass).
+        let consider = |item: Active, slack: T, rate: T| {
+            if rate > piv_tol {
+                if have && slack > tl * rate {
+                    return;
+                }
+                let s = slack.max(T::ZERO);
+                let lhs = s + feas;
+                let tr = tmax * rate;
+                let note = if !have || lhs < tr {
+                    tmax = lhs / rate;
+                    tl = tmax * loose;
+                    have = true;
+                    true
+                } else {
+                    s <= tr * loose
+                };
+                if note {
+                    if nc < RATIO_LIST {
+                        cand[nc] = (item, s, rate);
+                        nc += 1;
+                    } else {
+                        overflow = true;
+                    }
+                }
+            }
+        };
+        self.ratio_items(w, pd, p, consider);
+        if have {
+            Some((tmax, nc, overflow))
+        } else {
+            None
+        }
+    }
+
+    /// Pass 2 of the ratio test: among the items with `rate > piv_tol` whose exact ratio
+    /// `max(slack, 0) / rate` is within `tmax`, the one with the largest rate (the first of
+    /// equals; Bland: the smallest ratio, ties by the smallest key), as `(item, step, rate)`.
+    /// Reads pass 1's short list, or with `None` (the list overflowed) every item again.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn choose_entering(
+        &self,
+        w: &[T],
+        pd: T,
+        p: &[T],
+        piv_tol: T,
+        tmax: T,
+        bland: bool,
+        list: Option<&[(Active, T, T)]>,
+    ) -> Option<(Active, T, T)> {
+        let mut enter: Option<(Active, T, T)> = None; // (item, step, rate)
+        let pick = |item: Active, slack: T, rate: T, enter: &mut Option<(Active, T, T)>| {
+            if rate > piv_tol {
+                let s = slack.max(T::ZERO);
+                let t = s / rate;
+                if t <= tmax {
+                    let better = match *enter {
+                        None => true,
+                        Some((it, bt, br)) => {
+                            if bland {
+                                t < bt || (t == bt && item.key() < it.key())
+                            } else {
+                                rate > br
+                            }
+                        }
+                    };
+                    if better {
+                        *enter = Some((item, t, rate));
+                    }
+                }
+            }
+        };
+        match list {
+            Some(cand) => {
+                for &(item, slack, rate) in cand {
+                    pick(item, slack, rate, &mut enter);
+                }
+            }
+            None => self.ratio_items(w, pd, p, |item, slack, rate| {
+                pick(item, slack, rate, &mut enter)
+            }),
+        }
+        enter
+    }
+
+    /// The step: `z += t (p, p_d)` (forces, the residual `r += t w` and `d`), skipped at
+    /// `t = 0` (a degenerate pivot moves nothing), then an entering bound is set exactly and
+    /// every force clamped to its box, so that round-off in `t p` never leaves it.
+    #[inline]
+    fn step(&mut self, item: Active, t: T, p: &[T; K_MAX], pd: T, w: &[T]) {
+        let k = self.k;
+        let n = self.n;
+        if t > T::ZERO {
+            for j in 0..k {
+                self.x[j] += t * p[j];
+            }
+            T::mul_add1(&mut self.r[..n], w, t);
+            self.d += t * pd;
+        }
+        // Snap the entering bound exactly.
+        match item {
+            Active::Upper(j) => self.x[j as usize] = T::ONE,
+            Active::Lower(j) => self.x[j as usize] = -T::ONE,
+            _ => {}
+        }
+        for j in 0..k {
+            self.x[j] = self.x[j].max(-T::ONE).min(T::ONE);
+        }
+    }
+
+    /// Replaces the working-set item at position `leave` by `item`, keeping the row flags (which
+    /// sides of which rows are in the working set, read by the ratio test) in step.
+    #[inline]
+    fn swap_item(&mut self, leave: usize, item: Active) {
+        let old = self.work[leave];
+        if let Active::Row { i, neg } = old {
+            self.row_flags[i as usize] &= !(if neg { 2 } else { 1 });
+        }
+        if let Active::Row { i, neg } = item {
+            self.row_flags[i as usize] |= if neg { 2 } else { 1 };
+        }
+        self.work[leave] = item;
+    }
+
+    /// The inverse after a pivot at position `leave`: the product-form update
+    /// ([`Self::product_form`]) while fewer than `k + 1` pivots have run since the last
+    /// factorisation (or after Bland's rule forced one) and its pivot is not tiny, else a
+    /// fresh factorisation ([`Self::refactor_or_recover`], which blocks `leave` if it has to
+    /// repair).
+    #[inline]
+    fn update_inverse(
+        &mut self,
+        plant: &Plant<T>,
+        psi: &[T],
+        leave: usize,
+        item: Active,
+        piv_tol: T,
+        pr: &mut Progress,
+    ) -> Result<(), LpError> {
+        pr.since_refactor = pr.since_refactor.saturating_add(1);
+        if pr.since_refactor < self.k + 1 && self.product_form(plant, leave, item, piv_tol) {
+            return Ok(());
+        }
+        // The residual is not recomputed after a refactorisation: the incremental updates of x
+        // and r are consistent with each other and with the working set, and re-levelling
+        // either alone (or snapping to the vertex through an ill-conditioned f32 B^-1) was
+        // measured to lose more than the drift does; `finish` recomputes r from x.
+        self.refactor_or_recover(plant, psi, pr, Some(leave))
+    }
+
+    /// The product-form update of `B^-1` for `item` entering at position `leave`
+    /// ([`linalg::product_form_update`] with `alpha = n_q^T B^-1 e_leave`). Returns `false`,
+    /// leaving `B^-1` as it was, when `|alpha| <= 1e-3 piv_tol` (the update would divide by a
+    /// pivot near round-off; the caller refactors instead).
+    #[inline]
+    fn product_form(&mut self, plant: &Plant<T>, leave: usize, item: Active, piv_tol: T) -> bool {
+        let kk = self.k + 1;
+        let mut nq = [T::ZERO; K_MAX];
+        self.normal(plant, item, &mut nq);
+        let row = linalg::row_times(&nq, &self.binv, kk); // n_q^T B^-1
+        let alpha = row[leave];
+        if !(alpha.abs() > piv_tol * T::from_f64(1e-3)) {
+            return false;
+        }
+        linalg::product_form_update(&mut self.binv, &row, leave, alpha, kk);
+        true
+    }
+
+    /// A fresh factorisation of `B^-1`, resetting the count of pivots since one. A singular
+    /// working set (nearly dependent rows: adjacent nodes, f32) is restarted at the current
+    /// point ([`Self::start`], always nonsingular) up to 3 times per [`Self::iterate`] run, then
+    /// repaired ([`Self::refactor_repair`]); after a repair the position `block` (the pivot
+    /// that made it singular) is not priced again until progress resumes. A failed repair is
+    /// [`LpError::Singular`].
+    fn refactor_or_recover(
+        &mut self,
+        plant: &Plant<T>,
+        psi: &[T],
+        pr: &mut Progress,
+        block: Option<usize>,
+    ) -> Result<(), LpError> {
+        if !self.refactor(plant) {
+            pr.restarts += 1;
+            if pr.restarts > 3 {
+                if !self.refactor_repair(plant) {
+                    return Err(LpError::Singular);
+                }
+                if let Some(q) = block {
+                    pr.blocked |= 1 << q;
+                }
+            } else {
+                self.recompute_residual(plant, psi);
+                self.start(plant)?;
+            }
+        }
+        pr.since_refactor = 0;
+        Ok(())
     }
 
     /// Whether `d` is within round-off of the bound `f >= 0` (see `iterate`). Kept out of line:
