@@ -253,7 +253,7 @@ impl Progress {
     /// gap `-t p_d` of at most `1e-9 max(d, 1e-9)` is a stall, and `2 (k+1)` stalls in a row
     /// switch to Bland's rule (which cannot cycle) with a refactorisation at once; any real
     /// decrease ends Bland's rule and unblocks every position.
-    #[inline]
+    #[inline(always)]
     fn note_step<T: Real>(&mut self, t: T, pd: T, d: T, kk: usize) {
         let gain = -(t * pd);
         if gain <= T::from_f64(1e-9) * d.max(T::from_f64(1e-9)) {
@@ -832,7 +832,9 @@ impl<T: Real> LpSolver<T> {
     /// ([`Self::step`]); the anti-cycling bookkeeping ([`Progress::note_step`]); and the
     /// working-set and inverse update ([`Self::swap_item`], [`Self::update_inverse`]). A
     /// breakdown is [`LpError::Singular`] or [`LpError::IterationLimit`], for
-    /// [`Self::iterate_or_restart`] to restart from.
+    /// [`Self::iterate_or_restart`] to restart from. The phases are `#[inline(always)]`: at the
+    /// controller's `opt-level = s` some stayed out of line, with the loop's state in memory,
+    /// for ~1 % more instructions per episode (measured in QEMU).
     fn iterate(&mut self, plant: &Plant<T>, psi: &[T], cap_mult: u32) -> Result<(), LpError> {
         let tol = Tol::<T>::new();
         let kk = self.k + 1;
@@ -899,7 +901,7 @@ impl<T: Real> LpSolver<T> {
     /// `|lambda_a| > dual_tol`. The most negative violation leaves (Dantzig), or under Bland's
     /// rule the violated item of smallest [`Active::key`]; positions in `blocked` (see
     /// [`Progress::blocked`]) are skipped.
-    #[inline]
+    #[inline(always)]
     fn price(&self, dual_tol: T, bland: bool, blocked: u32) -> Option<usize> {
         let k = self.k;
         let mut leave = usize::MAX;
@@ -939,7 +941,7 @@ impl<T: Real> LpSolver<T> {
     /// e_leave` for a free item with a positive one, read off the column of `B^-1`; returns
     /// `(p, p_d)` and writes the rates of the gap rows `w = A p_x` into `w[..n]`, the only
     /// `O(nk)` step of a pivot (the columns added in set order, [`add_columns`]).
-    #[inline]
+    #[inline(always)]
     fn direction(&self, plant: &Plant<T>, leave: usize, w: &mut [T; N_MAX]) -> ([T; K_MAX], T) {
         let k = self.k;
         let n = self.n;
@@ -964,7 +966,7 @@ impl<T: Real> LpSolver<T> {
     /// The scale of the direction's rates, `max(|p_d|, max_i |w_i|, max_j |p_j|)`: the pivot
     /// tolerance is relative to it, so that the ratio test's "too small a rate" means the same
     /// at every step length.
-    #[inline]
+    #[inline(always)]
     fn rate_scale(&self, w: &[T], p: &[T; K_MAX], pd: T) -> T {
         let mut wmax = pd.abs();
         for &v in w {
@@ -983,7 +985,7 @@ impl<T: Real> LpSolver<T> {
     /// is within it (Bland: the smallest ratio, then the smallest key): a larger pivot at a
     /// step a feasibility tolerance away keeps `B` well-conditioned. No blocking item is a
     /// breakdown ([`LpError::Singular`]) rather than an unbounded step.
-    #[inline]
+    #[inline(always)]
     fn ratio_test(
         &self,
         w: &[T],
@@ -1014,7 +1016,7 @@ impl<T: Real> LpSolver<T> {
     /// (a superset of those within the final one), so that pass 2 reads that short list
     /// instead of all 2n rows; returns `(tmax, listed, overflowed)`, and a list that overflows
     /// sends pass 2 back to the full scan (the same choice either way).
-    #[inline]
+    #[inline(always)]
     fn harris_bound(
         &self,
         w: &[T],
@@ -1075,7 +1077,7 @@ impl<T: Real> LpSolver<T> {
     /// equals; Bland: the smallest ratio, ties by the smallest key), as `(item, step, rate)`.
     /// Reads pass 1's short list, or with `None` (the list overflowed) every item again.
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     fn choose_entering(
         &self,
         w: &[T],
@@ -1124,7 +1126,7 @@ impl<T: Real> LpSolver<T> {
     /// The step: `z += t (p, p_d)` (forces, the residual `r += t w` and `d`), skipped at
     /// `t = 0` (a degenerate pivot moves nothing), then an entering bound is set exactly and
     /// every force clamped to its box, so that round-off in `t p` never leaves it.
-    #[inline]
+    #[inline(always)]
     fn step(&mut self, item: Active, t: T, p: &[T; K_MAX], pd: T, w: &[T]) {
         let k = self.k;
         let n = self.n;
@@ -1148,7 +1150,7 @@ impl<T: Real> LpSolver<T> {
 
     /// Replaces the working-set item at position `leave` by `item`, keeping the row flags (which
     /// sides of which rows are in the working set, read by the ratio test) in step.
-    #[inline]
+    #[inline(always)]
     fn swap_item(&mut self, leave: usize, item: Active) {
         let old = self.work[leave];
         if let Active::Row { i, neg } = old {
@@ -1165,7 +1167,7 @@ impl<T: Real> LpSolver<T> {
     /// factorisation (or after Bland's rule forced one) and its pivot is not tiny, else a
     /// fresh factorisation ([`Self::refactor_or_recover`], which blocks `leave` if it has to
     /// repair).
-    #[inline]
+    #[inline(always)]
     fn update_inverse(
         &mut self,
         plant: &Plant<T>,
@@ -1190,7 +1192,7 @@ impl<T: Real> LpSolver<T> {
     /// ([`linalg::product_form_update`] with `alpha = n_q^T B^-1 e_leave`). Returns `false`,
     /// leaving `B^-1` as it was, when `|alpha| <= 1e-3 piv_tol` (the update would divide by a
     /// pivot near round-off; the caller refactors instead).
-    #[inline]
+    #[inline(always)]
     fn product_form(&mut self, plant: &Plant<T>, leave: usize, item: Active, piv_tol: T) -> bool {
         let kk = self.k + 1;
         let mut nq = [T::ZERO; K_MAX];
@@ -1210,6 +1212,7 @@ impl<T: Real> LpSolver<T> {
     /// repaired ([`Self::refactor_repair`]); after a repair the position `block` (the pivot
     /// that made it singular) is not priced again until progress resumes. A failed repair is
     /// [`LpError::Singular`].
+    #[inline(always)]
     fn refactor_or_recover(
         &mut self,
         plant: &Plant<T>,
