@@ -28,13 +28,13 @@ pub fn agent_plant(agent: &Path) -> anyhow::Result<Option<u64>> {
     match v.get(KEY) {
         None | Some(serde_json::Value::Null) => Ok(None),
         Some(serde_json::Value::String(s)) => u64::from_str_radix(s, 16).map(Some).map_err(|_| {
-            crate::InputError(format!(
+            crate::Error::Input(format!(
                 "{}: `{KEY}` must be 16 hex digits, got `{s}`",
                 side.display()
             ))
             .into()
         }),
-        Some(other) => Err(crate::InputError(format!(
+        Some(other) => Err(crate::Error::Input(format!(
             "{}: `{KEY}` must be a hex string, got {other}",
             side.display()
         ))
@@ -89,7 +89,7 @@ pub fn check_agent_plant(agent: &Path, surrogate: &Surrogate, allow: bool) -> an
                 eprintln!("warning: {msg} (--allow-other-plant)");
                 Ok(())
             } else {
-                Err(crate::InputError(format!(
+                Err(crate::Error::Input(format!(
                     "{msg}; give the agent's data set with --data, or --allow-other-plant to use it anyway"
                 ))
                 .into())

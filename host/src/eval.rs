@@ -178,13 +178,13 @@ impl Planner for Layout {
                 // "All" is m actuators: a smaller count or cap is refused, not replaced.
                 match stop {
                     Stop::Count(c) if c as usize != m => {
-                        return Err(crate::InputError(format!(
+                        return Err(crate::Error::Input(format!(
                             "-M {c}: the `all` policy uses all {m} actuators (give -M {m} or --mg-spec)"
                         ))
                         .into())
                     }
                     Stop::Spec { max, .. } if (max as usize) < m => {
-                        return Err(crate::InputError(format!(
+                        return Err(crate::Error::Input(format!(
                             "--max-actuators {max}: the `all` policy uses all {m} actuators"
                         ))
                         .into())

@@ -10,6 +10,7 @@ pub mod binding;
 pub mod builtin;
 pub mod cli;
 pub mod data;
+pub mod error;
 pub mod eval;
 pub mod exact;
 pub mod link;
@@ -23,8 +24,4 @@ pub mod search;
 
 pub use problem::{Instance, Metrics, Pair, Shape, Source, Split, Surrogate};
 
-/// Bad input that is not a data-set file: a malformed checkpoint, an inconsistent option.
-/// Maps to exit code 2 like [`data::DataError`].
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct InputError(pub String);
+pub use error::Error;

@@ -43,7 +43,7 @@ impl Qemu {
     /// Boots `image` in its `uart` mode with UART0 on a socket in a fresh temporary directory.
     fn boot(image: &Path, log: Option<&Path>) -> anyhow::Result<(Qemu, PathBuf)> {
         if !image.is_file() {
-            return Err(crate::InputError(format!(
+            return Err(crate::Error::Input(format!(
                 "no controller image at {} (build it with `cargo build -p firmware --release --target thumbv7em-none-eabihf`, or give --image)",
                 image.display()
             ))
@@ -129,7 +129,7 @@ impl Client {
         let p = serialport::new(port, baud)
             .timeout(Duration::from_millis(50))
             .open()
-            .map_err(|e| crate::InputError(format!("serial port {port}: {e}")))?;
+            .map_err(|e| crate::Error::Input(format!("serial port {port}: {e}")))?;
         Ok(Client::new(Box::new(p), timeout, None))
     }
 

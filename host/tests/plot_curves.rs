@@ -139,5 +139,5 @@ fn refuses_what_it_cannot_draw() {
         Err(PlotError::Input(_))
     ));
     let e = Run::read_csv("x", &out("missing.csv")).unwrap_err();
-    assert!(e.is_bad_input(), "{e}");
+    assert!(e.is_input(), "{e}");
 }

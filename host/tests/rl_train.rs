@@ -127,7 +127,7 @@ fn round_trip(method: Method, features: Features) -> R {
     let err = rl::load_agent(&path)
         .err()
         .ok_or("damaged sidecar loaded")?;
-    assert!(matches!(err, rl::RlError::Input(_)), "{err}");
+    assert!(matches!(err, rl::RlError::Checkpoint(_)), "{err}");
     let _ = std::fs::remove_file(&path);
     let _ = std::fs::remove_file(&side);
     Ok(())

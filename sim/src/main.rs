@@ -119,13 +119,13 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         (None, Some(spec)) => {
             let (j, f) = spec
                 .split_once(':')
-                .ok_or_else(|| sapo::InputError("--stuck wants J:FORCE".into()))?;
-            let bad = || sapo::InputError(format!("--stuck {spec}: wants J:FORCE"));
+                .ok_or_else(|| sapo::Error::Input("--stuck wants J:FORCE".into()))?;
+            let bad = || sapo::Error::Input(format!("--stuck {spec}: wants J:FORCE"));
             let j: usize = j.trim().parse().map_err(|_| bad())?;
             let f: f32 = f.trim().parse().map_err(|_| bad())?;
             check_actuator("--stuck", j, s.m)?;
             if !f.is_finite() || f64::from(f.abs()) > sapo::data::FORCE_LIMIT {
-                return Err(sapo::InputError(format!(
+                return Err(sapo::Error::Input(format!(
                     "--stuck {spec}: the force must be finite, at most {:e} lbf in magnitude",
                     sapo::data::FORCE_LIMIT
                 ))
@@ -142,7 +142,7 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
     } else {
         (if ranks { 1 } else { 0 }, Search::default())
     };
-    let bad = |m: String| anyhow::Error::from(sapo::InputError(m));
+    let bad = |m: String| anyhow::Error::from(sapo::Error::Input(m));
     if let Some(k) = args.check_top {
         if k == 0 {
             return Err(bad("--check-top 0: K must be at least 1".into()));
@@ -248,7 +248,7 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
 /// Refuses options outside the instance (`m` actuators) or without meaning: every option is
 /// honoured or refused, none is silently ignored.
 fn check_options(args: &Args, m: usize) -> anyhow::Result<()> {
-    let bad = |msg: String| -> anyhow::Result<()> { Err(sapo::InputError(msg).into()) };
+    let bad = |msg: String| -> anyhow::Result<()> { Err(sapo::Error::Input(msg).into()) };
     if args.actuators == 0 || args.actuators as usize > m {
         return bad(format!(
             "-M {}: the actuator count must be in 1..={m}",
@@ -271,7 +271,7 @@ fn check_options(args: &Args, m: usize) -> anyhow::Result<()> {
 /// An actuator index of the instance.
 fn check_actuator(option: &str, j: usize, m: usize) -> anyhow::Result<()> {
     if j >= m {
-        return Err(sapo::InputError(format!(
+        return Err(sapo::Error::Input(format!(
             "{option} {j}: actuators are numbered 0..={}",
             m - 1
         ))

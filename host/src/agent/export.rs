@@ -11,7 +11,7 @@
 
 use super::FloatNet;
 use crate::problem::{Pair, Surrogate};
-use crate::InputError;
+use crate::Error;
 use sapo_core::blob::{encode_qnet, encode_surrogate, parse_qnet, surrogate_blob_len};
 use sapo_core::episode::{EpisodeWorkspace, StepContext, Stop};
 use sapo_core::policy::Policy;
@@ -23,7 +23,7 @@ use sapo_core::quantise::{
 use sapo_core::M_MAX;
 
 fn bad(msg: String) -> anyhow::Error {
-    InputError(msg).into()
+    Error::Input(msg).into()
 }
 
 /// The plant the episodes run on (f64) and its force bounds.

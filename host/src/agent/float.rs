@@ -21,7 +21,7 @@
 //! the committed firmware artefacts regenerate bit for bit.
 
 use super::checkpoint::{self, Checkpoint, CheckpointError};
-use crate::InputError;
+use crate::Error;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sapo_core::qnet::{F32Net, Features, H_MAX};
@@ -57,7 +57,7 @@ pub struct FloatNet {
 }
 
 fn bad(msg: String) -> anyhow::Error {
-    InputError(msg).into()
+    Error::Input(msg).into()
 }
 
 impl FloatNet {

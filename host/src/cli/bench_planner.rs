@@ -118,7 +118,7 @@ pub fn write_csv(
 
 /// Runs `sapo bench planner`.
 pub fn run(a: PlannerArgs) -> anyhow::Result<()> {
-    let bad = |m: String| anyhow::Error::from(crate::InputError(m));
+    let bad = |m: String| anyhow::Error::from(crate::Error::Input(m));
     if let Some(&w) = a.beams.iter().find(|&&w| w == 0 || w as usize > BEAM_MAX) {
         return Err(bad(format!(
             "--beams: {w} is not a beam width in 1..={BEAM_MAX}"

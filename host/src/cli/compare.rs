@@ -160,7 +160,7 @@ fn load_instance(data: Option<&Path>) -> anyhow::Result<Instance> {
     match data {
         Some(dir) => Ok(crate::data::load_dataset(dir, None)?),
         None => crate::builtin::instance(&crate::builtin::BuiltinConfig::default())
-            .map_err(|e| crate::InputError(e.to_string()).into()),
+            .map_err(|e| crate::Error::Input(e.to_string()).into()),
     }
 }
 
@@ -174,12 +174,12 @@ pub fn ppo_config(args: &Args) -> anyhow::Result<PpoConfig> {
         None => base,
         Some(path) => {
             let text = std::fs::read_to_string(path)
-                .map_err(|e| crate::InputError(format!("{}: {e}", path.display())))?;
+                .map_err(|e| crate::Error::Input(format!("{}: {e}", path.display())))?;
             let mut value = serde_json::to_value(&base)?;
             let over: serde_json::Value = serde_json::from_str(&text)
-                .map_err(|e| crate::InputError(format!("{}: {e}", path.display())))?;
+                .map_err(|e| crate::Error::Input(format!("{}: {e}", path.display())))?;
             let (Some(obj), serde_json::Value::Object(over)) = (value.as_object_mut(), over) else {
-                return Err(crate::InputError(format!(
+                return Err(crate::Error::Input(format!(
                     "{}: expected a JSON object",
                     path.display()
                 ))
@@ -187,7 +187,7 @@ pub fn ppo_config(args: &Args) -> anyhow::Result<PpoConfig> {
             };
             for (k, v) in over {
                 if !obj.contains_key(&k) {
-                    return Err(crate::InputError(format!(
+                    return Err(crate::Error::Input(format!(
                         "{}: unknown PPO setting `{k}`",
                         path.display()
                     ))
@@ -196,7 +196,7 @@ pub fn ppo_config(args: &Args) -> anyhow::Result<PpoConfig> {
                 obj.insert(k, v);
             }
             serde_json::from_value(value)
-                .map_err(|e| crate::InputError(format!("{}: {e}", path.display())))?
+                .map_err(|e| crate::Error::Input(format!("{}: {e}", path.display())))?
         }
     };
     cfg.n_actuators = args.actuators;
@@ -224,17 +224,14 @@ fn run_ppo(instance: &Instance, cfg: &PpoConfig, out_dir: &Path) -> anyhow::Resu
             p.rollout_reward.unwrap_or(f64::NAN)
         );
     };
-    let agent = ppo::train(instance, cfg, &mut progress).map_err(ppo_err)?;
-    agent
-        .save(&out_dir.join("ppo.safetensors"))
-        .map_err(ppo_err)?;
+    let agent = ppo::train(instance, cfg, &mut progress)?;
+    agent.save(&out_dir.join("ppo.safetensors"))?;
     let curve = &agent.meta.stats.curve;
-    ppo::write_curve_csv(&out_dir.join("curve_ppo.csv"), curve).map_err(ppo_err)?;
+    ppo::write_curve_csv(&out_dir.join("curve_ppo.csv"), curve)?;
     let test = instance.pairs_of(Some(Split::Test));
     let train = instance.pairs_of(Some(Split::Train));
-    let test_res = ppo::eval_pairs(&agent, instance, &test).map_err(ppo_err)?;
-    let (train_mg, train_rmsg) =
-        ppo::mean_metrics(&ppo::eval_pairs(&agent, instance, &train).map_err(ppo_err)?);
+    let test_res = ppo::eval_pairs(&agent, instance, &test)?;
+    let (train_mg, train_rmsg) = ppo::mean_metrics(&ppo::eval_pairs(&agent, instance, &train)?);
     let pairs: Vec<PairRow> = test_res
         .iter()
         .map(|r| PairRow {
@@ -492,15 +489,6 @@ fn finite(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
 }
 
-/// PPO errors that are bad input become [`crate::InputError`] (exit code 2).
-fn ppo_err(e: ppo::PpoError) -> anyhow::Error {
-    if e.is_input() {
-        crate::InputError(e.to_string()).into()
-    } else {
-        e.into()
-    }
-}
-
 fn summarise(
     method: CompareMethod,
     train_wall_s: f64,
@@ -563,7 +551,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
     if !(args.budget_secs > 0.0 && args.budget_secs.is_finite()) {
-        return Err(crate::InputError(format!(
+        return Err(crate::Error::Input(format!(
             "--budget-secs {} must be positive",
             args.budget_secs
         ))
@@ -573,14 +561,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .eval_every_secs
         .is_some_and(|s| !(s > 0.0 && s.is_finite()))
     {
-        return Err(crate::InputError("--eval-every-secs must be positive".into()).into());
+        return Err(crate::Error::Input("--eval-every-secs must be positive".into()).into());
     }
     if args.methods.is_empty() {
-        return Err(crate::InputError("--methods is empty".into()).into());
+        return Err(crate::Error::Input("--methods is empty".into()).into());
     }
     let instance = load_instance(args.data.as_deref())?;
     if args.actuators == 0 || args.actuators > instance.surrogate.m {
-        return Err(crate::InputError(format!(
+        return Err(crate::Error::Input(format!(
             "--actuators {} outside 1..={}",
             args.actuators, instance.surrogate.m
         ))
@@ -594,7 +582,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None => "builtin".to_string(),
     };
     if args.clock == TimeBase::Cpu && crate::ppo::clock::process_cpu_s().is_none() {
-        return Err(crate::InputError("--clock cpu needs /proc/self/stat (Linux)".into()).into());
+        return Err(crate::Error::Input("--clock cpu needs /proc/self/stat (Linux)".into()).into());
     }
     println!(
         "compare: budget {} s ({} time) per method, M = {}, seed {}, data {}, {} training pairings, {} test pairs",

@@ -79,7 +79,7 @@ pub enum Command {
     /// Firmware version, plant n and m, force bounds, policy, model fingerprints.
     Info,
     /// Plan (and apply) forces for gaps; prints and writes what `sapo eval` does.
-    Plan(PlanArgs),
+    Plan(Box<PlanArgs>),
 }
 
 /// `plan`'s options.
@@ -170,7 +170,7 @@ impl Planner for ControllerPlanner {
         let g: Vec<f32> = psi.iter().map(|&v| v as f32).collect();
         let id = self.client.id();
         let req = PlanRequest::new(id, rule, self.check_top, &g).ok_or_else(|| {
-            crate::InputError(format!("a gap of {} values is longer than N_MAX", g.len()))
+            crate::Error::Input(format!("a gap of {} values is longer than N_MAX", g.len()))
         })?;
         let reply = match self.client.call(&Request::Plan(req))? {
             Reply::Plan(p) => p,
@@ -202,7 +202,7 @@ impl Planner for ControllerPlanner {
 fn read_gap(path: &Path, n: usize) -> anyhow::Result<Vec<f64>> {
     crate::data::npy::read_f64_matrix(path, n, 1)
         .or_else(|_| crate::data::npy::read_f64_matrix(path, 1, n))
-        .map_err(|e| crate::InputError(format!("gap {}: {e}", path.display())).into())
+        .map_err(|e| crate::Error::Input(format!("gap {}: {e}", path.display())).into())
 }
 
 /// Runs `sapo controller`.
@@ -210,7 +210,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // Bad plan options are refused before a controller is touched (or QEMU booted).
     if let Command::Plan(p) = &args.command {
         if p.check_top as usize > sapo_core::K_MAX {
-            return Err(crate::InputError(format!(
+            return Err(crate::Error::Input(format!(
                 "--check-top must be at most {}",
                 sapo_core::K_MAX
             ))
@@ -219,7 +219,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if !(args.timeout.is_finite() && args.timeout > 0.0) {
         return Err(
-            crate::InputError("--timeout must be a positive number of seconds".into()).into(),
+            crate::Error::Input("--timeout must be a positive number of seconds".into()).into(),
         );
     }
     let timeout = Duration::from_secs_f64(args.timeout);
@@ -241,7 +241,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             print_info(&info);
             Ok(())
         }
-        Command::Plan(p) => plan(client, &info, p),
+        Command::Plan(p) => plan(client, &info, *p),
     }
 }
 
@@ -251,7 +251,7 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
     let stop = p.stop.to_stop(p.max_actuators, s.m)?;
     let here = crate::agent::plant_fingerprint(s)?;
     if info.n as usize != s.n || info.m as usize != s.m {
-        return Err(crate::InputError(format!(
+        return Err(crate::Error::Input(format!(
             "the controller's plant has n = {}, m = {}; the data's n = {}, m = {}",
             info.n, info.m, s.n, s.m
         ))
@@ -265,7 +265,7 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
         );
         if !p.allow_other_plant {
             return Err(
-                crate::InputError(format!("{msg}; --allow-other-plant to plan anyway")).into(),
+                crate::Error::Input(format!("{msg}; --allow-other-plant to plan anyway")).into(),
             );
         }
         eprintln!("warning: {msg} (--allow-other-plant)");
@@ -288,7 +288,7 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
         inst.pairs_of(p.split.filter())
     };
     if pairs.is_empty() {
-        return Err(crate::InputError("no pairs in the chosen split".into()).into());
+        return Err(crate::Error::Input("no pairs in the chosen split".into()).into());
     }
     let policy = match info.policy {
         PolicyInfo::Greedy => "greedy".to_string(),

@@ -23,7 +23,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::rl::demofile::{self, DemoEntry, DemoFile, GapSource, GenConfig, ParError};
 use crate::rl::env::StopRule;
-use crate::InputError;
+use crate::Error;
 
 /// Arguments of `sapo demos`.
 #[derive(clap::Args, Debug)]
@@ -88,7 +88,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let m = inst.surrogate.m;
     if args.actuators == 0 || args.actuators > m.min(sapo_core::M_MAX) {
-        return Err(InputError(format!(
+        return Err(Error::Input(format!(
             "--actuators must be in 1..={}, got {}",
             m.min(sapo_core::M_MAX),
             args.actuators
@@ -97,11 +97,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(s) = args.mg_spec {
         if !(s.is_finite() && s > 0.0) {
-            return Err(InputError(format!("--mg-spec must be a positive gap, got {s}")).into());
+            return Err(Error::Input(format!("--mg-spec must be a positive gap, got {s}")).into());
         }
     }
     if args.threads == Some(0) {
-        return Err(InputError("--threads must be at least 1".into()).into());
+        return Err(Error::Input("--threads must be at least 1".into()).into());
     }
     let stop = StopRule {
         max: args.actuators,
@@ -135,7 +135,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .map(|g| (GapSource::Generated(Vec::new()), g.as_slice())),
     );
     if gaps.is_empty() {
-        return Err(InputError("nothing to solve (--pairings 0 and --generated 0)".into()).into());
+        return Err(
+            Error::Input("nothing to solve (--pairings 0 and --generated 0)".into()).into(),
+        );
     }
     let threads = args.threads.unwrap_or_else(|| {
         std::thread::available_parallelism()

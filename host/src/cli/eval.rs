@@ -138,8 +138,8 @@ impl SearchArgs {
 
     /// The planner setting, checked; `greedy`: whether the policy is greedy (which refuses
     /// `--check-top`: it LP-checks every candidate).
-    pub fn config(&self, greedy: bool) -> Result<PlannerConfig, crate::InputError> {
-        let bad = |m: String| crate::InputError(m);
+    pub fn config(&self, greedy: bool) -> Result<PlannerConfig, crate::Error> {
+        let bad = |m: String| crate::Error::Input(m);
         let base = if self.search {
             PlannerConfig::search(!greedy)
         } else {
@@ -210,13 +210,13 @@ impl Planner for PpoPlanner {
         match stop {
             Stop::Count(c) if c as usize == trained => {}
             Stop::Count(c) => {
-                return Err(crate::InputError(format!(
+                return Err(crate::Error::Input(format!(
                     "-M {c}: this PPO agent was trained for {trained} actuators (give -M {trained})"
                 ))
                 .into())
             }
             Stop::Spec { .. } => {
-                return Err(crate::InputError(format!(
+                return Err(crate::Error::Input(format!(
                     "--mg-spec: a PPO agent sets a fixed count of actuators ({trained}); give -M {trained}"
                 ))
                 .into())
@@ -254,7 +254,7 @@ pub fn planner(
 ) -> anyhow::Result<Box<dyn Planner>> {
     let need_agent = || {
         agent.ok_or_else(|| {
-            crate::InputError(format!(
+            crate::Error::Input(format!(
                 "--policy {} needs --agent FILE",
                 clap::ValueEnum::to_possible_value(&policy)
                     .map(|v| v.get_name().to_string())
@@ -267,7 +267,7 @@ pub fn planner(
         PolicyArg::Greedy | PolicyArg::SapoRl | PolicyArg::SapoRees
     );
     if !sequential && search.is_set() {
-        return Err(crate::InputError(
+        return Err(crate::Error::Input(
             "--search, --beam, --check-top, --swap, --lp-budget and --deadline-ms apply to \
              greedy, sapo-rl and sapo-rees only"
                 .into(),
@@ -293,7 +293,7 @@ pub fn planner(
             }
             let path = need_agent()?;
             let a = crate::rl::load_agent(path)
-                .map_err(|e| crate::InputError(format!("{}: {e}", path.display())))?;
+                .map_err(|e| crate::Error::Input(format!("{}: {e}", path.display())))?;
             let method = if policy == PolicyArg::SapoRl {
                 crate::rl::Method::SapoRl
             } else {
@@ -301,7 +301,7 @@ pub fn planner(
             };
             let name = method.name();
             if let Some(found) = a.meta().map(|m| m.method).filter(|&m| m != method) {
-                return Err(crate::InputError(format!(
+                return Err(crate::Error::Input(format!(
                     "{}: a `{}` checkpoint, but --policy {name} needs a `{name}` one",
                     path.display(),
                     found.name()
@@ -313,7 +313,7 @@ pub fn planner(
         PolicyArg::Ppo => {
             let path = need_agent()?;
             let a = crate::ppo::PpoAgent::load(path)
-                .map_err(|e| crate::InputError(format!("{}: {e}", path.display())))?;
+                .map_err(|e| crate::Error::Input(format!("{}: {e}", path.display())))?;
             Box::new(PpoPlanner(a))
         }
     })
@@ -325,7 +325,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let stop = args.stop.to_stop(args.max_actuators, inst.surrogate.m)?;
     let pairs = inst.pairs_of(args.split.filter());
     if pairs.is_empty() {
-        return Err(crate::InputError("no pairs in the chosen split".into()).into());
+        return Err(crate::Error::Input("no pairs in the chosen split".into()).into());
     }
     if let (Some(a), PolicyArg::SapoRl | PolicyArg::SapoRees) = (&args.agent, args.policy) {
         crate::binding::check_agent_plant(a, &inst.surrogate, args.allow_other_plant)?;

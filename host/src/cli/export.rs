@@ -78,12 +78,12 @@ pub struct Args {
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
     if args.out.is_none() && args.surrogate_out.is_none() && !args.report {
-        return Err(crate::InputError(
+        return Err(crate::Error::Input(
             "nothing to do: give --out, --surrogate-out or --report".into(),
         )
         .into());
     }
-    let inst = args.data.load()?;
+    let inst = args.data.load_for_training()?;
     let s = &inst.surrogate;
     let net = match (&args.agent, args.seeded) {
         (Some(path), _) => {
@@ -92,7 +92,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         (None, Some(seed)) => {
             if args.hidden == 0 || args.hidden > sapo_core::qnet::H_MAX {
-                return Err(crate::InputError(format!(
+                return Err(crate::Error::Input(format!(
                     "--hidden must be in 1..={}",
                     sapo_core::qnet::H_MAX
                 ))
@@ -107,7 +107,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             )
         }
         (None, None) => {
-            return Err(crate::InputError("give --agent FILE or --seeded SEED".into()).into())
+            return Err(crate::Error::Input("give --agent FILE or --seeded SEED".into()).into())
         }
     };
     let train = inst.training_pairings();
@@ -160,7 +160,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let pairs = inst.pairs_of(Some(Split::Test));
         let m = args.actuators.unwrap_or(net.actuators);
         if m == 0 || m as usize > s.m {
-            return Err(crate::InputError(format!("--actuators must be in 1..={}", s.m)).into());
+            return Err(crate::Error::Input(format!("--actuators must be in 1..={}", s.m)).into());
         }
         let mut reports = Vec::new();
         let ks: &[u8] = if args.check_top > 1 {

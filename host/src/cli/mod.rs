@@ -13,21 +13,7 @@ pub mod rank;
 pub mod surrogate;
 pub mod train;
 
-/// Exit code for an error: 2 for bad input (a malformed or missing data file, a bad
-/// checkpoint), 1 for anything else.
-pub fn exit_code(e: &anyhow::Error) -> u8 {
-    if e.chain().any(|c| {
-        c.is::<crate::data::DataError>()
-            || c.is::<crate::InputError>()
-            || c.is::<crate::agent::CheckpointError>()
-            || c.is::<crate::builtin::BuiltinError>()
-            || c.is::<crate::rl::demofile::DemoFileError>()
-    }) {
-        2
-    } else {
-        1
-    }
-}
+pub use crate::error::exit_code;
 
 /// Lets a closed standard output end the process quietly, as it ends `cat` or `head`.
 ///
@@ -52,19 +38,43 @@ pub struct DataArgs {
     /// built-in fuselage model is used.
     #[arg(long, value_name = "DIR")]
     pub data: Option<std::path::PathBuf>,
-    /// A pairs CSV in the `pairs.csv` format (paths relative to the data set's `shapes/`).
+    /// A pairs CSV in the `pairs.csv` format, at any path. Its shape cells are absolute
+    /// paths, paths relative to the data set's `shapes/`, or paths relative to the pairs file's
+    /// own folder (tried in that order).
     #[arg(long, value_name = "FILE", requires = "data")]
     pub pairs: Option<std::path::PathBuf>,
+    /// A surrogate file (what `sapo surrogate fit --out FILE` writes) used instead of fitting
+    /// U from the data set's fea/ runs.
+    #[arg(long, value_name = "FILE", requires = "data")]
+    pub surrogate: Option<std::path::PathBuf>,
     /// Seed of the built-in model's shape generator (refused with --data).
     #[arg(long, default_value_t = 2024, conflicts_with = "data")]
     pub model_seed: u64,
 }
 
 impl DataArgs {
-    /// Loads the instance: the data set if `--data` is given, else the built-in model.
+    /// Loads the instance: the data set if `--data` is given (only the shapes its pairs use),
+    /// else the built-in model.
     pub fn load(&self) -> anyhow::Result<crate::Instance> {
+        self.load_with(false)
+    }
+
+    /// [`DataArgs::load`] that also reads the data set's whole training pool (`shapes/train`),
+    /// for the subcommands that draw on [`crate::Instance::training_pairings`].
+    pub fn load_for_training(&self) -> anyhow::Result<crate::Instance> {
+        self.load_with(true)
+    }
+
+    fn load_with(&self, training_pool: bool) -> anyhow::Result<crate::Instance> {
         match &self.data {
-            Some(dir) => Ok(crate::data::load_dataset(dir, self.pairs.as_deref())?),
+            Some(dir) => Ok(crate::data::load(
+                dir,
+                &crate::data::LoadOptions {
+                    pairs: self.pairs.clone(),
+                    surrogate: self.surrogate.clone(),
+                    training_pool,
+                },
+            )?),
             None => {
                 let cfg = crate::builtin::BuiltinConfig {
                     seed: self.model_seed,
@@ -87,6 +97,8 @@ pub struct Provenance {
     pub data: String,
     /// The pairs file, if not the data set's own.
     pub pairs: Option<String>,
+    /// The surrogate file, if not fitted from the data set's `fea/`.
+    pub surrogate: Option<String>,
     /// Seed of the built-in model's shapes (`None` with a data set).
     pub model_seed: Option<u64>,
     /// Plant fingerprint of the surrogate (hex; what blobs and sidecars record).
@@ -123,6 +135,7 @@ impl Provenance {
                 .as_ref()
                 .map_or("builtin".into(), |d| d.display().to_string()),
             pairs: data.pairs.as_ref().map(|p| p.display().to_string()),
+            surrogate: data.surrogate.as_ref().map(|p| p.display().to_string()),
             model_seed: data.data.is_none().then_some(data.model_seed),
             plant: crate::binding::hex(crate::agent::plant_fingerprint(&inst.surrogate)?),
             agent: agent.map(|p| p.display().to_string()),
@@ -235,28 +248,28 @@ impl StopArgs {
         use sapo_core::episode::Stop;
         let cap = max.unwrap_or(m as u8);
         if cap == 0 || cap as usize > m {
-            return Err(crate::InputError(format!(
+            return Err(crate::Error::Input(format!(
                 "--max-actuators {cap}: the cap must be in 1..={m}"
             ))
             .into());
         }
         if let (Some(c), Some(cap)) = (self.actuators, max) {
-            return Err(crate::InputError(format!(
+            return Err(crate::Error::Input(format!(
                 "--max-actuators {cap} caps --mg-spec; with -M {c} the count is fixed"
             ))
             .into());
         }
         match (self.actuators, self.mg_spec) {
             (Some(c), _) if c == 0 || c as usize > m => {
-                Err(crate::InputError(format!("--actuators must be in 1..={m}, got {c}")).into())
+                Err(crate::Error::Input(format!("--actuators must be in 1..={m}, got {c}")).into())
             }
             (Some(c), _) => Ok(Stop::Count(c)),
-            (None, Some(x)) if !(x.is_finite() && x >= 0.0) => Err(crate::InputError(format!(
+            (None, Some(x)) if !(x.is_finite() && x >= 0.0) => Err(crate::Error::Input(format!(
                 "--mg-spec must be a finite non-negative gap, got {x}"
             ))
             .into()),
             (None, Some(x)) => Ok(Stop::Spec { mg: x, max: cap }),
-            (None, None) => Err(crate::InputError("give --actuators or --mg-spec".into()).into()),
+            (None, None) => Err(crate::Error::Input("give --actuators or --mg-spec".into()).into()),
         }
     }
 }

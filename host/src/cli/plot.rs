@@ -6,8 +6,8 @@ use crate::builtin::BuiltinConfig;
 use crate::plot::counts::{self, CountSample, CountsFigure};
 use crate::plot::curves::{self, CurvesFigure, Reference, Run, XAxis};
 use crate::plot::section::{self, SectionFigure, SectionGeometry, SectionMethod};
-use crate::plot::{EvalFile, PlotError, Written};
-use crate::{InputError, Pair, Split};
+use crate::plot::{EvalFile, Written};
+use crate::{Error, Pair, Split};
 use anyhow::Context;
 use std::path::{Path, PathBuf};
 
@@ -193,10 +193,9 @@ pub fn run(c: Command) -> anyhow::Result<()> {
         Command::Section(a) => vec![run_section(a)?],
         Command::Counts(a) => vec![run_counts(a)?],
         Command::Planner(a) => {
-            let mut fig =
-                crate::plot::planner::FrontFigure::read_csv(&a.csv, a.title).map_err(plot_err)?;
+            let mut fig = crate::plot::planner::FrontFigure::read_csv(&a.csv, a.title)?;
             fig.size = (a.width, a.height);
-            vec![crate::plot::planner::plot_front(&fig, &a.out).map_err(plot_err)?]
+            vec![crate::plot::planner::plot_front(&fig, &a.out)?]
         }
     };
     for w in written {
@@ -205,17 +204,8 @@ pub fn run(c: Command) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Maps input-caused plot errors to [`InputError`] (exit code 2).
-fn plot_err(e: PlotError) -> anyhow::Error {
-    if e.is_bad_input() {
-        anyhow::Error::new(InputError(e.to_string()))
-    } else {
-        anyhow::Error::new(e)
-    }
-}
-
 fn bad_input(msg: String) -> anyhow::Error {
-    anyhow::Error::new(InputError(msg))
+    Error::input(msg)
 }
 
 /// Splits `LABEL=VALUE`; a bare `VALUE` gets the label of its file stem.
@@ -259,7 +249,7 @@ fn parse_reference(arg: &str) -> anyhow::Result<Reference> {
             rmsg,
         });
     }
-    let eval = EvalFile::read(Path::new(value)).map_err(plot_err)?;
+    let eval = EvalFile::read(Path::new(value))?;
     Reference::from_eval(label, &eval)
         .ok_or_else(|| bad_input(format!("--reference {value}: no pairs and no mean")))
 }
@@ -267,7 +257,7 @@ fn parse_reference(arg: &str) -> anyhow::Result<Reference> {
 fn run_curves(a: CurvesArgs) -> anyhow::Result<Vec<Written>> {
     let mut out = Vec::new();
     for (fig, prefix) in curves_figures(&a)? {
-        out.push(curves::plot_curves(&fig, &prefix).map_err(plot_err)?);
+        out.push(curves::plot_curves(&fig, &prefix)?);
     }
     Ok(out)
 }
@@ -278,7 +268,7 @@ pub fn curves_figures(a: &CurvesArgs) -> anyhow::Result<Vec<(CurvesFigure, PathB
     let mut runs = Vec::new();
     for r in &a.runs {
         let (label, file) = label_and_value(r);
-        runs.push(Run::read_csv(&label, Path::new(&file)).map_err(plot_err)?);
+        runs.push(Run::read_csv(&label, Path::new(&file))?);
     }
     let parse = |refs: &[String]| {
         refs.iter()
@@ -346,11 +336,7 @@ fn run_section(a: SectionArgs) -> anyhow::Result<Written> {
     let mut evals = Vec::new();
     for e in &a.evals {
         let (label, file) = label_and_value(e);
-        evals.push((
-            label,
-            EvalFile::read(Path::new(&file)).map_err(plot_err)?,
-            file,
-        ));
+        evals.push((label, EvalFile::read(Path::new(&file))?, file));
     }
     let pair_name = match &a.pair {
         Some(p) => p.clone(),
@@ -390,7 +376,7 @@ fn run_section(a: SectionArgs) -> anyhow::Result<Written> {
         fig.width = w;
     }
     fig.height = a.height;
-    section::plot_section(&fig, &a.out).map_err(plot_err)
+    Ok(section::plot_section(&fig, &a.out)?)
 }
 
 /// The pair `SOURCE->TARGET`: from the instance's pairs, or built from its two shapes.
@@ -424,7 +410,7 @@ fn run_counts(a: CountsArgs) -> anyhow::Result<Written> {
             .split_once('=')
             .filter(|(h, f)| !h.is_empty() && !f.is_empty())
             .ok_or_else(|| bad_input(format!("--eval `{e}`: expected METHOD@SPEC=FILE.json")))?;
-        let eval = EvalFile::read(Path::new(file)).map_err(plot_err)?;
+        let eval = EvalFile::read(Path::new(file))?;
         let (method, spec) = match head.rsplit_once('@') {
             Some((m, s)) => {
                 let spec = s
@@ -451,7 +437,7 @@ fn run_counts(a: CountsArgs) -> anyhow::Result<Written> {
         samples.extend(counts::samples_from_eval(method, spec, &eval));
     }
     for t in &a.tables {
-        samples.extend(counts::read_table(t).map_err(plot_err)?);
+        samples.extend(counts::read_table(t)?);
     }
     if samples.is_empty() {
         return Err(bad_input("give at least one --eval or --table".into()));
@@ -460,7 +446,7 @@ fn run_counts(a: CountsArgs) -> anyhow::Result<Written> {
     fig.title = a.title;
     fig.width = a.width;
     fig.height = a.height;
-    counts::plot_counts(&fig, &a.out).map_err(plot_err)
+    Ok(counts::plot_counts(&fig, &a.out)?)
 }
 
 #[cfg(test)]

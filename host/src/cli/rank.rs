@@ -22,7 +22,7 @@ use crate::rl::demofile::{DemoFile, GapSource};
 use crate::rl::env::StopRule;
 use crate::rl::rank::{rank_quality, spec_counts, RankReport, SpecCounts};
 use crate::rl::trainer::split_pairings;
-use crate::InputError;
+use crate::Error;
 
 /// Arguments of `sapo rank`.
 #[derive(clap::Args, Debug)]
@@ -74,21 +74,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     if let Some(x) = args.mg_spec {
         if !(x.is_finite() && x > 0.0) {
-            return Err(InputError(format!("--mg-spec must be a positive number, got {x}")).into());
+            return Err(
+                Error::Input(format!("--mg-spec must be a positive number, got {x}")).into(),
+            );
         }
     }
     let plant = inst.surrogate.plant()?;
     let mut rows = Vec::new();
     for path in &args.agents {
         let agent = crate::rl::load_agent(path)
-            .map_err(|e| match e {
-                crate::rl::RlError::Input(i) => anyhow::Error::new(i),
-                other => anyhow::Error::new(other),
-            })
+            .map_err(crate::Error::from)
             .with_context(|| format!("loading {}", path.display()))?;
         let meta = agent
             .meta()
-            .ok_or_else(|| InputError(format!("{}: no sidecar", path.display())))?
+            .ok_or_else(|| Error::Input(format!("{}: no sidecar", path.display())))?
             .clone();
         agent.check_plant(inst.surrogate.n, inst.surrogate.m)?;
         let stop = StopRule {

@@ -1,12 +1,13 @@
 //! `sapo surrogate`: fit the linear surrogate `U` from the data set's finite-element runs
 //! (`fit`), or describe a problem source, the data set or the built-in fuselage model (`info`).
 //!
-//! Both print plain text; `--out` writes the surrogate (`U` column-major with its bounds) as
-//! JSON, the serde form of [`crate::Surrogate`].
+//! Both print plain text; `--out` writes the surrogate file (`U` column-major with its bounds
+//! and plant fingerprint, format `sapo-surrogate/1`, [`crate::data::surrogate_file`]) that
+//! `--surrogate FILE` of the other subcommands reads.
 
 use crate::builtin::{self, BuiltinConfig, RingModel};
+use crate::data::FitReport;
 use crate::problem::{Instance, Metrics, Split, Surrogate};
-use anyhow::Context;
 use std::path::{Path, PathBuf};
 
 /// Subcommands.
@@ -26,7 +27,8 @@ pub struct FitArgs {
     /// Data set directory (default: env SAPO_DATA, else ../shared/data/lutz2024).
     #[arg(long, value_name = "DIR")]
     pub data: Option<PathBuf>,
-    /// Write the fitted surrogate (U column-major, bounds) as JSON to this file.
+    /// Write the fitted surrogate (format sapo-surrogate/1: U column-major, bounds, plant
+    /// fingerprint) to this file, for --surrogate FILE of the other subcommands.
     #[arg(long, value_name = "FILE.json")]
     pub out: Option<PathBuf>,
 }
@@ -43,7 +45,7 @@ pub struct InfoArgs {
     /// Measurement nodes of the built-in model (n = 2 x nodes; ignored with --data).
     #[arg(long, default_value_t = crate::data::NODES)]
     pub nodes: usize,
-    /// Write the surrogate as JSON to this file.
+    /// Write the surrogate file (format sapo-surrogate/1) to this file.
     #[arg(long, value_name = "FILE.json")]
     pub out: Option<PathBuf>,
 }
@@ -78,7 +80,7 @@ fn fit(a: &FitArgs) -> anyhow::Result<()> {
         max(&surrogate.hi)
     );
     if let Some(out) = &a.out {
-        write_json(out, &surrogate)?;
+        write_file(out, &surrogate, Some(&r))?;
     }
     Ok(())
 }
@@ -113,7 +115,7 @@ fn info(a: &InfoArgs) -> anyhow::Result<()> {
     };
     describe(&inst);
     if let Some(out) = &a.out {
-        write_json(out, &inst.surrogate)?;
+        write_file(out, &inst.surrogate, None)?;
     }
     Ok(())
 }
@@ -168,9 +170,9 @@ fn describe(inst: &Instance) {
     }
 }
 
-fn write_json(path: &Path, s: &Surrogate) -> anyhow::Result<()> {
-    let text = serde_json::to_string(s).context("serialising the surrogate")?;
-    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+/// Writes the surrogate file (format `sapo-surrogate/1`, [`crate::data::surrogate_file`]).
+fn write_file(path: &Path, s: &Surrogate, fit: Option<&FitReport>) -> anyhow::Result<()> {
+    crate::data::surrogate_file::write(path, s, fit)?;
     println!("wrote {}", path.display());
     Ok(())
 }

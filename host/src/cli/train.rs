@@ -150,7 +150,7 @@ fn load_instance(data: Option<&PathBuf>) -> anyhow::Result<Instance> {
         Some(dir) => crate::data::load_dataset(dir, None)
             .with_context(|| format!("loading the data set at {}", dir.display())),
         None => crate::builtin::instance(&crate::builtin::BuiltinConfig::default())
-            .map_err(|e| anyhow::Error::new(crate::InputError(e.to_string()))),
+            .map_err(|e| anyhow::Error::new(crate::Error::Input(e.to_string()))),
     }
 }
 
@@ -242,13 +242,6 @@ fn run_ppo(args: &Args, inst: &Instance) -> anyhow::Result<()> {
             p.episode, p.train_mg, p.test_mg, p.test_rmsg, p.wall_s
         );
         curve.push(p.clone());
-    })
-    .map_err(|e| {
-        if e.is_input() {
-            anyhow::Error::new(crate::InputError(e.to_string()))
-        } else {
-            anyhow::Error::new(e)
-        }
     })?;
     agent.save(&args.out)?;
     if let Some(c) = &args.curves {
@@ -272,7 +265,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         MethodArg::Ppo => return run_ppo(&args, &inst),
     };
     if !(args.pretrain_epochs.is_finite() && args.pretrain_epochs >= 0.0) {
-        return Err(crate::InputError(format!(
+        return Err(crate::Error::Input(format!(
             "--pretrain-epochs must be a non-negative number, got {}",
             args.pretrain_epochs
         ))
@@ -337,7 +330,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let t0 = Instant::now();
     let outcome = rl::train(&inst, &cfg, &mut bar).map_err(|e| match e {
-        rl::RlError::Config(s) => anyhow::Error::new(crate::InputError(s)),
+        rl::RlError::Config(s) => anyhow::Error::new(crate::Error::Input(s)),
         rl::RlError::DemoFile(e) => anyhow::Error::new(e).context(format!(
             "--demos-file {}",
             args.demos_file

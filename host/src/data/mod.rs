@@ -24,12 +24,12 @@
 //! nothing on these paths panics. The CLI maps it to exit code 2.
 
 pub mod npy;
+pub mod surrogate_file;
 pub mod table;
 
 use crate::problem::{Instance, Pair, Shape, Source, Split, Surrogate};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
 use std::path::{Component, Path, PathBuf};
 
 /// Measurement nodes of the real data set's edge.
@@ -254,6 +254,29 @@ pub enum DataError {
         /// The directory.
         path: PathBuf,
     },
+    /// A data set or surrogate file larger than the core's capacity (n = 2 x nodes <=
+    /// `N_MAX`, m <= `M_MAX`), or with an odd displacement width.
+    #[error("{path}: {what} {got}: {limit}", path = .path.display())]
+    Dimension {
+        /// The file.
+        path: PathBuf,
+        /// What is counted (`nodes`, `actuators`, `displacement columns`).
+        what: &'static str,
+        /// The count found.
+        got: usize,
+        /// What it must be.
+        limit: String,
+    },
+    /// A surrogate file (written by `sapo surrogate fit --out`) that cannot be used: another
+    /// format, inconsistent sizes, non-finite or absurd values, a plant fingerprint that does
+    /// not match its own `U`.
+    #[error("{path}: surrogate file: {reason}", path = .path.display())]
+    BadSurrogate {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
     /// Two shape files with the same short name.
     #[error("{path}: shape name '{name}' is used twice", path = .path.display())]
     DuplicateShape {
@@ -345,11 +368,15 @@ pub struct FitReport {
 /// Fits `U` (n x m) by least squares `y = X U^T` on `fea/X_train.csv`, `fea/y_train.csv`,
 /// and measures it on `fea/X_test.csv`, `fea/y_test.csv`. Bounds are +-[`FORCE_BOUND`].
 pub fn fit_surrogate(dir: &Path) -> Result<(Surrogate, FitReport), DataError> {
-    let n = 2 * NODES;
-    let m = ACTUATORS;
     let fea = dir.join("fea");
     let (xp, yp) = (fea.join("X_train.csv"), fea.join("y_train.csv"));
     let (xtp, ytp) = (fea.join("X_test.csv"), fea.join("y_test.csv"));
+    // The sizes are the data's own: m force columns, n = 2 x nodes displacement columns.
+    let (m, n) = (
+        table::read_numeric_any_width(&xp)?.cols,
+        table::read_numeric_any_width(&yp)?.cols,
+    );
+    check_dimensions(&xp, &yp, m, n)?;
     let (x, y) = read_runs(&xp, &yp, m, n)?;
     let (xt, yt) = read_runs(&xtp, &ytp, m, n)?;
     if x.nrows() < m {
@@ -401,6 +428,46 @@ pub fn fit_surrogate(dir: &Path) -> Result<(Surrogate, FitReport), DataError> {
         hi: vec![FORCE_BOUND; m],
     };
     Ok((surrogate, report))
+}
+
+/// Refuses sizes the core cannot hold: `1 <= m <= M_MAX` actuators (named by `xp`) and an
+/// even `2 <= n <= N_MAX` (named by `yp`).
+pub fn check_dimensions(xp: &Path, yp: &Path, m: usize, n: usize) -> Result<(), DataError> {
+    let dim = |path: &Path, what, got, limit: String| DataError::Dimension {
+        path: path.to_path_buf(),
+        what,
+        got,
+        limit,
+    };
+    if m == 0 || m > sapo_core::M_MAX {
+        return Err(dim(
+            xp,
+            "actuators",
+            m,
+            format!("must be 1..={} (the core's M_MAX)", sapo_core::M_MAX),
+        ));
+    }
+    if !n.is_multiple_of(2) {
+        return Err(dim(
+            yp,
+            "displacement columns",
+            n,
+            "must be even ((dy, dz) per node)".into(),
+        ));
+    }
+    if !(2..=sapo_core::N_MAX).contains(&n) {
+        return Err(dim(
+            yp,
+            "nodes",
+            n / 2,
+            format!(
+                "must be 1..={} (n = 2 x nodes <= the core's N_MAX = {})",
+                sapo_core::N_MAX / 2,
+                sapo_core::N_MAX
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Reads one force file (rows x m) and its displacement file (rows x n).
@@ -491,30 +558,111 @@ fn shape_files(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
     Ok(files)
 }
 
-/// Loads every shape of `shapes/train` and `shapes/test` and returns them with a map from the
-/// path relative to `shapes/` (`train/SolutionInputDP08.npy`) to the index in the vector.
-fn load_shapes(dir: &Path) -> Result<(Vec<Shape>, HashMap<String, usize>), DataError> {
-    let mut shapes: Vec<Shape> = Vec::new();
-    let mut index = HashMap::new();
-    let mut names = HashMap::new();
-    for (folder, split) in [("train", Split::Train), ("test", Split::Test)] {
-        for path in shape_files(&dir.join("shapes").join(folder))? {
-            let shape = load_shape(&path, NODES, split)?;
-            if names.insert(shape.name.clone(), ()).is_some() {
-                return Err(DataError::DuplicateShape {
-                    path,
-                    name: shape.name,
-                });
-            }
-            let file = path
-                .file_name()
-                .map(|f| f.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            index.insert(format!("{folder}/{file}"), shapes.len());
-            shapes.push(shape);
+/// What [`load`] reads besides the data set's own `pairs.csv` and the fit from `fea/`.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct LoadOptions {
+    /// A pairs CSV in the `pairs.csv` format instead of `dir/pairs.csv` (any path). Its cells
+    /// are absolute paths, paths relative to the data set's `shapes/`, or paths relative to
+    /// the pairs file's own directory, tried in that order.
+    pub pairs: Option<PathBuf>,
+    /// A surrogate file ([`surrogate_file`], what `sapo surrogate fit --out` writes) used
+    /// instead of fitting `U` from `fea/` (which then need not exist).
+    pub surrogate: Option<PathBuf>,
+    /// Also read every shape of `shapes/train`, the pool the training pairings
+    /// ([`Instance::training_pairings`]) and the quantisation calibration draw on. Without it
+    /// only the shapes the pairs use are read, so a bad file elsewhere in `shapes/` breaks
+    /// nothing.
+    pub training_pool: bool,
+}
+
+/// The shapes read so far, by canonical path, and the split each is used in.
+struct ShapeStore<'a> {
+    nodes: usize,
+    shapes_dir: &'a Path,
+    /// Canonical `shapes/train` and `shapes/test` (when they exist).
+    split_dirs: [(Option<PathBuf>, Split); 2],
+    /// Canonical `shapes/` (a shape inside it but outside both split folders is refused).
+    shapes_canon: Option<PathBuf>,
+    /// `(canonical path, shape)` in the order read.
+    shapes: Vec<(PathBuf, Shape)>,
+}
+
+impl<'a> ShapeStore<'a> {
+    fn new(shapes_dir: &'a Path, nodes: usize) -> Self {
+        let canon = |p: PathBuf| std::fs::canonicalize(p).ok();
+        ShapeStore {
+            nodes,
+            shapes_dir,
+            split_dirs: [
+                (canon(shapes_dir.join("train")), Split::Train),
+                (canon(shapes_dir.join("test")), Split::Test),
+            ],
+            shapes_canon: canon(shapes_dir.to_path_buf()),
+            shapes: Vec::new(),
         }
     }
-    Ok((shapes, index))
+
+    /// The split a file's folder gives it: `Some` inside `shapes/train` or `shapes/test`,
+    /// `Err(())` elsewhere inside the data set's `shapes/`, `None` outside it.
+    fn folder_split(&self, canon: &Path) -> Result<Option<Split>, ()> {
+        for (d, split) in &self.split_dirs {
+            if d.as_ref()
+                .is_some_and(|d| canon.parent() == Some(d.as_path()))
+            {
+                return Ok(Some(*split));
+            }
+        }
+        match &self.shapes_canon {
+            Some(s) if canon.starts_with(s) => Err(()),
+            _ => Ok(None),
+        }
+    }
+
+    /// The shape at `canon` (read once), whose split is `split` (the folder's, or the first
+    /// pair's that uses it). `Err(split)` if it was read before for the other split.
+    fn get(
+        &mut self,
+        path: &Path,
+        canon: PathBuf,
+        split: Split,
+    ) -> Result<Result<usize, Split>, DataError> {
+        if let Some(i) = self.shapes.iter().position(|(c, _)| *c == canon) {
+            let have = self.shapes[i].1.split;
+            return Ok(if have == split { Ok(i) } else { Err(have) });
+        }
+        let shape = load_shape(path, self.nodes, split)?;
+        if self.shapes.iter().any(|(_, s)| s.name == shape.name) {
+            return Err(DataError::DuplicateShape {
+                path: path.to_path_buf(),
+                name: shape.name,
+            });
+        }
+        self.shapes.push((canon, shape));
+        Ok(Ok(self.shapes.len() - 1))
+    }
+
+    /// Every shape of `shapes/train` not read yet.
+    fn add_training_pool(&mut self) -> Result<(), DataError> {
+        for path in shape_files(&self.shapes_dir.join("train"))? {
+            let canon = std::fs::canonicalize(&path).map_err(|e| io_error(&path, e))?;
+            if self.get(&path, canon, Split::Train)?.is_err() {
+                return Err(DataError::DuplicateShape {
+                    name: shape_name(&path),
+                    path,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The shapes, training shapes first, each split sorted by path (the order the pool's
+    /// pairings are drawn in; the pairs keep the order of their file).
+    fn into_shapes(mut self) -> Vec<Shape> {
+        self.shapes.sort_by(|(a, sa), (b, sb)| {
+            (sa.split != Split::Train, a.as_path()).cmp(&(sb.split != Split::Train, b.as_path()))
+        });
+        self.shapes.into_iter().map(|(_, s)| s).collect()
+    }
 }
 
 /// Parses a split cell.
@@ -526,15 +674,14 @@ fn parse_split(s: &str) -> Option<Split> {
     }
 }
 
-/// Resolves one path cell of a pairs file to a loaded shape.
-fn resolve_pair_path<'a>(
+/// Resolves one path cell of a pairs file to an existing file: absolute, else relative to the
+/// data set's `shapes/` (without `..`), else relative to the pairs file's directory.
+fn resolve_pair_path(
     pairs_path: &Path,
     line: u64,
     entry: &str,
     shapes_dir: &Path,
-    shapes: &'a [Shape],
-    index: &HashMap<String, usize>,
-) -> Result<&'a Shape, DataError> {
+) -> Result<PathBuf, DataError> {
     let bad = |reason: &str| DataError::PairPath {
         path: pairs_path.to_path_buf(),
         line,
@@ -542,35 +689,34 @@ fn resolve_pair_path<'a>(
         reason: reason.to_string(),
     };
     let rel = Path::new(entry);
-    let mut parts = Vec::new();
-    for c in rel.components() {
-        match c {
-            Component::Normal(s) => parts.push(s.to_string_lossy().into_owned()),
-            Component::ParentDir | Component::RootDir | Component::Prefix(_) => {
-                return Err(bad(
-                    "escapes shapes/ (paths are relative to shapes/, no '..')",
-                ))
-            }
-            Component::CurDir => {}
-        }
+    if entry.is_empty() {
+        return Err(bad("empty path"));
     }
-    let key = parts.join("/");
-    if let Some(&i) = index.get(&key) {
-        return Ok(&shapes[i]);
+    if rel.is_absolute() {
+        return if rel.is_file() {
+            Ok(rel.to_path_buf())
+        } else {
+            Err(bad("no such file"))
+        };
     }
-    if !shapes_dir.join(rel).exists() {
-        return Err(bad("no such file under shapes/"));
+    let inside = rel
+        .components()
+        .all(|c| matches!(c, Component::Normal(_) | Component::CurDir));
+    if inside && shapes_dir.join(rel).is_file() {
+        return Ok(shapes_dir.join(rel));
     }
-    Err(bad("not a shape file of shapes/train or shapes/test"))
+    let beside = pairs_path.parent().unwrap_or(Path::new(".")).join(rel);
+    if beside.is_file() {
+        return Ok(beside);
+    }
+    Err(bad(
+        "no such file under shapes/ or beside the pairs file (cells are absolute, relative to \
+         the data set's shapes/, or relative to the pairs file's folder)",
+    ))
 }
 
-/// Reads a pairs file against the loaded shapes.
-fn load_pairs(
-    pairs_path: &Path,
-    shapes_dir: &Path,
-    shapes: &[Shape],
-    index: &HashMap<String, usize>,
-) -> Result<Vec<Pair>, DataError> {
+/// Reads a pairs file, reading each shape it names the first time it is used.
+fn load_pairs(pairs_path: &Path, store: &mut ShapeStore) -> Result<Vec<Pair>, DataError> {
     let rows = table::read_pairs(pairs_path)?;
     let mut pairs = Vec::with_capacity(rows.len());
     for row in rows {
@@ -579,48 +725,79 @@ fn load_pairs(
             line: row.line,
             split: row.split.clone(),
         })?;
-        let mut ends = [None, None];
+        let mut ends = [0usize; 2];
         for (k, entry) in [&row.source, &row.target].into_iter().enumerate() {
-            let s = resolve_pair_path(pairs_path, row.line, entry, shapes_dir, shapes, index)?;
-            if s.split != split {
-                return Err(DataError::SplitMismatch {
-                    path: pairs_path.to_path_buf(),
-                    line: row.line,
-                    split: row.split.clone(),
-                    entry: entry.clone(),
-                });
+            let path = resolve_pair_path(pairs_path, row.line, entry, store.shapes_dir)?;
+            let canon = std::fs::canonicalize(&path).map_err(|e| io_error(&path, e))?;
+            let mismatch = || DataError::SplitMismatch {
+                path: pairs_path.to_path_buf(),
+                line: row.line,
+                split: row.split.clone(),
+                entry: entry.clone(),
+            };
+            match store.folder_split(&canon) {
+                Ok(Some(folder)) if folder != split => return Err(mismatch()),
+                Ok(_) => {}
+                Err(()) => {
+                    return Err(DataError::PairPath {
+                        path: pairs_path.to_path_buf(),
+                        line: row.line,
+                        entry: entry.clone(),
+                        reason: "not a shape file of shapes/train or shapes/test".into(),
+                    })
+                }
             }
-            ends[k] = Some(s);
+            ends[k] = store.get(&path, canon, split)?.map_err(|_| mismatch())?;
         }
-        if let [Some(source), Some(target)] = ends {
-            if source.name == target.name {
-                return Err(DataError::PairPath {
-                    path: pairs_path.to_path_buf(),
-                    line: row.line,
-                    entry: row.target.clone(),
-                    reason: "source and target are the same shape".into(),
-                });
-            }
-            pairs.push(Pair::from_shapes(source, target, split));
+        let (source, target) = (&store.shapes[ends[0]].1, &store.shapes[ends[1]].1);
+        if source.name == target.name {
+            return Err(DataError::PairPath {
+                path: pairs_path.to_path_buf(),
+                line: row.line,
+                entry: row.target.clone(),
+                reason: "source and target are the same shape".into(),
+            });
         }
+        pairs.push(Pair::from_shapes(source, target, split));
     }
     Ok(pairs)
 }
 
 /// Loads the whole data set: `U` fitted from `fea/` ([`fit_surrogate`]), every shape of
-/// `shapes/train` and `shapes/test` (named by file stem without `SolutionInput`), and the pairs
-/// of `pairs_file` (any CSV in the `pairs.csv` format, paths relative to `dir/shapes`) or of
-/// `dir/pairs.csv`.
+/// `shapes/train` (the training pool) and the shapes the pairs use, and the pairs of
+/// `pairs_file` or of `dir/pairs.csv` (see [`LoadOptions::pairs`] for the paths). Shapes are
+/// named by file stem without `SolutionInput`.
 pub fn load_dataset(dir: &Path, pairs_file: Option<&Path>) -> Result<Instance, DataError> {
-    let (surrogate, _) = fit_surrogate(dir)?;
-    let (shapes, index) = load_shapes(dir)?;
+    load(
+        dir,
+        &LoadOptions {
+            pairs: pairs_file.map(Path::to_path_buf),
+            surrogate: None,
+            training_pool: true,
+        },
+    )
+}
+
+/// Loads a data set as `opts` says: the surrogate from its file or the fit, the pairs, and the
+/// shapes they use (plus the training pool if asked). The node count is the surrogate's
+/// (`n / 2`); every shape must have it.
+pub fn load(dir: &Path, opts: &LoadOptions) -> Result<Instance, DataError> {
+    let surrogate = match &opts.surrogate {
+        Some(path) => surrogate_file::read(path)?,
+        None => fit_surrogate(dir)?.0,
+    };
+    let shapes_dir = dir.join("shapes");
+    let mut store = ShapeStore::new(&shapes_dir, surrogate.n / 2);
     let default_pairs = dir.join("pairs.csv");
-    let pairs_path = pairs_file.unwrap_or(&default_pairs);
-    let pairs = load_pairs(pairs_path, &dir.join("shapes"), &shapes, &index)?;
+    let pairs_path = opts.pairs.as_deref().unwrap_or(&default_pairs);
+    let pairs = load_pairs(pairs_path, &mut store)?;
+    if opts.training_pool {
+        store.add_training_pool()?;
+    }
     Ok(Instance {
         source: Source::DataSet(dir.to_path_buf()),
         surrogate,
-        shapes,
+        shapes: store.into_shapes(),
         pairs,
     })
 }

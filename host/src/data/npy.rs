@@ -133,6 +133,45 @@ pub fn parse_f64_matrix(
     Ok(out)
 }
 
+/// The bytes of a version 1.0 `.npy` file holding `data` (`rows x cols` values, checked by the
+/// caller) as a little-endian float64 matrix in C order, the one layout [`read_f64_matrix`]
+/// reads.
+fn to_npy_bytes(rows: usize, cols: usize, data: &[f64]) -> Vec<u8> {
+    let mut header =
+        format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({rows}, {cols}), }}");
+    // numpy pads the preamble (10 bytes) plus header, newline included, to a multiple of 64.
+    let unpadded = MAGIC.len() + 4 + header.len() + 1;
+    header.push_str(&" ".repeat((64 - unpadded % 64) % 64));
+    header.push('\n');
+    let mut out = Vec::with_capacity(10 + header.len() + data.len() * 8);
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&[1, 0]);
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    for v in data {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out
+}
+
+/// Writes `data` (row-major, `data[r * cols + c]`) as a `(rows, cols)` float64 `.npy` file
+/// that numpy and [`read_f64_matrix`] read; a length other than `rows x cols` is refused.
+pub fn write_f64_matrix(
+    path: &Path,
+    rows: usize,
+    cols: usize,
+    data: &[f64],
+) -> Result<(), DataError> {
+    if data.len() != rows * cols {
+        return Err(DataError::BadShape {
+            path: path.to_path_buf(),
+            expected: vec![rows, cols],
+            got: vec![data.len()],
+        });
+    }
+    std::fs::write(path, to_npy_bytes(rows, cols, data)).map_err(|e| super::io_error(path, e))
+}
+
 fn missing_key(path: &Path, key: &str) -> DataError {
     DataError::BadHeader {
         path: path.to_path_buf(),
@@ -296,6 +335,21 @@ impl Lexer<'_> {
 mod tests {
     use super::*;
     use std::path::PathBuf;
+
+    #[test]
+    fn written_files_read_back_exactly() {
+        let values = [1.5, -2.25, 108.0, 1e-300, 0.0, -0.0];
+        let b = to_npy_bytes(3, 2, &values);
+        // numpy's alignment: the data starts at a multiple of 64.
+        assert_eq!((b.len() - values.len() * 8) % 64, 0);
+        let back = parse_f64_matrix(&PathBuf::from("x.npy"), &b, 3, 2).unwrap();
+        assert_eq!(
+            back.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            values.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+        let e = write_f64_matrix(&PathBuf::from("/nonexistent/x.npy"), 2, 2, &values);
+        assert!(matches!(e, Err(DataError::BadShape { .. })), "{e:?}");
+    }
 
     /// A minimal valid v1.0 file for `values` with the given header dict.
     fn file(dict: &str, values: &[f64]) -> Vec<u8> {

@@ -31,9 +31,22 @@ pub fn read_numeric(path: &Path, cols: usize) -> Result<Table, DataError> {
     parse_numeric(path, &bytes, cols)
 }
 
+/// Reads a header-less numeric CSV whose rows all have as many cells as its first row (the
+/// width of a data set's `fea/y_train.csv` is 2 x its node count).
+pub fn read_numeric_any_width(path: &Path) -> Result<Table, DataError> {
+    let bytes = super::read_file(path)?;
+    parse_table(path, &bytes, None)
+}
+
 /// Parses the bytes of a header-less numeric CSV (see [`read_numeric`]); `path` is only used in
 /// errors.
 pub fn parse_numeric(path: &Path, bytes: &[u8], cols: usize) -> Result<Table, DataError> {
+    parse_table(path, bytes, Some(cols))
+}
+
+/// [`parse_numeric`] with the width of the first row when `cols` is `None`.
+fn parse_table(path: &Path, bytes: &[u8], cols: Option<usize>) -> Result<Table, DataError> {
+    let mut cols = cols;
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(false)
         .flexible(true)
@@ -51,11 +64,12 @@ pub fn parse_numeric(path: &Path, bytes: &[u8], cols: usize) -> Result<Table, Da
         let line = record
             .position()
             .map_or(rows as u64 + 1, csv::Position::line);
-        if record.len() != cols {
+        let width = *cols.get_or_insert(record.len());
+        if record.len() != width {
             return Err(DataError::Ragged {
                 path: path.to_path_buf(),
                 line,
-                expected: cols,
+                expected: width,
                 got: record.len(),
             });
         }
@@ -84,7 +98,11 @@ pub fn parse_numeric(path: &Path, bytes: &[u8], cols: usize) -> Result<Table, Da
             path: path.to_path_buf(),
         });
     }
-    Ok(Table { rows, cols, data })
+    Ok(Table {
+        rows,
+        cols: cols.unwrap_or(0),
+        data,
+    })
 }
 
 /// One raw line of `pairs.csv`, before the paths are resolved.

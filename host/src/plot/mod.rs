@@ -71,7 +71,7 @@ pub enum PlotError {
 impl PlotError {
     /// True for errors caused by the user's input (malformed files, inconsistent options),
     /// which the CLI reports with exit code 2.
-    pub fn is_bad_input(&self) -> bool {
+    pub fn is_input(&self) -> bool {
         matches!(self, PlotError::Parse { .. } | PlotError::Input(_))
             || matches!(self, PlotError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound)
     }

@@ -495,28 +495,28 @@ pub fn generate_gaps<R: Rng>(
     count: usize,
     cfg: GenConfig,
     rng: &mut R,
-) -> Result<Vec<Vec<f64>>, crate::InputError> {
+) -> Result<Vec<Vec<f64>>, crate::Error> {
     let shapes = inst.shapes_of(Split::Train);
     if cfg.mix == 0 || 2 * cfg.mix > shapes.len() {
-        return Err(crate::InputError(format!(
+        return Err(crate::Error::Input(format!(
             "--gen-mix must be in 1..={} (two disjoint groups of the {} training shapes)",
             shapes.len() / 2,
             shapes.len()
         )));
     }
     if !(cfg.alpha.is_finite() && cfg.alpha > 0.0) {
-        return Err(crate::InputError(format!(
+        return Err(crate::Error::Input(format!(
             "--gen-alpha must be positive, got {}",
             cfg.alpha
         )));
     }
     if pairings_mg.is_empty() {
-        return Err(crate::InputError(
+        return Err(crate::Error::Input(
             "no training pairing to take the initial-MG distribution from".into(),
         ));
     }
     let gamma =
-        Gamma::new(cfg.alpha, 1.0).map_err(|e| crate::InputError(format!("--gen-alpha: {e}")))?;
+        Gamma::new(cfg.alpha, 1.0).map_err(|e| crate::Error::Input(format!("--gen-alpha: {e}")))?;
     let n = inst.surrogate.n;
     let mut idx: Vec<usize> = (0..shapes.len()).collect();
     let mut out = Vec::with_capacity(count);

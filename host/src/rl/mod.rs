@@ -214,7 +214,7 @@ pub enum RlError {
     Config(String),
     /// A malformed checkpoint (an input error, exit code 2).
     #[error("bad checkpoint: {0}")]
-    Input(#[source] crate::InputError),
+    Checkpoint(String),
     /// A file could not be written or read.
     #[error("I/O: {0}")]
     Io(#[from] std::io::Error),
@@ -229,7 +229,14 @@ pub enum RlError {
 impl RlError {
     /// A malformed checkpoint.
     pub fn checkpoint(msg: String) -> Self {
-        RlError::Input(crate::InputError(msg))
+        RlError::Checkpoint(msg)
+    }
+
+    /// Whether the error is bad user input (a malformed checkpoint or demonstrations file)
+    /// rather than a failure of the run: exit code 2. [`RlError::Config`] also carries internal
+    /// failures (a poisoned lock), so only `sapo train`, whose settings it checks, maps it to 2.
+    pub fn is_input(&self) -> bool {
+        matches!(self, RlError::Checkpoint(_) | RlError::DemoFile(_))
     }
 }
 
