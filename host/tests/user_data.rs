@@ -280,3 +280,113 @@ fn sizes_beyond_the_core_are_refused_by_name() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("displacement columns 21"), "{err}");
 }
+
+/// `sapo eval ... --policy greedy -M 5 --quiet --json FILE` with `extra`; `(code, stderr,
+/// mean MG)`.
+fn eval_greedy(extra: &[&str], json: &Path) -> (i32, String, Option<f64>) {
+    let mut args = vec!["eval", "--policy", "greedy", "-M", "5", "--quiet"];
+    args.extend(extra);
+    let j = json.display().to_string();
+    args.extend(["--json", &j]);
+    let (code, _, err) = sapo(&args);
+    let mg = (code == 0).then(|| mean_mg(json).0);
+    (code, err, mg)
+}
+
+#[test]
+fn pair_cells_absolute_and_beside_the_pairs_file_on_the_real_set() {
+    let Some(real) = common::data_dir() else {
+        return;
+    };
+    let tmp = Tmp(std::env::temp_dir().join(format!("sapo-user-cells-{}", std::process::id())));
+    std::fs::create_dir_all(&tmp.0).unwrap();
+    let real_s = real.display().to_string();
+    // The data set's own first test pair, named three ways: relative to shapes/ (as today),
+    // absolute, and relative to a copy of the file beside the pairs file.
+    let (src, tgt) = ("test/SolutionInputDP41.npy", "test/SolutionInputDP42.npy");
+    std::fs::copy(real.join("shapes").join(tgt), tmp.0.join("DP42.npy")).unwrap();
+    let abs = real.join("shapes").join(src).display().to_string();
+    let mut mgs = Vec::new();
+    for (name, body) in [
+        ("rel.csv", format!("test,{src},{tgt}")),
+        ("abs.csv", format!("test,{abs},{tgt}")),
+        ("beside.csv", format!("test,{abs},DP42.npy")),
+    ] {
+        let pairs = tmp.0.join(name);
+        std::fs::write(&pairs, format!("split,source,target\n{body}\n")).unwrap();
+        let p = pairs.display().to_string();
+        let (code, err, mg) =
+            eval_greedy(&["--data", &real_s, "--pairs", &p], &tmp.0.join("o.json"));
+        assert_eq!(code, 0, "{name}: {err}");
+        mgs.push(mg.unwrap());
+    }
+    assert!(mgs[0] > 0.0 && mgs[0] < 0.1, "{mgs:?}");
+    assert_eq!(mgs[0], mgs[1]);
+    assert_eq!(mgs[0], mgs[2]);
+}
+
+#[test]
+fn a_surrogate_file_replaces_the_fit_on_the_real_set() {
+    let Some(real) = common::data_dir() else {
+        return;
+    };
+    let tmp = Tmp(std::env::temp_dir().join(format!("sapo-user-surr-{}", std::process::id())));
+    std::fs::create_dir_all(&tmp.0).unwrap();
+    let real_s = real.display().to_string();
+    let u = tmp.0.join("u.json").display().to_string();
+    let (code, out, err) = sapo(&["surrogate", "fit", "--data", &real_s, "--out", &u]);
+    assert_eq!(code, 0, "{out}\n{err}");
+    let (code, err, fitted) = eval_greedy(&["--data", &real_s], &tmp.0.join("a.json"));
+    assert_eq!(code, 0, "{err}");
+    let (code, err, from_file) = eval_greedy(
+        &["--data", &real_s, "--surrogate", &u],
+        &tmp.0.join("b.json"),
+    );
+    assert_eq!(code, 0, "{err}");
+    // The file holds U exactly (JSON round trip of f64): the same figures to the bit.
+    assert_eq!(fitted, from_file);
+    assert!(fitted.unwrap() < 0.05, "{fitted:?}");
+}
+
+#[test]
+fn a_bad_shape_file_breaks_only_the_pairs_that_use_it() {
+    let Some(real) = common::data_dir() else {
+        return;
+    };
+    // The real set with one corrupt extra file in shapes/test (links to the real files).
+    let tmp = Tmp(std::env::temp_dir().join(format!("sapo-user-lazy-{}", std::process::id())));
+    let root = &tmp.0;
+    for d in ["shapes/train", "shapes/test"] {
+        std::fs::create_dir_all(root.join(d)).unwrap();
+        for e in std::fs::read_dir(real.join(d)).unwrap() {
+            let p = e.unwrap().path();
+            std::os::unix::fs::symlink(&p, root.join(d).join(p.file_name().unwrap())).unwrap();
+        }
+    }
+    std::os::unix::fs::symlink(real.join("fea"), root.join("fea")).unwrap();
+    std::fs::copy(real.join("pairs.csv"), root.join("pairs.csv")).unwrap();
+    std::fs::write(root.join("shapes/test/SolutionInputDP99.npy"), b"garbage").unwrap();
+    let root_s = root.display().to_string();
+    let (code, err, mg) = eval_greedy(&["--data", &root_s], &root.join("a.json"));
+    assert_eq!(code, 0, "{err}");
+    let (code, err, want) = eval_greedy(
+        &["--data", &real.display().to_string()],
+        &root.join("b.json"),
+    );
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(mg, want);
+    // A pairs file that uses it is refused, naming the file.
+    let pairs = root.join("p.csv");
+    std::fs::write(
+        &pairs,
+        "split,source,target\ntest,test/SolutionInputDP41.npy,test/SolutionInputDP99.npy\n",
+    )
+    .unwrap();
+    let p = pairs.display().to_string();
+    let (code, err, _) = eval_greedy(&["--data", &root_s, "--pairs", &p], &root.join("c.json"));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("SolutionInputDP99.npy") && err.contains("bad magic"),
+        "{err}"
+    );
+}
