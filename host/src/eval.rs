@@ -258,6 +258,62 @@ pub struct PairResult {
     pub cut: Option<String>,
 }
 
+impl PairResult {
+    /// The record of forces `full` (all m, lbf) applied to the gap `psi` of pair `name` under
+    /// `s`, with the chosen `actuators` (their forces are listed in that order); `met` against
+    /// `spec` (always true without one). No timing or LP count: the caller sets those.
+    pub fn measure(
+        name: &str,
+        s: &Surrogate,
+        psi: &[f64],
+        full: &[f64],
+        actuators: Vec<u8>,
+        spec: Option<f64>,
+    ) -> PairResult {
+        let m = Metrics::of(&s.apply(psi, full));
+        let forces: Vec<f64> = actuators.iter().map(|&e| full[e as usize]).collect();
+        PairResult {
+            name: name.to_string(),
+            initial_mg: Metrics::of(psi).mg,
+            mg: m.mg,
+            rmsg: m.rmsg,
+            max_node: m.max_node,
+            max_force: forces.iter().fold(0.0f64, |a, f| a.max(f.abs())),
+            actuators,
+            forces,
+            met: spec.is_none_or(|x| m.mg <= x * (1.0 + 1e-9)),
+            seconds: 0.0,
+            planner_us: 0.0,
+            lp_solves: None,
+            cut: None,
+        }
+    }
+}
+
+impl Means {
+    /// The means of `rows` (zeros for none).
+    pub fn of(rows: &[PairResult]) -> Means {
+        let k = rows.len().max(1) as f64;
+        let avg = |f: &dyn Fn(&PairResult) -> f64| rows.iter().map(f).sum::<f64>() / k;
+        Means {
+            initial_mg: avg(&|r| r.initial_mg),
+            mg: avg(&|r| r.mg),
+            rmsg: avg(&|r| r.rmsg),
+            max_node: avg(&|r| r.max_node),
+            actuators: avg(&|r| r.actuators.len() as f64),
+            max_force: avg(&|r| r.max_force),
+            met: avg(&|r| r.met as u8 as f64),
+            lp_solves: rows
+                .iter()
+                .map(|r| r.lp_solves.map(f64::from))
+                .sum::<Option<f64>>()
+                .map(|t| t / k),
+            planner_us: avg(&|r| r.planner_us),
+            cut: rows.iter().filter(|r| r.cut.is_some()).count(),
+        }
+    }
+}
+
 /// Means over the pairs.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Means {
@@ -327,22 +383,11 @@ pub fn evaluate(
             );
             full[e as usize] = f;
         }
-        let delta = surrogate.apply(&p.psi, &full);
-        let m = Metrics::of(&delta);
-        let met = match stop {
-            Stop::Count(_) => true,
-            Stop::Spec { mg, .. } => m.mg <= mg * (1.0 + 1e-9),
+        let spec = match stop {
+            Stop::Count(_) => None,
+            Stop::Spec { mg, .. } => Some(mg),
         };
         rows.push(PairResult {
-            name: p.name.clone(),
-            initial_mg: Metrics::of(&p.psi).mg,
-            mg: m.mg,
-            rmsg: m.rmsg,
-            max_node: m.max_node,
-            max_force: plan.forces.iter().fold(0.0f64, |a, f| a.max(f.abs())),
-            actuators: plan.actuators,
-            forces: plan.forces,
-            met,
             seconds,
             planner_us: seconds * 1e6,
             lp_solves: plan.lp_solves,
@@ -350,27 +395,11 @@ pub fn evaluate(
                 Cut::Budget => "budget".to_string(),
                 Cut::Deadline => "deadline".to_string(),
             }),
+            ..PairResult::measure(&p.name, surrogate, &p.psi, &full, plan.actuators, spec)
         });
     }
     let wall_seconds = t0.elapsed().as_secs_f64();
-    let k = rows.len().max(1) as f64;
-    let avg = |f: &dyn Fn(&PairResult) -> f64| rows.iter().map(f).sum::<f64>() / k;
-    let mean = Means {
-        initial_mg: avg(&|r| r.initial_mg),
-        mg: avg(&|r| r.mg),
-        rmsg: avg(&|r| r.rmsg),
-        max_node: avg(&|r| r.max_node),
-        actuators: avg(&|r| r.actuators.len() as f64),
-        max_force: avg(&|r| r.max_force),
-        met: avg(&|r| r.met as u8 as f64),
-        lp_solves: rows
-            .iter()
-            .map(|r| r.lp_solves.map(f64::from))
-            .sum::<Option<f64>>()
-            .map(|t| t / k),
-        planner_us: avg(&|r| r.planner_us),
-        cut: rows.iter().filter(|r| r.cut.is_some()).count(),
-    };
+    let mean = Means::of(&rows);
     let (mode, actuators, mg_spec) = match stop {
         Stop::Count(c) => ("count", c as usize, None),
         Stop::Spec { mg, max } => ("spec", max as usize, Some(mg)),

@@ -9,6 +9,7 @@ pub mod agent;
 pub mod binding;
 pub mod builtin;
 pub mod cli;
+pub mod compare;
 pub mod data;
 pub mod error;
 pub mod eval;

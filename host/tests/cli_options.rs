@@ -7,18 +7,7 @@ mod common;
 use sapo::ppo::{self, PpoConfig};
 use std::process::{Command, Stdio};
 
-/// `(exit code, stdout, stderr)` of `sapo ARGS`.
-fn sapo(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(common::sapo_bin())
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use common::run_sapo as sapo;
 
 fn refused(args: &[&str], needle: &str) {
     let (code, out, err) = sapo(args);
@@ -131,4 +120,58 @@ fn minus_m_is_the_actuator_count_everywhere() {
         assert_eq!(code, 0, "{sub}: {err}");
         assert!(out.contains("-M, --actuators"), "sapo {sub} --help:\n{out}");
     }
+}
+
+#[test]
+fn surrogate_info_refuses_builtin_options_with_a_data_set() {
+    // `--model-seed` and `--nodes` were "ignored with --data" (exit 0) on 0c08c59.
+    let Some(dir) = common::data_dir() else {
+        return;
+    };
+    let d = dir.display().to_string();
+    for opt in [["--model-seed", "7"], ["--nodes", "89"]] {
+        let (code, _, err) = sapo(&["surrogate", "info", "--data", &d, opt[0], opt[1]]);
+        assert_eq!(code, 2, "{opt:?}: {err}");
+        assert!(err.contains("cannot be used with"), "{opt:?}: {err}");
+    }
+}
+
+#[test]
+fn quiet_silences_the_progress_of_train_and_compare() {
+    // Neither took --quiet on 0c08c59 (exit 2, "unexpected argument").
+    let dir = std::env::temp_dir().join(format!("sapo-quiet-{}", std::process::id()));
+    let d = dir.display().to_string();
+    let (code, out, err) = sapo(&[
+        "compare",
+        "--budget-secs",
+        "0.5",
+        "--methods",
+        "ppo",
+        "--quiet",
+        "--out-dir",
+        &d,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.is_empty(), "progress with --quiet: {err}");
+    assert!(out.contains("compare.json"), "{out}");
+    let ckpt = dir.join("a.safetensors").display().to_string();
+    let (code, _, err) = sapo(&[
+        "train",
+        "--quiet",
+        "--episodes",
+        "40",
+        "--eval-every",
+        "10",
+        "-M",
+        "3",
+        "--out",
+        &ckpt,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        !err.contains("episode     10"),
+        "evaluations with --quiet: {err}"
+    );
+    assert!(err.contains("best validation MG"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -43,10 +43,13 @@ fn ppo_only_compare_writes_a_consistent_table_curve_and_figures() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // The settings line is progress: on standard error (results, the files written, on stdout).
+    let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        stdout.contains("budget 4 s (wall-clock time) per method"),
-        "{stdout}"
+        stderr.contains("budget 4 s (wall-clock time) per method"),
+        "{stderr}"
     );
+    assert!(stdout.contains("compare.csv"), "{stdout}");
 
     let table = std::fs::read_to_string(dir.join("compare.csv")).unwrap();
     let lines: Vec<&str> = table.lines().collect();

@@ -66,13 +66,15 @@ fn short_training_on_the_builtin_model_improves_reward_and_gaps() {
     let (mg, rmsg) = ppo::mean_metrics(&res);
     assert!((mg - last.test_mg).abs() < 1e-12 && (rmsg - last.test_rmsg).abs() < 1e-12);
     for r in &res {
-        assert!(r.actuators.len() <= 10 && r.forces.len() == 18);
+        // The host's evaluation record: the actuators with a force, their forces in order.
+        assert!(r.actuators.len() <= 10 && r.forces.len() == r.actuators.len());
         assert!(r.max_force <= 1000.0);
         let again = agent
             .act(&test.iter().find(|p| p.name == r.name).unwrap().psi)
             .unwrap();
         // One pair alone runs through other gemm blocking than the batch: f32 rounding only.
-        for (a, b) in again.iter().zip(&r.forces) {
+        for (&j, b) in r.actuators.iter().zip(&r.forces) {
+            let a = again[j as usize];
             assert!((a - b).abs() <= 1e-5 * 1000.0, "{a} vs {b}");
         }
     }

@@ -13,20 +13,8 @@ mod common;
 use sapo::data::npy;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-/// `(exit code, stdout, stderr)` of `sapo ARGS`.
-fn sapo(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(common::sapo_bin())
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use common::run_sapo as sapo;
 
 /// A temporary folder, removed on drop.
 struct Tmp(PathBuf);

@@ -15,7 +15,6 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -28,9 +27,9 @@ use crate::Error;
 /// Arguments of `sapo demos`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Data set directory (default: the built-in fuselage model).
-    #[arg(long)]
-    pub data: Option<PathBuf>,
+    /// The problem: a data set (`--data DIR`, `--pairs`, `--surrogate`) or the built-in model.
+    #[command(flatten)]
+    pub data: super::DataArgs,
     /// Actuators M (the cap with --mg-spec).
     #[arg(long, short = 'M', value_name = "M")]
     pub actuators: usize,
@@ -81,11 +80,7 @@ fn quantiles(v: &mut [f64]) -> String {
 
 /// Runs `sapo demos`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let inst = match &args.data {
-        Some(dir) => crate::data::load_dataset(dir, None)
-            .with_context(|| format!("loading the data set at {}", dir.display()))?,
-        None => crate::builtin::instance(&crate::builtin::BuiltinConfig::default())?,
-    };
+    let inst = args.data.load_for_training()?;
     let m = inst.surrogate.m;
     if args.actuators == 0 || args.actuators > m.min(sapo_core::M_MAX) {
         return Err(Error::Input(format!(

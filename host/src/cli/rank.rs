@@ -27,9 +27,9 @@ use crate::Error;
 /// Arguments of `sapo rank`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Data set directory (default: the built-in fuselage model).
-    #[arg(long)]
-    pub data: Option<PathBuf>,
+    /// The problem: a data set (`--data DIR`, `--pairs`, `--surrogate`) or the built-in model.
+    #[command(flatten)]
+    pub data: super::DataArgs,
     /// Certified optima (`sapo demos`) to take the validation pairings' optimal sets from.
     #[arg(long)]
     pub demos_file: Option<PathBuf>,
@@ -61,11 +61,7 @@ struct Row {
 
 /// Runs `sapo rank`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let inst = match &args.data {
-        Some(dir) => crate::data::load_dataset(dir, None)
-            .with_context(|| format!("loading the data set at {}", dir.display()))?,
-        None => crate::builtin::instance(&crate::builtin::BuiltinConfig::default())?,
-    };
+    let inst = args.data.load_for_training()?;
     let file = match &args.demos_file {
         Some(p) => Some(
             DemoFile::load(p).with_context(|| format!("reading --demos-file {}", p.display()))?,

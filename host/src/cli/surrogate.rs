@@ -39,11 +39,12 @@ pub struct InfoArgs {
     /// Data set directory; without it the built-in fuselage model is described.
     #[arg(long, value_name = "DIR")]
     pub data: Option<PathBuf>,
-    /// Seed of the built-in model's shape generator (ignored with --data).
-    #[arg(long, default_value_t = 2024)]
+    /// Seed of the built-in model's shape generator (refused with --data).
+    #[arg(long, default_value_t = 2024, conflicts_with = "data")]
     pub model_seed: u64,
-    /// Measurement nodes of the built-in model (n = 2 x nodes; ignored with --data).
-    #[arg(long, default_value_t = crate::data::NODES)]
+    /// Measurement nodes of the built-in model (n = 2 x nodes; refused with --data, whose
+    /// node count is its own).
+    #[arg(long, default_value_t = crate::data::NODES, conflicts_with = "data")]
     pub nodes: usize,
     /// Write the surrogate file (format sapo-surrogate/1) to this file.
     #[arg(long, value_name = "FILE.json")]

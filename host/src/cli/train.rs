@@ -33,9 +33,12 @@ pub enum MethodArg {
 /// Arguments of `sapo train`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Data set directory (default: the built-in fuselage model).
+    /// The problem: a data set (`--data DIR`, `--pairs`, `--surrogate`) or the built-in model.
+    #[command(flatten)]
+    pub data: super::DataArgs,
+    /// No progress (bar, evaluations) on standard error; the summary and warnings remain.
     #[arg(long)]
-    pub data: Option<PathBuf>,
+    pub quiet: bool,
     /// Learner.
     #[arg(long, value_enum, default_value = "sapo-rl")]
     pub method: MethodArg,
@@ -145,24 +148,17 @@ pub enum DemoTarget {
     Action,
 }
 
-fn load_instance(data: Option<&PathBuf>) -> anyhow::Result<Instance> {
-    match data {
-        Some(dir) => crate::data::load_dataset(dir, None)
-            .with_context(|| format!("loading the data set at {}", dir.display())),
-        None => crate::builtin::instance(&crate::builtin::BuiltinConfig::default())
-            .map_err(|e| anyhow::Error::new(crate::Error::Input(e.to_string()))),
-    }
-}
-
 /// The indicatif bar (drawn only on a terminal; evaluations are printed either way).
 struct Bar {
     pb: ProgressBar,
     last_eval: Option<EvalPoint>,
+    quiet: bool,
 }
 
 impl Bar {
     fn line(&self, s: &str) {
-        if self.pb.is_hidden() {
+        if self.quiet {
+        } else if self.pb.is_hidden() {
             eprintln!("{s}");
         } else {
             self.pb.println(s);
@@ -237,10 +233,12 @@ fn run_ppo(args: &Args, inst: &Instance) -> anyhow::Result<()> {
     }
     let mut curve = Vec::new();
     let agent = crate::ppo::train(inst, &cfg, &mut |p| {
-        eprintln!(
-            "step {:>9}: train MG {:.5} | test MG {:.5} RMSG {:.5} | {:.0} s",
-            p.episode, p.train_mg, p.test_mg, p.test_rmsg, p.wall_s
-        );
+        if !args.quiet {
+            eprintln!(
+                "step {:>9}: train MG {:.5} | test MG {:.5} RMSG {:.5} | {:.0} s",
+                p.episode, p.train_mg, p.test_mg, p.test_rmsg, p.wall_s
+            );
+        }
         curve.push(p.clone());
     })?;
     agent.save(&args.out)?;
@@ -258,7 +256,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
-    let inst = load_instance(args.data.as_ref())?;
+    let inst = args.data.load_for_training()?;
     let method = match args.method {
         MethodArg::SapoRl => Method::SapoRl,
         MethodArg::SapoRees => Method::SapoRees,
@@ -315,7 +313,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         eval_every: args.eval_every.unwrap_or((args.episodes / 40).max(1)),
         hyper,
     };
-    let pb = if std::io::stderr().is_terminal() {
+    let pb = if std::io::stderr().is_terminal() && !args.quiet {
         ProgressBar::new(cfg.episodes as u64)
     } else {
         ProgressBar::hidden()
@@ -327,6 +325,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut bar = Bar {
         pb,
         last_eval: None,
+        quiet: args.quiet,
     };
     let t0 = Instant::now();
     let outcome = rl::train(&inst, &cfg, &mut bar).map_err(|e| match e {

@@ -43,7 +43,8 @@ pub mod env;
 pub mod gae;
 pub mod policy;
 
-use crate::problem::{Instance, Metrics, Pair, Source, Split};
+use crate::eval::PairResult;
+use crate::problem::{Instance, Pair, Source, Split};
 use adam::HostAdam;
 use candle_core::Tensor;
 use clock::{Stopwatch, TimeBase};
@@ -513,26 +514,8 @@ impl PpoAgent {
     }
 }
 
-/// The outcome of the agent on one pair.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PairResult {
-    /// Pair name.
-    pub name: String,
-    /// Its split.
-    pub split: Split,
-    /// Initial MG (no force).
-    pub initial_mg: f64,
-    /// Gap metrics after the forces (MG, RMSG, max node distance).
-    pub metrics: Metrics,
-    /// Largest `|F_j|` (lbf).
-    pub max_force: f64,
-    /// Actuators with a non-zero force, ascending.
-    pub actuators: Vec<usize>,
-    /// All m forces (lbf).
-    pub forces: Vec<f64>,
-}
-
-/// Runs the deterministic policy on `pairs` of `instance` (the surrogate gives the gaps).
+/// Runs the deterministic policy on `pairs` of `instance` (the surrogate gives the gaps): the
+/// host's one evaluation record per pair, the actuators being those with a non-zero force.
 pub fn eval_pairs(
     agent: &PpoAgent,
     instance: &Instance,
@@ -554,16 +537,10 @@ pub fn eval_pairs(
         .iter()
         .zip(forces)
         .map(|(p, f)| {
-            let delta = s.apply(&p.psi, &f);
-            PairResult {
-                name: p.name.clone(),
-                split: p.split,
-                initial_mg: Metrics::of(&p.psi).mg,
-                metrics: Metrics::of(&delta),
-                max_force: f.iter().fold(0.0f64, |a, v| a.max(v.abs())),
-                actuators: (0..f.len()).filter(|&j| f[j] != 0.0).collect(),
-                forces: f,
-            }
+            let actuators = (0..f.len() as u8)
+                .filter(|&j| f[j as usize] != 0.0)
+                .collect();
+            PairResult::measure(&p.name, s, &p.psi, &f, actuators, None)
         })
         .collect())
 }
@@ -575,8 +552,8 @@ pub fn mean_metrics(results: &[PairResult]) -> (f64, f64) {
     }
     let k = results.len() as f64;
     (
-        results.iter().map(|r| r.metrics.mg).sum::<f64>() / k,
-        results.iter().map(|r| r.metrics.rmsg).sum::<f64>() / k,
+        results.iter().map(|r| r.mg).sum::<f64>() / k,
+        results.iter().map(|r| r.rmsg).sum::<f64>() / k,
     )
 }
 

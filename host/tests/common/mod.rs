@@ -40,3 +40,16 @@ pub fn sapo_bin() -> PathBuf {
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_sapo")))
 }
+
+/// `(exit code, stdout, stderr)` of [`sapo_bin`] with `args`.
+pub fn run_sapo(args: &[&str]) -> (i32, String, String) {
+    let out = std::process::Command::new(sapo_bin())
+        .args(args)
+        .output()
+        .expect("the sapo binary runs");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
