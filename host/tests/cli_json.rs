@@ -80,3 +80,27 @@ fn eval_json_names_the_agent_and_the_data() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--model-seed"));
 }
+
+#[test]
+fn rank_json_carries_the_provenance() {
+    // On 0c08c59 `sapo rank --json` wrote a bare list of rows.
+    let Some(data) = common::data_dir() else {
+        return;
+    };
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let out = Command::new(common::sapo_bin())
+        .args(["rank", "--json", "-", "--data"])
+        .arg(&data)
+        .arg(root.join("models/sapo-rl-m10.safetensors"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["provenance"]["data"], data.display().to_string(), "{v}");
+    assert_eq!(v["provenance"]["plant"].as_str().unwrap().len(), 16);
+    assert_eq!(v["agents"].as_array().unwrap().len(), 1);
+}

@@ -65,7 +65,8 @@ struct Args {
     /// Seed of the noise and the link.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Write the table as JSON.
+    /// Write the table as JSON with its provenance (`-`: standard output, the table then
+    /// goes to standard error).
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
     /// Run an agent on a plant other than the one it was trained on (its sidecar's plant
@@ -87,6 +88,17 @@ struct Args {
 }
 
 fn main_inner(args: Args) -> anyhow::Result<()> {
+    // With `--json -` the JSON is the result on standard output and the table goes to stderr.
+    let to_stderr = args.json.as_deref().is_some_and(sapo::cli::is_stdout);
+    macro_rules! table {
+        ($($t:tt)*) => {
+            if to_stderr {
+                eprintln!($($t)*);
+            } else {
+                println!($($t)*);
+            }
+        };
+    }
     let inst = match &args.data {
         Some(d) => sapo::data::load_dataset(d, None)?,
         None => sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default())?,
@@ -183,12 +195,18 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
     if args.fault_matrix {
         let noise = if args.noise > 0.0 { args.noise } else { 5e-4 };
         let (rows, _) = sim::fault_matrix(s, blob.as_deref(), &pairs, &cfg, noise, args.exact)?;
-        println!(
+        table!(
             "{:<6} {:>5} {:>9} {:>12} {:>10} {:>12} {:>10}",
-            "case", "runs", "detected", "false alarm", "MG open", "MG re-plan", "MG exact"
+            "case",
+            "runs",
+            "detected",
+            "false alarm",
+            "MG open",
+            "MG re-plan",
+            "MG exact"
         );
         for r in &rows {
-            println!(
+            table!(
                 "{:<6} {:>5} {:>9} {:>12} {:>10.5} {:>12.5} {:>10}",
                 r.case,
                 r.runs,
@@ -199,19 +217,26 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
                 r.mean_mg_exact.map_or("-".into(), |v| format!("{v:.5}"))
             );
         }
-        println!("(noise: {noise} per gap component; stuck: the largest-force actuator at F - 400 sign F)");
+        table!("(noise: {noise} per gap component; stuck: the largest-force actuator at F - 400 sign F)");
         if let Some(j) = &args.json {
-            std::fs::write(j, serde_json::to_string_pretty(&rows)? + "\n")?;
+            write_json(j, &args, &inst, "faults", &rows)?;
         }
         return Ok(());
     }
     let rows = run(s, blob.as_deref(), net.as_ref(), &pairs, &cfg)?;
-    println!(
+    table!(
         "{:<12} {:>8} {:>3} {:>9} {:>10} {:>10} {:>10}  {:<5} actuators",
-        "pair", "status", "try", "MG0", "predicted", "achieved", "f32 agent", "same"
+        "pair",
+        "status",
+        "try",
+        "MG0",
+        "predicted",
+        "achieved",
+        "f32 agent",
+        "same"
     );
     for r in &rows {
-        println!(
+        table!(
             "{:<12} {:>8} {:>3} {:>9.5} {:>10.5} {:>10.5} {:>10}  {:<5} {:?}",
             r.name,
             r.status,
@@ -225,7 +250,7 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         );
     }
     let n = rows.len().max(1) as f64;
-    println!(
+    table!(
         "mean: MG0 {:.5}, predicted {:.5}, achieved {:.5}{}",
         rows.iter().map(|r| r.mg0).sum::<f64>() / n,
         rows.iter().map(|r| r.mg_predicted).sum::<f64>() / n,
@@ -240,9 +265,31 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         }
     );
     if let Some(j) = &args.json {
-        std::fs::write(j, serde_json::to_string_pretty(&rows)? + "\n")?;
+        write_json(j, &args, &inst, "pairs", &rows)?;
     }
     Ok(())
+}
+
+/// Writes `rows` under `key` beside the run's provenance (the data, its plant fingerprint, the
+/// agent and its CRC-64, the seed, as every `sapo` JSON carries); `-` is standard output.
+fn write_json(
+    path: &std::path::Path,
+    args: &Args,
+    inst: &sapo::Instance,
+    key: &str,
+    rows: &impl serde::Serialize,
+) -> anyhow::Result<()> {
+    let data = sapo::cli::DataArgs {
+        data: args.data.clone(),
+        pairs: None,
+        surrogate: None,
+        model_seed: sapo::builtin::BuiltinConfig::default().seed,
+    };
+    let provenance =
+        sapo::cli::Provenance::of(&data, inst, args.agent.as_deref())?.with_seed(args.seed);
+    let mut value = serde_json::json!({ "provenance": provenance });
+    value[key] = serde_json::to_value(rows)?;
+    sapo::cli::write_json(path, &value)
 }
 
 /// Refuses options outside the instance (`m` actuators) or without meaning: every option is

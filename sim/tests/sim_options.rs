@@ -59,3 +59,33 @@ fn a_closed_pipe_ends_sim_quietly() {
         out.status
     );
 }
+
+#[test]
+fn json_carries_the_provenance() {
+    // On 0c08c59 the sim JSON was a bare list of rows, with nothing naming the data or plant.
+    let path = std::env::temp_dir().join(format!("sim-prov-{}.json", std::process::id()));
+    let p = path.display().to_string();
+    let (code, err) = sim(&["-M", "3", "--json", &p]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(v["provenance"]["data"], "builtin", "{v}");
+    assert_eq!(v["provenance"]["plant"].as_str().unwrap().len(), 16);
+    assert_eq!(v["provenance"]["seed"], 1, "{v}");
+    assert!(!v["pairs"].as_array().unwrap().is_empty());
+}
+
+#[test]
+fn json_dash_is_standard_output() {
+    // On 0c08c59 `--json -` wrote a file named `-` and the table went to stdout.
+    let out = Command::new(env!("CARGO_BIN_EXE_sim"))
+        .args(["-M", "3", "--seed", "5", "--json", "-"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["provenance"]["seed"], 5, "{v}");
+    assert!(err.contains("mean: MG0"), "the table goes to stderr: {err}");
+}

@@ -87,7 +87,8 @@ impl DataArgs {
 }
 
 /// Where a JSON result came from: the program, the data (path and plant fingerprint), the
-/// agent (path and the CRC-64 of its checkpoint file) and the seed. Every `--json` of the CLI
+/// agent (path and the CRC-64 of its checkpoint file) and the seeds (the built-in model's and
+/// the run's own). Every `--json` of the CLI
 /// carries it under `provenance`.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Provenance {
@@ -107,6 +108,9 @@ pub struct Provenance {
     pub agent: Option<String>,
     /// CRC-64 of the agent's checkpoint file (hex).
     pub agent_crc64: Option<String>,
+    /// The run's own seed (noise and link, training, instance generator), if it has one;
+    /// `model_seed` is the built-in model's.
+    pub seed: Option<u64>,
 }
 
 impl Provenance {
@@ -140,7 +144,16 @@ impl Provenance {
             plant: crate::binding::hex(crate::agent::plant_fingerprint(&inst.surrogate)?),
             agent: agent.map(|p| p.display().to_string()),
             agent_crc64,
+            seed: None,
         })
+    }
+
+    /// The same, recording the run's seed.
+    pub fn with_seed(self, seed: u64) -> Provenance {
+        Provenance {
+            seed: Some(seed),
+            ..self
+        }
     }
 }
 

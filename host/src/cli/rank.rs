@@ -31,18 +31,19 @@ pub struct Args {
     #[command(flatten)]
     pub data: super::DataArgs,
     /// Certified optima (`sapo demos`) to take the validation pairings' optimal sets from.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub demos_file: Option<PathBuf>,
     /// Also report spec mode on the validation pairings: the mean number of actuators the
     /// agent's plain policy, greedy and the duals need to reach this max gap (inches; at most
     /// every actuator).
     #[arg(long, value_name = "X")]
     pub mg_spec: Option<f64>,
-    /// Write the reports as JSON.
-    #[arg(long)]
+    /// Write the reports as JSON with their provenance (`-`: standard output, the table then
+    /// goes to standard error).
+    #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
     /// Agent checkpoints (`FILE` with its `FILE.json` sidecar).
-    #[arg(required = true)]
+    #[arg(required = true, value_name = "FILE")]
     pub agents: Vec<PathBuf>,
 }
 
@@ -61,6 +62,17 @@ struct Row {
 
 /// Runs `sapo rank`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    // With `--json -` the JSON is the result on standard output and the table goes to stderr.
+    let to_stderr = args.json.as_deref().is_some_and(super::is_stdout);
+    macro_rules! table {
+        ($($t:tt)*) => {
+            if to_stderr {
+                eprintln!($($t)*);
+            } else {
+                println!($($t)*);
+            }
+        };
+    }
     let inst = args.data.load_for_training()?;
     let file = match &args.demos_file {
         Some(p) => Some(
@@ -138,10 +150,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             spec,
         });
     }
-    println!(
+    table!(
         "| agent | M | features | val pairings | states | any top-1 / 3 / 6 | next top-1 / 3 / 6 | greedy any top-1 / 3 / 6 | duals any top-1 / 3 / 6 |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    table!("|---|---|---|---|---|---|---|---|---|");
     let pct = |v: [f64; 3]| {
         format!(
             "{:.1} / {:.1} / {:.1}",
@@ -151,7 +163,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )
     };
     for r in &rows {
-        println!(
+        table!(
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.agent,
             r.actuators,
@@ -165,19 +177,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     for r in &rows {
-        println!(
+        table!(
             "{}: on the same pairings the agent's own episodes MG {:.5}, greedy's {:.5}, the duals' (largest reduced cost each step) {:.5}",
             r.agent, r.agent_mg, r.report.greedy_mg, r.report.duals_mg
         );
         if let Some(c) = &r.spec {
-            println!(
+            table!(
                 "{}: spec {} mean actuators: agent {:.2}, greedy {:.2}, duals {:.2}",
-                r.agent, c.spec, c.agent, c.greedy, c.duals
+                r.agent,
+                c.spec,
+                c.agent,
+                c.greedy,
+                c.duals
             );
         }
     }
     if let Some(j) = &args.json {
-        super::write_json(j, &rows)?;
+        // The agents are listed per row (path and figures); the provenance names the data.
+        let provenance = super::Provenance::of(&args.data, &inst, None)?;
+        super::write_json(
+            j,
+            &serde_json::json!({ "provenance": provenance, "agents": rows }),
+        )?;
     }
     Ok(())
 }
