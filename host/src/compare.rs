@@ -469,13 +469,13 @@ pub fn run_method(
     }
 }
 
-/// Writes `compare.csv`, `compare.json` (with `source`, the data's name) and the two curve
-/// figures to `cfg.out_dir`; returns the files written.
+/// Writes `compare.csv`, `compare.json` (with the run's `provenance`: the data, its plant
+/// fingerprint, the seed) and the two curve figures to `cfg.out_dir`; returns the files written.
 pub fn write_outputs(
     instance: &Instance,
     cfg: &CompareConfig,
     ppo_cfg: &PpoConfig,
-    source: &str,
+    provenance: &crate::cli::Provenance,
     runs: &[(CompareMethod, MethodRun)],
 ) -> anyhow::Result<Vec<PathBuf>> {
     let mut written = Vec::new();
@@ -484,11 +484,12 @@ pub fn write_outputs(
     write_table_csv(&csv_path, &summaries)?;
     written.push(csv_path);
     let json = serde_json::json!({
+        "provenance": provenance,
         "budget_secs": cfg.budget_secs,
         "clock": cfg.clock,
         "actuators": cfg.actuators,
         "seed": cfg.seed,
-        "data": source,
+        "data": provenance.data,
         "training_pairings": instance.training_pairings().len(),
         "ppo_config": ppo_cfg,
         "methods": summaries,

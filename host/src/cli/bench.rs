@@ -44,9 +44,13 @@ pub struct CampaignArgs {
     /// Seed of the instance generator.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Also write the table as JSON.
+    /// Also write the table as JSON with its provenance (`-`: standard output, the table then
+    /// goes to standard error).
     #[arg(long, value_name = "FILE")]
     json: Option<std::path::PathBuf>,
+    /// No progress bar on standard error.
+    #[arg(long)]
+    quiet: bool,
     /// Run only these families (their names in the table, e.g. "tied |psi|"; repeatable).
     #[arg(long, value_name = "NAME")]
     family: Vec<String>,
@@ -66,6 +70,9 @@ pub struct LpArgs {
     /// Write the per-instance timings as CSV.
     #[arg(long, value_name = "FILE")]
     csv: Option<std::path::PathBuf>,
+    /// No progress bar on standard error.
+    #[arg(long)]
+    quiet: bool,
 }
 
 /// Runs a benchmark.
@@ -125,7 +132,7 @@ fn bench_lp(a: LpArgs) -> anyhow::Result<()> {
     let creps = (reps / 10).max(1);
     let mut ws = EpisodeWorkspace::<f64>::new();
     let mut rows = Vec::new();
-    let bar = indicatif::ProgressBar::new(pairs.len() as u64);
+    let bar = progress_bar(pairs.len() as u64, a.quiet);
     for p in &pairs {
         let order = run_episode(
             &plant,
@@ -292,11 +299,25 @@ fn bench_lp(a: LpArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A progress bar on standard error (drawn only on a terminal), or none with `quiet`.
+fn progress_bar(len: u64, quiet: bool) -> indicatif::ProgressBar {
+    if quiet {
+        indicatif::ProgressBar::hidden()
+    } else {
+        indicatif::ProgressBar::new(len)
+    }
+}
+
 fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
     use crate::lpcampaign::{run_families, Family, RealData};
+    // The campaign's families are generated; only the real-data ones read a plant.
+    let mut plant = None;
     let real = match &a.data {
         Some(dir) => {
             let inst = crate::data::load_dataset(dir, None)?;
+            plant = Some(crate::binding::hex(crate::agent::plant_fingerprint(
+                &inst.surrogate,
+            )?));
             Some(
                 RealData::from_instance(&inst)
                     .context("the data set has no training pairs for the real-data families")?,
@@ -310,9 +331,12 @@ fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
         a.family
             .iter()
             .map(|n| {
-                Family::from_name(n).with_context(|| {
+                Family::from_name(n).ok_or_else(|| {
                     let all: Vec<&str> = Family::ALL.iter().map(|f| f.name()).collect();
-                    format!("unknown family {n:?} (one of: {})", all.join(", "))
+                    anyhow::Error::from(crate::Error::Input(format!(
+                        "--family {n:?}: unknown (one of: {})",
+                        all.join(", ")
+                    )))
                 })
             })
             .collect::<anyhow::Result<_>>()?
@@ -321,27 +345,59 @@ fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
         .iter()
         .filter(|f| real.is_some() || !f.needs_data())
         .count() as u64;
-    anyhow::ensure!(fams > 0, "the families chosen need the data set (--data)");
-    anyhow::ensure!(
-        a.instances >= fams,
-        "--instances must be at least {fams} (one per family)"
-    );
+    if fams == 0 {
+        return Err(
+            crate::Error::Input("the families chosen need the data set (--data)".into()).into(),
+        );
+    }
+    if a.instances < fams {
+        return Err(crate::Error::Input(format!(
+            "--instances {}: must be at least {fams} (one per family)",
+            a.instances
+        ))
+        .into());
+    }
     let per = a.instances / fams;
-    let bar = indicatif::ProgressBar::new(per * fams);
+    let bar = progress_bar(per * fams, a.quiet);
     let t = Instant::now();
     let rep = run_families(&chosen, per, a.seed, real.as_ref(), || bar.inc(1));
     bar.finish_and_clear();
-    println!(
-        "LP campaign: seed {}, {} instances per family x {} families, each f64/f32 x cold/warm ({:.0} s)",
+    let to_stderr = a.json.as_deref().is_some_and(super::is_stdout);
+    let table = format!(
+        "LP campaign: seed {}, {} instances per family x {} families, each f64/f32 x cold/warm ({:.0} s)\n{}",
         a.seed,
         per,
         fams,
-        t.elapsed().as_secs_f64()
+        t.elapsed().as_secs_f64(),
+        rep.table()
     );
-    print!("{}", rep.table());
+    if to_stderr {
+        eprint!("{table}");
+    } else {
+        print!("{table}");
+    }
     if let Some(path) = &a.json {
-        std::fs::write(path, serde_json::to_string_pretty(&rep)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        let provenance = super::Provenance {
+            version: env!("CARGO_PKG_VERSION"),
+            data: a
+                .data
+                .as_ref()
+                .map_or("generated".into(), |d| d.display().to_string()),
+            pairs: None,
+            surrogate: None,
+            model_seed: None,
+            plant: plant.unwrap_or_else(|| "none".into()),
+            agent: None,
+            agent_crc64: None,
+            seed: Some(a.seed),
+        };
+        super::write_json(
+            path,
+            &super::WithProvenance {
+                provenance: &provenance,
+                result: &rep,
+            },
+        )?;
     }
     Ok(())
 }

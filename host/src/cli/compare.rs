@@ -33,7 +33,7 @@ pub struct Args {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Output folder.
-    #[arg(long, default_value = "compare")]
+    #[arg(long, value_name = "DIR", default_value = "compare")]
     pub out_dir: PathBuf,
     /// Methods to train (comma-separated).
     #[arg(long, value_enum, value_delimiter = ',', default_value = "sapo-rl,ppo")]
@@ -42,7 +42,7 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "fast")]
     pub ppo_preset: PpoPreset,
     /// PPO settings as JSON (any fields of `PpoConfig`; the rest come from the preset).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub ppo_config: Option<PathBuf>,
     /// What the budget measures: wall-clock time (the paper's setting, for a dedicated
     /// machine) or the process's CPU time (fair when other jobs share the machine).
@@ -146,10 +146,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out_dir)
         .with_context(|| format!("creating {}", args.out_dir.display()))?;
     let ppo_cfg = ppo_config(&args)?;
-    let source = match &args.data.data {
-        Some(d) => d.display().to_string(),
-        None => "builtin".to_string(),
-    };
+    let provenance = super::Provenance::of(&args.data, &instance, None)?.with_seed(args.seed);
+    let source = provenance.data.clone();
     if args.clock == TimeBase::Cpu && crate::ppo::clock::process_cpu_s().is_none() {
         return Err(crate::Error::Input("--clock cpu needs /proc/self/stat (Linux)".into()).into());
     }
@@ -208,7 +206,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         runs.push((method, run));
     }
 
-    for path in compare::write_outputs(&instance, &cfg, &ppo_cfg, &source, &runs)? {
+    for path in compare::write_outputs(&instance, &cfg, &ppo_cfg, &provenance, &runs)? {
         println!("wrote {}", path.display());
     }
     Ok(())
