@@ -155,7 +155,7 @@ fn quiet_silences_the_progress_of_train_and_compare() {
     assert!(err.is_empty(), "progress with --quiet: {err}");
     assert!(out.contains("compare.json"), "{out}");
     let ckpt = dir.join("a.safetensors").display().to_string();
-    let (code, _, err) = sapo(&[
+    let (code, out, err) = sapo(&[
         "train",
         "--quiet",
         "--episodes",
@@ -172,6 +172,7 @@ fn quiet_silences_the_progress_of_train_and_compare() {
         !err.contains("episode     10"),
         "evaluations with --quiet: {err}"
     );
-    assert!(err.contains("best validation MG"), "{err}");
+    // The summary is the result: on stdout (on 0c08c59 it was on stderr with the progress).
+    assert!(out.contains("best validation MG"), "{out}");
     let _ = std::fs::remove_dir_all(&dir);
 }

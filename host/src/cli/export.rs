@@ -63,10 +63,12 @@ pub struct Args {
     /// Actuators per episode for the report (default: the agent's).
     #[arg(long, short = 'M', value_name = "M")]
     actuators: Option<u8>,
-    /// Also report with the LP check of the K best candidates per step (both agents).
-    #[arg(long, value_name = "K", default_value_t = 3, requires = "report")]
-    check_top: u8,
-    /// Write the report as JSON.
+    /// Also report with the LP check of the K best candidates per step (both agents); the
+    /// report is of the plain policy (K = 1) without it.
+    #[arg(long, value_name = "K", requires = "report")]
+    check_top: Option<u8>,
+    /// Write the report as JSON with its provenance (`-`: standard output, the report then
+    /// goes to standard error).
     #[arg(long, value_name = "FILE", requires = "report")]
     json: Option<PathBuf>,
     /// Export an agent for a plant other than the one it was trained on (its sidecar's
@@ -77,6 +79,17 @@ pub struct Args {
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    // With `--json -` the JSON is the result on standard output and the report goes to stderr.
+    let to_stderr = args.json.as_deref().is_some_and(super::is_stdout);
+    macro_rules! say {
+        ($($t:tt)*) => {
+            if to_stderr {
+                eprintln!($($t)*);
+            } else {
+                println!($($t)*);
+            }
+        };
+    }
     if args.out.is_none() && args.surrogate_out.is_none() && !args.report {
         return Err(crate::Error::Input(
             "nothing to do: give --out, --surrogate-out or --report".into(),
@@ -115,16 +128,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let blob = exported.blob;
     let q = parse_qnet(&blob).map_err(|e| anyhow::anyhow!("{e}"))?;
     let (h1, h2) = q.hidden();
-    println!(
-        "network: n = {}, m = {}, features {:?}, {} -> {h1} -> {h2} -> 1; calibrated on {} rows",
+    say!(
+        "network: n = {}, m = {}, features {}, {} -> {h1} -> {h2} -> 1; calibrated on {} rows",
         q.n(),
         q.m(),
-        q.features(),
+        FeatureArg::of_core(q.features()).name(),
         q.in_dim(),
         exported.rows
     );
     if let Some(g) = exported.gains {
-        println!(
+        say!(
             "gptq rounding: layer output error {:.3}x (layer 1) and {:.3}x (layer 2) of nearest rounding's; head folded into layer 2 (weights +-1, exact); {}",
             g[0].gptq / g[0].nearest.max(f64::MIN_POSITIVE),
             g[1].gptq / g[1].nearest.max(f64::MIN_POSITIVE),
@@ -137,11 +150,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let scales: Vec<String> = (0..q.features().blocks())
         .map(|b| format!("{:.3e}", q.input_scale(b)))
         .collect();
-    println!(
+    say!(
         "bound to plant {} (the surrogate exported for)",
         crate::binding::hex(crate::agent::plant_fingerprint(s)?)
     );
-    println!(
+    say!(
         "input scales per block [{}], hidden scales {:.3e} / {:.3e}",
         scales.join(", "),
         q.layers()[0].output_quant().0,
@@ -149,12 +162,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     if let Some(out) = &args.out {
         std::fs::write(out, &blob).with_context(|| format!("writing {}", out.display()))?;
-        println!("wrote {} ({} bytes)", out.display(), blob.len());
+        say!("wrote {} ({} bytes)", out.display(), blob.len());
     }
     if let Some(out) = &args.surrogate_out {
         let sb = surrogate_blob(s)?;
         std::fs::write(out, &sb).with_context(|| format!("writing {}", out.display()))?;
-        println!("wrote {} ({} bytes)", out.display(), sb.len());
+        say!("wrote {} ({} bytes)", out.display(), sb.len());
     }
     if args.report {
         let pairs = inst.pairs_of(Some(Split::Test));
@@ -163,14 +176,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             return Err(crate::Error::Input(format!("--actuators must be in 1..={}", s.m)).into());
         }
         let mut reports = Vec::new();
-        let ks: &[u8] = if args.check_top > 1 {
-            &[1, args.check_top]
-        } else {
-            &[1]
+        let ks: Vec<u8> = match args.check_top {
+            Some(0) => {
+                return Err(
+                    crate::Error::Input("--check-top 0: K must be at least 1".into()).into(),
+                )
+            }
+            Some(k) if k > 1 => vec![1, k],
+            _ => vec![1],
         };
-        for &k in ks {
+        for k in ks {
             let c = quant_cost(&net, &blob, s, &pairs, m, k)?;
-            println!(
+            say!(
                 "quantisation cost on {} test pairs at M = {}, top-{}: argmax agreement {}/{} steps ({:.1} %), same sets {}/{}, same order {}/{}",
                 c.pairs,
                 c.actuators,
@@ -183,7 +200,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 c.identical_sets,
                 c.pairs
             );
-            println!(
+            say!(
                 "  mean MG f32 {:.5}, quantised {:.5} ({:+.2} %), largest per-pair difference {:.2} %",
                 c.mean_mg_f32,
                 c.mean_mg_int8,

@@ -36,7 +36,8 @@ pub struct Args {
     /// The problem: a data set (`--data DIR`, `--pairs`, `--surrogate`) or the built-in model.
     #[command(flatten)]
     pub data: super::DataArgs,
-    /// No progress (bar, evaluations) on standard error; the summary and warnings remain.
+    /// No progress (bar, evaluations) on standard error; the summary (standard output) and
+    /// the warnings remain.
     #[arg(long)]
     pub quiet: bool,
     /// Learner.
@@ -55,15 +56,16 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Checkpoint to write (safetensors; the sidecar is FILE.json).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
     /// State features: the paper's [u, psi] (`paper`), with the normalised gap vector
     /// appended (`delta`), with the LP-duals term of the advantage (`duals`: each candidate's
     /// first-order gain |lambda^T u_e| h_e over the largest), or both (`delta-duals`).
     #[arg(long, value_enum, default_value = "paper")]
     pub features: Features,
-    /// At evaluation, LP-check the K best candidates by score and take the best (0 = plain).
-    #[arg(long, default_value_t = 0)]
+    /// At evaluation (validation, the curves), LP-check the K best candidates by score and
+    /// take the best (1 = the plain policy, as `eval`, `sim` and `export` default to).
+    #[arg(long, value_name = "K", default_value_t = 1)]
     pub check_top: u8,
     /// Seed the replay with demonstrations along the certified optima of N training pairings
     /// (solved here); with --demos-file, use N of the file's optima (0 = all of them).
@@ -73,7 +75,7 @@ pub struct Args {
     #[arg(long)]
     pub eval_every: Option<usize>,
     /// Write the periodic evaluations as CSV.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub curves: Option<PathBuf>,
     /// Discount (1 = the paper's finite horizon; below 1 favours short spec-mode episodes).
     #[arg(long, default_value_t = 1.0)]
@@ -125,7 +127,7 @@ pub struct Args {
     pub warmup: usize,
     /// Certified optima from `sapo demos` instead of solving them here (the validation
     /// pairings in it are skipped); --demos N then uses N of them (0 = all).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub demos_file: Option<PathBuf>,
     /// Which gaps of --demos-file to use (generated gaps also join the training pairs).
     #[arg(long, value_enum, default_value = "all", requires = "demos_file")]
@@ -245,7 +247,7 @@ fn run_ppo(args: &Args, inst: &Instance) -> anyhow::Result<()> {
     if let Some(c) = &args.curves {
         crate::ppo::write_curve_csv(c, &curve)?;
     }
-    eprintln!("wrote {}", args.out.display());
+    println!("wrote {}", args.out.display());
     Ok(())
 }
 
@@ -255,6 +257,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // explicit RAYON_NUM_THREADS wins.
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    if args.check_top == 0 {
+        return Err(crate::Error::Input("--check-top 0: K must be at least 1".into()).into());
     }
     let inst = args.data.load_for_training()?;
     let method = match args.method {
@@ -352,7 +357,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         write_curves(c, &outcome.meta.history)?;
     }
     let m = &outcome.meta;
-    eprintln!(
+    // The summary is the result (stdout); the warnings below go with the progress (stderr).
+    println!(
         "{} M={} {}: best validation MG {:.5} at episode {} of {}; {} updates, {:.1} episodes/s, {:.0} s",
         method.name(),
         m.actuators,
@@ -375,7 +381,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             m.episodes
         );
     }
-    eprintln!(
+    println!(
         "wrote {} and {}",
         args.out.display(),
         rl::checkpoint::sidecar_path(&args.out).display()

@@ -80,6 +80,19 @@ impl Features {
         self.blocks() - 1
     }
 
+    /// The variant of the controller's `f` (inverse of [`Features::core`]).
+    pub fn of_core(f: sapo_core::qnet::Features) -> Features {
+        [
+            Features::Paper,
+            Features::Delta,
+            Features::Duals,
+            Features::DeltaDuals,
+        ]
+        .into_iter()
+        .find(|v| v.core() == f)
+        .unwrap_or(Features::Paper)
+    }
+
     /// The CLI / JSON name.
     pub fn name(self) -> &'static str {
         match self {
