@@ -287,6 +287,21 @@ fn nan_in_a_shape() -> TestResult {
     })
 }
 
+/// `sapo eval` on the copy exits 2 with a message naming `file` and `value`, no panic.
+fn binary_refuses(c: &Copy, file: &str, value: &str) -> TestResult {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_sapo"))
+        .args([
+            "eval", "--policy", "greedy", "-M", "3", "--split", "all", "--data",
+        ])
+        .arg(&c.root)
+        .output()?;
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains(file) && err.contains(value), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    Ok(())
+}
+
 #[test]
 fn absurd_value_in_a_shape() -> TestResult {
     // A finite 1e308 gave `mean.mg: null`, exit 0.
@@ -302,7 +317,8 @@ fn absurd_value_in_a_shape() -> TestResult {
         );
         names(&e, "SolutionInputDP05.npy");
         assert!(e.to_string().contains("1e308"), "{e}");
-        Ok(())
+        // And the command line: exit 2 naming the file and the value.
+        binary_refuses(c, "SolutionInputDP05.npy", "1e308")
     })
 }
 
@@ -322,6 +338,7 @@ fn absurd_value_in_the_fe_runs() -> TestResult {
         );
         names(&e, "y_train.csv");
         assert!(e.to_string().contains("1e300"), "{e}");
+        binary_refuses(c, "y_train.csv", "1e300")?;
         // A force beyond 1e6 lbf in X_test.csv likewise.
         c.edit_line("fea/y_train.csv", 2, |l| l.replace("1e300", "0.0"))?;
         c.edit_line("fea/X_test.csv", 1, |l| {

@@ -334,6 +334,22 @@ fn a_surrogate_file_replaces_the_fit_on_the_real_set() {
     // The file holds U exactly (JSON round trip of f64): the same figures to the bit.
     assert_eq!(fitted, from_file);
     assert!(fitted.unwrap() < 0.05, "{fitted:?}");
+    // A magnitude no fit gives (|U| beyond the length limit) is refused naming file and value
+    // (the fit's inputs are limited the same way, data_errors.rs).
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&u).unwrap()).unwrap();
+    v["u"][5] = serde_json::json!(1e300);
+    let bad = tmp.0.join("bad.json");
+    std::fs::write(&bad, v.to_string()).unwrap();
+    let (code, err, _) = eval_greedy(
+        &["--data", &real_s, "--surrogate", bad.to_str().unwrap()],
+        &tmp.0.join("c.json"),
+    );
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("bad.json") && err.contains("u[5]") && err.contains("1e300"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -198,11 +198,17 @@ impl Planner for ControllerPlanner {
     }
 }
 
-/// Reads a gap vector (`.npy`, n float64 values in any 1 x n or n x 1 layout).
+/// Reads a gap vector (`.npy`, n finite float64 values in any 1 x n or n x 1 layout, each at
+/// most [`crate::data::LENGTH_LIMIT`] inches in magnitude, as a shape's coordinates).
 fn read_gap(path: &Path, n: usize) -> anyhow::Result<Vec<f64>> {
-    crate::data::npy::read_f64_matrix(path, n, 1)
+    let bad = |e: crate::data::DataError| {
+        anyhow::Error::from(crate::Error::Input(format!("gap {}: {e}", path.display())))
+    };
+    let gap = crate::data::npy::read_f64_matrix(path, n, 1)
         .or_else(|_| crate::data::npy::read_f64_matrix(path, 1, n))
-        .map_err(|e| crate::Error::Input(format!("gap {}: {e}", path.display())).into())
+        .map_err(bad)?;
+    crate::data::within(path, &gap, "length", crate::data::LENGTH_LIMIT).map_err(bad)?;
+    Ok(gap)
 }
 
 /// Runs `sapo controller`.
@@ -307,4 +313,31 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
     let provenance = super::Provenance::of(&p.data, &inst, None)?;
     let report = evaluate(&mut planner, s, &pairs, stop)?;
     super::emit_report(&report, p.quiet, p.json.as_deref(), &provenance)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_gap_beyond_the_length_limit_is_refused_by_file_and_value() {
+        // On 0c08c59 `read_gap` took any finite value: a 1e300 gap went to the controller.
+        let dir = std::env::temp_dir().join(format!("sapo-gap-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("gap.npy");
+        let mut g = vec![0.01; 6];
+        crate::data::npy::write_f64_matrix(&path, 6, 1, &g).unwrap();
+        assert_eq!(read_gap(&path, 6).unwrap(), g);
+        g[4] = 1e300;
+        crate::data::npy::write_f64_matrix(&path, 1, 6, &g).unwrap();
+        let e = read_gap(&path, 6).unwrap_err();
+        assert_eq!(crate::error::exit_code(&e), 2);
+        let msg = format!("{e:#}");
+        assert!(msg.contains("gap.npy") && msg.contains("1e300"), "{msg}");
+        g[4] = f64::NAN;
+        crate::data::npy::write_f64_matrix(&path, 6, 1, &g).unwrap();
+        assert_eq!(crate::error::exit_code(&read_gap(&path, 6).unwrap_err()), 2);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -506,7 +506,12 @@ pub fn load_shape(path: &Path, nodes: usize, split: Split) -> Result<Shape, Data
 }
 
 /// Refuses the first value of `values` whose magnitude exceeds `limit`.
-fn within(path: &Path, values: &[f64], what: &'static str, limit: f64) -> Result<(), DataError> {
+pub(crate) fn within(
+    path: &Path,
+    values: &[f64],
+    what: &'static str,
+    limit: f64,
+) -> Result<(), DataError> {
     match values.iter().position(|v| v.abs() > limit) {
         None => Ok(()),
         Some(index) => Err(DataError::OutOfRange {
