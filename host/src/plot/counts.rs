@@ -308,6 +308,44 @@ impl Figure for CountsFigure {
             (root.clone(), None)
         };
         let max_count = self.samples.iter().map(|s| s.count).max().unwrap_or(1) as f64;
+        let nm = methods.len().max(1) as f64;
+        let slot = GROUP_FILL / nm;
+        // Boxes no wider than with three methods, so that one or two do not fill the group.
+        let half = 0.36 * GROUP_FILL / nm.max(3.0);
+        // The legend goes in a corner no box, whisker or outlier reaches, or above them all.
+        let (corner, y_top) = {
+            let (w, h) = plot_area.dim_in_pixel();
+            let px = (f64::from(w) - 65.0 - 30.0, f64::from(h) - 50.0 - 30.0);
+            let (ylo, yhi) = (-0.2, max_count + 1.0);
+            let groups = specs.len().max(1) as f64;
+            let nx = |x: f64| (x + 0.5) / groups;
+            let ny = |y: f64| (y - ylo) / (yhi - ylo);
+            let mut shapes: Vec<Vec<(f64, f64)>> = Vec::new();
+            for (j, method) in methods.iter().enumerate() {
+                let dx = (j as f64 - (nm - 1.0) / 2.0) * slot;
+                for (i, &spec) in specs.iter().enumerate() {
+                    if let Some(b) = self.stats(method, spec) {
+                        let x = i as f64 + dx;
+                        let top = b.outliers.iter().fold(b.whisker_hi, |a, &o| a.max(o));
+                        let bot = b.outliers.iter().fold(b.whisker_lo, |a, &o| a.min(o));
+                        for xx in [x - half, x, x + half] {
+                            shapes.push(vec![(nx(xx), ny(bot)), (nx(xx), ny(top))]);
+                        }
+                    }
+                }
+            }
+            let entries = methods.len() + 2;
+            let chars = methods
+                .iter()
+                .map(|m| m.chars().count())
+                .chain([24])
+                .max()
+                .unwrap_or(0);
+            let lw = (chars as f64 * 8.0 + 50.0) / px.0.max(1.0);
+            let lh = (entries as f64 * 21.0 + 12.0) / px.1.max(1.0);
+            let (c, t) = super::legend_place(&shapes, &[], lw, lh);
+            (c, super::grow_top(ylo, yhi, t, false))
+        };
         let mut chart = ChartBuilder::on(&plot_area)
             .margin(15)
             .x_label_area_size(50)
@@ -316,7 +354,7 @@ impl Figure for CountsFigure {
                 CategoryAxis {
                     groups: specs.len(),
                 },
-                -0.2..max_count + 1.0,
+                -0.2..y_top,
             )?;
         let spec_labels = specs.clone();
         chart
@@ -343,10 +381,6 @@ impl Figure for CountsFigure {
             .bold_line_style(RGBColor(215, 215, 215))
             .draw()?;
 
-        let nm = methods.len().max(1) as f64;
-        let slot = GROUP_FILL / nm;
-        // Boxes no wider than with three methods, so that one or two do not fill the group.
-        let half = 0.36 * GROUP_FILL / nm.max(3.0);
         let mut any_outlier = false;
         for (j, method) in methods.iter().enumerate() {
             let c = colour(j);
@@ -422,7 +456,7 @@ impl Figure for CountsFigure {
         }
         chart
             .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
+            .position(corner.position())
             .background_style(WHITE.mix(0.85))
             .border_style(RGBColor(160, 160, 160))
             .label_font((FONT, 15))

@@ -13,7 +13,8 @@
 //! measured points, and the figure title says so.
 
 use super::{
-    colour, fmt_tick, write_figure, DrawResult, Figure, LogAxis, PlotError, Written, FONT,
+    colour, fmt_tick, grow_top, legend_place, write_figure, Corner, DrawResult, Figure, LogAxis,
+    PlotError, Written, FONT,
 };
 use crate::plot::EvalFile;
 use crate::Split;
@@ -406,6 +407,57 @@ impl Panel {
     }
 }
 
+impl Panel {
+    /// The legend's labels, in drawing order.
+    fn labels(&self) -> Vec<String> {
+        self.lines
+            .iter()
+            .map(|l| l.0.clone())
+            .chain(
+                self.refs
+                    .iter()
+                    .map(|r| format!("{} ({})", r.0, fmt_tick(r.2))),
+            )
+            .collect()
+    }
+
+    /// Where the legend goes in a plot area of `px` pixels, and the y range that leaves it
+    /// free: the first corner no curve or reference line crosses, else the upper right above
+    /// the data (the y axis grown to make room).
+    fn legend(&self, log: bool, px: (f64, f64)) -> (Corner, Range<f64>) {
+        let (x, y) = (self.x_range(), self.y_range(log));
+        let labels = self.labels();
+        let chars = labels.iter().map(|l| l.chars().count()).max().unwrap_or(0);
+        let w = ((chars as f64 * 7.5 + 50.0) / px.0.max(1.0)).min(0.9);
+        let h = ((labels.len() as f64 * 19.0 + 12.0) / px.1.max(1.0)).min(0.9);
+        let ny = |v: f64| {
+            if log {
+                (v.max(y.start).ln() - y.start.ln()) / (y.end.ln() - y.start.ln())
+            } else {
+                (v - y.start) / (y.end - y.start)
+            }
+        };
+        let nx = |v: f64| (v - x.start) / (x.end - x.start);
+        let lines: Vec<Vec<(f64, f64)>> = self
+            .lines
+            .iter()
+            .map(|l| l.2.iter().map(|&(a, b)| (nx(a), ny(b))).collect())
+            .collect();
+        let hlines: Vec<f64> = self.refs.iter().map(|r| ny(r.2)).collect();
+        let (corner, t) = legend_place(&lines, &hlines, w, h);
+        (corner, y.start..grow_top(y.start, y.end, t, log))
+    }
+}
+
+/// The plot area of a panel `dim` pixels in size (less the caption, margins and label areas
+/// of [`draw_panel`]).
+fn plot_px(dim: (u32, u32)) -> (f64, f64) {
+    (
+        f64::from(dim.0) - 72.0 - 24.0,
+        f64::from(dim.1) - 45.0 - 24.0 - 26.0,
+    )
+}
+
 impl Figure for CurvesFigure {
     fn size(&self) -> (u32, u32) {
         (self.width, self.height)
@@ -468,7 +520,8 @@ fn draw_panel<DB: DrawingBackend>(
         .margin(12)
         .x_label_area_size(45)
         .y_label_area_size(72);
-    let (x, y) = (p.x_range(), p.y_range(log_y));
+    let (corner, y) = p.legend(log_y, plot_px(area.dim_in_pixel()));
+    let x = p.x_range();
     if log_y {
         let mut chart = b.build_cartesian_2d(
             x,
@@ -477,16 +530,17 @@ fn draw_panel<DB: DrawingBackend>(
                 hi: y.end,
             },
         )?;
-        fill_panel(&mut chart, p)
+        fill_panel(&mut chart, p, corner)
     } else {
         let mut chart = b.build_cartesian_2d(x, y)?;
-        fill_panel(&mut chart, p)
+        fill_panel(&mut chart, p, corner)
     }
 }
 
 fn fill_panel<'a, DB, Y>(
     chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, Y>>,
     p: &Panel,
+    corner: Corner,
 ) -> DrawResult<DB>
 where
     DB: DrawingBackend + 'a,
@@ -526,7 +580,7 @@ where
     }
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
+        .position(corner.position())
         .background_style(WHITE.mix(0.85))
         .border_style(RGBColor(160, 160, 160))
         .label_font((FONT, 14))
@@ -573,6 +627,71 @@ mod tests {
         smooth_trailing(&mut p, 2);
         let ys: Vec<f64> = p.iter().map(|p| p.1).collect();
         assert_eq!(ys, vec![1.0, 2.0, 4.0, 6.0]);
+    }
+
+    /// A panel of `lines` and reference values `refs`.
+    fn panel(lines: Vec<Points>, refs: Vec<f64>) -> Panel {
+        Panel {
+            caption: "",
+            y_desc: "",
+            x_desc: String::new(),
+            lines: lines
+                .into_iter()
+                .enumerate()
+                .map(|(i, l)| (format!("run {i}"), colour(i), l))
+                .collect(),
+            refs: refs
+                .into_iter()
+                .map(|v| ("greedy".to_string(), colour(9), v))
+                .collect(),
+        }
+    }
+
+    /// Whether the legend box at `corner` in y range `y` covers a point of `p`.
+    fn covered(p: &Panel, corner: Corner, y: &Range<f64>, px: (f64, f64)) -> bool {
+        let labels = p.labels();
+        let chars = labels.iter().map(|l| l.chars().count()).max().unwrap_or(0);
+        let (w, h) = (
+            (chars as f64 * 7.5 + 50.0) / px.0,
+            (labels.len() as f64 * 19.0 + 12.0) / px.1,
+        );
+        let (x0, x1, y0, y1) = corner.rect(w, h);
+        let x = p.x_range();
+        let n = |(a, b): (f64, f64)| {
+            (
+                (a - x.start) / (x.end - x.start),
+                (b - y.start) / (y.end - y.start),
+            )
+        };
+        p.lines.iter().flat_map(|l| l.2.iter()).any(|&q| {
+            let (a, b) = n(q);
+            a >= x0 && a <= x1 && b >= y0 && b <= y1
+        }) || p.refs.iter().any(|r| {
+            let b = n((0.0, r.2)).1;
+            b >= y0 && b <= y1
+        })
+    }
+
+    #[test]
+    fn the_legend_covers_no_curve() {
+        // On main the legend was always in the upper right: over a rising curve, and over a
+        // reference line near the top wherever the curves were.
+        let px = plot_px((600, 500));
+        let rising: Points = (0..50)
+            .map(|i| (i as f64, 0.01 + 0.001 * i as f64))
+            .collect();
+        let p = panel(vec![rising.clone()], vec![]);
+        assert!(covered(&p, Corner::UpperRight, &p.y_range(false), px));
+        let (c, y) = p.legend(false, px);
+        assert_ne!(c, Corner::UpperRight);
+        assert!(!covered(&p, c, &y, px), "{c:?}");
+        // Curves in every corner and a reference across the top: the axis grows above them.
+        let falling: Points = rising.iter().map(|&(x, y)| (x, 0.07 - y)).collect();
+        let p = panel(vec![rising, falling], vec![0.058]);
+        let (c, y) = p.legend(false, px);
+        assert_eq!(c, Corner::UpperRight);
+        assert!(y.end > p.y_range(false).end);
+        assert!(!covered(&p, c, &y, px), "{y:?}");
     }
 
     #[test]

@@ -77,6 +77,96 @@ impl PlotError {
     }
 }
 
+/// A corner of a plot area for its legend.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Corner {
+    /// Top right.
+    UpperRight,
+    /// Top left.
+    UpperLeft,
+    /// Bottom right.
+    LowerRight,
+    /// Bottom left.
+    LowerLeft,
+}
+
+impl Corner {
+    /// All four, in order of preference.
+    pub const ALL: [Corner; 4] = [
+        Corner::UpperRight,
+        Corner::UpperLeft,
+        Corner::LowerRight,
+        Corner::LowerLeft,
+    ];
+
+    /// As plotters' position.
+    pub fn position(self) -> SeriesLabelPosition {
+        match self {
+            Corner::UpperRight => SeriesLabelPosition::UpperRight,
+            Corner::UpperLeft => SeriesLabelPosition::UpperLeft,
+            Corner::LowerRight => SeriesLabelPosition::LowerRight,
+            Corner::LowerLeft => SeriesLabelPosition::LowerLeft,
+        }
+    }
+
+    /// The legend's box `(x0, x1, y0, y1)` in the unit square of the plot area (y up) for a
+    /// legend `w` x `h` of the area, with a small margin around it.
+    pub fn rect(self, w: f64, h: f64) -> (f64, f64, f64, f64) {
+        let m = 0.02;
+        let (x0, x1) = match self {
+            Corner::UpperLeft | Corner::LowerLeft => (0.0, w + m),
+            Corner::UpperRight | Corner::LowerRight => (1.0 - w - m, 1.0),
+        };
+        let (y0, y1) = match self {
+            Corner::UpperRight | Corner::UpperLeft => (1.0 - h - m, 1.0),
+            Corner::LowerRight | Corner::LowerLeft => (0.0, h + m),
+        };
+        (x0, x1, y0, y1)
+    }
+}
+
+/// Where a legend goes so that it covers no data: the first [`Corner`] whose box (`w` x `h`,
+/// fractions of the plot area) no line passes through, or, if every corner is taken, the upper
+/// right with the returned headroom `t`: the y axis must grow so that the data's top lies at
+/// `1 - t` of its height (see [`grow_top`]). `lines` are polylines and `hlines` horizontal
+/// lines across the whole width, all in the unit square (y up).
+pub fn legend_place(lines: &[Vec<(f64, f64)>], hlines: &[f64], w: f64, h: f64) -> (Corner, f64) {
+    let covers = |c: Corner| {
+        let (x0, x1, y0, y1) = c.rect(w, h);
+        let inside = |(x, y): (f64, f64)| x >= x0 && x <= x1 && y >= y0 && y <= y1;
+        hlines.iter().any(|&y| y >= y0 && y <= y1)
+            || lines.iter().any(|l| {
+                l.iter().any(|&p| inside(p))
+                    || l.windows(2).any(|s| {
+                        (1..16).any(|k| {
+                            let t = k as f64 / 16.0;
+                            inside((
+                                s[0].0 + t * (s[1].0 - s[0].0),
+                                s[0].1 + t * (s[1].1 - s[0].1),
+                            ))
+                        })
+                    })
+            })
+    };
+    match Corner::ALL.into_iter().find(|&c| !covers(c)) {
+        Some(c) => (c, 0.0),
+        None => (Corner::UpperRight, (h + 0.04).min(0.7)),
+    }
+}
+
+/// The top of an axis `lo..hi` grown so that `hi` lies at `1 - t` of its height (`log`: in
+/// log space).
+pub fn grow_top(lo: f64, hi: f64, t: f64, log: bool) -> f64 {
+    if t <= 0.0 {
+        return hi;
+    }
+    if log {
+        (lo.ln() + (hi.ln() - lo.ln()) / (1.0 - t)).exp()
+    } else {
+        lo + (hi - lo) / (1.0 - t)
+    }
+}
+
 /// The result type of drawing calls on backend `DB`.
 pub type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
 

@@ -696,6 +696,30 @@ impl SectionFigure {
         } else {
             (1e-3, 1.0)
         };
+        // The legend (one line, "MG after") goes in a corner no curve crosses, or above them.
+        let (corner, yhi) = {
+            let (w, h) = area.dim_in_pixel();
+            let px = (
+                f64::from(w) - f64::from(Y_LABELS + 2 * MARGIN),
+                f64::from(h) - f64::from(36 + 2 * MARGIN) - 20.0,
+            );
+            let label = format!("MG after = {} in", fmt_tick(mg_after));
+            let lw = (label.chars().count() as f64 * 6.5 + 50.0) / px.0.max(1.0);
+            let lh = 31.0 / px.1.max(1.0);
+            let norm = |pts: &[(f64, f64)]| -> Vec<(f64, f64)> {
+                pts.iter()
+                    .map(|&(a, v)| {
+                        (
+                            (a + 270.0) / 360.0,
+                            (v.max(ylo).ln() - ylo.ln()) / (yhi.ln() - ylo.ln()),
+                        )
+                    })
+                    .collect()
+            };
+            let hline = (mg_after.max(ylo).ln() - ylo.ln()) / (yhi.ln() - ylo.ln());
+            let (c, t) = super::legend_place(&[norm(&before), norm(&after)], &[hline], lw, lh);
+            (c, super::grow_top(ylo, yhi, t, true))
+        };
         let mut chart = ChartBuilder::on(area)
             .margin(MARGIN)
             .caption("Largest gap component per node", (FONT, 14))
@@ -737,7 +761,7 @@ impl SectionFigure {
                 });
             chart
                 .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
+                .position(corner.position())
                 .background_style(WHITE.mix(0.85))
                 .border_style(RGBColor(160, 160, 160))
                 .label_font((FONT, 12))
