@@ -254,7 +254,7 @@ pub enum BuiltinError {
     Singular,
     /// More pairs than distinct ordered pairings of the split's shapes.
     #[error(
-        "builtin model: {requested} {split:?} pairs requested, only {available} distinct pairings"
+        "builtin model: {requested} {split} pairs requested, only {available} distinct pairings"
     )]
     TooManyPairs {
         /// The split.

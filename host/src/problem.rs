@@ -63,6 +63,16 @@ pub enum Split {
     Test,
 }
 
+/// `training` or `test`, as messages and figures name the splits.
+impl std::fmt::Display for Split {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Split::Train => "training",
+            Split::Test => "test",
+        })
+    }
+}
+
 /// One incoming fuselage shape, flattened to the interleaved gap layout.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Shape {

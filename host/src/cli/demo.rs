@@ -6,7 +6,11 @@
 //!    uniform and the exact optimum at M actuators, and in spec mode (`sapo eval --json`),
 //! 3. writes the figures (`sapo plot curves|section|counts`, PNG and SVG),
 //! 4. prints a summary table (each method's distance from the optimum and its LP solves) and
-//!    writes it as `summary.json`.
+//!    writes it as `summary.json` with its provenance (the data, the plant fingerprint, the
+//!    agent and its checksum, the training seed).
+//!
+//! The training figure's greedy and exact lines are their means on the training pairs (`sapo
+//! eval --split train`), as the training curve is; the test figure's on the test pairs.
 //!
 //! Every stage runs this same binary's subcommands, so the demo exercises exactly what a user
 //! runs by hand, and each stage's command line is printed.
@@ -23,7 +27,7 @@ pub struct Args {
     #[arg(long, value_name = "DIR")]
     data: Option<PathBuf>,
     /// Output directory for the agent, the JSON results and the figures.
-    #[arg(long, default_value = "out/demo")]
+    #[arg(long, value_name = "DIR", default_value = "out/demo")]
     out: PathBuf,
     /// Number of actuators.
     #[arg(long, short = 'M', default_value_t = 5)]
@@ -48,11 +52,17 @@ pub struct Args {
     /// MG specification for the spec-mode comparison.
     #[arg(long, default_value_t = 0.03)]
     mg_spec: f64,
+    /// No progress on standard error (the stages' command lines, training's progress); the
+    /// summary remains.
+    #[arg(long)]
+    quiet: bool,
 }
 
-fn sapo(args: &[String]) -> anyhow::Result<()> {
+fn sapo(args: &[String], quiet: bool) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("locating the sapo binary")?;
-    eprintln!("$ sapo {}", args.join(" "));
+    if !quiet {
+        eprintln!("$ sapo {}", args.join(" "));
+    }
     let st = Command::new(&exe)
         .args(args)
         .status()
@@ -61,6 +71,30 @@ fn sapo(args: &[String]) -> anyhow::Result<()> {
         bail!("`sapo {}` failed ({st})", args.join(" "));
     }
     Ok(())
+}
+
+/// `sapo plot curves` of the training log: the test figure's baselines are test-pair means,
+/// the training figure's training-pair means (`--train-reference`), as each curve is.
+fn curves_command(
+    curves: &Path,
+    test_refs: &[(&str, f64)],
+    train_refs: &[(&str, f64)],
+    out: &Path,
+) -> Vec<String> {
+    let mut c = vec![
+        "plot".to_string(),
+        "curves".into(),
+        "--run".into(),
+        format!("sapo-rl={}", s(curves)),
+    ];
+    for (n, v) in test_refs {
+        c.extend(["--reference".to_string(), format!("{n}={v}")]);
+    }
+    for (n, v) in train_refs {
+        c.extend(["--train-reference".to_string(), format!("{n}={v}")]);
+    }
+    c.extend(["--out".to_string(), s(out)]);
+    c
 }
 
 fn s(x: impl AsRef<std::ffi::OsStr>) -> String {
@@ -109,7 +143,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ]
         .map(String::from),
     );
-    sapo(&train)?;
+    if a.quiet {
+        train.push("--quiet".into());
+    }
+    sapo(&train, a.quiet)?;
     let train_secs = t0.elapsed().as_secs_f64();
     let mut rows: Vec<(String, EvalReport)> = Vec::new();
     let evals: Vec<(&str, Vec<&str>)> = vec![
@@ -149,7 +186,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 args.extend(["--actuators".to_string(), m.clone()]);
             }
             args.extend(["--json".to_string(), s(&file)]);
-            sapo(&args)?;
+            sapo(&args, a.quiet)?;
             rows.push((
                 if spec {
                     format!("{name} (spec {})", a.mg_spec)
@@ -160,23 +197,38 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             ));
         }
     }
+    // The training figure's baselines are training-pair means (what its curve measures).
+    let mut train_refs = Vec::new();
+    for n in ["greedy", "exact"] {
+        let file = a.out.join(format!("{n}-train.json"));
+        let mut args = vec!["eval".to_string(), "--quiet".into()];
+        args.extend(data.clone());
+        args.extend(
+            [
+                "--policy",
+                n,
+                "--split",
+                "train",
+                "--actuators",
+                &m,
+                "--json",
+            ]
+            .map(String::from),
+        );
+        args.push(s(&file));
+        sapo(&args, a.quiet)?;
+        train_refs.push((n, read(&file)?.mean.mg));
+    }
     // Figures.
     let figs = a.out.join("fig");
     std::fs::create_dir_all(&figs)?;
     let find = |n: &str| rows.iter().find(|(k, _)| k == n).map(|(_, r)| r.mean.mg);
-    let mut c = vec![
-        "plot".to_string(),
-        "curves".into(),
-        "--run".into(),
-        format!("sapo-rl={}", s(&curves)),
-    ];
-    for (n, key) in [("greedy", "greedy"), ("exact", "exact")] {
-        if let Some(v) = find(key) {
-            c.extend(["--reference".to_string(), format!("{n}={v}")]);
-        }
-    }
-    c.extend(["--out".to_string(), s(figs.join("curves"))]);
-    sapo(&c)?;
+    let test_refs: Vec<(&str, f64)> = ["greedy", "exact"]
+        .into_iter()
+        .filter_map(|n| find(n).map(|v| (n, v)))
+        .collect();
+    let c = curves_command(&curves, &test_refs, &train_refs, &figs.join("curves"));
+    sapo(&c, a.quiet)?;
     let mut sec = vec!["plot".to_string(), "section".into()];
     sec.extend(data.clone());
     for n in ["sapo-rl", "greedy", "exact"] {
@@ -186,7 +238,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ]);
     }
     sec.extend(["--out".to_string(), s(figs.join("section"))]);
-    sapo(&sec)?;
+    sapo(&sec, a.quiet)?;
     let mut cnt = vec!["plot".to_string(), "counts".into()];
     for n in ["sapo-rl", "greedy", "exact"] {
         cnt.extend([
@@ -199,7 +251,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ]);
     }
     cnt.extend(["--out".to_string(), s(figs.join("counts"))]);
-    sapo(&cnt)?;
+    sapo(&cnt, a.quiet)?;
     // Summary.
     println!(
         "\nsummary ({}, {} test pairs, training {:.0} s)",
@@ -258,12 +310,58 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.actuators
     );
     let path = a.out.join("summary.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
-        .with_context(|| format!("writing {}", path.display()))?;
+    let source = super::DataArgs {
+        data: a.data.clone(),
+        pairs: None,
+        surrogate: None,
+        model_seed: crate::builtin::BuiltinConfig::default().seed,
+    };
+    let inst = source.load()?;
+    let provenance =
+        super::Provenance::of(&source, &inst, Some(agent.as_path()))?.with_seed(a.seed);
+    super::write_json(
+        &path,
+        &serde_json::json!({ "provenance": provenance, "policies": summary }),
+    )?;
     println!(
         "figures in {}, results in {}",
         figs.display(),
         a.out.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_training_figure_gets_training_means() {
+        // On main the demo passed only the test means (`--reference`), which `plot curves`
+        // drew on the training figure too.
+        let c = curves_command(
+            Path::new("c.csv"),
+            &[("greedy", 0.03), ("exact", 0.01)],
+            &[("greedy", 0.04), ("exact", 0.02)],
+            Path::new("fig/curves"),
+        );
+        let after = |flag: &str| -> Vec<String> {
+            c.windows(2)
+                .filter(|w| w[0] == flag)
+                .map(|w| w[1].clone())
+                .collect()
+        };
+        assert_eq!(after("--reference"), ["greedy=0.03", "exact=0.01"]);
+        assert_eq!(after("--train-reference"), ["greedy=0.04", "exact=0.02"]);
+        // And `plot curves` takes them as such.
+        #[derive(clap::Parser)]
+        struct P {
+            #[command(flatten)]
+            a: crate::cli::plot::CurvesArgs,
+        }
+        let p = <P as clap::Parser>::try_parse_from(c.iter().skip(1)).unwrap();
+        assert_eq!(p.a.references, ["greedy=0.03", "exact=0.01"]);
+        assert_eq!(p.a.train_references, ["greedy=0.04", "exact=0.02"]);
+    }
 }

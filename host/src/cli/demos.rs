@@ -59,8 +59,11 @@ pub struct Args {
     #[arg(long)]
     pub threads: Option<usize>,
     /// The file to write.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
+    /// No progress (bar, or a line every 10 % without a terminal) on standard error.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 fn quantiles(v: &mut [f64]) -> String {
@@ -139,7 +142,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .map(|n| n.get())
             .unwrap_or(1)
     });
-    let pb = if std::io::stderr().is_terminal() {
+    let pb = if std::io::stderr().is_terminal() && !args.quiet {
         ProgressBar::new(gaps.len() as u64)
     } else {
         ProgressBar::hidden()
@@ -153,7 +156,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let tick = |done: usize| {
         pb.set_position(done as u64);
         // Without a terminal, a line every 10 %.
-        if hidden && (done * 10 / total) != ((done - 1) * 10 / total) {
+        if hidden && !args.quiet && (done * 10 / total) != ((done - 1) * 10 / total) {
             eprintln!("{done}/{total} optima");
         }
     };
@@ -187,7 +190,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         entries,
     };
     file.save(&args.out)?;
-    eprintln!(
+    println!(
         "{total} optima ({} pairings, {} generated) in {wall:.1} s on {} threads: {:.1} optima per minute, {:.0} LP solves per optimum",
         pairings.len(),
         generated.len(),
@@ -196,7 +199,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         lp_solves as f64 / total as f64
     );
     print_validation(&file, &initial, m);
-    eprintln!("wrote {}", args.out.display());
+    println!("wrote {}", args.out.display());
     Ok(())
 }
 
@@ -226,10 +229,10 @@ fn print_validation(file: &DemoFile, initial: &[f64], m: usize) {
                 }
             }
         }
-        eprintln!("{label} ({}):", rows.len());
-        eprintln!("  initial MG  {}", quantiles(&mut init));
-        eprintln!("  optimal MG  {}", quantiles(&mut opt));
-        eprintln!(
+        println!("{label} ({}):", rows.len());
+        println!("  initial MG  {}", quantiles(&mut init));
+        println!("  optimal MG  {}", quantiles(&mut opt));
+        println!(
             "  mean set size {:.2}; actuator in the optimal set (%): {}",
             size as f64 / rows.len() as f64,
             freq.iter()

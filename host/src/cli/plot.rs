@@ -119,7 +119,7 @@ pub struct CurvesArgs {
 #[command(
     after_help = "Each --eval file is written by `sapo eval --json` and must record, per pair, \
 `name`, `mg`, `actuators` and `forces`. The pair's psi and the surrogate come from --data (the real \
-data set) or, without it, from the built-in model with --seed; use the same source as the evaluation.\n\
+data set) or, without it, from the built-in model with --model-seed; use the same source as the evaluation.\n\
 Forces are drawn along the radial line through each station (an assumption: the data set gives no \
 line of action), pointing the way the force moves the edge at its station.\n\
 Example: sapo plot section --data ../shared/data/lutz2024 --pair DP54->DP48 \
@@ -129,9 +129,10 @@ pub struct SectionArgs {
     /// The real data set directory; without it, the built-in model.
     #[arg(long, value_name = "DIR")]
     pub data: Option<PathBuf>,
-    /// Seed of the built-in model (refused with --data).
+    /// Seed of the built-in model's shape generator, as `sapo eval --model-seed` (refused
+    /// with --data).
     #[arg(long, conflicts_with = "data")]
-    pub seed: Option<u64>,
+    pub model_seed: Option<u64>,
     /// The pair `SOURCE->TARGET` (default: the first pair of the first --eval file).
     #[arg(long)]
     pub pair: Option<String>,
@@ -353,7 +354,7 @@ fn run_section(a: SectionArgs) -> anyhow::Result<Written> {
         ),
         None => {
             let mut cfg = BuiltinConfig::default();
-            if let Some(s) = a.seed {
+            if let Some(s) = a.model_seed {
                 cfg.seed = s;
             }
             (

@@ -162,7 +162,7 @@ fn describe(inst: &Instance) {
         let metrics: Vec<Metrics> = pairs.iter().map(|p| Metrics::of(&p.psi)).collect();
         let k = metrics.len() as f64;
         println!(
-            "{split:?} pairs: {}, mean initial MG {:.4}, RMSG {:.4}, max node distance {:.4}",
+            "{split} pairs: {}, mean initial MG {:.4}, RMSG {:.4}, max node distance {:.4}",
             pairs.len(),
             metrics.iter().map(|m| m.mg).sum::<f64>() / k,
             metrics.iter().map(|m| m.rmsg).sum::<f64>() / k,
