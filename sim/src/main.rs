@@ -65,7 +65,8 @@ struct Args {
     /// Seed of the noise and the link.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Write the table as JSON.
+    /// Write the table as JSON with its provenance (`-`: standard output, the table then
+    /// goes to standard error).
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
     /// Run an agent on a plant other than the one it was trained on (its sidecar's plant
@@ -87,6 +88,17 @@ struct Args {
 }
 
 fn main_inner(args: Args) -> anyhow::Result<()> {
+    // With `--json -` the JSON is the result on standard output and the table goes to stderr.
+    let to_stderr = args.json.as_deref().is_some_and(sapo::cli::is_stdout);
+    macro_rules! table {
+        ($($t:tt)*) => {
+            if to_stderr {
+                eprintln!($($t)*);
+            } else {
+                println!($($t)*);
+            }
+        };
+    }
     let inst = match &args.data {
         Some(d) => sapo::data::load_dataset(d, None)?,
         None => sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default())?,
@@ -119,13 +131,13 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         (None, Some(spec)) => {
             let (j, f) = spec
                 .split_once(':')
-                .ok_or_else(|| sapo::InputError("--stuck wants J:FORCE".into()))?;
-            let bad = || sapo::InputError(format!("--stuck {spec}: wants J:FORCE"));
+                .ok_or_else(|| sapo::Error::Input("--stuck wants J:FORCE".into()))?;
+            let bad = || sapo::Error::Input(format!("--stuck {spec}: wants J:FORCE"));
             let j: usize = j.trim().parse().map_err(|_| bad())?;
             let f: f32 = f.trim().parse().map_err(|_| bad())?;
             check_actuator("--stuck", j, s.m)?;
             if !f.is_finite() || f64::from(f.abs()) > sapo::data::FORCE_LIMIT {
-                return Err(sapo::InputError(format!(
+                return Err(sapo::Error::Input(format!(
                     "--stuck {spec}: the force must be finite, at most {:e} lbf in magnitude",
                     sapo::data::FORCE_LIMIT
                 ))
@@ -142,7 +154,7 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
     } else {
         (if ranks { 1 } else { 0 }, Search::default())
     };
-    let bad = |m: String| anyhow::Error::from(sapo::InputError(m));
+    let bad = |m: String| anyhow::Error::from(sapo::Error::Input(m));
     if let Some(k) = args.check_top {
         if k == 0 {
             return Err(bad("--check-top 0: K must be at least 1".into()));
@@ -183,12 +195,18 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
     if args.fault_matrix {
         let noise = if args.noise > 0.0 { args.noise } else { 5e-4 };
         let (rows, _) = sim::fault_matrix(s, blob.as_deref(), &pairs, &cfg, noise, args.exact)?;
-        println!(
+        table!(
             "{:<6} {:>5} {:>9} {:>12} {:>10} {:>12} {:>10}",
-            "case", "runs", "detected", "false alarm", "MG open", "MG re-plan", "MG exact"
+            "case",
+            "runs",
+            "detected",
+            "false alarm",
+            "MG open",
+            "MG re-plan",
+            "MG exact"
         );
         for r in &rows {
-            println!(
+            table!(
                 "{:<6} {:>5} {:>9} {:>12} {:>10.5} {:>12.5} {:>10}",
                 r.case,
                 r.runs,
@@ -199,19 +217,26 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
                 r.mean_mg_exact.map_or("-".into(), |v| format!("{v:.5}"))
             );
         }
-        println!("(noise: {noise} per gap component; stuck: the largest-force actuator at F - 400 sign F)");
+        table!("(noise: {noise} per gap component; stuck: the largest-force actuator at F - 400 sign F)");
         if let Some(j) = &args.json {
-            std::fs::write(j, serde_json::to_string_pretty(&rows)? + "\n")?;
+            write_json(j, &args, &inst, "faults", &rows)?;
         }
         return Ok(());
     }
     let rows = run(s, blob.as_deref(), net.as_ref(), &pairs, &cfg)?;
-    println!(
+    table!(
         "{:<12} {:>8} {:>3} {:>9} {:>10} {:>10} {:>10}  {:<5} actuators",
-        "pair", "status", "try", "MG0", "predicted", "achieved", "f32 agent", "same"
+        "pair",
+        "status",
+        "try",
+        "MG0",
+        "predicted",
+        "achieved",
+        "f32 agent",
+        "same"
     );
     for r in &rows {
-        println!(
+        table!(
             "{:<12} {:>8} {:>3} {:>9.5} {:>10.5} {:>10.5} {:>10}  {:<5} {:?}",
             r.name,
             r.status,
@@ -225,7 +250,7 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         );
     }
     let n = rows.len().max(1) as f64;
-    println!(
+    table!(
         "mean: MG0 {:.5}, predicted {:.5}, achieved {:.5}{}",
         rows.iter().map(|r| r.mg0).sum::<f64>() / n,
         rows.iter().map(|r| r.mg_predicted).sum::<f64>() / n,
@@ -240,15 +265,37 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         }
     );
     if let Some(j) = &args.json {
-        std::fs::write(j, serde_json::to_string_pretty(&rows)? + "\n")?;
+        write_json(j, &args, &inst, "pairs", &rows)?;
     }
     Ok(())
+}
+
+/// Writes `rows` under `key` beside the run's provenance (the data, its plant fingerprint, the
+/// agent and its CRC-64, the seed, as every `sapo` JSON carries); `-` is standard output.
+fn write_json(
+    path: &std::path::Path,
+    args: &Args,
+    inst: &sapo::Instance,
+    key: &str,
+    rows: &impl serde::Serialize,
+) -> anyhow::Result<()> {
+    let data = sapo::cli::DataArgs {
+        data: args.data.clone(),
+        pairs: None,
+        surrogate: None,
+        model_seed: sapo::builtin::BuiltinConfig::default().seed,
+    };
+    let provenance =
+        sapo::cli::Provenance::of(&data, inst, args.agent.as_deref())?.with_seed(args.seed);
+    let mut value = serde_json::json!({ "provenance": provenance });
+    value[key] = serde_json::to_value(rows)?;
+    sapo::cli::write_json(path, &value)
 }
 
 /// Refuses options outside the instance (`m` actuators) or without meaning: every option is
 /// honoured or refused, none is silently ignored.
 fn check_options(args: &Args, m: usize) -> anyhow::Result<()> {
-    let bad = |msg: String| -> anyhow::Result<()> { Err(sapo::InputError(msg).into()) };
+    let bad = |msg: String| -> anyhow::Result<()> { Err(sapo::Error::Input(msg).into()) };
     if args.actuators == 0 || args.actuators as usize > m {
         return bad(format!(
             "-M {}: the actuator count must be in 1..={m}",
@@ -271,7 +318,7 @@ fn check_options(args: &Args, m: usize) -> anyhow::Result<()> {
 /// An actuator index of the instance.
 fn check_actuator(option: &str, j: usize, m: usize) -> anyhow::Result<()> {
     if j >= m {
-        return Err(sapo::InputError(format!(
+        return Err(sapo::Error::Input(format!(
             "{option} {j}: actuators are numbered 0..={}",
             m - 1
         ))

@@ -79,7 +79,7 @@ pub enum Command {
     /// Firmware version, plant n and m, force bounds, policy, model fingerprints.
     Info,
     /// Plan (and apply) forces for gaps; prints and writes what `sapo eval` does.
-    Plan(PlanArgs),
+    Plan(Box<PlanArgs>),
 }
 
 /// `plan`'s options.
@@ -170,7 +170,7 @@ impl Planner for ControllerPlanner {
         let g: Vec<f32> = psi.iter().map(|&v| v as f32).collect();
         let id = self.client.id();
         let req = PlanRequest::new(id, rule, self.check_top, &g).ok_or_else(|| {
-            crate::InputError(format!("a gap of {} values is longer than N_MAX", g.len()))
+            crate::Error::Input(format!("a gap of {} values is longer than N_MAX", g.len()))
         })?;
         let reply = match self.client.call(&Request::Plan(req))? {
             Reply::Plan(p) => p,
@@ -198,11 +198,17 @@ impl Planner for ControllerPlanner {
     }
 }
 
-/// Reads a gap vector (`.npy`, n float64 values in any 1 x n or n x 1 layout).
+/// Reads a gap vector (`.npy`, n finite float64 values in any 1 x n or n x 1 layout, each at
+/// most [`crate::data::LENGTH_LIMIT`] inches in magnitude, as a shape's coordinates).
 fn read_gap(path: &Path, n: usize) -> anyhow::Result<Vec<f64>> {
-    crate::data::npy::read_f64_matrix(path, n, 1)
+    let bad = |e: crate::data::DataError| {
+        anyhow::Error::from(crate::Error::Input(format!("gap {}: {e}", path.display())))
+    };
+    let gap = crate::data::npy::read_f64_matrix(path, n, 1)
         .or_else(|_| crate::data::npy::read_f64_matrix(path, 1, n))
-        .map_err(|e| crate::InputError(format!("gap {}: {e}", path.display())).into())
+        .map_err(bad)?;
+    crate::data::within(path, &gap, "length", crate::data::LENGTH_LIMIT).map_err(bad)?;
+    Ok(gap)
 }
 
 /// Runs `sapo controller`.
@@ -210,7 +216,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // Bad plan options are refused before a controller is touched (or QEMU booted).
     if let Command::Plan(p) = &args.command {
         if p.check_top as usize > sapo_core::K_MAX {
-            return Err(crate::InputError(format!(
+            return Err(crate::Error::Input(format!(
                 "--check-top must be at most {}",
                 sapo_core::K_MAX
             ))
@@ -219,7 +225,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if !(args.timeout.is_finite() && args.timeout > 0.0) {
         return Err(
-            crate::InputError("--timeout must be a positive number of seconds".into()).into(),
+            crate::Error::Input("--timeout must be a positive number of seconds".into()).into(),
         );
     }
     let timeout = Duration::from_secs_f64(args.timeout);
@@ -241,7 +247,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             print_info(&info);
             Ok(())
         }
-        Command::Plan(p) => plan(client, &info, p),
+        Command::Plan(p) => plan(client, &info, *p),
     }
 }
 
@@ -251,7 +257,7 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
     let stop = p.stop.to_stop(p.max_actuators, s.m)?;
     let here = crate::agent::plant_fingerprint(s)?;
     if info.n as usize != s.n || info.m as usize != s.m {
-        return Err(crate::InputError(format!(
+        return Err(crate::Error::Input(format!(
             "the controller's plant has n = {}, m = {}; the data's n = {}, m = {}",
             info.n, info.m, s.n, s.m
         ))
@@ -265,7 +271,7 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
         );
         if !p.allow_other_plant {
             return Err(
-                crate::InputError(format!("{msg}; --allow-other-plant to plan anyway")).into(),
+                crate::Error::Input(format!("{msg}; --allow-other-plant to plan anyway")).into(),
             );
         }
         eprintln!("warning: {msg} (--allow-other-plant)");
@@ -288,7 +294,7 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
         inst.pairs_of(p.split.filter())
     };
     if pairs.is_empty() {
-        return Err(crate::InputError("no pairs in the chosen split".into()).into());
+        return Err(crate::Error::Input("no pairs in the chosen split".into()).into());
     }
     let policy = match info.policy {
         PolicyInfo::Greedy => "greedy".to_string(),
@@ -307,4 +313,31 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
     let provenance = super::Provenance::of(&p.data, &inst, None)?;
     let report = evaluate(&mut planner, s, &pairs, stop)?;
     super::emit_report(&report, p.quiet, p.json.as_deref(), &provenance)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_gap_beyond_the_length_limit_is_refused_by_file_and_value() {
+        // On 0c08c59 `read_gap` took any finite value: a 1e300 gap went to the controller.
+        let dir = std::env::temp_dir().join(format!("sapo-gap-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("gap.npy");
+        let mut g = vec![0.01; 6];
+        crate::data::npy::write_f64_matrix(&path, 6, 1, &g).unwrap();
+        assert_eq!(read_gap(&path, 6).unwrap(), g);
+        g[4] = 1e300;
+        crate::data::npy::write_f64_matrix(&path, 1, 6, &g).unwrap();
+        let e = read_gap(&path, 6).unwrap_err();
+        assert_eq!(crate::error::exit_code(&e), 2);
+        let msg = format!("{e:#}");
+        assert!(msg.contains("gap.npy") && msg.contains("1e300"), "{msg}");
+        g[4] = f64::NAN;
+        crate::data::npy::write_f64_matrix(&path, 6, 1, &g).unwrap();
+        assert_eq!(crate::error::exit_code(&read_gap(&path, 6).unwrap_err()), 2);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

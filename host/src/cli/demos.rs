@@ -15,7 +15,6 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -23,14 +22,14 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::rl::demofile::{self, DemoEntry, DemoFile, GapSource, GenConfig, ParError};
 use crate::rl::env::StopRule;
-use crate::InputError;
+use crate::Error;
 
 /// Arguments of `sapo demos`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Data set directory (default: the built-in fuselage model).
-    #[arg(long)]
-    pub data: Option<PathBuf>,
+    /// The problem: a data set (`--data DIR`, `--pairs`, `--surrogate`) or the built-in model.
+    #[command(flatten)]
+    pub data: super::DataArgs,
     /// Actuators M (the cap with --mg-spec).
     #[arg(long, short = 'M', value_name = "M")]
     pub actuators: usize,
@@ -60,8 +59,11 @@ pub struct Args {
     #[arg(long)]
     pub threads: Option<usize>,
     /// The file to write.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
+    /// No progress (bar, or a line every 10 % without a terminal) on standard error.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 fn quantiles(v: &mut [f64]) -> String {
@@ -81,14 +83,10 @@ fn quantiles(v: &mut [f64]) -> String {
 
 /// Runs `sapo demos`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let inst = match &args.data {
-        Some(dir) => crate::data::load_dataset(dir, None)
-            .with_context(|| format!("loading the data set at {}", dir.display()))?,
-        None => crate::builtin::instance(&crate::builtin::BuiltinConfig::default())?,
-    };
+    let inst = args.data.load_for_training()?;
     let m = inst.surrogate.m;
     if args.actuators == 0 || args.actuators > m.min(sapo_core::M_MAX) {
-        return Err(InputError(format!(
+        return Err(Error::Input(format!(
             "--actuators must be in 1..={}, got {}",
             m.min(sapo_core::M_MAX),
             args.actuators
@@ -97,11 +95,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(s) = args.mg_spec {
         if !(s.is_finite() && s > 0.0) {
-            return Err(InputError(format!("--mg-spec must be a positive gap, got {s}")).into());
+            return Err(Error::Input(format!("--mg-spec must be a positive gap, got {s}")).into());
         }
     }
     if args.threads == Some(0) {
-        return Err(InputError("--threads must be at least 1".into()).into());
+        return Err(Error::Input("--threads must be at least 1".into()).into());
     }
     let stop = StopRule {
         max: args.actuators,
@@ -135,14 +133,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .map(|g| (GapSource::Generated(Vec::new()), g.as_slice())),
     );
     if gaps.is_empty() {
-        return Err(InputError("nothing to solve (--pairings 0 and --generated 0)".into()).into());
+        return Err(
+            Error::Input("nothing to solve (--pairings 0 and --generated 0)".into()).into(),
+        );
     }
     let threads = args.threads.unwrap_or_else(|| {
         std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1)
     });
-    let pb = if std::io::stderr().is_terminal() {
+    let pb = if std::io::stderr().is_terminal() && !args.quiet {
         ProgressBar::new(gaps.len() as u64)
     } else {
         ProgressBar::hidden()
@@ -156,7 +156,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let tick = |done: usize| {
         pb.set_position(done as u64);
         // Without a terminal, a line every 10 %.
-        if hidden && (done * 10 / total) != ((done - 1) * 10 / total) {
+        if hidden && !args.quiet && (done * 10 / total) != ((done - 1) * 10 / total) {
             eprintln!("{done}/{total} optima");
         }
     };
@@ -190,7 +190,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         entries,
     };
     file.save(&args.out)?;
-    eprintln!(
+    println!(
         "{total} optima ({} pairings, {} generated) in {wall:.1} s on {} threads: {:.1} optima per minute, {:.0} LP solves per optimum",
         pairings.len(),
         generated.len(),
@@ -199,7 +199,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         lp_solves as f64 / total as f64
     );
     print_validation(&file, &initial, m);
-    eprintln!("wrote {}", args.out.display());
+    println!("wrote {}", args.out.display());
     Ok(())
 }
 
@@ -229,10 +229,10 @@ fn print_validation(file: &DemoFile, initial: &[f64], m: usize) {
                 }
             }
         }
-        eprintln!("{label} ({}):", rows.len());
-        eprintln!("  initial MG  {}", quantiles(&mut init));
-        eprintln!("  optimal MG  {}", quantiles(&mut opt));
-        eprintln!(
+        println!("{label} ({}):", rows.len());
+        println!("  initial MG  {}", quantiles(&mut init));
+        println!("  optimal MG  {}", quantiles(&mut opt));
+        println!(
             "  mean set size {:.2}; actuator in the optimal set (%): {}",
             size as f64 / rows.len() as f64,
             freq.iter()

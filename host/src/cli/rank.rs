@@ -22,27 +22,28 @@ use crate::rl::demofile::{DemoFile, GapSource};
 use crate::rl::env::StopRule;
 use crate::rl::rank::{rank_quality, spec_counts, RankReport, SpecCounts};
 use crate::rl::trainer::split_pairings;
-use crate::InputError;
+use crate::Error;
 
 /// Arguments of `sapo rank`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Data set directory (default: the built-in fuselage model).
-    #[arg(long)]
-    pub data: Option<PathBuf>,
+    /// The problem: a data set (`--data DIR`, `--pairs`, `--surrogate`) or the built-in model.
+    #[command(flatten)]
+    pub data: super::DataArgs,
     /// Certified optima (`sapo demos`) to take the validation pairings' optimal sets from.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub demos_file: Option<PathBuf>,
     /// Also report spec mode on the validation pairings: the mean number of actuators the
     /// agent's plain policy, greedy and the duals need to reach this max gap (inches; at most
     /// every actuator).
     #[arg(long, value_name = "X")]
     pub mg_spec: Option<f64>,
-    /// Write the reports as JSON.
-    #[arg(long)]
+    /// Write the reports as JSON with their provenance (`-`: standard output, the table then
+    /// goes to standard error).
+    #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
     /// Agent checkpoints (`FILE` with its `FILE.json` sidecar).
-    #[arg(required = true)]
+    #[arg(required = true, value_name = "FILE")]
     pub agents: Vec<PathBuf>,
 }
 
@@ -61,11 +62,18 @@ struct Row {
 
 /// Runs `sapo rank`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let inst = match &args.data {
-        Some(dir) => crate::data::load_dataset(dir, None)
-            .with_context(|| format!("loading the data set at {}", dir.display()))?,
-        None => crate::builtin::instance(&crate::builtin::BuiltinConfig::default())?,
-    };
+    // With `--json -` the JSON is the result on standard output and the table goes to stderr.
+    let to_stderr = args.json.as_deref().is_some_and(super::is_stdout);
+    macro_rules! table {
+        ($($t:tt)*) => {
+            if to_stderr {
+                eprintln!($($t)*);
+            } else {
+                println!($($t)*);
+            }
+        };
+    }
+    let inst = args.data.load_for_training()?;
     let file = match &args.demos_file {
         Some(p) => Some(
             DemoFile::load(p).with_context(|| format!("reading --demos-file {}", p.display()))?,
@@ -74,21 +82,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     if let Some(x) = args.mg_spec {
         if !(x.is_finite() && x > 0.0) {
-            return Err(InputError(format!("--mg-spec must be a positive number, got {x}")).into());
+            return Err(
+                Error::Input(format!("--mg-spec must be a positive number, got {x}")).into(),
+            );
         }
     }
     let plant = inst.surrogate.plant()?;
     let mut rows = Vec::new();
     for path in &args.agents {
         let agent = crate::rl::load_agent(path)
-            .map_err(|e| match e {
-                crate::rl::RlError::Input(i) => anyhow::Error::new(i),
-                other => anyhow::Error::new(other),
-            })
+            .map_err(crate::Error::from)
             .with_context(|| format!("loading {}", path.display()))?;
         let meta = agent
             .meta()
-            .ok_or_else(|| InputError(format!("{}: no sidecar", path.display())))?
+            .ok_or_else(|| Error::Input(format!("{}: no sidecar", path.display())))?
             .clone();
         agent.check_plant(inst.surrogate.n, inst.surrogate.m)?;
         let stop = StopRule {
@@ -143,10 +150,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             spec,
         });
     }
-    println!(
+    table!(
         "| agent | M | features | val pairings | states | any top-1 / 3 / 6 | next top-1 / 3 / 6 | greedy any top-1 / 3 / 6 | duals any top-1 / 3 / 6 |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    table!("|---|---|---|---|---|---|---|---|---|");
     let pct = |v: [f64; 3]| {
         format!(
             "{:.1} / {:.1} / {:.1}",
@@ -156,7 +163,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )
     };
     for r in &rows {
-        println!(
+        table!(
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.agent,
             r.actuators,
@@ -170,19 +177,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     for r in &rows {
-        println!(
+        table!(
             "{}: on the same pairings the agent's own episodes MG {:.5}, greedy's {:.5}, the duals' (largest reduced cost each step) {:.5}",
             r.agent, r.agent_mg, r.report.greedy_mg, r.report.duals_mg
         );
         if let Some(c) = &r.spec {
-            println!(
+            table!(
                 "{}: spec {} mean actuators: agent {:.2}, greedy {:.2}, duals {:.2}",
-                r.agent, c.spec, c.agent, c.greedy, c.duals
+                r.agent,
+                c.spec,
+                c.agent,
+                c.greedy,
+                c.duals
             );
         }
     }
     if let Some(j) = &args.json {
-        super::write_json(j, &rows)?;
+        // The agents are listed per row (path and figures); the provenance names the data.
+        let provenance = super::Provenance::of(&args.data, &inst, None)?;
+        super::write_json(
+            j,
+            &serde_json::json!({ "provenance": provenance, "agents": rows }),
+        )?;
     }
     Ok(())
 }

@@ -33,9 +33,13 @@ pub enum MethodArg {
 /// Arguments of `sapo train`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Data set directory (default: the built-in fuselage model).
+    /// The problem: a data set (`--data DIR`, `--pairs`, `--surrogate`) or the built-in model.
+    #[command(flatten)]
+    pub data: super::DataArgs,
+    /// No progress (bar, evaluations) on standard error; the summary (standard output) and
+    /// the warnings remain.
     #[arg(long)]
-    pub data: Option<PathBuf>,
+    pub quiet: bool,
     /// Learner.
     #[arg(long, value_enum, default_value = "sapo-rl")]
     pub method: MethodArg,
@@ -52,15 +56,16 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Checkpoint to write (safetensors; the sidecar is FILE.json).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
     /// State features: the paper's [u, psi] (`paper`), with the normalised gap vector
     /// appended (`delta`), with the LP-duals term of the advantage (`duals`: each candidate's
     /// first-order gain |lambda^T u_e| h_e over the largest), or both (`delta-duals`).
     #[arg(long, value_enum, default_value = "paper")]
     pub features: Features,
-    /// At evaluation, LP-check the K best candidates by score and take the best (0 = plain).
-    #[arg(long, default_value_t = 0)]
+    /// At evaluation (validation, the curves), LP-check the K best candidates by score and
+    /// take the best (1 = the plain policy, as `eval`, `sim` and `export` default to).
+    #[arg(long, value_name = "K", default_value_t = 1)]
     pub check_top: u8,
     /// Seed the replay with demonstrations along the certified optima of N training pairings
     /// (solved here); with --demos-file, use N of the file's optima (0 = all of them).
@@ -70,7 +75,7 @@ pub struct Args {
     #[arg(long)]
     pub eval_every: Option<usize>,
     /// Write the periodic evaluations as CSV.
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub curves: Option<PathBuf>,
     /// Discount (1 = the paper's finite horizon; below 1 favours short spec-mode episodes).
     #[arg(long, default_value_t = 1.0)]
@@ -122,7 +127,7 @@ pub struct Args {
     pub warmup: usize,
     /// Certified optima from `sapo demos` instead of solving them here (the validation
     /// pairings in it are skipped); --demos N then uses N of them (0 = all).
-    #[arg(long)]
+    #[arg(long, value_name = "FILE")]
     pub demos_file: Option<PathBuf>,
     /// Which gaps of --demos-file to use (generated gaps also join the training pairs).
     #[arg(long, value_enum, default_value = "all", requires = "demos_file")]
@@ -145,24 +150,17 @@ pub enum DemoTarget {
     Action,
 }
 
-fn load_instance(data: Option<&PathBuf>) -> anyhow::Result<Instance> {
-    match data {
-        Some(dir) => crate::data::load_dataset(dir, None)
-            .with_context(|| format!("loading the data set at {}", dir.display())),
-        None => crate::builtin::instance(&crate::builtin::BuiltinConfig::default())
-            .map_err(|e| anyhow::Error::new(crate::InputError(e.to_string()))),
-    }
-}
-
 /// The indicatif bar (drawn only on a terminal; evaluations are printed either way).
 struct Bar {
     pb: ProgressBar,
     last_eval: Option<EvalPoint>,
+    quiet: bool,
 }
 
 impl Bar {
     fn line(&self, s: &str) {
-        if self.pb.is_hidden() {
+        if self.quiet {
+        } else if self.pb.is_hidden() {
             eprintln!("{s}");
         } else {
             self.pb.println(s);
@@ -237,24 +235,19 @@ fn run_ppo(args: &Args, inst: &Instance) -> anyhow::Result<()> {
     }
     let mut curve = Vec::new();
     let agent = crate::ppo::train(inst, &cfg, &mut |p| {
-        eprintln!(
-            "step {:>9}: train MG {:.5} | test MG {:.5} RMSG {:.5} | {:.0} s",
-            p.episode, p.train_mg, p.test_mg, p.test_rmsg, p.wall_s
-        );
-        curve.push(p.clone());
-    })
-    .map_err(|e| {
-        if e.is_input() {
-            anyhow::Error::new(crate::InputError(e.to_string()))
-        } else {
-            anyhow::Error::new(e)
+        if !args.quiet {
+            eprintln!(
+                "step {:>9}: train MG {:.5} | test MG {:.5} RMSG {:.5} | {:.0} s",
+                p.episode, p.train_mg, p.test_mg, p.test_rmsg, p.wall_s
+            );
         }
+        curve.push(p.clone());
     })?;
     agent.save(&args.out)?;
     if let Some(c) = &args.curves {
         crate::ppo::write_curve_csv(c, &curve)?;
     }
-    eprintln!("wrote {}", args.out.display());
+    println!("wrote {}", args.out.display());
     Ok(())
 }
 
@@ -265,14 +258,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
-    let inst = load_instance(args.data.as_ref())?;
+    if args.check_top == 0 {
+        return Err(crate::Error::Input("--check-top 0: K must be at least 1".into()).into());
+    }
+    let inst = args.data.load_for_training()?;
     let method = match args.method {
         MethodArg::SapoRl => Method::SapoRl,
         MethodArg::SapoRees => Method::SapoRees,
         MethodArg::Ppo => return run_ppo(&args, &inst),
     };
     if !(args.pretrain_epochs.is_finite() && args.pretrain_epochs >= 0.0) {
-        return Err(crate::InputError(format!(
+        return Err(crate::Error::Input(format!(
             "--pretrain-epochs must be a non-negative number, got {}",
             args.pretrain_epochs
         ))
@@ -322,7 +318,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         eval_every: args.eval_every.unwrap_or((args.episodes / 40).max(1)),
         hyper,
     };
-    let pb = if std::io::stderr().is_terminal() {
+    let pb = if std::io::stderr().is_terminal() && !args.quiet {
         ProgressBar::new(cfg.episodes as u64)
     } else {
         ProgressBar::hidden()
@@ -334,10 +330,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut bar = Bar {
         pb,
         last_eval: None,
+        quiet: args.quiet,
     };
     let t0 = Instant::now();
     let outcome = rl::train(&inst, &cfg, &mut bar).map_err(|e| match e {
-        rl::RlError::Config(s) => anyhow::Error::new(crate::InputError(s)),
+        rl::RlError::Config(s) => anyhow::Error::new(crate::Error::Input(s)),
         rl::RlError::DemoFile(e) => anyhow::Error::new(e).context(format!(
             "--demos-file {}",
             args.demos_file
@@ -360,7 +357,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         write_curves(c, &outcome.meta.history)?;
     }
     let m = &outcome.meta;
-    eprintln!(
+    // The summary is the result (stdout); the warnings below go with the progress (stderr).
+    println!(
         "{} M={} {}: best validation MG {:.5} at episode {} of {}; {} updates, {:.1} episodes/s, {:.0} s",
         method.name(),
         m.actuators,
@@ -383,7 +381,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             m.episodes
         );
     }
-    eprintln!(
+    println!(
         "wrote {} and {}",
         args.out.display(),
         rl::checkpoint::sidecar_path(&args.out).display()
