@@ -534,6 +534,10 @@ impl<T: Real> LpSolver<T> {
     /// [`Self::finish_checked`] evaluates the forces on the original `psi` and snaps them to
     /// that working set's vertex. Measured on the campaign's tied-`|psi|` family in f32: 10 of
     /// 33,338 cold solves reached here, all solved; on the real data it is never reached.
+    ///
+    /// Never inlined: its `N_MAX` buffer would otherwise be reserved in the frame of every
+    /// solve (+1.4 KiB of peak stack on the controller, measured), not only of this rare path.
+    #[inline(never)]
     fn perturbed_iterate(&mut self, plant: &Plant<T>, psi: &[T]) -> Result<(), LpError> {
         let n = self.n;
         let mut shifted = [T::ZERO; N_MAX];
