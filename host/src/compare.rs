@@ -138,7 +138,7 @@ fn run_ppo(
         }
         eprintln!(
             "  ppo  steps {:>9}  wall {:>7.1} s  train MG {:.4} RMSG {:.4}  test MG {:.4} RMSG {:.4}  reward {:.4}",
-            p.steps,
+            p.steps.unwrap_or(p.episode),
             p.wall_s,
             p.train_mg,
             p.train_rmsg,
@@ -320,16 +320,14 @@ fn run_sapo_rl(
         &outcome.meta,
     )?;
 
-    let mut curve_csv =
-        String::from("episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s,val_mg,test_count\n");
-    for (p, t) in &clock.points {
-        curve_csv.push_str(&format!(
-            "{},{},{},{},{},{:.3},{},{}\n",
-            p.episode, p.train_mg, p.train_rmsg, p.test_mg, p.test_rmsg, t, p.val_mg, p.test_count
-        ));
-    }
+    // The compare run's own clock (wall or CPU) replaces the trainer's.
+    let points: Vec<rl::EvalPoint> = clock
+        .points
+        .iter()
+        .map(|&(p, t)| rl::EvalPoint { wall_s: t, ..p })
+        .collect();
     let curve_path = out_dir.join("curve_sapo_rl.csv");
-    std::fs::write(&curve_path, curve_csv)
+    crate::curve::write_csv(&curve_path, &points)
         .with_context(|| format!("writing {}", curve_path.display()))?;
 
     // The selected checkpoint (best validation MG) on every test pair, plain greedy.

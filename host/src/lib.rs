@@ -10,6 +10,7 @@ pub mod binding;
 pub mod builtin;
 pub mod cli;
 pub mod compare;
+pub mod curve;
 pub mod data;
 pub mod error;
 pub mod eval;

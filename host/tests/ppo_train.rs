@@ -34,12 +34,12 @@ fn scratch(name: &str) -> PathBuf {
 fn short_training_on_the_builtin_model_improves_reward_and_gaps() {
     let inst = builtin();
     let mut seen = Vec::new();
-    let agent = ppo::train(&inst, &short(40, 7), &mut |p| seen.push(p.clone())).unwrap();
+    let agent = ppo::train(&inst, &short(40, 7), &mut |p| seen.push(*p)).unwrap();
     let curve = &agent.meta.stats.curve;
     assert_eq!(curve, &seen, "the progress callback sees every curve point");
     assert_eq!(agent.meta.stats.steps, 40 * 1536);
-    assert_eq!(curve.first().map(|p| p.steps), Some(0));
-    assert_eq!(curve.last().map(|p| p.steps), Some(40 * 1536));
+    assert_eq!(curve.first().and_then(|p| p.steps), Some(0));
+    assert_eq!(curve.last().and_then(|p| p.steps), Some(40 * 1536));
     assert_eq!(curve.len(), 5, "evaluations at 0, 10, 20, 30, 40 rollouts");
     let (first, last) = (&curve[1], &curve[curve.len() - 1]);
     eprintln!("curve: {curve:#?}");

@@ -117,7 +117,7 @@ fn round_trip(method: Method, features: Features) -> R {
     assert!(meta
         .history
         .iter()
-        .any(|p| p.episode == meta.best_episode && p.val_mg == meta.best_val_mg));
+        .any(|p| p.episode == meta.best_episode as u64 && p.val_mg == meta.best_val_mg));
     assert_eq!(s.count, 3.0);
 
     // A damaged sidecar is an input error (exit code 2), not a panic.

@@ -204,23 +204,8 @@ impl rl::Progress for Bar {
     }
 }
 
-fn write_curves(path: &PathBuf, history: &[EvalPoint]) -> anyhow::Result<()> {
-    let mut s =
-        String::from("episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s,val_mg,test_count\n");
-    for p in history {
-        s.push_str(&format!(
-            "{},{},{},{},{},{:.3},{},{}\n",
-            p.episode,
-            p.train_mg,
-            p.train_rmsg,
-            p.test_mg,
-            p.test_rmsg,
-            p.wall_s,
-            p.val_mg,
-            p.test_count
-        ));
-    }
-    std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+fn write_curves(path: &std::path::Path, history: &[EvalPoint]) -> anyhow::Result<()> {
+    crate::curve::write_csv(path, history).with_context(|| format!("writing {}", path.display()))
 }
 
 fn run_ppo(args: &Args, inst: &Instance) -> anyhow::Result<()> {
@@ -241,7 +226,7 @@ fn run_ppo(args: &Args, inst: &Instance) -> anyhow::Result<()> {
                 p.episode, p.train_mg, p.test_mg, p.test_rmsg, p.wall_s
             );
         }
-        curve.push(p.clone());
+        curve.push(*p);
     })?;
     agent.save(&args.out)?;
     if let Some(c) = &args.curves {

@@ -313,37 +313,9 @@ impl Default for PpoConfig {
     }
 }
 
-/// One periodic evaluation of the deterministic policy.
-///
-/// A mean over an empty set of pairs is NaN; it is written as `null` in JSON and read back
-/// as NaN.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct EvalPoint {
-    /// Episodes trained so far (= environment steps for one-step episodes).
-    pub episode: u64,
-    /// Mean MG over the instance's train-split pairs (NaN without such pairs).
-    #[serde(deserialize_with = "nan_if_null")]
-    pub train_mg: f64,
-    /// Mean RMSG over the train-split pairs.
-    #[serde(deserialize_with = "nan_if_null")]
-    pub train_rmsg: f64,
-    /// Mean MG over the test-split pairs (NaN without such pairs).
-    #[serde(deserialize_with = "nan_if_null")]
-    pub test_mg: f64,
-    /// Mean RMSG over the test-split pairs.
-    #[serde(deserialize_with = "nan_if_null")]
-    pub test_rmsg: f64,
-    /// Training time so far (s, on the run's [`TimeBase`]), evaluations excluded.
-    pub wall_s: f64,
-    /// Environment steps so far.
-    pub steps: u64,
-    /// Mean reward of the last rollout (stochastic policy; `None` before the first).
-    pub rollout_reward: Option<f64>,
-}
-
-fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
-}
+/// One periodic evaluation of the deterministic policy (the record every method shares; PPO
+/// fills `steps` and `rollout_reward`, not `val_mg` and `test_count`).
+pub use crate::curve::EvalPoint;
 
 /// What a training run did.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -557,32 +529,9 @@ pub fn mean_metrics(results: &[PairResult]) -> (f64, f64) {
     )
 }
 
-/// Writes a learning curve: `episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s,steps,
-/// rollout_reward` (a value that was not measured is an empty cell).
+/// Writes a learning curve ([`crate::curve::write_csv`], the writer every method uses).
 pub fn write_curve_csv(path: &Path, curve: &[EvalPoint]) -> Result<(), PpoError> {
-    let cell = |v: f64| {
-        if v.is_finite() {
-            v.to_string()
-        } else {
-            String::new()
-        }
-    };
-    let mut s =
-        String::from("episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s,steps,rollout_reward\n");
-    for p in curve {
-        s.push_str(&format!(
-            "{},{},{},{},{},{:.3},{},{}\n",
-            p.episode,
-            cell(p.train_mg),
-            cell(p.train_rmsg),
-            cell(p.test_mg),
-            cell(p.test_rmsg),
-            p.wall_s,
-            p.steps,
-            p.rollout_reward.map_or(String::new(), cell)
-        ));
-    }
-    std::fs::write(path, s).map_err(|source| PpoError::Io {
+    crate::curve::write_csv(path, curve).map_err(|source| PpoError::Io {
         path: path.to_path_buf(),
         source,
     })
@@ -685,7 +634,9 @@ pub fn train(
                 test_mg,
                 test_rmsg,
                 wall_s: clock.secs(),
-                steps: stats.steps,
+                val_mg: f64::NAN,
+                test_count: f64::NAN,
+                steps: Some(stats.steps),
                 rollout_reward: reward,
             };
             progress(&point);
@@ -731,7 +682,11 @@ pub fn train(
             }
         }
     }
-    if stats.curve.last().is_none_or(|p| p.steps != stats.steps) {
+    if stats
+        .curve
+        .last()
+        .is_none_or(|p| p.steps != Some(stats.steps))
+    {
         evaluate(&agent, &mut stats, &mut clock, last_reward)?;
     }
     clock.pause();

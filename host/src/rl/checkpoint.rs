@@ -19,26 +19,8 @@ use super::{Hyper, Method, RlError};
 /// The sidecar's format tag (the shared one).
 pub use crate::agent::checkpoint::FORMAT;
 
-/// One periodic evaluation (also written to the curves CSV).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct EvalPoint {
-    /// Training episodes done.
-    pub episode: usize,
-    /// Mean MG on the data set's train pairs (greedy).
-    pub train_mg: f64,
-    /// Mean RMSG on the train pairs.
-    pub train_rmsg: f64,
-    /// Mean MG on the held-out validation pairings (selects the checkpoint).
-    pub val_mg: f64,
-    /// Mean MG on the test pairs (reporting only, never used for selection).
-    pub test_mg: f64,
-    /// Mean RMSG on the test pairs.
-    pub test_rmsg: f64,
-    /// Mean actuator count on the test pairs (equals M in count mode).
-    pub test_count: f64,
-    /// Seconds since the start of training, evaluations excluded.
-    pub wall_s: f64,
-}
+/// One periodic evaluation (the record every method shares).
+pub use crate::curve::EvalPoint;
 
 /// The JSON sidecar.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

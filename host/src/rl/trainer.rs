@@ -389,7 +389,7 @@ pub fn train(
         let [v, tr, te] = eval_all(learner.weights())?;
         eval_clock += te0.elapsed().as_secs_f64();
         let point = EvalPoint {
-            episode,
+            episode: episode as u64,
             train_mg: tr.mg,
             train_rmsg: tr.rmsg,
             val_mg: v.mg,
@@ -398,6 +398,8 @@ pub fn train(
             test_count: te.count,
             // Training time: evaluations excluded (as the PPO curves count it).
             wall_s: t0.elapsed().as_secs_f64() - eval_clock,
+            steps: None,
+            rollout_reward: None,
         };
         let count = if spec_mode { v.count } else { 0.0 };
         let improved = best
