@@ -1010,8 +1010,19 @@ pub fn run_campaign(
     real: Option<&RealData>,
     progress: impl Fn() + Sync,
 ) -> Report {
-    let jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
-    run_families(&Family::ALL, per_family, seed, real, jobs, progress)
+    run_families(
+        &Family::ALL,
+        per_family,
+        seed,
+        real,
+        default_jobs(),
+        progress,
+    )
+}
+
+/// The default thread count of a campaign: every core (1 where that is unknown).
+pub fn default_jobs() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 /// [`run_campaign`] on the given families only, on `jobs` threads (at least 1). Each thread

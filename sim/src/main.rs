@@ -90,15 +90,6 @@ struct Args {
 fn main_inner(args: Args) -> anyhow::Result<()> {
     // With `--json -` the JSON is the result on standard output and the table goes to stderr.
     let to_stderr = args.json.as_deref().is_some_and(sapo::cli::is_stdout);
-    macro_rules! table {
-        ($($t:tt)*) => {
-            if to_stderr {
-                eprintln!($($t)*);
-            } else {
-                println!($($t)*);
-            }
-        };
-    }
     let inst = match &args.data {
         Some(d) => sapo::data::load_dataset(d, None)?,
         None => sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default())?,
@@ -195,7 +186,8 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
     if args.fault_matrix {
         let noise = if args.noise > 0.0 { args.noise } else { 5e-4 };
         let (rows, _) = sim::fault_matrix(s, blob.as_deref(), &pairs, &cfg, noise, args.exact)?;
-        table!(
+        sapo::report_line!(
+            to_stderr,
             "{:<6} {:>5} {:>9} {:>12} {:>10} {:>12} {:>10}",
             "case",
             "runs",
@@ -206,7 +198,8 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
             "MG exact"
         );
         for r in &rows {
-            table!(
+            sapo::report_line!(
+                to_stderr,
                 "{:<6} {:>5} {:>9} {:>12} {:>10.5} {:>12.5} {:>10}",
                 r.case,
                 r.runs,
@@ -217,14 +210,15 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
                 r.mean_mg_exact.map_or("-".into(), |v| format!("{v:.5}"))
             );
         }
-        table!("(noise: {noise} per gap component; stuck: the largest-force actuator at F - 400 sign F)");
+        sapo::report_line!(to_stderr, "(noise: {noise} per gap component; stuck: the largest-force actuator at F - 400 sign F)");
         if let Some(j) = &args.json {
             write_json(j, &args, &inst, "faults", &rows)?;
         }
         return Ok(());
     }
     let rows = run(s, blob.as_deref(), net.as_ref(), &pairs, &cfg)?;
-    table!(
+    sapo::report_line!(
+        to_stderr,
         "{:<12} {:>8} {:>3} {:>9} {:>10} {:>10} {:>10}  {:<5} actuators",
         "pair",
         "status",
@@ -236,7 +230,8 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         "same"
     );
     for r in &rows {
-        table!(
+        sapo::report_line!(
+            to_stderr,
             "{:<12} {:>8} {:>3} {:>9.5} {:>10.5} {:>10.5} {:>10}  {:<5} {:?}",
             r.name,
             r.status,
@@ -250,7 +245,8 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         );
     }
     let n = rows.len().max(1) as f64;
-    table!(
+    sapo::report_line!(
+        to_stderr,
         "mean: MG0 {:.5}, predicted {:.5}, achieved {:.5}{}",
         rows.iter().map(|r| r.mg0).sum::<f64>() / n,
         rows.iter().map(|r| r.mg_predicted).sum::<f64>() / n,

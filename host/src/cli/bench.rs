@@ -363,10 +363,9 @@ fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
     let per = a.instances / fams;
     let bar = progress_bar(per * fams, a.quiet);
     let t = Instant::now();
-    let jobs = a.jobs.map_or_else(
-        || std::thread::available_parallelism().map_or(1, |n| n.get()),
-        |j| j as usize,
-    );
+    let jobs = a
+        .jobs
+        .map_or_else(crate::lpcampaign::default_jobs, |j| j as usize);
     let rep = run_families(&chosen, per, a.seed, real.as_ref(), jobs, || bar.inc(1));
     bar.finish_and_clear();
     let to_stderr = a.json.as_deref().is_some_and(super::is_stdout);

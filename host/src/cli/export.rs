@@ -81,15 +81,6 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     // With `--json -` the JSON is the result on standard output and the report goes to stderr.
     let to_stderr = args.json.as_deref().is_some_and(super::is_stdout);
-    macro_rules! say {
-        ($($t:tt)*) => {
-            if to_stderr {
-                eprintln!($($t)*);
-            } else {
-                println!($($t)*);
-            }
-        };
-    }
     if args.out.is_none() && args.surrogate_out.is_none() && !args.report {
         return Err(crate::Error::Input(
             "nothing to do: give --out, --surrogate-out or --report".into(),
@@ -128,7 +119,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let blob = exported.blob;
     let q = parse_qnet(&blob).map_err(|e| anyhow::anyhow!("{e}"))?;
     let (h1, h2) = q.hidden();
-    say!(
+    crate::report_line!(
+        to_stderr,
         "network: n = {}, m = {}, features {}, {} -> {h1} -> {h2} -> 1; calibrated on {} rows",
         q.n(),
         q.m(),
@@ -137,7 +129,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         exported.rows
     );
     if let Some(g) = exported.gains {
-        say!(
+        crate::report_line!(to_stderr,
             "gptq rounding: layer output error {:.3}x (layer 1) and {:.3}x (layer 2) of nearest rounding's; head folded into layer 2 (weights +-1, exact); {}",
             g[0].gptq / g[0].nearest.max(f64::MIN_POSITIVE),
             g[1].gptq / g[1].nearest.max(f64::MIN_POSITIVE),
@@ -150,11 +142,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let scales: Vec<String> = (0..q.features().blocks())
         .map(|b| format!("{:.3e}", q.input_scale(b)))
         .collect();
-    say!(
+    crate::report_line!(
+        to_stderr,
         "bound to plant {} (the surrogate exported for)",
         crate::binding::hex(crate::agent::plant_fingerprint(s)?)
     );
-    say!(
+    crate::report_line!(
+        to_stderr,
         "input scales per block [{}], hidden scales {:.3e} / {:.3e}",
         scales.join(", "),
         q.layers()[0].output_quant().0,
@@ -162,12 +156,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     if let Some(out) = &args.out {
         std::fs::write(out, &blob).with_context(|| format!("writing {}", out.display()))?;
-        say!("wrote {} ({} bytes)", out.display(), blob.len());
+        crate::report_line!(to_stderr, "wrote {} ({} bytes)", out.display(), blob.len());
     }
     if let Some(out) = &args.surrogate_out {
         let sb = surrogate_blob(s)?;
         std::fs::write(out, &sb).with_context(|| format!("writing {}", out.display()))?;
-        say!("wrote {} ({} bytes)", out.display(), sb.len());
+        crate::report_line!(to_stderr, "wrote {} ({} bytes)", out.display(), sb.len());
     }
     if args.report {
         let pairs = inst.pairs_of(Some(Split::Test));
@@ -187,7 +181,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         };
         for k in ks {
             let c = quant_cost(&net, &blob, s, &pairs, m, k)?;
-            say!(
+            crate::report_line!(to_stderr,
                 "quantisation cost on {} test pairs at M = {}, top-{}: argmax agreement {}/{} steps ({:.1} %), same sets {}/{}, same order {}/{}",
                 c.pairs,
                 c.actuators,
@@ -200,7 +194,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 c.identical_sets,
                 c.pairs
             );
-            say!(
+            crate::report_line!(to_stderr,
                 "  mean MG f32 {:.5}, quantised {:.5} ({:+.2} %), largest per-pair difference {:.2} %",
                 c.mean_mg_f32,
                 c.mean_mg_int8,

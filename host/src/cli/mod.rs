@@ -197,6 +197,20 @@ pub fn emit_report(
     }
 }
 
+/// Prints one line of a report (`println!` syntax after the flag) to standard output, or to
+/// standard error when the flag is set: with `--json -` the JSON is the result on standard
+/// output and the human-readable report moves aside ([`is_stdout`]).
+#[macro_export]
+macro_rules! report_line {
+    ($to_stderr:expr, $($t:tt)*) => {
+        if $to_stderr {
+            eprintln!($($t)*);
+        } else {
+            println!($($t)*);
+        }
+    };
+}
+
 /// Whether a `--json` path means standard output (`-`).
 pub fn is_stdout(path: &std::path::Path) -> bool {
     path.as_os_str() == "-"

@@ -64,15 +64,6 @@ struct Row {
 pub fn run(args: Args) -> anyhow::Result<()> {
     // With `--json -` the JSON is the result on standard output and the table goes to stderr.
     let to_stderr = args.json.as_deref().is_some_and(super::is_stdout);
-    macro_rules! table {
-        ($($t:tt)*) => {
-            if to_stderr {
-                eprintln!($($t)*);
-            } else {
-                println!($($t)*);
-            }
-        };
-    }
     let inst = args.data.load_for_training()?;
     let file = match &args.demos_file {
         Some(p) => Some(
@@ -150,10 +141,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             spec,
         });
     }
-    table!(
+    crate::report_line!(to_stderr,
         "| agent | M | features | val pairings | states | any top-1 / 3 / 6 | next top-1 / 3 / 6 | greedy any top-1 / 3 / 6 | duals any top-1 / 3 / 6 |"
     );
-    table!("|---|---|---|---|---|---|---|---|---|");
+    crate::report_line!(to_stderr, "|---|---|---|---|---|---|---|---|---|");
     let pct = |v: [f64; 3]| {
         format!(
             "{:.1} / {:.1} / {:.1}",
@@ -163,7 +154,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )
     };
     for r in &rows {
-        table!(
+        crate::report_line!(
+            to_stderr,
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             r.agent,
             r.actuators,
@@ -177,12 +169,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     for r in &rows {
-        table!(
+        crate::report_line!(to_stderr,
             "{}: on the same pairings the agent's own episodes MG {:.5}, greedy's {:.5}, the duals' (largest reduced cost each step) {:.5}",
             r.agent, r.agent_mg, r.report.greedy_mg, r.report.duals_mg
         );
         if let Some(c) = &r.spec {
-            table!(
+            crate::report_line!(
+                to_stderr,
                 "{}: spec {} mean actuators: agent {:.2}, greedy {:.2}, duals {:.2}",
                 r.agent,
                 c.spec,
