@@ -265,6 +265,7 @@ fn rl_config(cfg: &CompareConfig, episodes: usize, eval_every: usize) -> TrainCo
         check_top: 0,
         demos: 0,
         demos_file: None,
+        prefix_demos: Vec::new(),
         demo_kinds: Default::default(),
         eval_every,
         hyper: Hyper::default(),

@@ -37,6 +37,10 @@ pub struct EvalPoint {
     pub test_count: f64,
     /// Seconds of training so far, evaluations excluded (on the run's clock).
     pub wall_s: f64,
+    /// Mean actuator count in spec mode on the validation pairings (a count-mode DQN run with
+    /// `--select-spec`; NaN where not measured).
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub val_count: f64,
     /// Environment steps so far (PPO; `None` for the DQN methods).
     #[serde(default)]
     pub steps: Option<u64>,
@@ -53,6 +57,7 @@ impl PartialEq for EvalPoint {
             && same(self.train_mg, o.train_mg)
             && same(self.train_rmsg, o.train_rmsg)
             && same(self.val_mg, o.val_mg)
+            && same(self.val_count, o.val_count)
             && same(self.test_mg, o.test_mg)
             && same(self.test_rmsg, o.test_rmsg)
             && same(self.test_count, o.test_count)
@@ -76,7 +81,7 @@ fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> 
 /// The curves CSV's header: the six columns every method fills (what `sapo plot curves`
 /// reads), then the method-specific ones.
 pub const CSV_HEADER: &str =
-    "episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s,val_mg,test_count,steps,rollout_reward";
+    "episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s,val_mg,test_count,steps,rollout_reward,val_count";
 
 /// The curve as CSV text ([`CSV_HEADER`], one row a point; a figure not measured is an empty
 /// cell).
@@ -92,7 +97,7 @@ pub fn to_csv(points: &[EvalPoint]) -> String {
     s.push('\n');
     for p in points {
         s.push_str(&format!(
-            "{},{},{},{},{},{:.3},{},{},{},{}\n",
+            "{},{},{},{},{},{:.3},{},{},{},{},{}\n",
             p.episode,
             cell(p.train_mg),
             cell(p.train_rmsg),
@@ -103,6 +108,7 @@ pub fn to_csv(points: &[EvalPoint]) -> String {
             cell(p.test_count),
             p.steps.map_or(String::new(), |v| v.to_string()),
             p.rollout_reward.map_or(String::new(), cell),
+            cell(p.val_count),
         ));
     }
     s
@@ -128,11 +134,13 @@ mod tests {
             test_rmsg: 0.011,
             test_count: 10.0,
             wall_s: 12.5,
+            val_count: 4.5,
             steps: None,
             rollout_reward: None,
         };
         let ppo = EvalPoint {
             val_mg: f64::NAN,
+            val_count: f64::NAN,
             test_count: f64::NAN,
             steps: Some(1536),
             rollout_reward: Some(0.4),
@@ -143,11 +151,11 @@ mod tests {
         assert_eq!(lines.next(), Some(CSV_HEADER));
         assert_eq!(
             lines.next(),
-            Some("50,0.02,0.01,0.021,0.011,12.500,0.018,10,,")
+            Some("50,0.02,0.01,0.021,0.011,12.500,0.018,10,,,4.5")
         );
         assert_eq!(
             lines.next(),
-            Some("50,0.02,0.01,0.021,0.011,12.500,,,1536,0.4")
+            Some("50,0.02,0.01,0.021,0.011,12.500,,,1536,0.4,")
         );
         // JSON: NaN is null and reads back as NaN; a sidecar written before the PPO fields
         // existed (no `steps`, no `rollout_reward`) still reads.

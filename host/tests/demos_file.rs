@@ -163,6 +163,145 @@ fn the_file_holds_the_certified_optima_and_bad_files_are_refused() -> R {
     Ok(())
 }
 
+/// The number before `what` in the first line of `err` that holds `what`.
+fn number_before(err: &str, what: &str) -> Option<usize> {
+    let line = err.lines().find(|l| l.contains(what))?;
+    let head = line.split(what).next()?;
+    head.split_whitespace().last()?.parse().ok()
+}
+
+#[test]
+fn prefix_optima_join_the_demonstrations_of_a_count_mode_run() -> R {
+    let (main, two, spec, same) = (
+        tmp("p-main.demos"),
+        tmp("p-two.demos"),
+        tmp("p-spec.demos"),
+        tmp("p-same.demos"),
+    );
+    assert!(demos(&main, "3", "2").status.success());
+    assert!(demos(&two, "2", "2").status.success());
+    assert!(demos(&same, "3", "2").status.success());
+    let o = sapo(&[
+        "demos",
+        "--actuators",
+        "3",
+        "--mg-spec",
+        "0.5",
+        "--pairings",
+        "14",
+        "--seed",
+        "3",
+        "--out",
+        spec.to_str().expect("utf-8 temp path"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let spec_file = DemoFile::load(&spec)?;
+    assert_eq!(spec_file.mg_spec, Some(0.5));
+
+    let run = |extra: &[&Path]| {
+        let out = tmp("prefix-agent.safetensors");
+        let mut args = vec![
+            "train",
+            "--actuators",
+            "3",
+            "--episodes",
+            "6",
+            "--hidden",
+            "16",
+            "--val-pairings",
+            "8",
+            "--pretrain-epochs",
+            "2",
+            "--warmup",
+            "10",
+            "--demos-file",
+            main.to_str().expect("utf-8 temp path"),
+        ];
+        for p in extra {
+            args.push("--prefix-demos-file");
+            args.push(p.to_str().expect("utf-8 temp path"));
+        }
+        args.extend(["--out", out.to_str().expect("utf-8 temp path")]);
+        let o = sapo(&args);
+        let meta = std::fs::read_to_string(sapo::rl::checkpoint::sidecar_path(&out)).ok();
+        let _ = std::fs::remove_file(&out);
+        let _ = std::fs::remove_file(sapo::rl::checkpoint::sidecar_path(&out));
+        (o, meta)
+    };
+    let (o, _) = run(&[]);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{err}");
+    let alone = number_before(&err, " demonstration transitions").ok_or("transitions")?;
+
+    // Optima of M = 2 (14 pairings, 6 generated gaps) and the smallest sets meeting 0.5 with at
+    // most 3 (14 pairings): every one outside the validation pairings adds its walks.
+    let (o, meta) = run(&[&two, &spec]);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{err}");
+    let prefix = number_before(&err, " prefix optima from 2").ok_or("no prefix line")?;
+    assert!((20..=34).contains(&prefix), "{err}");
+    let with = number_before(&err, " demonstration transitions").ok_or("transitions")?;
+    assert!(
+        with > alone,
+        "{with} transitions with the prefix files, {alone} without"
+    );
+    let meta: serde_json::Value = serde_json::from_str(&meta.ok_or("no sidecar")?)?;
+    assert_eq!(meta["prefix_demos"].as_u64(), Some(prefix as u64));
+
+    // Refused by name: a file for the run's own M (not a prefix), a file for a larger M, a
+    // file of other data, a spec-mode run, and prefix targets without --demos-file.
+    let (o, _) = run(&[&same]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--prefix-demos-file #1") && err.contains("prefix targets of M = 3"),
+        "{err}"
+    );
+    let other = tmp("p-other.demos");
+    DemoFile {
+        fingerprint: spec_file.fingerprint ^ 1,
+        ..spec_file.clone()
+    }
+    .save(&other)?;
+    let (o, _) = run(&[&two, &other]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--prefix-demos-file #2") && err.contains("made from other data"),
+        "{err}"
+    );
+    let o = sapo(&[
+        "train",
+        "--actuators",
+        "3",
+        "--mg-spec",
+        "0.5",
+        "--demos-file",
+        spec.to_str().expect("utf-8 temp path"),
+        "--prefix-demos-file",
+        two.to_str().expect("utf-8 temp path"),
+        "--out",
+        tmp("never.safetensors").to_str().expect("utf-8 temp path"),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--prefix-demos-file"));
+    let o = sapo(&[
+        "train",
+        "--actuators",
+        "3",
+        "--prefix-demos-file",
+        two.to_str().expect("utf-8 temp path"),
+        "--out",
+        tmp("never.safetensors").to_str().expect("utf-8 temp path"),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--demos-file"));
+    for p in [&main, &two, &spec, &same, &other] {
+        let _ = std::fs::remove_file(p);
+    }
+    Ok(())
+}
+
 #[test]
 fn a_run_without_any_update_says_it_learned_nothing() {
     let out = tmp("nothing.safetensors");

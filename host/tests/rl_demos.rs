@@ -81,6 +81,7 @@ fn pretraining_on_demonstrations_places_well() -> R {
         check_top: 0,
         demos: 40,
         demos_file: None,
+        prefix_demos: Vec::new(),
         demo_kinds: Default::default(),
         eval_every: 10,
         hyper: Hyper {

@@ -28,6 +28,7 @@ fn tiny(method: Method, features: Features, seed: u64) -> TrainConfig {
         check_top: 0,
         demos: 0,
         demos_file: None,
+        prefix_demos: Vec::new(),
         demo_kinds: Default::default(),
         eval_every: 20,
         hyper: Hyper {
@@ -195,6 +196,7 @@ fn short_d3qn_run_beats_random_placement() -> R {
         check_top: 0,
         demos: 0,
         demos_file: None,
+        prefix_demos: Vec::new(),
         demo_kinds: Default::default(),
         eval_every: 100,
         hyper: Hyper {
@@ -215,4 +217,79 @@ fn short_d3qn_run_beats_random_placement() -> R {
         out.meta.best_val_mg
     );
     Ok(())
+}
+
+#[test]
+fn select_spec_keeps_the_fewest_spec_actuators_within_the_slack() -> R {
+    std::env::set_var("RAYON_NUM_THREADS", "1");
+    let inst = instance()?;
+    let mut cfg = tiny(Method::SapoRl, Features::Paper, 7);
+    cfg.episodes = 60;
+    cfg.eval_every = 5;
+    let plain = rl::train(&inst, &cfg, &mut NoProgress)?;
+    // A spec at greedy's M = 3 figure: counts of 4 to 7 actuators along the run.
+    let x = 1.0 * plain.meta.val_greedy_mg;
+    cfg.hyper.select_spec = Some(x);
+    cfg.hyper.select_slack = 1.0;
+    let sel = rl::train(&inst, &cfg, &mut NoProgress)?;
+    // The selection reads the run, it does not change it.
+    let mgs = |o: &rl::TrainOutcome| o.meta.history.iter().map(|p| p.val_mg).collect::<Vec<_>>();
+    assert_eq!(mgs(&plain), mgs(&sel));
+    assert!(plain.meta.history.iter().all(|p| p.val_count.is_nan()));
+    let h = &sel.meta.history;
+    assert_eq!(h.len(), 12);
+    assert!(h
+        .iter()
+        .all(|p| p.val_count.is_finite() && p.val_count >= 1.0));
+    // The rule: within 50 % of the best validation MG, the fewest spec actuators, then the
+    // lowest MG.
+    let best = h.iter().map(|p| p.val_mg).fold(f64::INFINITY, f64::min);
+    let ok: Vec<&rl::EvalPoint> = h.iter().filter(|p| p.val_mg <= 1.5 * best).collect();
+    let fewest = ok.iter().map(|p| p.val_count).fold(f64::INFINITY, f64::min);
+    let want = ok
+        .iter()
+        .filter(|p| p.val_count == fewest)
+        .min_by(|a, b| a.val_mg.total_cmp(&b.val_mg))
+        .ok_or("no candidate")?;
+    assert_eq!(sel.meta.best_episode as u64, want.episode);
+    assert_eq!(sel.meta.best_val_mg, want.val_mg);
+    assert_eq!(sel.meta.hyper.select_spec, Some(x));
+    // The kept weights reproduce that spec count on the validation pairings.
+    let val = val_pairs(&inst, 7, 12)?;
+    let refs: Vec<&Pair> = val.iter().collect();
+    let agent = sel.agent();
+    let rule = StopRule {
+        max: inst.surrogate.m,
+        spec: Some(x),
+    };
+    let s = evaluate(&agent, &inst.surrogate, &refs, rule, 0)?;
+    assert_eq!(s.count, fewest);
+
+    // Refused: a spec-mode run (it selects on the count already) and a negative spec.
+    let mut bad = cfg.clone();
+    bad.mg_spec = Some(x);
+    assert!(matches!(
+        rl::train(&inst, &bad, &mut NoProgress),
+        Err(rl::RlError::Config(_))
+    ));
+    let mut bad = cfg.clone();
+    bad.hyper.select_spec = Some(-1.0);
+    assert!(matches!(
+        rl::train(&inst, &bad, &mut NoProgress),
+        Err(rl::RlError::Config(_))
+    ));
+    Ok(())
+}
+
+#[test]
+fn select_within_slack_trades_mg_for_fewer_spec_actuators() {
+    use sapo::rl::trainer::select_within_slack;
+    // (count, MG): the best MG 0.020 has 4.6 actuators; 0.0203 (+1.5 %) has 4.4, 0.0205
+    // (+2.5 %) has 4.2.
+    let scores = [(4.6, 0.020), (4.4, 0.0203), (4.2, 0.0205), (4.4, 0.0202)];
+    assert_eq!(select_within_slack(&scores, 0.020, 0.02), Some(3));
+    assert_eq!(select_within_slack(&scores, 0.020, 0.03), Some(2));
+    assert_eq!(select_within_slack(&scores, 0.020, 0.0), Some(0));
+    assert_eq!(select_within_slack(&scores, 0.010, 0.02), None);
+    assert_eq!(select_within_slack(&[], 0.020, 0.02), None);
 }

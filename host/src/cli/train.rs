@@ -129,6 +129,26 @@ pub struct Args {
     /// pairings in it are skipped); --demos N then uses N of them (0 = all).
     #[arg(long, value_name = "FILE")]
     pub demos_file: Option<PathBuf>,
+    /// Prefix targets added to the demonstrations of a count-mode run (repeatable): a file of
+    /// optima of fewer actuators (`sapo demos -M 3`, `-M 4` for a run of 5), or of the smallest
+    /// sets meeting a spec (`sapo demos -M 5 --mg-spec X`), from the same data. Each becomes a
+    /// margin target beside the gap's optimal M-set, so that the agent's first picks are also
+    /// good smaller sets, which spec mode (`eval --mg-spec`) needs.
+    #[arg(
+        long,
+        value_name = "FILE",
+        conflicts_with = "mg_spec",
+        requires = "demos_file"
+    )]
+    pub prefix_demos_file: Vec<PathBuf>,
+    /// Checkpoint selection for an agent that also serves spec mode (count-mode runs): every
+    /// evaluation also runs spec X on the validation pairings, and the checkpoint kept has the
+    /// fewest actuators there among those within --select-slack of the best validation MG.
+    #[arg(long, value_name = "X", conflicts_with = "mg_spec")]
+    pub select_spec: Option<f64>,
+    /// Relative slack on the best validation MG for --select-spec (0.02 = within 2 %).
+    #[arg(long, default_value_t = 0.02, requires = "select_spec")]
+    pub select_slack: f64,
     /// Which gaps of --demos-file to use (generated gaps also join the training pairs).
     #[arg(long, value_enum, default_value = "all", requires = "demos_file")]
     pub demo_kinds: rl::DemoKinds,
@@ -185,8 +205,13 @@ impl rl::Progress for Bar {
         }
     }
     fn eval(&mut self, p: &EvalPoint, best: bool) {
+        let spec = if p.val_count.is_finite() {
+            format!(" n {:.2}", p.val_count)
+        } else {
+            String::new()
+        };
         self.line(&format!(
-            "episode {:>6}: val MG {:.5}{} | train MG {:.5} RMSG {:.5} | test MG {:.5} RMSG {:.5} n {:.2} | {:.0} s",
+            "episode {:>6}: val MG {:.5}{spec}{} | train MG {:.5} RMSG {:.5} | test MG {:.5} RMSG {:.5} n {:.2} | {:.0} s",
             p.episode,
             p.val_mg,
             if best { " *" } else { "  " },
@@ -266,7 +291,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )),
         None => None,
     };
-    let use_demos = args.demos > 0 || demos_file.is_some();
+    let mut prefix_demos = Vec::with_capacity(args.prefix_demos_file.len());
+    for p in &args.prefix_demos_file {
+        prefix_demos.push(std::sync::Arc::new(
+            rl::demofile::DemoFile::load(p)
+                .with_context(|| format!("reading --prefix-demos-file {}", p.display()))?,
+        ));
+    }
+    let use_demos = args.demos > 0 || demos_file.is_some() || !prefix_demos.is_empty();
     let hyper = Hyper {
         hidden: args.hidden,
         lr: args.lr,
@@ -287,6 +319,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         warmup: args.warmup,
         demo_orders: args.demo_orders,
         set_margin: args.demo_target == DemoTarget::Set,
+        select_spec: args.select_spec,
+        select_slack: args.select_slack,
         ..Hyper::default()
     };
     let cfg = TrainConfig {
@@ -299,6 +333,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         check_top: args.check_top,
         demos: args.demos,
         demos_file,
+        prefix_demos,
         demo_kinds: args.demo_kinds,
         eval_every: args.eval_every.unwrap_or((args.episodes / 40).max(1)),
         hyper,

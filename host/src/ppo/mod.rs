@@ -635,6 +635,7 @@ pub fn train(
                 test_rmsg,
                 wall_s: clock.secs(),
                 val_mg: f64::NAN,
+                val_count: f64::NAN,
                 test_count: f64::NAN,
                 steps: Some(stats.steps),
                 rollout_reward: reward,

@@ -47,6 +47,10 @@ pub struct CheckpointMeta {
     pub seed: u64,
     /// Training pairs whose certified optima were used as demonstrations (0 = pure RL).
     pub demos: usize,
+    /// Prefix optima (fewer actuators, or spec mode) added as demonstrations
+    /// (`--prefix-demos-file`; 0 = none).
+    #[serde(default)]
+    pub prefix_demos: usize,
     /// Hyper-parameters.
     pub hyper: Hyper,
     /// Where the data came from (a directory or `builtin`).

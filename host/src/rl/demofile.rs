@@ -344,17 +344,46 @@ impl DemoFile {
         actuators: usize,
         mg_spec: Option<f64>,
     ) -> Result<(), DemoFileError> {
+        if self.actuators != actuators || self.mg_spec != mg_spec {
+            return Err(DemoFileError::Settings {
+                file: settings_name(self.actuators, self.mg_spec),
+                run: settings_name(actuators, mg_spec),
+            });
+        }
+        self.check_data(inst)
+    }
+
+    /// Refuses a file that cannot give the *prefix* targets of a count-mode run of `actuators`
+    /// (`sapo train --prefix-demos-file`): it must hold optimal sets of fewer actuators (count
+    /// mode, M' < M) or the smallest sets meeting a spec with the run's cap (spec mode, M),
+    /// made from the same data.
+    pub fn check_prefix_against(
+        &self,
+        inst: &Instance,
+        actuators: usize,
+    ) -> Result<(), DemoFileError> {
+        let fits = match self.mg_spec {
+            None => self.actuators < actuators,
+            Some(_) => self.actuators == actuators,
+        };
+        if !fits {
+            return Err(DemoFileError::Settings {
+                file: settings_name(self.actuators, self.mg_spec),
+                run: format!(
+                    "prefix targets of M = {actuators} (count-mode optima of fewer actuators, or spec-mode optima with at most {actuators})"
+                ),
+            });
+        }
+        self.check_data(inst)
+    }
+
+    /// The data checks of [`Self::check_against`]: fingerprint, gap length, pairings, members.
+    fn check_data(&self, inst: &Instance) -> Result<(), DemoFileError> {
         let data = fingerprint(inst);
         if self.fingerprint != data {
             return Err(DemoFileError::Fingerprint {
                 file: self.fingerprint,
                 data,
-            });
-        }
-        if self.actuators != actuators || self.mg_spec != mg_spec {
-            return Err(DemoFileError::Settings {
-                file: settings_name(self.actuators, self.mg_spec),
-                run: settings_name(actuators, mg_spec),
             });
         }
         if self.n != inst.surrogate.n {

@@ -115,6 +115,14 @@ pub struct Hyper {
     pub set_margin: bool,
     /// Training pairings held out for checkpoint selection.
     pub val_pairings: usize,
+    /// Checkpoint selection of a count-mode run for an agent that also serves spec mode: with
+    /// `Some(X)`, every evaluation also runs spec X on the validation pairings, and the
+    /// checkpoint kept is the one with the fewest actuators there among those within
+    /// `select_slack` of the best validation MG (then the lowest MG). `None`: the best
+    /// validation MG.
+    pub select_spec: Option<f64>,
+    /// Relative slack on the best validation MG for `select_spec` (0.02 = within 2 %).
+    pub select_slack: f64,
 }
 
 impl Default for Hyper {
@@ -143,6 +151,8 @@ impl Default for Hyper {
             demo_orders: 1,
             set_margin: true,
             val_pairings: 60,
+            select_spec: None,
+            select_slack: 0.02,
         }
     }
 }
@@ -169,6 +179,11 @@ pub struct TrainConfig {
     pub demos: usize,
     /// Precomputed optima (`sapo demos`) instead of solving `demos` pairings.
     pub demos_file: Option<std::sync::Arc<demofile::DemoFile>>,
+    /// Prefix targets walked beside `demos_file`'s optima in a count-mode run: optimal sets of
+    /// fewer actuators, or spec-mode optima (`sapo demos --mg-spec X`), of the same data. They
+    /// teach the agent which members to pick *first*, so that its first k picks are also good
+    /// k-sets: what spec mode (`eval --mg-spec`) with a count-mode agent needs.
+    pub prefix_demos: Vec<std::sync::Arc<demofile::DemoFile>>,
     /// Which of the file's gaps are used (and, for generated ones, trained on).
     pub demo_kinds: DemoKinds,
     /// Episodes between evaluations (0 = only at the end).

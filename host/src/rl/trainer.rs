@@ -11,7 +11,15 @@
 //! - **Evaluation** every `eval_every` episodes and at the end: greedy episodes through the core
 //!   ([`sapo_core::episode::run_episode`], with the configured top-K LP check) on the
 //!   validation pairings, the data set's train pairs and its test pairs. The best validation
-//!   mean MG keeps a frozen copy of the weights; the test figures are reported only.
+//!   mean MG keeps a frozen copy of the weights; the test figures are reported only. With
+//!   `select_spec` (an agent that also serves spec mode) each evaluation also runs that spec
+//!   on the validation pairings, and the run keeps the evaluation with the fewest actuators
+//!   there among those within `select_slack` of the best validation MG.
+//! - **Demonstrations.** Certified optima of training gaps (solved here, or from `sapo demos`
+//!   files), walked through the MDP into the replay permanently ([`super::demos`]). A
+//!   count-mode run may add *prefix* targets: optimal sets of fewer actuators or the smallest
+//!   sets meeting a spec, for the same gaps, so that the agent's first picks are good smaller
+//!   sets too (spec mode stops after them).
 
 use std::time::Instant;
 
@@ -127,6 +135,22 @@ fn check_config(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
             return bad(format!("--mg-spec must be a positive number, got {s}"));
         }
     }
+    if let Some(s) = h.select_spec {
+        if !(s.is_finite() && s > 0.0) {
+            return bad(format!("--select-spec must be a positive number, got {s}"));
+        }
+        if cfg.mg_spec.is_some() {
+            return bad(
+                "--select-spec is for count-mode runs; a spec-mode run already keeps the checkpoint with the fewest actuators".into(),
+            );
+        }
+    }
+    if !(h.select_slack.is_finite() && h.select_slack >= 0.0) {
+        return bad(format!(
+            "--select-slack must be a non-negative number, got {}",
+            h.select_slack
+        ));
+    }
     if h.batch == 0 || h.update_every == 0 || h.target_every == 0 || h.n_step == 0 {
         return bad("batch, update interval, target interval and n-step must be positive".into());
     }
@@ -146,6 +170,59 @@ fn check_config(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
         return bad("epsilon settings must be in [0, 1]".into());
     }
     Ok(())
+}
+
+/// The optima of `file` this run uses, appended to `sets` as `(pair, set)`: its pairings in the
+/// training part (`index`; validation pairings are skipped and counted, the return value) and,
+/// with [`super::DemoKinds::All`], its generated gaps, which are appended to `generated` (their
+/// pair index follows the `train_len` training pairs and the gaps generated before).
+fn file_optima(
+    file: &super::demofile::DemoFile,
+    index: &std::collections::HashMap<String, usize>,
+    train_len: usize,
+    kinds: super::DemoKinds,
+    generated: &mut Vec<Pair>,
+    sets: &mut Vec<(usize, Vec<u8>)>,
+) -> usize {
+    let mut skipped_val = 0usize;
+    for e in &file.entries {
+        match &e.gap {
+            super::demofile::GapSource::Pairing(name) => match index.get(name) {
+                Some(&i) => sets.push((i, e.set.clone())),
+                None => skipped_val += 1,
+            },
+            super::demofile::GapSource::Generated(psi) => {
+                if kinds == super::DemoKinds::All {
+                    sets.push((train_len + generated.len(), e.set.clone()));
+                    generated.push(Pair {
+                        name: format!("generated#{}", generated.len()),
+                        split: Split::Train,
+                        psi: psi.clone(),
+                    });
+                }
+            }
+        }
+    }
+    skipped_val
+}
+
+/// Whether an evaluation `(count, mg)` is beaten or matched in both by one of `front`.
+fn dominated<T>(front: &[(f64, f64, usize, T)], count: f64, mg: f64) -> bool {
+    front.iter().any(|(c, m, _, _)| *c <= count && *m <= mg)
+}
+
+/// `--select-spec`'s choice among evaluations `(spec count, MG)`: within `slack` of `best_mg`
+/// (relative), the fewest actuators, then the lowest MG; `None` if none is within it.
+pub fn select_within_slack(scores: &[(f64, f64)], best_mg: f64, slack: f64) -> Option<usize> {
+    let limit = best_mg * (1.0 + slack);
+    (0..scores.len())
+        .filter(|&i| scores[i].1 <= limit)
+        .min_by(|&a, &b| {
+            scores[a]
+                .0
+                .total_cmp(&scores[b].0)
+                .then(scores[a].1.total_cmp(&scores[b].1))
+        })
 }
 
 /// Epsilon after `ep` of `total` episodes.
@@ -192,46 +269,72 @@ pub fn train(
     // validation pairings are skipped) and, with `DemoKinds::All`, its generated gaps, which
     // join the training pairs.
     let mut file_sets: Vec<(usize, Vec<u8>)> = Vec::new();
+    let mut prefix_sets: Vec<(usize, Vec<u8>)> = Vec::new();
     let mut skipped_val = 0usize;
-    if let Some(file) = &cfg.demos_file {
-        file.check_against(inst, cfg.actuators, cfg.mg_spec)?;
+    if cfg.demos_file.is_some() || !cfg.prefix_demos.is_empty() {
         let index: std::collections::HashMap<String, usize> = train_pairs
             .iter()
             .enumerate()
             .map(|(i, p)| (p.name.clone(), i))
             .collect();
         let mut generated = Vec::new();
-        for e in &file.entries {
-            match &e.gap {
-                super::demofile::GapSource::Pairing(name) => match index.get(name) {
-                    Some(&i) => file_sets.push((i, e.set.clone())),
-                    None => skipped_val += 1,
-                },
-                super::demofile::GapSource::Generated(psi) => {
-                    if cfg.demo_kinds == super::DemoKinds::All {
-                        file_sets.push((train_pairs.len() + generated.len(), e.set.clone()));
-                        generated.push(Pair {
-                            name: format!("generated#{}", generated.len()),
-                            split: Split::Train,
-                            psi: psi.clone(),
-                        });
-                    }
-                }
+        if let Some(file) = &cfg.demos_file {
+            file.check_against(inst, cfg.actuators, cfg.mg_spec)?;
+            skipped_val = file_optima(
+                file,
+                &index,
+                train_pairs.len(),
+                cfg.demo_kinds,
+                &mut generated,
+                &mut file_sets,
+            );
+            if cfg.demos > 0 && cfg.demos < file_sets.len() {
+                file_sets.shuffle(&mut rng);
+                file_sets.truncate(cfg.demos);
+                file_sets.sort_by_key(|(i, _)| *i);
+            }
+            if file_sets.is_empty() {
+                return Err(RlError::Config(
+                    "the demonstrations file has no optimum of a training pairing of this run"
+                        .into(),
+                ));
+            }
+        }
+        for (k, file) in cfg.prefix_demos.iter().enumerate() {
+            // Prefix targets in a count-mode run: optima of fewer actuators, or the smallest
+            // sets meeting a spec, from the same data.
+            if cfg.mg_spec.is_some() {
+                return Err(RlError::Config(
+                    "--prefix-demos-file is for count-mode runs; a spec-mode run takes its optima from --demos-file".into(),
+                ));
+            }
+            if cfg.demos_file.is_none() {
+                return Err(RlError::Config(
+                    "--prefix-demos-file adds to the optima of --demos-file, which is missing"
+                        .into(),
+                ));
+            }
+            file.check_prefix_against(inst, cfg.actuators)
+                .map_err(|e| RlError::Config(format!("--prefix-demos-file #{}: {e}", k + 1)))?;
+            let before = prefix_sets.len();
+            file_optima(
+                file,
+                &index,
+                train_pairs.len(),
+                cfg.demo_kinds,
+                &mut generated,
+                &mut prefix_sets,
+            );
+            if prefix_sets.len() == before {
+                return Err(RlError::Config(format!(
+                    "--prefix-demos-file #{}: no optimum of a training pairing of this run",
+                    k + 1
+                )));
             }
         }
         train_pairs.extend(generated);
-        if cfg.demos > 0 && cfg.demos < file_sets.len() {
-            file_sets.shuffle(&mut rng);
-            file_sets.truncate(cfg.demos);
-            file_sets.sort_by_key(|(i, _)| *i);
-        }
-        if file_sets.is_empty() {
-            return Err(RlError::Config(
-                "the demonstrations file has no optimum of a training pairing of this run".into(),
-            ));
-        }
     }
-    let use_demos = cfg.demos > 0 || cfg.demos_file.is_some();
+    let use_demos = cfg.demos > 0 || cfg.demos_file.is_some() || !cfg.prefix_demos.is_empty();
     let ds_train: Vec<&Pair> = inst.pairs_of(Some(Split::Train));
     let ds_test: Vec<&Pair> = inst.pairs_of(Some(Split::Test));
     let val_refs: Vec<&Pair> = val_pairs.iter().collect();
@@ -268,15 +371,27 @@ pub fn train(
     // Demonstrations from certified optima of training pairings (never validation or test).
     let mut demo_wall_s = 0.0;
     let mut demo_sets = 0usize;
+    let mut prefix_demo_sets = 0usize;
     let mut pretrain_updates = h.pretrain_updates;
     if use_demos {
         let td = Instant::now();
-        let ts = if cfg.demos_file.is_some() {
-            progress.message(&format!(
-                "{} optima from the demonstrations file ({skipped_val} of its pairings are validation pairings, skipped)",
-                file_sets.len()
-            ));
+        let ts = if cfg.demos_file.is_some() || !cfg.prefix_demos.is_empty() {
+            if cfg.demos_file.is_some() {
+                progress.message(&format!(
+                    "{} optima from the demonstrations file ({skipped_val} of its pairings are validation pairings, skipped)",
+                    file_sets.len()
+                ));
+            }
+            if !prefix_sets.is_empty() {
+                progress.message(&format!(
+                    "{} prefix optima from {} prefix demonstrations file(s)",
+                    prefix_sets.len(),
+                    cfg.prefix_demos.len()
+                ));
+            }
             demo_sets = file_sets.len();
+            prefix_demo_sets = prefix_sets.len();
+            file_sets.append(&mut prefix_sets);
             demos::walk_sets(
                 &mut env,
                 &file_sets,
@@ -378,16 +493,35 @@ pub fn train(
     // on validation (then the best MG among those): `(count, mg)` compared in that order.
     let spec_mode = cfg.mg_spec.is_some();
     let mut best: Option<(f64, f64, usize, Weights)> = None;
+    // With `select_spec`: the evaluations no other one beats in both validation MG and spec
+    // count `(count, mg, episode, weights)`, from which the end of the run selects.
+    let mut front: Vec<(f64, f64, usize, Weights)> = Vec::new();
+    let spec_rule = h.select_spec.map(|x| StopRule {
+        max: surrogate.m,
+        spec: Some(x),
+    });
     let mut eval_clock = 0.0f64;
     let mut eval_point = |episode: usize,
                           learner: &Learner,
                           best: &mut Option<(f64, f64, usize, Weights)>,
+                          front: &mut Vec<(f64, f64, usize, Weights)>,
                           history: &mut Vec<EvalPoint>,
                           progress: &mut dyn Progress|
      -> Result<(), RlError> {
         let te0 = Instant::now();
         let [v, tr, te] = eval_all(learner.weights())?;
+        let val_count = match spec_rule {
+            Some(rule) => {
+                let agent = Agent::new(learner.weights().clone(), cfg.check_top);
+                evaluate(&agent, surrogate, &val_refs, rule, cfg.check_top)?.count
+            }
+            None => f64::NAN,
+        };
         eval_clock += te0.elapsed().as_secs_f64();
+        if spec_rule.is_some() && !dominated(front, val_count, v.mg) {
+            front.retain(|(c, m, _, _)| !(val_count <= *c && v.mg <= *m));
+            front.push((val_count, v.mg, episode, learner.weights().frozen_copy()?));
+        }
         let point = EvalPoint {
             episode: episode as u64,
             train_mg: tr.mg,
@@ -398,6 +532,7 @@ pub fn train(
             test_count: te.count,
             // Training time: evaluations excluded (as the PPO curves count it).
             wall_s: t0.elapsed().as_secs_f64() - eval_clock,
+            val_count,
             steps: None,
             rollout_reward: None,
         };
@@ -414,7 +549,7 @@ pub fn train(
     };
     if use_demos {
         // The pre-trained network, before any episode of its own.
-        eval_point(0, &learner, &mut best, &mut history, progress)?;
+        eval_point(0, &learner, &mut best, &mut front, &mut history, progress)?;
     }
     progress.start(cfg.episodes);
     let mut recent: Vec<f64> = Vec::with_capacity(100);
@@ -486,11 +621,30 @@ pub fn train(
 
         let last = ep + 1 == cfg.episodes;
         if last || (cfg.eval_every > 0 && (ep + 1) % cfg.eval_every == 0) {
-            eval_point(ep + 1, &learner, &mut best, &mut history, progress)?;
+            eval_point(
+                ep + 1,
+                &learner,
+                &mut best,
+                &mut front,
+                &mut history,
+                progress,
+            )?;
         }
     }
-    let (best_val_count, best_val_mg, best_episode, weights) =
+    let (mut best_val_count, mut best_val_mg, mut best_episode, mut weights) =
         best.ok_or_else(|| RlError::Config("no evaluation was run".into()))?;
+    if let Some(x) = h.select_spec {
+        // Within the slack of the best validation MG, the fewest spec actuators, then the
+        // lowest MG (the best-MG evaluation is on the front, so there is always one).
+        let scores: Vec<(f64, f64)> = front.iter().map(|(c, m, _, _)| (*c, *m)).collect();
+        if let Some(i) = select_within_slack(&scores, best_val_mg, h.select_slack) {
+            let (c, m, e, w) = front.swap_remove(i);
+            progress.message(&format!(
+                "--select-spec {x}: kept episode {e}, {c:.2} actuators on validation in spec mode, MG {m:.5} (best MG {best_val_mg:.5} at episode {best_episode})"
+            ));
+            (best_val_count, best_val_mg, best_episode, weights) = (c, m, e, w);
+        }
+    }
     if spec_mode {
         progress.message(&format!(
             "spec mode: the checkpoint kept has the fewest actuators on validation, {best_val_count:.2} on average (MG {best_val_mg:.5})"
@@ -516,6 +670,7 @@ pub fn train(
         episodes: cfg.episodes,
         seed: cfg.seed,
         demos: demo_sets,
+        prefix_demos: prefix_demo_sets,
         hyper: super::Hyper {
             n_step,
             pretrain_updates,
