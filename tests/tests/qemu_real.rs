@@ -360,6 +360,13 @@ fn the_m5_agent_with_the_default_search_in_qemu() {
     for (i, p) in pairs.iter().enumerate() {
         reqs.push(search_request(700 + i as u32, spec, &f32_psi(p), 0));
     }
+    // The plain policy (W = 1, K = 1) in both modes: issue 11's figures on the controller.
+    for (i, p) in pairs.iter().enumerate() {
+        reqs.push(PlanRequest::new(800 + i as u32, StopRule::Count(5), 1, &f32_psi(p)).unwrap());
+    }
+    for (i, p) in pairs.iter().enumerate() {
+        reqs.push(PlanRequest::new(900 + i as u32, spec, 1, &f32_psi(p)).unwrap());
+    }
     let (got, console) = image.run(&reqs);
     image.check_against_desktop(&reqs, &got);
     let ms: Vec<f64> = episode_instructions(&console)
@@ -371,11 +378,29 @@ fn the_m5_agent_with_the_default_search_in_qemu() {
         reqs.len(),
         "one episode line per request:\n{console}"
     );
-    let (m5, sp) = got.split_at(np);
+    let (m5, sp) = got[..2 * np].split_at(np);
+    let (plain5, plain_sp) = got[2 * np..].split_at(np);
     let mg5 = mean(m5.iter().map(|r| r.mg_after as f64));
     let count = mean(sp.iter().map(|r| r.chosen.len() as f64));
+    let plain_mg5 = mean(plain5.iter().map(|r| r.mg_after as f64));
+    let plain_count = mean(plain_sp.iter().map(|r| r.chosen.len() as f64));
     let (t0, tmed, t1) = stats(&ms[..np]);
-    let (u0, umed, u1) = stats(&ms[np..]);
+    let (u0, umed, u1) = stats(&ms[np..2 * np]);
+    eprintln!(
+        "M = 5 agent, plain policy (W = 1, K = 1) in QEMU: M = 5 mean MG {plain_mg5:.6}, spec 0.03 mean count {plain_count:.2}"
+    );
+    // Issue 11's figures for the plain int8 policy on the 30 test pairs: M = 5 <= 0.0240 (the
+    // target; greedy 0.041457; measured 0.021412) and the spec-0.03 count pinned at its
+    // measured 4.57 (137 actuators; the target 4.4 is not reached; greedy 5.40, exact 3.67).
+    assert!(plain_mg5 <= 0.0240, "plain int8 M = 5 mean MG {plain_mg5}");
+    assert!(
+        plain_count <= 4.57,
+        "plain int8 spec 0.03 mean count {plain_count}"
+    );
+    assert!(
+        plain_sp.iter().all(|r| r.mg_after <= 0.03 * (1.0 + 1e-6)),
+        "every spec met by the plain policy"
+    );
     eprintln!(
         "M = 5 agent, default search in QEMU: M = 5 mean MG {mg5:.6}, episode {t0:.0} / {tmed:.0} / {t1:.0} ms; \
          spec 0.03: mean count {count:.2}, episode {u0:.0} / {umed:.0} / {u1:.0} ms (min / median / max at 168 MHz)"
