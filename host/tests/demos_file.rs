@@ -42,8 +42,17 @@ fn demos(out: &Path, m: &str, threads: &str) -> std::process::Output {
 }
 
 fn train(file: &Path, m: &str) -> std::process::Output {
-    let out = tmp(&format!("agent-{m}.safetensors"));
-    sapo(&[
+    train_with(file, m, &[]).0
+}
+
+/// A short `sapo train` run on `file` with `extra` arguments; its output and the sidecar text
+/// (the agent files are removed).
+fn train_with(file: &Path, m: &str, extra: &[&str]) -> (std::process::Output, Option<String>) {
+    // Tests run in parallel: every run writes its own agent.
+    static RUN: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let k = RUN.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let out = tmp(&format!("agent-{m}-{k}.safetensors"));
+    let mut args = vec![
         "train",
         "--actuators",
         m,
@@ -59,9 +68,15 @@ fn train(file: &Path, m: &str) -> std::process::Output {
         "10",
         "--demos-file",
         file.to_str().expect("utf-8 temp path"),
-        "--out",
-        out.to_str().expect("utf-8 temp path"),
-    ])
+    ];
+    args.extend_from_slice(extra);
+    args.extend(["--out", out.to_str().expect("utf-8 temp path")]);
+    let o = sapo(&args);
+    let side = sapo::rl::checkpoint::sidecar_path(&out);
+    let meta = std::fs::read_to_string(&side).ok();
+    let _ = std::fs::remove_file(&out);
+    let _ = std::fs::remove_file(&side);
+    (o, meta)
 }
 
 #[test]
@@ -199,34 +214,12 @@ fn prefix_optima_join_the_demonstrations_of_a_count_mode_run() -> R {
     assert_eq!(spec_file.mg_spec, Some(0.5));
 
     let run = |extra: &[&Path]| {
-        let out = tmp("prefix-agent.safetensors");
-        let mut args = vec![
-            "train",
-            "--actuators",
-            "3",
-            "--episodes",
-            "6",
-            "--hidden",
-            "16",
-            "--val-pairings",
-            "8",
-            "--pretrain-epochs",
-            "2",
-            "--warmup",
-            "10",
-            "--demos-file",
-            main.to_str().expect("utf-8 temp path"),
-        ];
+        let mut args = Vec::new();
         for p in extra {
             args.push("--prefix-demos-file");
             args.push(p.to_str().expect("utf-8 temp path"));
         }
-        args.extend(["--out", out.to_str().expect("utf-8 temp path")]);
-        let o = sapo(&args);
-        let meta = std::fs::read_to_string(sapo::rl::checkpoint::sidecar_path(&out)).ok();
-        let _ = std::fs::remove_file(&out);
-        let _ = std::fs::remove_file(sapo::rl::checkpoint::sidecar_path(&out));
-        (o, meta)
+        train_with(&main, "3", &args)
     };
     let (o, _) = run(&[]);
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
