@@ -187,15 +187,17 @@ fn number_before(err: &str, what: &str) -> Option<usize> {
 
 #[test]
 fn prefix_optima_join_the_demonstrations_of_a_count_mode_run() -> R {
-    let (main, two, spec, same) = (
+    let (main, two, spec, same, four) = (
         tmp("p-main.demos"),
         tmp("p-two.demos"),
         tmp("p-spec.demos"),
         tmp("p-same.demos"),
+        tmp("p-four.demos"),
     );
     assert!(demos(&main, "3", "2").status.success());
     assert!(demos(&two, "2", "2").status.success());
     assert!(demos(&same, "3", "2").status.success());
+    assert!(demos(&four, "4", "2").status.success());
     let o = sapo(&[
         "demos",
         "--actuators",
@@ -243,13 +245,15 @@ fn prefix_optima_join_the_demonstrations_of_a_count_mode_run() -> R {
 
     // Refused by name: a file for the run's own M (not a prefix), a file for a larger M, a
     // file of other data, a spec-mode run, and prefix targets without --demos-file.
-    let (o, _) = run(&[&same]);
-    assert_eq!(o.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        err.contains("--prefix-demos-file #1") && err.contains("prefix targets of M = 3"),
-        "{err}"
-    );
+    for bad in [&same, &four] {
+        let (o, _) = run(&[bad]);
+        assert_eq!(o.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("--prefix-demos-file #1") && err.contains("prefix targets of M = 3"),
+            "{err}"
+        );
+    }
     let other = tmp("p-other.demos");
     DemoFile {
         fingerprint: spec_file.fingerprint ^ 1,
@@ -289,7 +293,7 @@ fn prefix_optima_join_the_demonstrations_of_a_count_mode_run() -> R {
     ]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--demos-file"));
-    for p in [&main, &two, &spec, &same, &other] {
+    for p in [&main, &two, &spec, &same, &four, &other] {
         let _ = std::fs::remove_file(p);
     }
     Ok(())

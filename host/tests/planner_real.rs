@@ -99,8 +99,7 @@ fn default_search_meets_the_targets_with_the_committed_agents() -> R {
     let r5 = agent_report(&inst, "sapo-rl-m5.safetensors", s, Stop::Count(5))?;
     assert!(r5.mean.mg <= 0.0185, "M = 5 search mean MG {}", r5.mean.mg);
     // Spec 0.03 with the M = 5 agent: greedy 5.40, exact 3.67, search 3.70 (plain 4.60);
-    // target <= 3.9,
-    // every spec met.
+    // target <= 3.9, every spec met.
     let sp = agent_report(
         &inst,
         "sapo-rl-m5.safetensors",

@@ -241,10 +241,11 @@ fn select_spec_keeps_the_fewest_spec_actuators_within_the_slack() -> R {
     assert!(h
         .iter()
         .all(|p| p.val_count.is_finite() && p.val_count >= 1.0));
-    // The rule: within 50 % of the best validation MG, the fewest spec actuators, then the
-    // lowest MG.
+    // The rule: within the slack (100 %) of the best validation MG, the fewest spec
+    // actuators, then the lowest MG.
     let best = h.iter().map(|p| p.val_mg).fold(f64::INFINITY, f64::min);
-    let ok: Vec<&rl::EvalPoint> = h.iter().filter(|p| p.val_mg <= 1.5 * best).collect();
+    let limit = (1.0 + cfg.hyper.select_slack) * best;
+    let ok: Vec<&rl::EvalPoint> = h.iter().filter(|p| p.val_mg <= limit).collect();
     let fewest = ok.iter().map(|p| p.val_count).fold(f64::INFINITY, f64::min);
     let want = ok
         .iter()

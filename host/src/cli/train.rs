@@ -298,7 +298,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .with_context(|| format!("reading --prefix-demos-file {}", p.display()))?,
         ));
     }
-    let use_demos = args.demos > 0 || demos_file.is_some() || !prefix_demos.is_empty();
+    // Prefix files need --demos-file (clap's `requires`).
+    let use_demos = args.demos > 0 || demos_file.is_some();
     let hyper = Hyper {
         hidden: args.hidden,
         lr: args.lr,

@@ -145,6 +145,19 @@ fn check_config(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
             );
         }
     }
+    if !cfg.prefix_demos.is_empty() {
+        // Prefix targets join the optima of a count-mode run's demonstrations file.
+        if cfg.mg_spec.is_some() {
+            return bad(
+                "--prefix-demos-file is for count-mode runs; a spec-mode run takes its optima from --demos-file".into(),
+            );
+        }
+        if cfg.demos_file.is_none() {
+            return bad(
+                "--prefix-demos-file adds to the optima of --demos-file, which is missing".into(),
+            );
+        }
+    }
     if !(h.select_slack.is_finite() && h.select_slack >= 0.0) {
         return bad(format!(
             "--select-slack must be a non-negative number, got {}",
@@ -271,49 +284,36 @@ pub fn train(
     let mut file_sets: Vec<(usize, Vec<u8>)> = Vec::new();
     let mut prefix_sets: Vec<(usize, Vec<u8>)> = Vec::new();
     let mut skipped_val = 0usize;
-    if cfg.demos_file.is_some() || !cfg.prefix_demos.is_empty() {
+    // Prefix files come only with a demonstrations file (`check_config`).
+    if let Some(file) = &cfg.demos_file {
         let index: std::collections::HashMap<String, usize> = train_pairs
             .iter()
             .enumerate()
             .map(|(i, p)| (p.name.clone(), i))
             .collect();
         let mut generated = Vec::new();
-        if let Some(file) = &cfg.demos_file {
-            file.check_against(inst, cfg.actuators, cfg.mg_spec)?;
-            skipped_val = file_optima(
-                file,
-                &index,
-                train_pairs.len(),
-                cfg.demo_kinds,
-                &mut generated,
-                &mut file_sets,
-            );
-            if cfg.demos > 0 && cfg.demos < file_sets.len() {
-                file_sets.shuffle(&mut rng);
-                file_sets.truncate(cfg.demos);
-                file_sets.sort_by_key(|(i, _)| *i);
-            }
-            if file_sets.is_empty() {
-                return Err(RlError::Config(
-                    "the demonstrations file has no optimum of a training pairing of this run"
-                        .into(),
-                ));
-            }
+        file.check_against(inst, cfg.actuators, cfg.mg_spec)?;
+        skipped_val = file_optima(
+            file,
+            &index,
+            train_pairs.len(),
+            cfg.demo_kinds,
+            &mut generated,
+            &mut file_sets,
+        );
+        if cfg.demos > 0 && cfg.demos < file_sets.len() {
+            file_sets.shuffle(&mut rng);
+            file_sets.truncate(cfg.demos);
+            file_sets.sort_by_key(|(i, _)| *i);
+        }
+        if file_sets.is_empty() {
+            return Err(RlError::Config(
+                "the demonstrations file has no optimum of a training pairing of this run".into(),
+            ));
         }
         for (k, file) in cfg.prefix_demos.iter().enumerate() {
-            // Prefix targets in a count-mode run: optima of fewer actuators, or the smallest
-            // sets meeting a spec, from the same data.
-            if cfg.mg_spec.is_some() {
-                return Err(RlError::Config(
-                    "--prefix-demos-file is for count-mode runs; a spec-mode run takes its optima from --demos-file".into(),
-                ));
-            }
-            if cfg.demos_file.is_none() {
-                return Err(RlError::Config(
-                    "--prefix-demos-file adds to the optima of --demos-file, which is missing"
-                        .into(),
-                ));
-            }
+            // Prefix targets (`check_config`: a count-mode run with a demonstrations file):
+            // optima of fewer actuators, or the smallest sets meeting a spec, of the same data.
             file.check_prefix_against(inst, cfg.actuators)
                 .map_err(|e| RlError::Config(format!("--prefix-demos-file #{}: {e}", k + 1)))?;
             let before = prefix_sets.len();
@@ -334,7 +334,7 @@ pub fn train(
         }
         train_pairs.extend(generated);
     }
-    let use_demos = cfg.demos > 0 || cfg.demos_file.is_some() || !cfg.prefix_demos.is_empty();
+    let use_demos = cfg.demos > 0 || cfg.demos_file.is_some();
     let ds_train: Vec<&Pair> = inst.pairs_of(Some(Split::Train));
     let ds_test: Vec<&Pair> = inst.pairs_of(Some(Split::Test));
     let val_refs: Vec<&Pair> = val_pairs.iter().collect();
@@ -375,13 +375,11 @@ pub fn train(
     let mut pretrain_updates = h.pretrain_updates;
     if use_demos {
         let td = Instant::now();
-        let ts = if cfg.demos_file.is_some() || !cfg.prefix_demos.is_empty() {
-            if cfg.demos_file.is_some() {
-                progress.message(&format!(
-                    "{} optima from the demonstrations file ({skipped_val} of its pairings are validation pairings, skipped)",
-                    file_sets.len()
-                ));
-            }
+        let ts = if cfg.demos_file.is_some() {
+            progress.message(&format!(
+                "{} optima from the demonstrations file ({skipped_val} of its pairings are validation pairings, skipped)",
+                file_sets.len()
+            ));
             if !prefix_sets.is_empty() {
                 progress.message(&format!(
                     "{} prefix optima from {} prefix demonstrations file(s)",
