@@ -294,3 +294,73 @@ fn select_within_slack_trades_mg_for_fewer_spec_actuators() {
     assert_eq!(select_within_slack(&scores, 0.010, 0.02), None);
     assert_eq!(select_within_slack(&[], 0.020, 0.02), None);
 }
+
+#[test]
+fn weight_average_is_the_mean_of_the_evaluated_weights_and_joins_the_selection() -> R {
+    use sapo::rl::net::{Arch, NetKind, Weights};
+    std::env::set_var("RAYON_NUM_THREADS", "1");
+    // The blend is the tensor-wise weighted mean.
+    let arch = Arch {
+        kind: NetKind::Dueling,
+        n: 6,
+        m: 4,
+        features: Features::Duals,
+        hidden: 8,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let a = Weights::init(arch, &candle_nn::VarMap::new(), &mut rng)?;
+    let b = Weights::init(arch, &candle_nn::VarMap::new(), &mut rng)?;
+    let (fa, fb) = (a.flat_values()?, b.flat_values()?);
+    let mean = a.blend(&b, 0.25)?.flat_values()?;
+    assert_eq!(mean.len(), fa.len());
+    for ((m, x), y) in mean.iter().zip(&fa).zip(&fb) {
+        assert!((m - (0.75 * x + 0.25 * y)).abs() <= 1e-6 * (1.0 + x.abs() + y.abs()));
+    }
+    let other = Weights::init(
+        Arch { hidden: 4, ..arch },
+        &candle_nn::VarMap::new(),
+        &mut rng,
+    )?;
+    assert!(a.blend(&other, 0.5).is_err());
+
+    // A run that averages its evaluations from the middle on: the run itself is unchanged,
+    // the sidecar records the average, and the kept weights are the better of the best
+    // evaluation and the average on validation.
+    let inst = instance()?;
+    let mut cfg = tiny(Method::SapoRl, Features::Paper, 5);
+    cfg.episodes = 40;
+    cfg.eval_every = 5;
+    let plain = rl::train(&inst, &cfg, &mut NoProgress)?;
+    assert!(plain.meta.average.is_none());
+    cfg.hyper.average_from = Some(0.5);
+    let avg = rl::train(&inst, &cfg, &mut NoProgress)?;
+    let mgs = |o: &rl::TrainOutcome| o.meta.history.iter().map(|p| p.val_mg).collect::<Vec<_>>();
+    assert_eq!(mgs(&plain), mgs(&avg));
+    let rec = avg.meta.average.as_ref().ok_or("no average recorded")?;
+    assert_eq!((rec.from_episode, rec.evaluations), (20, 5));
+    assert!(rec.val_mg.is_finite() && rec.val_mg > 0.0);
+    assert_eq!(rec.val_count, None);
+    let best_eval = mgs(&avg).into_iter().fold(f64::INFINITY, f64::min);
+    assert_eq!(rec.kept, rec.val_mg < best_eval);
+    assert_eq!(avg.meta.best_val_mg, rec.val_mg.min(best_eval));
+    // The saved weights reproduce the validation figure they were kept for.
+    let val = val_pairs(&inst, 5, 12)?;
+    let refs: Vec<&Pair> = val.iter().collect();
+    let rule = StopRule {
+        max: cfg.actuators,
+        spec: None,
+    };
+    let s = evaluate(&avg.agent(), &inst.surrogate, &refs, rule, 0)?;
+    assert!((s.mg - avg.meta.best_val_mg).abs() <= 1e-12);
+
+    // Refused: a fraction outside [0, 1).
+    for f in [1.0, -0.1, f64::NAN] {
+        let mut bad = cfg.clone();
+        bad.hyper.average_from = Some(f);
+        assert!(matches!(
+            rl::train(&inst, &bad, &mut NoProgress),
+            Err(rl::RlError::Config(_))
+        ));
+    }
+    Ok(())
+}

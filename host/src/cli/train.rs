@@ -149,6 +149,11 @@ pub struct Args {
     /// Relative slack on the best validation MG for --select-spec (0.02 = within 2 %).
     #[arg(long, default_value_t = 0.02, requires = "select_spec")]
     pub select_slack: f64,
+    /// Average the weights of every evaluation from this fraction of the episodes on (0 = from
+    /// the pre-trained network, 0.5 = the second half) and offer the average to the checkpoint
+    /// selection as one more candidate, evaluated at the end (stochastic weight averaging).
+    #[arg(long, value_name = "FRACTION")]
+    pub average_from: Option<f64>,
     /// Which gaps of --demos-file to use (generated gaps also join the training pairs).
     #[arg(long, value_enum, default_value = "all", requires = "demos_file")]
     pub demo_kinds: rl::DemoKinds,
@@ -322,6 +327,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         set_margin: args.demo_target == DemoTarget::Set,
         select_spec: args.select_spec,
         select_slack: args.select_slack,
+        average_from: args.average_from,
         ..Hyper::default()
     };
     let cfg = TrainConfig {

@@ -51,6 +51,10 @@ pub struct CheckpointMeta {
     /// (`--prefix-demos-file`; 0 = none).
     #[serde(default)]
     pub prefix_demos: usize,
+    /// The weight average of the run (`--average-from`), evaluated on validation as one more
+    /// candidate of the checkpoint selection; `None` when the run did not average.
+    #[serde(default)]
+    pub average: Option<WeightAverage>,
     /// Hyper-parameters.
     pub hyper: Hyper,
     /// Where the data came from (a directory or `builtin`).
@@ -85,6 +89,21 @@ pub struct CheckpointMeta {
     pub env_steps: usize,
     /// The periodic evaluations.
     pub history: Vec<EvalPoint>,
+}
+
+/// The weight average of a run (`--average-from`) as the sidecar records it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WeightAverage {
+    /// The first evaluation averaged.
+    pub from_episode: usize,
+    /// Evaluations averaged (from `from_episode` to the end of the run).
+    pub evaluations: usize,
+    /// Its validation mean MG.
+    pub val_mg: f64,
+    /// Its validation spec-mode count (with `--select-spec`).
+    pub val_count: Option<f64>,
+    /// Whether the checkpoint's weights are this average.
+    pub kept: bool,
 }
 
 pub use crate::agent::checkpoint::sidecar_path;

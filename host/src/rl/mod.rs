@@ -123,6 +123,11 @@ pub struct Hyper {
     pub select_spec: Option<f64>,
     /// Relative slack on the best validation MG for `select_spec` (0.02 = within 2 %).
     pub select_slack: f64,
+    /// Weight averaging (stochastic weight averaging, Izmailov et al. 2018): with `Some(f)`,
+    /// the weights of every evaluation at or after episode `f * episodes` are averaged, and
+    /// the average is evaluated at the end as one more candidate of the checkpoint selection.
+    /// `None`: no average.
+    pub average_from: Option<f64>,
 }
 
 impl Default for Hyper {
@@ -153,6 +158,7 @@ impl Default for Hyper {
             val_pairings: 60,
             select_spec: None,
             select_slack: 0.02,
+            average_from: None,
         }
     }
 }

@@ -476,6 +476,50 @@ impl Weights {
         self.map(&|t| Ok(t.copy()?.detach()))
     }
 
+    /// `(1 - t) self + t other`, tensor by tensor, without gradient tracking (the running
+    /// mean of weight averaging: `t = 1 / (count + 1)`). Refused for another architecture.
+    pub fn blend(&self, other: &Weights, t: f64) -> Result<Weights, RlError> {
+        if self.arch != other.arch {
+            return Err(RlError::Config(
+                "weights of different architectures cannot be averaged".into(),
+            ));
+        }
+        let mix = |a: &Tensor, b: &Tensor| -> Result<Tensor, RlError> {
+            Ok(((a.detach() * (1.0 - t))? + (b.detach() * t)?)?)
+        };
+        let val = match (&self.val, &other.val) {
+            (Some((a0, a1, a2, a3)), Some((b0, b1, b2, b3))) => {
+                Some((mix(a0, b0)?, mix(a1, b1)?, mix(a2, b2)?, mix(a3, b3)?))
+            }
+            (None, None) => None,
+            _ => {
+                return Err(RlError::Config(
+                    "weights with and without a value head".into(),
+                ))
+            }
+        };
+        let duals = match (&self.duals, &other.duals) {
+            (Some(a), Some(b)) => Some(mix(a, b)?),
+            (None, None) => None,
+            _ => {
+                return Err(RlError::Config(
+                    "weights with and without a duals weight".into(),
+                ))
+            }
+        };
+        Ok(Weights {
+            arch: self.arch,
+            enc1_w: mix(&self.enc1_w, &other.enc1_w)?,
+            enc1_b: mix(&self.enc1_b, &other.enc1_b)?,
+            enc2_w: mix(&self.enc2_w, &other.enc2_w)?,
+            enc2_b: mix(&self.enc2_b, &other.enc2_b)?,
+            adv_w: mix(&self.adv_w, &other.adv_w)?,
+            adv_b: mix(&self.adv_b, &other.adv_b)?,
+            val,
+            duals,
+        })
+    }
+
     /// The same storage without gradient tracking (for inference on the current weights).
     pub fn detached(&self) -> Result<Weights, RlError> {
         self.map(&|t| Ok(t.detach()))

@@ -31,7 +31,7 @@ use sapo_core::episode::{run_episode, EpisodeWorkspace};
 use sapo_core::policy::Greedy;
 
 use super::agent::{evaluate, Agent, EvalSummary};
-use super::checkpoint::{CheckpointMeta, EvalPoint, FORMAT};
+use super::checkpoint::{CheckpointMeta, EvalPoint, WeightAverage, FORMAT};
 use super::d3qn::D3qn;
 use super::demos;
 use super::env::{PlacementEnv, StopRule};
@@ -158,6 +158,13 @@ fn check_config(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
             );
         }
     }
+    if let Some(f) = h.average_from {
+        if !(f.is_finite() && (0.0..1.0).contains(&f)) {
+            return bad(format!(
+                "--average-from is a fraction of the episodes in [0, 1), got {f}"
+            ));
+        }
+    }
     if !(h.select_slack.is_finite() && h.select_slack >= 0.0) {
         return bad(format!(
             "--select-slack must be a non-negative number, got {}",
@@ -219,8 +226,26 @@ fn file_optima(
     skipped_val
 }
 
+/// Where a candidate of the checkpoint selection comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Origin {
+    /// The weights at the evaluation after this episode.
+    Episode(usize),
+    /// The mean of the evaluated weights (`Hyper::average_from`).
+    Average,
+}
+
+impl std::fmt::Display for Origin {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Origin::Episode(e) => write!(f, "episode {e}"),
+            Origin::Average => write!(f, "the weight average"),
+        }
+    }
+}
+
 /// Whether an evaluation `(count, mg)` is beaten or matched in both by one of `front`.
-fn dominated<T>(front: &[(f64, f64, usize, T)], count: f64, mg: f64) -> bool {
+fn dominated<E, T>(front: &[(f64, f64, E, T)], count: f64, mg: f64) -> bool {
     front.iter().any(|(c, m, _, _)| *c <= count && *m <= mg)
 }
 
@@ -490,10 +515,10 @@ pub fn train(
     // The checkpoint kept: the best validation mean MG, or in spec mode the fewest actuators
     // on validation (then the best MG among those): `(count, mg)` compared in that order.
     let spec_mode = cfg.mg_spec.is_some();
-    let mut best: Option<(f64, f64, usize, Weights)> = None;
+    let mut best: Option<(f64, f64, Origin, Weights)> = None;
     // With `select_spec`: the evaluations no other one beats in both validation MG and spec
     // count `(count, mg, episode, weights)`, from which the end of the run selects.
-    let mut front: Vec<(f64, f64, usize, Weights)> = Vec::new();
+    let mut front: Vec<(f64, f64, Origin, Weights)> = Vec::new();
     let spec_rule = h.select_spec.map(|x| StopRule {
         max: surrogate.m,
         spec: Some(x),
@@ -501,8 +526,8 @@ pub fn train(
     let mut eval_clock = 0.0f64;
     let mut eval_point = |episode: usize,
                           learner: &Learner,
-                          best: &mut Option<(f64, f64, usize, Weights)>,
-                          front: &mut Vec<(f64, f64, usize, Weights)>,
+                          best: &mut Option<(f64, f64, Origin, Weights)>,
+                          front: &mut Vec<(f64, f64, Origin, Weights)>,
                           history: &mut Vec<EvalPoint>,
                           progress: &mut dyn Progress|
      -> Result<(), RlError> {
@@ -518,7 +543,12 @@ pub fn train(
         eval_clock += te0.elapsed().as_secs_f64();
         if spec_rule.is_some() && !dominated(front, val_count, v.mg) {
             front.retain(|(c, m, _, _)| !(val_count <= *c && v.mg <= *m));
-            front.push((val_count, v.mg, episode, learner.weights().frozen_copy()?));
+            front.push((
+                val_count,
+                v.mg,
+                Origin::Episode(episode),
+                learner.weights().frozen_copy()?,
+            ));
         }
         let point = EvalPoint {
             episode: episode as u64,
@@ -539,15 +569,39 @@ pub fn train(
             .as_ref()
             .is_none_or(|(bc, bm, _, _)| count < *bc || (count == *bc && v.mg < *bm));
         if improved {
-            *best = Some((count, v.mg, episode, learner.weights().frozen_copy()?));
+            *best = Some((
+                count,
+                v.mg,
+                Origin::Episode(episode),
+                learner.weights().frozen_copy()?,
+            ));
         }
         progress.eval(&point, improved);
         history.push(point);
         Ok(())
     };
+    // Weight averaging: the running mean of the evaluated weights from `avg_start` on, with
+    // the number averaged and the first episode.
+    let avg_start = h
+        .average_from
+        .map(|f| ((f * cfg.episodes as f64).ceil() as usize).min(cfg.episodes));
+    let mut average: Option<(Weights, usize, usize)> = None;
+    let add_to_average = |episode: usize,
+                          w: &Weights,
+                          average: &mut Option<(Weights, usize, usize)>|
+     -> Result<(), RlError> {
+        if avg_start.is_some_and(|s| episode >= s) {
+            *average = Some(match average.take() {
+                None => (w.frozen_copy()?, 1, episode),
+                Some((mean, k, from)) => (mean.blend(w, 1.0 / (k + 1) as f64)?, k + 1, from),
+            });
+        }
+        Ok(())
+    };
     if use_demos {
         // The pre-trained network, before any episode of its own.
         eval_point(0, &learner, &mut best, &mut front, &mut history, progress)?;
+        add_to_average(0, learner.weights(), &mut average)?;
     }
     progress.start(cfg.episodes);
     let mut recent: Vec<f64> = Vec::with_capacity(100);
@@ -627,9 +681,45 @@ pub fn train(
                 &mut history,
                 progress,
             )?;
+            add_to_average(ep + 1, learner.weights(), &mut average)?;
         }
     }
-    let (mut best_val_count, mut best_val_mg, mut best_episode, mut weights) =
+    // The average joins the candidates like one more evaluation (validation only).
+    let mut average_report = None;
+    if let Some((mean, evaluations, from_episode)) = average {
+        let agent = Agent::new(mean.clone(), cfg.check_top);
+        let v = evaluate(&agent, surrogate, &val_refs, stop, cfg.check_top)?;
+        let val_count = match spec_rule {
+            Some(rule) => Some(evaluate(&agent, surrogate, &val_refs, rule, cfg.check_top)?.count),
+            None => None,
+        };
+        let count = if spec_mode { v.count } else { 0.0 };
+        if best
+            .as_ref()
+            .is_none_or(|(bc, bm, _, _)| count < *bc || (count == *bc && v.mg < *bm))
+        {
+            best = Some((count, v.mg, Origin::Average, mean.clone()));
+        }
+        if let Some(c) = val_count {
+            if !dominated(&front, c, v.mg) {
+                front.retain(|(fc, fm, _, _)| !(c <= *fc && v.mg <= *fm));
+                front.push((c, v.mg, Origin::Average, mean));
+            }
+        }
+        progress.message(&format!(
+            "weight average of {evaluations} evaluations from episode {from_episode}: validation MG {:.5}{}",
+            v.mg,
+            val_count.map_or(String::new(), |c| format!(", {c:.2} spec actuators"))
+        ));
+        average_report = Some(WeightAverage {
+            from_episode,
+            evaluations,
+            val_mg: v.mg,
+            val_count,
+            kept: false,
+        });
+    }
+    let (mut best_val_count, mut best_val_mg, mut kept, mut weights) =
         best.ok_or_else(|| RlError::Config("no evaluation was run".into()))?;
     if let Some(x) = h.select_spec {
         // Within the slack of the best validation MG, the fewest spec actuators, then the
@@ -638,11 +728,19 @@ pub fn train(
         if let Some(i) = select_within_slack(&scores, best_val_mg, h.select_slack) {
             let (c, m, e, w) = front.swap_remove(i);
             progress.message(&format!(
-                "--select-spec {x}: kept episode {e}, {c:.2} actuators on validation in spec mode, MG {m:.5} (best MG {best_val_mg:.5} at episode {best_episode})"
+                "--select-spec {x}: kept {e}, {c:.2} actuators on validation in spec mode, MG {m:.5} (best MG {best_val_mg:.5}, {kept})"
             ));
-            (best_val_count, best_val_mg, best_episode, weights) = (c, m, e, w);
+            (best_val_count, best_val_mg, kept, weights) = (c, m, e, w);
         }
     }
+    if let Some(a) = &mut average_report {
+        a.kept = kept == Origin::Average;
+    }
+    // The average holds the last evaluation, so its episode is the end of the run.
+    let best_episode = match kept {
+        Origin::Episode(e) => e,
+        Origin::Average => cfg.episodes,
+    };
     if spec_mode {
         progress.message(&format!(
             "spec mode: the checkpoint kept has the fewest actuators on validation, {best_val_count:.2} on average (MG {best_val_mg:.5})"
@@ -669,6 +767,7 @@ pub fn train(
         seed: cfg.seed,
         demos: demo_sets,
         prefix_demos: prefix_demo_sets,
+        average: average_report,
         hyper: super::Hyper {
             n_step,
             pretrain_updates,
