@@ -2,7 +2,7 @@
 # Cargo runner for thumbv7em-none-eabihf (see .cargo/config.toml): boots the firmware ELF in
 # QEMU's mps2-an386 (Cortex-M4F) with semihosting, no probe needed.
 #
-#   cargo run -p firmware --release --target thumbv7em-none-eabihf [-- REQUESTS [REPLIES]]
+#   cargo run -p firmware --profile firmware --target thumbv7em-none-eabihf [-- REQUESTS [REPLIES]]
 #
 # Cargo calls `qemu-run.sh ELF [ARGS...]`; every ARG is forwarded as a semihosting argument
 # (`arg=firmware,arg=ARG,...`, read by the image with SYS_GET_CMDLINE). With no ARGS the image

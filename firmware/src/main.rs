@@ -6,7 +6,7 @@
 //! (semihosting file link, recording actuator bank, SysTick clock). Everything that decides
 //! anything is in `sapo-core`, shared with the desktop sim and the tests.
 //!
-//! - `cargo run -p firmware --release --target thumbv7em-none-eabihf` (no arguments): a
+//! - `cargo run -p firmware --profile firmware --target thumbv7em-none-eabihf` (no arguments): a
 //!   self-check (DSP kernel against the portable one, then episodes on a built-in gap) that
 //!   prints instructions per episode and the peak stack; exits 0 when everything passed.
 //! - `... -- REQUESTS [REPLIES]`: serves every plan-request frame in the host file
@@ -110,6 +110,7 @@ mod app {
     use crate::counter::Counter;
     use crate::link::{SemiLink, Sink};
     use crate::{boot, model, semi, stack};
+    use board::fixed::Fixed;
     use board::uart::{cmsdk, CmsdkUart, Mmio};
     use core::fmt::Write;
     use cortex_m_rt::{entry, exception, ExceptionFrame};
@@ -128,6 +129,11 @@ mod app {
 
     /// Nominal core clock of the target (STM32F407).
     const CORE_HZ: f64 = 168.0e6;
+
+    /// Instructions as milliseconds at [`CORE_HZ`], for the console (one decimal).
+    fn ms(instructions: u64) -> Fixed {
+        Fixed::new(instructions as f64 / CORE_HZ * 1e3, 1)
+    }
 
     fn fail(out: &mut semi::File, what: &str) -> ! {
         let _ = writeln!(out, "FAIL: {what}");
@@ -279,11 +285,20 @@ mod app {
             Reply::Measure(r) => {
                 let _ = write!(
                     out,
-                    "measure id={} status={} detail={} sigma={:.6} max_residual={:.6} flagged=[",
-                    r.id, r.status, r.detail, r.sigma, r.max_residual
+                    "measure id={} status={} detail={} sigma={} max_residual={} flagged=[",
+                    r.id,
+                    r.status,
+                    r.detail,
+                    Fixed::new(r.sigma, 6),
+                    Fixed::new(r.max_residual, 6)
                 );
                 for (i, (j, f)) in r.flagged.iter().zip(&r.delivered).enumerate() {
-                    let _ = write!(out, "{}{j}@{f:.1}", if i > 0 { "," } else { "" });
+                    let _ = write!(
+                        out,
+                        "{}{j}@{}",
+                        if i > 0 { "," } else { "" },
+                        Fixed::new(*f, 1)
+                    );
                 }
                 let _ = writeln!(out, "]");
                 if let Some(p) = &r.replan {
@@ -305,27 +320,29 @@ mod app {
         }
         let _ = write!(out, "] forces=[");
         for (i, f) in reply.forces.iter().enumerate() {
-            let _ = write!(out, "{}{f:.2}", if i > 0 { "," } else { "" });
+            let _ = write!(out, "{}{}", if i > 0 { "," } else { "" }, Fixed::new(*f, 2));
         }
         let _ = writeln!(
             out,
-            "] mg_before={:.6} mg_after={:.6} lp_solves={} commands={commands} zero_all={zeroed}",
-            reply.mg_before, reply.mg_after, st.lp_solves
+            "] mg_before={} mg_after={} lp_solves={} commands={commands} zero_all={zeroed}",
+            Fixed::new(reply.mg_before, 6),
+            Fixed::new(reply.mg_after, 6),
+            st.lp_solves
         );
         let _ = writeln!(
             out,
-            "  episode {} instructions ({:.1} ms at 168 MHz; policy {:.1} ms, LP and state {:.1} ms), request {} instructions ({:.1} ms)",
+            "  episode {} instructions ({} ms at 168 MHz; policy {} ms, LP and state {} ms), request {} instructions ({} ms)",
             st.episode_ticks,
-            st.episode_ticks as f64 / CORE_HZ * 1e3,
-            st.policy_ticks as f64 / CORE_HZ * 1e3,
-            st.episode_ticks.saturating_sub(st.policy_ticks) as f64 / CORE_HZ * 1e3,
+            ms(st.episode_ticks),
+            ms(st.policy_ticks),
+            ms(st.episode_ticks.saturating_sub(st.policy_ticks)),
             st.request_ticks,
-            st.request_ticks as f64 / CORE_HZ * 1e3
+            ms(st.request_ticks)
         );
         // The commanded state of every actuator, as the bank saw it.
         let _ = write!(out, "  bank=[");
         for (j, f) in bank.forces[..bank.m].iter().enumerate() {
-            let _ = write!(out, "{}{f:.2}", if j > 0 { "," } else { "" });
+            let _ = write!(out, "{}{}", if j > 0 { "," } else { "" }, Fixed::new(*f, 2));
         }
         let _ = writeln!(out, "]");
     }
@@ -572,7 +589,19 @@ mod app {
                 return false;
             };
             let reply = ctrl.handle_request(&req, bank, counter);
-            let _ = writeln!(out, "self-check episode {id}: {stop:?}, check_top {top}");
+            let _ = match stop {
+                StopRule::Count(k) => {
+                    writeln!(
+                        out,
+                        "self-check episode {id}: {k} actuators, check_top {top}"
+                    )
+                }
+                StopRule::Spec { mg, max } => writeln!(
+                    out,
+                    "self-check episode {id}: spec mg <= {} with at most {max}, check_top {top}",
+                    Fixed::new(mg, 6)
+                ),
+            };
             report(out, &reply, ctrl.stats(), bank);
             if id == 1 {
                 mg10 = reply.mg_after;

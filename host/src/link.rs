@@ -33,10 +33,10 @@ impl Drop for Qemu {
     }
 }
 
-/// The thumb release build of the image in the workspace's `target/`.
+/// The image built with `--profile firmware` for the thumb target, in the workspace's `target/`.
 pub fn default_image() -> PathBuf {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    root.join("target/thumbv7em-none-eabihf/release/firmware")
+    root.join("target/thumbv7em-none-eabihf/firmware/firmware")
 }
 
 impl Qemu {
@@ -44,7 +44,7 @@ impl Qemu {
     fn boot(image: &Path, log: Option<&Path>) -> anyhow::Result<(Qemu, PathBuf)> {
         if !image.is_file() {
             return Err(crate::Error::Input(format!(
-                "no controller image at {} (build it with `cargo build -p firmware --release --target thumbv7em-none-eabihf`, or give --image)",
+                "no controller image at {} (build it with `cargo build -p firmware --profile firmware --target thumbv7em-none-eabihf`, or give --image)",
                 image.display()
             ))
             .into());

@@ -81,7 +81,8 @@ pub fn build_firmware_with(
             "build",
             "-p",
             "firmware",
-            "--release",
+            "--profile",
+            "firmware",
             "--target",
             "thumbv7em-none-eabihf",
             "--target-dir",
@@ -93,7 +94,7 @@ pub fn build_firmware_with(
     if !status.success() {
         return None;
     }
-    Some(target_dir.join("thumbv7em-none-eabihf/release/firmware"))
+    Some(target_dir.join("thumbv7em-none-eabihf/firmware/firmware"))
 }
 
 /// The request frames for the image's link, one per request; with `corrupt_after = Some(i)`

@@ -1,6 +1,6 @@
 //! The controller image in QEMU against the same controller on the desktop.
 //!
-//! Builds the firmware (`cargo build -p firmware --release --target thumbv7em-none-eabihf
+//! Builds the firmware (`cargo build -p firmware --profile firmware --target thumbv7em-none-eabihf
 //! --target-dir target/thumbv7em`, a separate target directory so the outer cargo's lock is
 //! not needed), sends four test pairs of the built-in model plus one corrupt frame through
 //! `firmware/qemu-run.sh` (mps2-an386, semihosting), and checks:

@@ -14,10 +14,10 @@
 //! - `--port DEV` (`--baud`, default 115200): a real serial port (`serialport` crate), e.g. an
 //!   STM32F407 on USART2 behind a USB-serial adapter;
 //! - `--socket PATH`: a unix socket that QEMU (`-serial unix:PATH,server=on`) serves;
-//! - `--qemu` (`--image ELF`, default the thumb release build in `target/`): boots the image in
-//!   `qemu-system-arm -machine mps2-an386` with UART0 on a unix socket in a temporary
-//!   directory (`-serial unix:...`; nothing listens on the network) and the image in its
-//!   `uart` mode; the image's console goes to `--qemu-log` or is discarded; QEMU is stopped
+//! - `--qemu` (`--image ELF`, default the image built with `--profile firmware` in
+//!   `target/`): boots the image in `qemu-system-arm -machine mps2-an386` with UART0 on a
+//!   unix socket in a temporary directory (`-serial unix:...`; nothing listens on the
+//!   network) and the image in its `uart` mode; the image's console goes to `--qemu-log` or is discarded; QEMU is stopped
 //!   when the command ends.
 //!
 //! `info` prints what the controller runs. `plan` first asks for `info` and refuses a
@@ -60,7 +60,7 @@ pub struct Args {
     /// Baud rate of `--port`.
     #[arg(long, default_value_t = 115_200, requires = "port")]
     baud: u32,
-    /// The image `--qemu` boots (default: target/thumbv7em-none-eabihf/release/firmware).
+    /// The image `--qemu` boots (default: target/thumbv7em-none-eabihf/firmware/firmware).
     #[arg(long, value_name = "ELF", requires = "qemu")]
     image: Option<PathBuf>,
     /// Write the QEMU image's console here (default: discarded).
