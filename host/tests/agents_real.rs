@@ -48,26 +48,31 @@ fn sapo_rl_m5_meets_the_issue_targets() -> R {
         return Ok(());
     };
     // Greedy 0.041457, best fixed layout 0.034165, exact 0.016579; issue 11's target <= 0.0240.
-    // The agent trained with prefix targets (optima of M = 4, 3 and spec 0.03) and selected
-    // with `--select-spec 0.03`: measured 0.021417 plain, 0.023286 with the top-3 check (more
-    // myopic than the agent's own ranking, as at M = 10).
+    // The agent trained with prefix targets (optima of M = 4, 3 and spec 0.03, of the real
+    // pairings and 3000 generated gaps), 6000 generated gaps in its 5-set optima, hidden 92,
+    // selected with `--select-spec 0.03`: measured 0.020686 plain, 0.023202 with the top-3
+    // check (more myopic than the agent's own ranking, as at M = 10).
     let (mg, _) = mean_mg(&inst, "sapo-rl-m5.safetensors", Stop::Count(5), 1)?;
     assert!(mg <= 0.0240, "SAPO-RL M = 5 mean MG {mg}");
     assert!(
-        mg <= 0.0215,
-        "SAPO-RL M = 5 mean MG {mg} (measured 0.021417)"
+        mg <= 0.0208,
+        "SAPO-RL M = 5 mean MG {mg} (measured 0.020686)"
     );
     let (mg3, _) = mean_mg(&inst, "sapo-rl-m5.safetensors", Stop::Count(5), 3)?;
-    assert!(mg3 <= 0.0234, "top-3 {mg3}");
-    // Spec mode: fewer actuators than greedy's 5.40 (exact 3.67; issue 11's target 4.4 is not
-    // reached): measured 4.600 (138 actuators over 30 pairs; the agent before 4.667), pinned.
+    assert!(mg3 <= 0.0233, "top-3 {mg3}");
+    // Spec mode: issue 11's target <= 4.4 (greedy 5.40, exact 3.67): measured 4.200 (126
+    // actuators over 30 pairs; the agents before 4.600 and 4.667), pinned.
     let (_, count) = mean_mg(
         &inst,
         "sapo-rl-m5.safetensors",
         Stop::Spec { mg: 0.03, max: 18 },
         1,
     )?;
-    assert!(count <= 4.6 + 1e-9, "spec 0.03: mean count {count}");
+    assert!(
+        count <= 4.4,
+        "spec 0.03: mean count {count} over the target 4.4"
+    );
+    assert!(count <= 4.2 + 1e-9, "spec 0.03: mean count {count}");
     Ok(())
 }
 

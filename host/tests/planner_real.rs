@@ -94,11 +94,12 @@ fn default_search_meets_the_targets_with_the_committed_agents() -> R {
             a.lp_solves
         );
     }
-    // M = 5: plain 0.021417 (the agent with prefix targets), search 0.017538, exact 0.016579;
+    // M = 5: plain 0.020686 (the agent with prefix targets and generated gaps), search
+    // 0.017271, exact 0.016579;
     // target <= 0.0185.
     let r5 = agent_report(&inst, "sapo-rl-m5.safetensors", s, Stop::Count(5))?;
     assert!(r5.mean.mg <= 0.0185, "M = 5 search mean MG {}", r5.mean.mg);
-    // Spec 0.03 with the M = 5 agent: greedy 5.40, exact 3.67, search 3.70 (plain 4.60);
+    // Spec 0.03 with the M = 5 agent: greedy 5.40, exact 3.67, search 3.70 (plain 4.20);
     // target <= 3.9, every spec met.
     let sp = agent_report(
         &inst,
@@ -127,8 +128,8 @@ fn plain_and_top_k_are_the_episode_of_before() -> R {
     for (agent, stop, k, want) in [
         ("sapo-rl-m10.safetensors", Stop::Count(10), 1, 0.0094939),
         ("sapo-rl-m10.safetensors", Stop::Count(10), 3, 0.0096205),
-        ("sapo-rl-m5.safetensors", Stop::Count(5), 1, 0.0214175),
-        ("sapo-rl-m5.safetensors", Stop::Count(5), 3, 0.0232857),
+        ("sapo-rl-m5.safetensors", Stop::Count(5), 1, 0.0206856),
+        ("sapo-rl-m5.safetensors", Stop::Count(5), 3, 0.0232017),
     ] {
         let cfg = PlannerConfig {
             check_top: k,

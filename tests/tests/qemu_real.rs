@@ -390,12 +390,12 @@ fn the_m5_agent_with_the_default_search_in_qemu() {
         "M = 5 agent, plain policy (W = 1, K = 1) in QEMU: M = 5 mean MG {plain_mg5:.6}, spec 0.03 mean count {plain_count:.2}"
     );
     // Issue 11's figures for the plain int8 policy on the 30 test pairs: M = 5 <= 0.0240 (the
-    // target; greedy 0.041457; measured 0.021412) and the spec-0.03 count pinned at its
-    // measured 4.57 (137 actuators; the target 4.4 is not reached; greedy 5.40, exact 3.67).
+    // target; greedy 0.041457; measured 0.020675) and the spec-0.03 count <= 4.4 (the target;
+    // measured 4.20, 126 actuators; greedy 5.40, exact 3.67), pinned at its measured value.
     assert!(plain_mg5 <= 0.0240, "plain int8 M = 5 mean MG {plain_mg5}");
     assert!(
-        plain_count <= 4.57,
-        "plain int8 spec 0.03 mean count {plain_count}"
+        plain_count <= 4.2 + 1e-9,
+        "plain int8 spec 0.03 mean count {plain_count} (target 4.4)"
     );
     assert!(
         plain_sp.iter().all(|r| r.mg_after <= 0.03 * (1.0 + 1e-6)),
