@@ -319,9 +319,7 @@ mod app {
             let _ = write!(out, "{}{e}", if i > 0 { "," } else { "" });
         }
         let _ = write!(out, "] forces=[");
-        for (i, f) in reply.forces.iter().enumerate() {
-            let _ = write!(out, "{}{}", if i > 0 { "," } else { "" }, Fixed::new(*f, 2));
-        }
+        write_forces(out, &reply.forces);
         let _ = writeln!(
             out,
             "] mg_before={} mg_after={} lp_solves={} commands={commands} zero_all={zeroed}",
@@ -341,10 +339,15 @@ mod app {
         );
         // The commanded state of every actuator, as the bank saw it.
         let _ = write!(out, "  bank=[");
-        for (j, f) in bank.forces[..bank.m].iter().enumerate() {
-            let _ = write!(out, "{}{}", if j > 0 { "," } else { "" }, Fixed::new(*f, 2));
-        }
+        write_forces(out, &bank.forces[..bank.m]);
         let _ = writeln!(out, "]");
+    }
+
+    /// Forces as a comma-separated list with two decimals (lbf), for the console.
+    fn write_forces(out: &mut semi::File, forces: &[f32]) {
+        for (i, f) in forces.iter().enumerate() {
+            let _ = write!(out, "{}{}", if i > 0 { "," } else { "" }, Fixed::new(*f, 2));
+        }
     }
 
     // Not inlined into `main`: its locals must not sit on the stack of every mode.

@@ -17,8 +17,8 @@
 //! - `--qemu` (`--image ELF`, default the image built with `--profile firmware` in
 //!   `target/`): boots the image in `qemu-system-arm -machine mps2-an386` with UART0 on a
 //!   unix socket in a temporary directory (`-serial unix:...`; nothing listens on the
-//!   network) and the image in its `uart` mode; the image's console goes to `--qemu-log` or is discarded; QEMU is stopped
-//!   when the command ends.
+//!   network) and the image in its `uart` mode; the image's console goes to `--qemu-log` or
+//!   is discarded; QEMU is stopped when the command ends.
 //!
 //! `info` prints what the controller runs. `plan` first asks for `info` and refuses a
 //! controller whose plant is not the one of the data given (n, m or the plant fingerprint
