@@ -4,7 +4,7 @@
 //! Why: `core`'s float formatting (Grisu with a Dragon4 fallback and its power-of-ten tables)
 //! was 19.6 KB of the QEMU image, for a console that only prints gaps, forces and
 //! milliseconds with a fixed number of decimals; in the LTO build (`--profile firmware`)
-//! doing without it saves 12.9 KB of flash. Scaling by `10^d`, rounding half away from
+//! doing without it saves 13.0 KB of flash. Scaling by `10^d`, rounding half away from
 //! zero and printing two integers needs only the integer formatting the image already has.
 //! NaN and the infinities print as `NaN`, `inf` and `-inf`, as `core` does; a value whose
 //! scaled magnitude exceeds `u64` prints as a mantissa and an exponent, `1.500000e25`.
