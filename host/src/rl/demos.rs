@@ -13,8 +13,7 @@ use rand::Rng;
 use sapo_core::lp::LpSolver;
 
 use super::env::PlacementEnv;
-use super::replay::{Snapshot, Transition};
-use super::trainer::make_transition;
+use super::replay::{make_transition, Snapshot, Transition};
 use super::RlError;
 
 /// `count` distinct indices of `0..len` (all of them when `count >= len`), in random order.

@@ -156,6 +156,35 @@ impl Replay {
     }
 }
 
+/// The transition that starts at `steps[0]` and sums the (discounted) rewards of `steps`
+/// (`(state, action, reward)` of each step), ending in `next`.
+pub fn make_transition(
+    pair: usize,
+    steps: &[(Snapshot, u8, f64)],
+    next: Snapshot,
+    done: bool,
+    gamma: f64,
+) -> Transition {
+    let (state, action, _) = steps[0];
+    let mut reward = 0.0;
+    let mut g = 1.0;
+    for s in steps {
+        reward += g * s.2;
+        g *= gamma;
+    }
+    Transition {
+        pair: pair as u32,
+        state,
+        action,
+        reward: reward as f32,
+        steps: steps.len() as u8,
+        next,
+        done,
+        demo: false,
+        expert: 0,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

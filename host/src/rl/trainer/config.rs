@@ -1,0 +1,80 @@
+//! The run's settings, checked before anything is computed: every refusal is a
+//! [`RlError::Config`] naming the option (an input error in `sapo train`).
+
+use crate::problem::Instance;
+use crate::rl::{RlError, TrainConfig};
+
+/// Refuses settings the run cannot honour.
+pub(super) fn check(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
+    let h = &cfg.hyper;
+    let bad = |s: String| Err(RlError::Config(s));
+    if cfg.episodes == 0 {
+        return bad("--episodes must be positive".into());
+    }
+    if cfg.actuators == 0 || cfg.actuators > inst.surrogate.m {
+        return bad(format!("--actuators must be in 1..={}", inst.surrogate.m));
+    }
+    if cfg.check_top as usize > inst.surrogate.m {
+        return bad(format!("--check-top must be at most {}", inst.surrogate.m));
+    }
+    if let Some(s) = cfg.mg_spec {
+        if !(s.is_finite() && s > 0.0) {
+            return bad(format!("--mg-spec must be a positive number, got {s}"));
+        }
+    }
+    if let Some(s) = h.select_spec {
+        if !(s.is_finite() && s > 0.0) {
+            return bad(format!("--select-spec must be a positive number, got {s}"));
+        }
+        if cfg.mg_spec.is_some() {
+            return bad(
+                "--select-spec is for count-mode runs; a spec-mode run already keeps the checkpoint with the fewest actuators".into(),
+            );
+        }
+    }
+    if !cfg.prefix_demos.is_empty() {
+        // Prefix targets join the optima of a count-mode run's demonstrations file.
+        if cfg.mg_spec.is_some() {
+            return bad(
+                "--prefix-demos-file is for count-mode runs; a spec-mode run takes its optima from --demos-file".into(),
+            );
+        }
+        if cfg.demos_file.is_none() {
+            return bad(
+                "--prefix-demos-file adds to the optima of --demos-file, which is missing".into(),
+            );
+        }
+    }
+    if let Some(f) = h.average_from {
+        if !(f.is_finite() && (0.0..1.0).contains(&f)) {
+            return bad(format!(
+                "--average-from is a fraction of the episodes in [0, 1), got {f}"
+            ));
+        }
+    }
+    if !(h.select_slack.is_finite() && h.select_slack >= 0.0) {
+        return bad(format!(
+            "--select-slack must be a non-negative number, got {}",
+            h.select_slack
+        ));
+    }
+    if h.batch == 0 || h.update_every == 0 || h.target_every == 0 || h.n_step == 0 {
+        return bad("batch, update interval, target interval and n-step must be positive".into());
+    }
+    if !h.lr.is_finite() || h.lr <= 0.0 || !(0.0..=1.0).contains(&h.gamma) {
+        return bad("learning rate must be positive and gamma in [0, 1]".into());
+    }
+    if !(0.0..=1.0).contains(&h.lr_end_factor) {
+        return bad("the final learning-rate factor must be in [0, 1]".into());
+    }
+    if h.n_step > sapo_core::M_MAX {
+        return bad(format!("n-step must be at most {}", sapo_core::M_MAX));
+    }
+    if !(0.0..=1.0).contains(&h.eps_start)
+        || !(0.0..=1.0).contains(&h.eps_end)
+        || !(0.0..=1.0).contains(&h.eps_fraction)
+    {
+        return bad("epsilon settings must be in [0, 1]".into());
+    }
+    Ok(())
+}
