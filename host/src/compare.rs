@@ -168,13 +168,13 @@ fn run_ppo(
         pairs: with_method(CompareMethod::Ppo, pairs),
         curve: curve
             .iter()
-            .map(|p| LogRow {
-                episode: p.episode as f64,
-                train_mg: finite(p.train_mg),
-                train_rmsg: finite(p.train_rmsg),
-                test_mg: finite(p.test_mg),
-                test_rmsg: finite(p.test_rmsg),
-                wall_s: Some(p.wall_s),
+            .map(|p| {
+                LogRow::new(
+                    p.episode as f64,
+                    (finite(p.train_mg), finite(p.train_rmsg)),
+                    (finite(p.test_mg), finite(p.test_rmsg)),
+                    Some(p.wall_s),
+                )
             })
             .collect(),
     })
@@ -380,13 +380,13 @@ fn run_sapo_rl(
         curve: clock
             .points
             .iter()
-            .map(|(p, t)| LogRow {
-                episode: p.episode as f64,
-                train_mg: finite(p.train_mg),
-                train_rmsg: finite(p.train_rmsg),
-                test_mg: finite(p.test_mg),
-                test_rmsg: finite(p.test_rmsg),
-                wall_s: Some(*t),
+            .map(|(p, t)| {
+                LogRow::new(
+                    p.episode as f64,
+                    (finite(p.train_mg), finite(p.train_rmsg)),
+                    (finite(p.test_mg), finite(p.test_rmsg)),
+                    Some(*t),
+                )
             })
             .collect(),
     })

@@ -32,6 +32,13 @@ pub struct EvalPoint {
     /// Mean RMSG on the test pairs.
     #[serde(deserialize_with = "nan_if_null")]
     pub test_rmsg: f64,
+    /// Mean RMSG on the validation pairings (NaN where not measured).
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub val_rmsg: f64,
+    /// Gradient updates so far, pre-training included (the DQN methods; `None` for PPO and
+    /// for sidecars written before it was recorded).
+    #[serde(default)]
+    pub updates: Option<u64>,
     /// Mean actuator count on the test pairs (M in count mode; NaN where not measured).
     #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub test_count: f64,
@@ -57,6 +64,8 @@ impl PartialEq for EvalPoint {
             && same(self.train_mg, o.train_mg)
             && same(self.train_rmsg, o.train_rmsg)
             && same(self.val_mg, o.val_mg)
+            && same(self.val_rmsg, o.val_rmsg)
+            && self.updates == o.updates
             && same(self.val_count, o.val_count)
             && same(self.test_mg, o.test_mg)
             && same(self.test_rmsg, o.test_rmsg)
@@ -81,7 +90,7 @@ fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> 
 /// The curves CSV's header: the six columns every method fills (what `sapo plot curves`
 /// reads), then the method-specific ones.
 pub const CSV_HEADER: &str =
-    "episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s,val_mg,test_count,steps,rollout_reward,val_count";
+    "episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s,val_mg,test_count,steps,rollout_reward,val_count,val_rmsg,updates";
 
 /// The curve as CSV text ([`CSV_HEADER`], one row a point; a figure not measured is an empty
 /// cell).
@@ -97,7 +106,7 @@ pub fn to_csv(points: &[EvalPoint]) -> String {
     s.push('\n');
     for p in points {
         s.push_str(&format!(
-            "{},{},{},{},{},{:.3},{},{},{},{},{}\n",
+            "{},{},{},{},{},{:.3},{},{},{},{},{},{},{}\n",
             p.episode,
             cell(p.train_mg),
             cell(p.train_rmsg),
@@ -109,6 +118,8 @@ pub fn to_csv(points: &[EvalPoint]) -> String {
             p.steps.map_or(String::new(), |v| v.to_string()),
             p.rollout_reward.map_or(String::new(), cell),
             cell(p.val_count),
+            cell(p.val_rmsg),
+            p.updates.map_or(String::new(), |v| v.to_string()),
         ));
     }
     s
@@ -135,12 +146,16 @@ mod tests {
             test_count: 10.0,
             wall_s: 12.5,
             val_count: 4.5,
+            val_rmsg: 0.009,
+            updates: Some(700),
             steps: None,
             rollout_reward: None,
         };
         let ppo = EvalPoint {
             val_mg: f64::NAN,
             val_count: f64::NAN,
+            val_rmsg: f64::NAN,
+            updates: None,
             test_count: f64::NAN,
             steps: Some(1536),
             rollout_reward: Some(0.4),
@@ -151,11 +166,11 @@ mod tests {
         assert_eq!(lines.next(), Some(CSV_HEADER));
         assert_eq!(
             lines.next(),
-            Some("50,0.02,0.01,0.021,0.011,12.500,0.018,10,,,4.5")
+            Some("50,0.02,0.01,0.021,0.011,12.500,0.018,10,,,4.5,0.009,700")
         );
         assert_eq!(
             lines.next(),
-            Some("50,0.02,0.01,0.021,0.011,12.500,,,1536,0.4,")
+            Some("50,0.02,0.01,0.021,0.011,12.500,,,1536,0.4,,,")
         );
         // JSON: NaN is null and reads back as NaN; a sidecar written before the PPO fields
         // existed (no `steps`, no `rollout_reward`) still reads.

@@ -369,3 +369,74 @@ pub fn exact_spec(
     sol.met = false;
     Ok(sol)
 }
+
+/// The best set of `count` actuators that contains `fixed` (a bit mask): the certified
+/// optimal *completion* of a partial placement, by the same branch and bound started with
+/// `fixed` included. Its members outside `fixed` are the optimal next picks from the state
+/// `fixed` (the trainer's labels for states off the optimal set's path). The incumbent is
+/// greedy's completion of `fixed` (eq. 7 from that state).
+pub fn exact_completion(
+    plant: &Plant<f64>,
+    psi: &[f64],
+    fixed: u32,
+    count: usize,
+) -> Result<ExactSolution, ExactError> {
+    let m = plant.m();
+    let all_mask: u32 = (1u32 << m) - 1;
+    let k = (fixed & all_mask).count_ones() as usize;
+    if count == 0 || count > m || fixed & !all_mask != 0 || k > count {
+        return Err(ExactError::BadCount(count, m));
+    }
+    if count == m {
+        return finish(plant, psi, all_mask, 1, 0, true);
+    }
+    // Greedy from `fixed`: add the candidate with the smallest LP optimum until `count`.
+    let mut mask = fixed;
+    let mut cur = LpSolver::new();
+    let mut solves = 0u64;
+    let mut trial = LpSolver::new();
+    let mut set = mask_to_set(mask, m);
+    if set.is_empty() {
+        cur.solve(plant, psi, &[])?;
+    } else {
+        cur.solve(plant, psi, &set)?;
+    }
+    solves += 1;
+    while (mask.count_ones() as usize) < count {
+        let mut best: Option<(u8, f64)> = None;
+        for e in 0..m as u8 {
+            if mask & (1 << e) != 0 {
+                continue;
+            }
+            trial.clone_from(&cur);
+            trial.add(plant, psi, e)?;
+            solves += 1;
+            if best.is_none_or(|(_, b)| trial.mg() < b) {
+                best = Some((e, trial.mg()));
+            }
+        }
+        let Some((e, _)) = best else { break };
+        cur.add(plant, psi, e)?;
+        mask |= 1 << e;
+    }
+    set = mask_to_set(mask, m);
+    let mut lp = LpSolver::new();
+    lp.solve(plant, psi, &set)?;
+    solves += 1;
+    let mut root = LpSolver::new();
+    let all: Vec<u8> = (0..m as u8).collect();
+    root.solve(plant, psi, &all)?;
+    let mut s = Search {
+        plant,
+        psi,
+        m,
+        count,
+        best_mg: lp.mg(),
+        best_set: mask,
+        nodes: 0,
+        lp_solves: solves + 1,
+    };
+    s.explore(fixed, all_mask, &root)?;
+    let (best, nodes, lps) = (s.best_set, s.nodes, s.lp_solves);
+    finish(plant, psi, best, nodes, lps, true)
+}

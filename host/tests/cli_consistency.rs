@@ -176,6 +176,7 @@ fn train_defaults_to_the_plain_policy_and_compare_json_has_provenance() {
         let mut a = vec![
             "train",
             "--quiet",
+            "--no-demos",
             "--episodes",
             "20",
             "-M",

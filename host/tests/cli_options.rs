@@ -158,6 +158,7 @@ fn quiet_silences_the_progress_of_train_and_compare() {
     let (code, out, err) = sapo(&[
         "train",
         "--quiet",
+        "--no-demos",
         "--episodes",
         "40",
         "--eval-every",

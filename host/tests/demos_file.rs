@@ -249,8 +249,9 @@ fn prefix_optima_join_the_demonstrations_of_a_count_mode_run() -> R {
         let (o, _) = run(&[bad]);
         assert_eq!(o.status.code(), Some(2));
         let err = String::from_utf8_lossy(&o.stderr);
+        let named = format!("--prefix-demos-file {}", bad.display());
         assert!(
-            err.contains("--prefix-demos-file #1") && err.contains("prefix targets of M = 3"),
+            err.contains(&named) && err.contains("prefix targets of M = 3"),
             "{err}"
         );
     }
@@ -264,7 +265,8 @@ fn prefix_optima_join_the_demonstrations_of_a_count_mode_run() -> R {
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
-        err.contains("--prefix-demos-file #2") && err.contains("made from other data"),
+        err.contains(&format!("--prefix-demos-file {}", other.display()))
+            && err.contains("made from other data"),
         "{err}"
     );
     let o = sapo(&[
@@ -304,6 +306,7 @@ fn a_run_without_any_update_says_it_learned_nothing() {
     let out = tmp("nothing.safetensors");
     let o = sapo(&[
         "train",
+        "--no-demos",
         "--actuators",
         "3",
         "--episodes",

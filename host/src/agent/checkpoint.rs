@@ -323,12 +323,26 @@ pub fn write(
     tensors: &HashMap<String, Tensor>,
     meta: &impl serde::Serialize,
 ) -> Result<(), CheckpointError> {
+    write_with_header(path, tensors, meta, meta)
+}
+
+/// [`write`] with another metadata in the header than in the sidecar (the trainer leaves the
+/// run's timings out of the header, so that the checkpoint's bytes depend on the run's inputs
+/// only).
+pub fn write_with_header(
+    path: &Path,
+    tensors: &HashMap<String, Tensor>,
+    meta: &impl serde::Serialize,
+    header_meta: &impl serde::Serialize,
+) -> Result<(), CheckpointError> {
     let io = |p: &Path, e: String| CheckpointError::Io {
         path: p.to_path_buf(),
         reason: e,
     };
     let json = serde_json::to_string_pretty(meta).map_err(|e| io(path, e.to_string()))?;
-    let header = HashMap::from([(METADATA_KEY.to_string(), json.clone())]);
+    let header_json =
+        serde_json::to_string_pretty(header_meta).map_err(|e| io(path, e.to_string()))?;
+    let header = HashMap::from([(METADATA_KEY.to_string(), header_json)]);
     let mut sorted: Vec<(&String, &Tensor)> = tensors.iter().collect();
     sorted.sort_by(|a, b| a.0.cmp(b.0));
     safetensors::serialize_to_file(sorted, Some(header), path)

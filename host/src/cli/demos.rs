@@ -13,15 +13,11 @@
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
-use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
-use rand::seq::SliceRandom;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 
-use crate::rl::demofile::{self, DemoEntry, DemoFile, GapSource, GenConfig, ParError};
-use crate::rl::env::StopRule;
+use crate::rl::demofile::{DemoEntry, DemoFile, GapSource};
+use crate::rl::recipe::{self, BuildError, DemoSpec};
 use crate::Error;
 
 /// Arguments of `sapo demos`.
@@ -36,10 +32,10 @@ pub struct Args {
     /// Spec mode: the smallest optimal set meeting this max gap (at most M actuators).
     #[arg(long)]
     pub mg_spec: Option<f64>,
-    /// Training pairings to solve (drawn by the seed; all of them when N is at least their
-    /// number). Validation pairings are chosen later, by `sapo train`, which skips them.
-    #[arg(long, default_value_t = usize::MAX)]
-    pub pairings: usize,
+    /// Training pairings to solve, drawn by the seed (default: all of them). Validation
+    /// pairings are chosen later, by `sapo train`, which skips them.
+    #[arg(long, value_name = "N")]
+    pub pairings: Option<usize>,
     /// Generated training gaps to solve in addition (see `--gen-mix`).
     #[arg(long, default_value_t = 0)]
     pub generated: usize,
@@ -50,7 +46,7 @@ pub struct Args {
     #[arg(long, default_value_t = 1.0)]
     pub gen_alpha: f64,
     /// Seed of the pairing draw and of the generator.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// The branch and bound's initial incumbent (same optima; only the work differs).
     #[arg(long, value_enum, default_value = "planner")]
@@ -58,7 +54,7 @@ pub struct Args {
     /// Worker threads (default: every available core).
     #[arg(long)]
     pub threads: Option<usize>,
-    /// The file to write.
+    /// The file to write (its folder is made first).
     #[arg(long, value_name = "FILE")]
     pub out: PathBuf,
     /// No progress (bar, or a line every 10 % without a terminal) on standard error.
@@ -83,67 +79,28 @@ fn quantiles(v: &mut [f64]) -> String {
 
 /// Runs `sapo demos`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let inst = args.data.load_for_training()?;
-    let m = inst.surrogate.m;
-    if args.actuators == 0 || args.actuators > m.min(sapo_core::M_MAX) {
-        return Err(Error::Input(format!(
-            "--actuators must be in 1..={}, got {}",
-            m.min(sapo_core::M_MAX),
-            args.actuators
-        ))
-        .into());
-    }
-    if let Some(s) = args.mg_spec {
-        if !(s.is_finite() && s > 0.0) {
-            return Err(Error::Input(format!("--mg-spec must be a positive gap, got {s}")).into());
-        }
-    }
     if args.threads == Some(0) {
         return Err(Error::Input("--threads must be at least 1".into()).into());
     }
-    let stop = StopRule {
-        max: args.actuators,
-        spec: args.mg_spec,
+    super::train::prepare_output(&args.out, "--out")?;
+    let inst = args.data.load_for_training()?;
+    let m = inst.surrogate.m;
+    let spec = DemoSpec {
+        actuators: args.actuators,
+        mg_spec: args.mg_spec,
+        pairings: args.pairings.unwrap_or(usize::MAX),
+        generated: args.generated,
+        gen_mix: args.gen_mix,
+        gen_alpha: args.gen_alpha,
+        seed: args.seed,
     };
-    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
-    let mut pairings = inst.training_pairings();
-    let initial_mg: Vec<f64> = pairings
-        .iter()
-        .map(|p| p.psi.iter().fold(0.0f64, |a, v| a.max(v.abs())))
-        .collect();
-    pairings.shuffle(&mut rng);
-    pairings.truncate(args.pairings);
-    let generated = demofile::generate_gaps(
-        &inst,
-        &initial_mg,
-        args.generated,
-        GenConfig {
-            mix: args.gen_mix,
-            alpha: args.gen_alpha,
-        },
-        &mut rng,
-    )?;
-    let mut gaps: Vec<(GapSource, &[f64])> = pairings
-        .iter()
-        .map(|p| (GapSource::Pairing(p.name.clone()), p.psi.as_slice()))
-        .collect();
-    gaps.extend(
-        generated
-            .iter()
-            .map(|g| (GapSource::Generated(Vec::new()), g.as_slice())),
-    );
-    if gaps.is_empty() {
-        return Err(
-            Error::Input("nothing to solve (--pairings 0 and --generated 0)".into()).into(),
-        );
-    }
     let threads = args.threads.unwrap_or_else(|| {
         std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1)
     });
     let pb = if std::io::stderr().is_terminal() && !args.quiet {
-        ProgressBar::new(gaps.len() as u64)
+        ProgressBar::new(0)
     } else {
         ProgressBar::hidden()
     };
@@ -151,54 +108,33 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ProgressStyle::with_template("{bar:30} {pos}/{len} optima {per_sec} eta {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let total = gaps.len();
     let hidden = pb.is_hidden();
-    let tick = |done: usize| {
+    let tick = |done: usize, total: usize| {
+        pb.set_length(total as u64);
         pb.set_position(done as u64);
         // Without a terminal, a line every 10 %.
         if hidden && !args.quiet && (done * 10 / total) != ((done - 1) * 10 / total) {
             eprintln!("{done}/{total} optima");
         }
     };
-    let plant = inst.surrogate.plant()?;
-    let t0 = Instant::now();
-    let solve =
-        |i: usize| crate::rl::demos::optimal_solution(&plant, gaps[i].1, stop, args.incumbent);
-    let sols = demofile::par_map(gaps.len(), threads, &solve, &tick).map_err(|e| match e {
-        ParError::Failed(e) => anyhow::Error::new(e),
-        ParError::Panicked => anyhow::anyhow!("an exact-solve worker panicked"),
-    })?;
-    let wall = t0.elapsed().as_secs_f64();
+    let (file, stats) =
+        recipe::build(&inst, &spec, args.incumbent, threads, &tick).map_err(|e| match e {
+            BuildError::Input(e) => anyhow::Error::new(e),
+            other => anyhow::Error::new(other),
+        })?;
     pb.finish_and_clear();
-    let mut entries = Vec::with_capacity(total);
-    let mut initial = Vec::with_capacity(total);
-    let lp_solves: u64 = sols.iter().map(|s| s.lp_solves).sum();
-    for ((src, psi), sol) in gaps.into_iter().zip(sols) {
-        let (set, mg) = (sol.set, sol.mg);
-        initial.push(psi.iter().fold(0.0f64, |a, v| a.max(v.abs())));
-        let gap = match src {
-            GapSource::Generated(_) => GapSource::Generated(psi.to_vec()),
-            p => p,
-        };
-        entries.push(DemoEntry { gap, set, mg });
-    }
-    let file = DemoFile {
-        actuators: args.actuators,
-        mg_spec: args.mg_spec,
-        fingerprint: demofile::fingerprint(&inst),
-        n: inst.surrogate.n,
-        entries,
-    };
     file.save(&args.out)?;
+    let total = file.entries.len();
     println!(
-        "{total} optima ({} pairings, {} generated) in {wall:.1} s on {} threads: {:.1} optima per minute, {:.0} LP solves per optimum",
-        pairings.len(),
-        generated.len(),
-        threads.min(total),
-        total as f64 * 60.0 / wall,
-        lp_solves as f64 / total as f64
+        "{total} optima ({} pairings, {} generated) in {:.1} s on {} threads: {:.1} optima per minute, {:.0} LP solves per optimum",
+        stats.pairings,
+        stats.generated,
+        stats.wall_s,
+        stats.threads,
+        total as f64 * 60.0 / stats.wall_s,
+        stats.lp_solves as f64 / total as f64
     );
-    print_validation(&file, &initial, m);
+    print_validation(&file, &stats.initial_mg, m);
     println!("wrote {}", args.out.display());
     Ok(())
 }

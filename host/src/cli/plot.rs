@@ -4,7 +4,7 @@
 
 use crate::builtin::BuiltinConfig;
 use crate::plot::counts::{self, CountSample, CountsFigure};
-use crate::plot::curves::{self, CurvesFigure, Reference, Run, XAxis};
+use crate::plot::curves::{self, CurveSplit, CurvesFigure, Reference, Run, XAxis};
 use crate::plot::section::{self, SectionFigure, SectionGeometry, SectionMethod};
 use crate::plot::{EvalFile, Written};
 use crate::{Error, Pair, Split};
@@ -56,6 +56,9 @@ pub enum SplitChoice {
     Test,
     /// One figure each: `PREFIX-train` and `PREFIX-test`.
     Both,
+    /// The validation pairings (held-out training pairings that select the checkpoint; the
+    /// `val_mg` and `val_rmsg` columns of `sapo train --curves`).
+    Validation,
 }
 
 /// The x axis of the learning curves.
@@ -65,6 +68,9 @@ pub enum XChoice {
     Episode,
     /// Wall-clock time (the `wall_s` column), for equal-time-budget comparisons.
     Wall,
+    /// Gradient updates (the `updates` column of `sapo train --curves`), pre-training
+    /// included.
+    Updates,
 }
 
 /// `sapo plot curves`.
@@ -91,6 +97,11 @@ pub struct CurvesArgs {
         value_name = "LABEL=MG[:RMSG]|LABEL=FILE.json"
     )]
     pub train_references: Vec<String>,
+    /// A baseline line of the validation figure (`--split validation`), as `--reference` but
+    /// of means over the validation pairings (`sapo train` records greedy's, uniform's and
+    /// the exact optimum's in the sidecar, `val_references`).
+    #[arg(long = "val-reference", value_name = "LABEL=MG[:RMSG]|LABEL=FILE.json")]
+    pub val_references: Vec<String>,
     /// X axis.
     #[arg(long, value_enum, default_value_t = XChoice::Episode)]
     pub x: XChoice,
@@ -276,15 +287,33 @@ pub fn curves_figures(a: &CurvesArgs) -> anyhow::Result<Vec<(CurvesFigure, PathB
             .map(|r| parse_reference(r))
             .collect::<anyhow::Result<Vec<_>>>()
     };
-    let (test_refs, train_refs) = (parse(&a.references)?, parse(&a.train_references)?);
-    let splits: Vec<(Split, PathBuf)> = match a.split {
-        SplitChoice::Train => vec![(Split::Train, a.out.clone())],
-        SplitChoice::Test => vec![(Split::Test, a.out.clone())],
+    let (test_refs, train_refs, val_refs) = (
+        parse(&a.references)?,
+        parse(&a.train_references)?,
+        parse(&a.val_references)?,
+    );
+    let splits: Vec<(CurveSplit, PathBuf)> = match a.split {
+        SplitChoice::Train => vec![(CurveSplit::Train, a.out.clone())],
+        SplitChoice::Test => vec![(CurveSplit::Test, a.out.clone())],
+        SplitChoice::Validation => vec![(CurveSplit::Validation, a.out.clone())],
         SplitChoice::Both => vec![
-            (Split::Train, suffixed(&a.out, "-train")),
-            (Split::Test, suffixed(&a.out, "-test")),
+            (CurveSplit::Train, suffixed(&a.out, "-train")),
+            (CurveSplit::Test, suffixed(&a.out, "-test")),
         ],
     };
+    if a.split != SplitChoice::Validation && !a.val_references.is_empty() {
+        return Err(bad_input(
+            "--val-reference applies to the validation figure (--split validation)".into(),
+        ));
+    }
+    if a.split == SplitChoice::Validation
+        && !(a.references.is_empty() && a.train_references.is_empty())
+    {
+        return Err(bad_input(
+            "the validation figure takes --val-reference (means over the validation pairings)"
+                .into(),
+        ));
+    }
     if a.split == SplitChoice::Train && !a.references.is_empty() {
         return Err(bad_input(
             "--reference draws test-pair means; the training figure takes --train-reference".into(),
@@ -298,13 +327,15 @@ pub fn curves_figures(a: &CurvesArgs) -> anyhow::Result<Vec<(CurvesFigure, PathB
     let mut out = Vec::new();
     for (split, prefix) in splits {
         let refs = match split {
-            Split::Train => train_refs.clone(),
-            Split::Test => test_refs.clone(),
+            CurveSplit::Train => train_refs.clone(),
+            CurveSplit::Validation => val_refs.clone(),
+            CurveSplit::Test => test_refs.clone(),
         };
         let mut fig = CurvesFigure::new(runs.clone(), refs, split);
         fig.x = match a.x {
             XChoice::Episode => XAxis::Episode,
             XChoice::Wall => XAxis::Wall,
+            XChoice::Updates => XAxis::Updates,
         };
         fig.log_y = a.log_y;
         fig.smooth = a.smooth;
@@ -313,8 +344,9 @@ pub fn curves_figures(a: &CurvesArgs) -> anyhow::Result<Vec<(CurvesFigure, PathB
             (Some(t), SplitChoice::Both) => Some(format!(
                 "{t} ({} pairs)",
                 match split {
-                    Split::Train => "training",
-                    Split::Test => "test",
+                    CurveSplit::Train => "training",
+                    CurveSplit::Validation => "validation",
+                    CurveSplit::Test => "test",
                 }
             )),
             (t, _) => t.clone(),
@@ -470,6 +502,7 @@ mod tests {
             split,
             references: vec!["greedy=0.011".into()],
             train_references: Vec::new(),
+            val_references: Vec::new(),
             x: XChoice::Wall,
             log_y: false,
             smooth: 1,

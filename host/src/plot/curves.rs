@@ -1,10 +1,12 @@
 //! Learning curves (the paper's figures 7, 8, 11 and 12): mean MG and mean RMSG over the
-//! training or the test pairs against the training episode (or wall-clock time, for the
-//! equal-budget comparison with PPO), one line per run, two panels side by side, with
-//! baselines (greedy, exact) as labelled horizontal dashed lines.
+//! training, the validation or the test pairs against the training episode, the gradient
+//! updates (pre-training included) or wall-clock time (for the equal-budget comparison with
+//! PPO), one line per run, two panels side by side, with baselines (greedy, uniform, exact)
+//! as labelled horizontal dashed lines.
 //!
 //! Input is one training log per run, a CSV file with the header
-//! `episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s` (extra columns are ignored; the
+//! `episode,train_mg,train_rmsg,test_mg,test_rmsg,wall_s` (extra columns are ignored except
+//! `val_mg`, `val_rmsg` for the validation split and `updates` for the updates axis; the
 //! `wall_s` column may be absent when the x axis is the episode). An empty or `nan` cell means
 //! "not measured at this episode" (a log that evaluates the test pairs every k episodes leaves
 //! the test cells of the other rows empty); such points are skipped, not drawn as zero.
@@ -41,14 +43,61 @@ pub struct LogRow {
     pub test_rmsg: Option<f64>,
     /// Wall-clock seconds since the start of training.
     pub wall_s: Option<f64>,
+    /// Mean MG over the validation pairings (the DQN trainers' selection set).
+    pub val_mg: Option<f64>,
+    /// Mean RMSG over the validation pairings.
+    pub val_rmsg: Option<f64>,
+    /// Gradient updates so far (pre-training included).
+    pub updates: Option<f64>,
 }
 
 impl LogRow {
+    /// A row of the six required columns (the optional ones not measured).
+    pub fn new(
+        episode: f64,
+        train: (Option<f64>, Option<f64>),
+        test: (Option<f64>, Option<f64>),
+        wall_s: Option<f64>,
+    ) -> LogRow {
+        LogRow {
+            episode,
+            train_mg: train.0,
+            train_rmsg: train.1,
+            test_mg: test.0,
+            test_rmsg: test.1,
+            wall_s,
+            val_mg: None,
+            val_rmsg: None,
+            updates: None,
+        }
+    }
+
     /// `(mg, rmsg)` of one split.
-    pub fn metrics(&self, split: Split) -> (Option<f64>, Option<f64>) {
+    pub fn metrics(&self, split: CurveSplit) -> (Option<f64>, Option<f64>) {
         match split {
-            Split::Train => (self.train_mg, self.train_rmsg),
-            Split::Test => (self.test_mg, self.test_rmsg),
+            CurveSplit::Train => (self.train_mg, self.train_rmsg),
+            CurveSplit::Validation => (self.val_mg, self.val_rmsg),
+            CurveSplit::Test => (self.test_mg, self.test_rmsg),
+        }
+    }
+}
+
+/// Which pairs a curves figure shows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CurveSplit {
+    /// The data set's training pairs.
+    Train,
+    /// The held-out training pairings that select the checkpoint.
+    Validation,
+    /// The test pairs.
+    Test,
+}
+
+impl From<Split> for CurveSplit {
+    fn from(s: Split) -> Self {
+        match s {
+            Split::Train => CurveSplit::Train,
+            Split::Test => CurveSplit::Test,
         }
     }
 }
@@ -62,14 +111,18 @@ pub struct Run {
     pub rows: Vec<LogRow>,
 }
 
-/// The columns of a training log, in the order of [`LogRow`]'s fields.
-const COLUMNS: [&str; 6] = [
+/// The columns of a training log, in the order of [`LogRow`]'s fields (the first five are
+/// required).
+const COLUMNS: [&str; 9] = [
     "episode",
     "train_mg",
     "train_rmsg",
     "test_mg",
     "test_rmsg",
     "wall_s",
+    "val_mg",
+    "val_rmsg",
+    "updates",
 ];
 
 impl Run {
@@ -94,7 +147,7 @@ impl Run {
             .headers()
             .map_err(|e| format!("cannot read the header: {e}"))?
             .clone();
-        let mut idx = [None; 6];
+        let mut idx = [None; 9];
         for (slot, name) in idx.iter_mut().zip(COLUMNS) {
             *slot = header.iter().position(|h| h == name);
         }
@@ -103,14 +156,14 @@ impl Run {
             return Err(format!(
                 "no `{}` column (expected header {})",
                 missing.0,
-                COLUMNS.join(",")
+                COLUMNS[..6].join(",")
             ));
         }
         let mut rows = Vec::new();
         for (k, rec) in rdr.records().enumerate() {
             let line = k + 2;
             let rec = rec.map_err(|e| format!("line {line}: {e}"))?;
-            let mut vals = [None; 6];
+            let mut vals = [None; 9];
             for ((v, i), name) in vals.iter_mut().zip(idx).zip(COLUMNS) {
                 if let Some(i) = i {
                     *v = parse_cell(rec.get(i).unwrap_or("")).map_err(|cell| {
@@ -119,7 +172,7 @@ impl Run {
                 }
             }
             let episode = vals[0].ok_or_else(|| format!("line {line}: empty `episode`"))?;
-            for (v, name) in vals[1..5].iter().zip(&COLUMNS[1..5]) {
+            for (v, name) in vals[1..].iter().zip(&COLUMNS[1..]) {
                 if v.is_some_and(|v| v < 0.0) {
                     return Err(format!("line {line}: negative `{name}`"));
                 }
@@ -131,6 +184,9 @@ impl Run {
                 test_mg: vals[3],
                 test_rmsg: vals[4],
                 wall_s: vals[5],
+                val_mg: vals[6],
+                val_rmsg: vals[7],
+                updates: vals[8],
             });
         }
         if rows.is_empty() {
@@ -188,6 +244,8 @@ pub enum XAxis {
     /// Wall-clock time since the start of training (the `wall_s` column), for comparing runs
     /// of very different per-episode cost at an equal time budget.
     Wall,
+    /// Gradient updates (the `updates` column), so that pre-training shows too.
+    Updates,
 }
 
 /// Figure 7/8/11/12: learning curves of several runs on one split.
@@ -198,7 +256,7 @@ pub struct CurvesFigure {
     /// Baselines drawn as dashed horizontal lines.
     pub references: Vec<Reference>,
     /// Which pairs' means to draw.
-    pub split: Split,
+    pub split: CurveSplit,
     /// What the x axis shows.
     pub x: XAxis,
     /// Logarithmic gap axis (for runs that start orders of magnitude apart, like PPO).
@@ -217,11 +275,15 @@ pub struct CurvesFigure {
 
 impl CurvesFigure {
     /// The figure with default options: episode axis, linear, unsmoothed, 1200 x 500 px.
-    pub fn new(runs: Vec<Run>, references: Vec<Reference>, split: Split) -> CurvesFigure {
+    pub fn new(
+        runs: Vec<Run>,
+        references: Vec<Reference>,
+        split: impl Into<CurveSplit>,
+    ) -> CurvesFigure {
         CurvesFigure {
             runs,
             references,
-            split,
+            split: split.into(),
             x: XAxis::Episode,
             log_y: false,
             smooth: 1,
@@ -242,6 +304,7 @@ impl CurvesFigure {
             let x = match self.x {
                 XAxis::Episode => Some(r.episode),
                 XAxis::Wall => r.wall_s.map(|s| s / scale),
+                XAxis::Updates => r.updates,
             };
             let Some(x) = x else { continue };
             let (m, s) = r.metrics(self.split);
@@ -262,7 +325,7 @@ impl CurvesFigure {
     /// The x axis label unit and the divisor from the logged value to it.
     fn x_unit(&self) -> (&'static str, f64) {
         match self.x {
-            XAxis::Episode => ("", 1.0),
+            XAxis::Episode | XAxis::Updates => ("", 1.0),
             XAxis::Wall => {
                 let max = self
                     .runs
@@ -309,6 +372,7 @@ impl CurvesFigure {
             if mg.is_empty() && rmsg.is_empty() {
                 let why = match self.x {
                     XAxis::Wall => " with a wall_s value",
+                    XAxis::Updates => " with an updates value",
                     XAxis::Episode => "",
                 };
                 return Err(PlotError::Input(format!(
@@ -322,10 +386,11 @@ impl CurvesFigure {
     }
 }
 
-fn split_name(s: Split) -> &'static str {
+fn split_name(s: CurveSplit) -> &'static str {
     match s {
-        Split::Train => "training",
-        Split::Test => "test",
+        CurveSplit::Train => "training",
+        CurveSplit::Validation => "validation",
+        CurveSplit::Test => "test",
     }
 }
 
@@ -475,6 +540,7 @@ impl Figure for CurvesFigure {
         let x_desc = match self.x {
             XAxis::Episode => "episode".to_string(),
             XAxis::Wall => format!("training {} time ({unit})", self.clock),
+            XAxis::Updates => "gradient updates (pre-training, then episodes)".to_string(),
         };
         let mut mg_panel = Panel {
             caption: "Maximum gap (MG)",

@@ -89,6 +89,54 @@ pub struct CheckpointMeta {
     pub env_steps: usize,
     /// The periodic evaluations.
     pub history: Vec<EvalPoint>,
+    /// The demonstrations files of the run (`sapo train`'s recipe: built here or reused from
+    /// the cache, or given by `--demos-file` / `--prefix-demos-file`).
+    #[serde(default)]
+    pub demo_files: Vec<super::recipe::DemoFileRecord>,
+    /// Seconds `sapo train` spent building the demonstrations files it did not find.
+    #[serde(default)]
+    pub demo_build_s: f64,
+    /// Gradient updates at the kept checkpoint's evaluation (pre-training included).
+    #[serde(default)]
+    pub best_updates: usize,
+    /// Greedy's, the uniform layout's and the exact optimum's means on the validation
+    /// pairings: the references of the validation curve (`sapo plot curves --split
+    /// validation`).
+    #[serde(default)]
+    pub val_references: Vec<ValReference>,
+    /// DAgger rounds (`Hyper::dagger_rounds`): what each found.
+    #[serde(default)]
+    pub dagger: Vec<DaggerRound>,
+    /// The plant fingerprint of the data (16 hex digits, [`crate::binding`]): the agent is
+    /// bound to it. `None` when the trainer's caller does not record it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant: Option<String>,
+}
+
+/// A baseline's means on the validation pairings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ValReference {
+    /// `greedy`, `uniform` or `exact`.
+    pub label: String,
+    /// Mean MG.
+    pub mg: f64,
+    /// Mean RMSG.
+    pub rmsg: f64,
+    /// Pairings measured.
+    pub pairings: usize,
+}
+
+/// One DAgger round as the sidecar records it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DaggerRound {
+    /// Episodes walked (the training gaps with a known optimum).
+    pub episodes: usize,
+    /// Of those, the episodes that ended on the optimal set.
+    pub on_optimum: usize,
+    /// States off the optimal set's path, labelled by their certified completion.
+    pub off_path: usize,
+    /// Updates after the round.
+    pub updates: usize,
 }
 
 /// The weight average of a run (`--average-from`) as the sidecar records it.
@@ -108,11 +156,33 @@ pub struct WeightAverage {
 
 pub use crate::agent::checkpoint::sidecar_path;
 
-/// Writes the weights (safetensors, with the sidecar in its header) and the sidecar.
+/// Writes the weights (safetensors, with the sidecar in its header) and the sidecar. The
+/// header's copy leaves the run's timings out ([`CheckpointMeta::without_timings`]): the same
+/// command on the same build and thread count writes the same checkpoint bytes.
 pub fn save(path: &Path, weights: &Weights, meta: &CheckpointMeta) -> Result<(), RlError> {
     let map: HashMap<String, Tensor> = weights.named()?.into_iter().collect();
-    crate::agent::checkpoint::write(path, &map, meta)
+    crate::agent::checkpoint::write_with_header(path, &map, meta, &meta.without_timings())
         .map_err(|e| RlError::checkpoint(e.to_string()))
+}
+
+impl CheckpointMeta {
+    /// The same record with every wall-clock figure at 0 (the run's seconds, the
+    /// demonstrations' and each evaluation's) and the demonstrations files marked as not
+    /// built here: what depends on the machine's load and on what the cache held, not on the
+    /// run's inputs.
+    pub fn without_timings(&self) -> CheckpointMeta {
+        let mut m = self.clone();
+        m.wall_s = 0.0;
+        m.demo_wall_s = 0.0;
+        m.demo_build_s = 0.0;
+        for p in &mut m.history {
+            p.wall_s = 0.0;
+        }
+        for f in &mut m.demo_files {
+            f.built = false;
+        }
+        m
+    }
 }
 
 /// Reads a SAPO-RL or SAPO-ReEs checkpoint through the shared reader

@@ -15,6 +15,18 @@
 //! any of its members is an optimal next pick): it only acts on demonstration transitions, so
 //! without `--demos` this is exactly the paper's D3QN.
 //!
+//! The large-margin loss only asks that the *best* expert beat every other action: once one
+//! member of `E` is on top, the others get no gradient, so the ranking beyond the first choice
+//! is left to chance. Two ranking losses ([`RankLoss`]) ask for the whole order instead:
+//!
+//! ```text
+//! pairwise: J_E = mean_{e in E} relu(max_{a unchosen, not in E} Q(s, a) + margin - Q(s, e))
+//! listwise: J_E = - mean_{e in E} log softmax_{a unchosen}(Q(s, a) / tau)_e
+//! ```
+//!
+//! (every expert above every non-expert by the margin; or the softmax of the Q-values put on
+//! the experts, ListNet with a uniform target over `E`).
+//!
 //! The minibatch's states are rebuilt from the replay snapshots and scored in one forward pass
 //! over `batch x m` rows (see [`super::net`] for the split first layer).
 
@@ -25,7 +37,7 @@ use rand::Rng;
 use super::env::PlacementEnv;
 use super::net::{masked_argmax, Arch, BatchTensors, StateBatch, Weights};
 use super::replay::{Replay, Transition};
-use super::{Hyper, RlError};
+use super::{Hyper, RankLoss, RlError};
 
 /// Additive penalty that removes chosen actuators from the margin maximum.
 const MASKED: f32 = -1.0e4;
@@ -145,6 +157,39 @@ impl D3qn {
         Ok(hits as f64 / total as f64)
     }
 
+    /// The per-state demonstration loss `J_E` of [`Hyper::rank_loss`] (shape `(b,)`) from the
+    /// Q-values `q`, the unchosen mask and the expert mask (both `(b, m)`, 0/1).
+    fn demo_loss(&self, q: &Tensor, mask: &Tensor, expert: &Tensor) -> Result<Tensor, RlError> {
+        let non_expert = (expert.ones_like()? - expert)?;
+        // MASKED on chosen actuators: they never enter a maximum or a softmax.
+        let penalty = ((mask.ones_like()? - mask)? * MASKED as f64)?;
+        Ok(match self.hyper.rank_loss {
+            RankLoss::Margin => {
+                // margin for every non-expert action; the expert value is the best Q among the
+                // expert actions (the demonstrated one, or with `set_margin` every unchosen
+                // member of the optimal set).
+                let bonus = (&non_expert * self.hyper.margin)?;
+                let best = ((q + bonus)? + &penalty)?.max(1)?; // (b,)
+                let q_expert = (q + (non_expert * MASKED as f64)?)?.max(1)?; // (b,)
+                (best - q_expert)?
+            }
+            RankLoss::Pairwise => {
+                // The best unchosen non-expert, then every expert's shortfall below it plus
+                // the margin (no non-expert left: the maximum is about 2 MASKED, no loss).
+                let rival = ((q + &penalty)? + (expert * MASKED as f64)?)?.max_keepdim(1)?;
+                let short = ((rival.broadcast_as(q.shape())? + self.hyper.margin)? - q)?.relu()?;
+                let count = expert.sum(1)?.clamp(1.0, f64::INFINITY)?;
+                ((short * expert)?.sum(1)? / count)?
+            }
+            RankLoss::Listwise => {
+                let logits = ((q / self.hyper.rank_temperature)? + &penalty)?;
+                let lsm = candle_nn::ops::log_softmax(&logits, 1)?;
+                let count = expert.sum(1)?.clamp(1.0, f64::INFINITY)?;
+                ((lsm * expert)?.sum(1)?.neg()? / count)?
+            }
+        })
+    }
+
     /// One gradient step on a minibatch; `demos_only` samples demonstrations only (DQfD
     /// pre-training). Returns the loss, or `None` when there is nothing to sample.
     pub fn update<R: Rng>(
@@ -157,6 +202,8 @@ impl D3qn {
         let b = self.hyper.batch;
         if demos_only {
             replay.sample_demos(rng, b, &mut self.idx);
+        } else if let Some(ratio) = self.hyper.demo_ratio {
+            replay.sample_mixed(rng, b, ratio, &mut self.idx);
         } else {
             replay.sample(rng, b, &mut self.idx);
         }
@@ -210,17 +257,10 @@ impl D3qn {
         let n_demo: f32 = demo.iter().sum();
         if n_demo > 0.0 && self.hyper.margin_weight > 0.0 {
             let mask = Tensor::from_slice(&self.s.mask, (b, m), &dev)?;
-            // margin for every non-expert action, MASKED for chosen ones; the expert value is
-            // the best Q among the expert actions (the demonstrated one, or with
-            // `set_margin` every unchosen member of the optimal set).
             let expert_t = Tensor::from_vec(expert, (b, m), &dev)?;
-            let non_expert = (expert_t.ones_like()? - &expert_t)?;
-            let bonus = (&non_expert * self.hyper.margin)?;
-            let penalty = ((mask.ones_like()? - &mask)? * MASKED as f64)?;
-            let best = ((&q + bonus)? + penalty)?.max(1)?; // (b,)
-            let q_expert = (&q + (non_expert * MASKED as f64)?)?.max(1)?; // (b,)
+            let je = self.demo_loss(&q, &mask, &expert_t)?; // (b,)
             let demo_t = Tensor::from_vec(demo, b, &dev)?;
-            let je = ((best - q_expert)? * demo_t)?.sum_all()?;
+            let je = (je * demo_t)?.sum_all()?;
             let je = (je * (self.hyper.margin_weight / n_demo as f64))?;
             loss = (loss + je)?;
         }

@@ -84,6 +84,25 @@ pub enum DemoFileError {
         /// Asked for.
         run: String,
     },
+    /// A file was refused (the inner error says why).
+    #[error("{path}: {source}")]
+    InFile {
+        /// The file.
+        path: String,
+        /// Why.
+        #[source]
+        source: Box<DemoFileError>,
+    },
+    /// An entry's MG is not the max gap of its set on this data (the LP gives another).
+    #[error("demonstrations file entry {entry}: MG {file} recorded, the set's LP gives {lp}")]
+    WrongMg {
+        /// The entry.
+        entry: String,
+        /// Recorded.
+        file: f64,
+        /// Computed.
+        lp: f64,
+    },
     /// A pairing the data set does not have.
     #[error(
         "demonstrations file names pairing {0}, which is not a training pairing of this data set"
@@ -171,6 +190,18 @@ pub fn fingerprint(inst: &Instance) -> u64 {
         h.f64s(&shape.coords);
     }
     h.0
+}
+
+/// The largest gap value an entry may hold (inches): the data sets' limit on displacements.
+pub const MAX_GAP: f64 = 1e4;
+
+/// How an error names entry `k`: its index and its pairing, or its number among the generated
+/// gaps.
+fn entry_name(k: usize, gap: &GapSource) -> String {
+    match gap {
+        GapSource::Pairing(name) => format!("entry {k} (pairing {name})"),
+        GapSource::Generated(_) => format!("entry {k} (a generated gap)"),
+    }
 }
 
 fn settings_name(m: usize, spec: Option<f64>) -> String {
@@ -306,23 +337,104 @@ impl DemoFile {
                 bytes.len() - r.at
             )));
         }
-        // Content checks once the bytes are known to be intact.
-        for (k, e) in entries.iter().enumerate() {
-            let sorted = e.set.windows(2).all(|w| w[0] < w[1]);
-            if !sorted || e.set.len() > m || !e.mg.is_finite() || e.mg < 0.0 {
-                return Err(DemoFileError::Malformed(format!(
-                    "entry {k}: set {:?} with MG {} is not a sorted set of at most {m} actuators with a finite MG",
-                    e.set, e.mg
-                )));
-            }
-        }
-        Ok(DemoFile {
+        let file = DemoFile {
             actuators: m,
             mg_spec: if spec.is_nan() { None } else { Some(spec) },
             fingerprint,
             n,
             entries,
-        })
+        };
+        // Content checks once the bytes are known to be intact.
+        file.check_content()?;
+        Ok(file)
+    }
+
+    /// Refuses content no solver writes, naming the entry: a spec that is not a positive gap,
+    /// a set that is not sorted, has a member twice, has another size than M in count mode (at
+    /// most M in spec mode, fewer only when its MG meets the spec), an MG that is not a positive
+    /// gap within the data limits ([`MAX_GAP`]), a generated gap with a non-finite value, one
+    /// beyond the limits or all zero, and an entry that repeats an earlier one's gap.
+    pub fn check_content(&self) -> Result<(), DemoFileError> {
+        let m = self.actuators;
+        if m == 0 {
+            return Err(DemoFileError::Malformed("M = 0".into()));
+        }
+        if let Some(s) = self.mg_spec {
+            if !(s.is_finite() && s > 0.0 && s <= MAX_GAP) {
+                return Err(DemoFileError::Malformed(format!(
+                    "spec {s:e} is not a positive gap of at most {MAX_GAP:e}"
+                )));
+            }
+        }
+        let mut seen_pairings = std::collections::HashMap::new();
+        let mut seen_gaps = std::collections::HashMap::new();
+        for (k, e) in self.entries.iter().enumerate() {
+            let at = || entry_name(k, &e.gap);
+            let sorted = e.set.windows(2).all(|w| w[0] < w[1]);
+            if !sorted {
+                return Err(DemoFileError::Malformed(format!(
+                    "{}: set {:?} is not a sorted set of distinct actuators",
+                    at(),
+                    e.set
+                )));
+            }
+            let size_ok = match self.mg_spec {
+                None => e.set.len() == m,
+                Some(spec) => e.set.len() == m || (e.set.len() < m && e.mg <= spec),
+            };
+            if !size_ok {
+                return Err(DemoFileError::Malformed(format!(
+                    "{}: set {:?} has {} members, the file is for {}",
+                    at(),
+                    e.set,
+                    e.set.len(),
+                    settings_name(m, self.mg_spec)
+                )));
+            }
+            if !(e.mg.is_finite() && e.mg > 0.0 && e.mg <= MAX_GAP) {
+                return Err(DemoFileError::Malformed(format!(
+                    "{}: MG {:e} is not a positive gap of at most {MAX_GAP:e}",
+                    at(),
+                    e.mg
+                )));
+            }
+            match &e.gap {
+                GapSource::Pairing(name) => {
+                    if let Some(first) = seen_pairings.insert(name.as_str(), k) {
+                        return Err(DemoFileError::Malformed(format!(
+                            "{}: the same pairing as entry {first}",
+                            at()
+                        )));
+                    }
+                }
+                GapSource::Generated(psi) => {
+                    if let Some((i, v)) = psi
+                        .iter()
+                        .enumerate()
+                        .find(|(_, v)| !(v.is_finite() && v.abs() <= MAX_GAP))
+                    {
+                        return Err(DemoFileError::Malformed(format!(
+                            "{}: value {i} of the gap is {v:e}, not a finite gap of at most {MAX_GAP:e}",
+                            at()
+                        )));
+                    }
+                    if psi.iter().all(|v| *v == 0.0) {
+                        return Err(DemoFileError::Malformed(format!(
+                            "{}: the gap is zero everywhere",
+                            at()
+                        )));
+                    }
+                    let key: Vec<u64> = psi.iter().map(|v| v.to_bits()).collect();
+                    if let Some(first) = seen_gaps.insert(key, k) {
+                        return Err(DemoFileError::Malformed(format!(
+                            "{}: the same gap as entry {first}",
+                            at()
+                        )));
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Writes the file.
@@ -330,10 +442,13 @@ impl DemoFile {
         std::fs::write(path, self.to_bytes()?).map_err(|e| DemoFileError::io(path, e))
     }
 
-    /// Reads a file.
+    /// Reads a file; an error names it.
     pub fn load(path: &Path) -> Result<DemoFile, DemoFileError> {
         let bytes = std::fs::read(path).map_err(|e| DemoFileError::io(path, e))?;
-        DemoFile::from_bytes(&bytes)
+        DemoFile::from_bytes(&bytes).map_err(|e| DemoFileError::InFile {
+            path: path.display().to_string(),
+            source: Box::new(e),
+        })
     }
 
     /// Refuses a file made from other data or for other settings, or with an entry the data
@@ -397,17 +512,52 @@ impl DemoFile {
             .into_iter()
             .map(|p| p.name)
             .collect();
-        for e in &self.entries {
-            if let GapSource::Pairing(name) = &e.gap {
-                if !names.contains(name) {
-                    return Err(DemoFileError::UnknownPairing(name.clone()));
+        let psi_of: std::collections::HashMap<String, Vec<f64>> = inst
+            .training_pairings()
+            .into_iter()
+            .map(|p| (p.name, p.psi))
+            .collect();
+        let plant = inst
+            .surrogate
+            .plant()
+            .map_err(|e| DemoFileError::Malformed(format!("plant: {e}")))?;
+        let mut lp = Box::new(sapo_core::lp::LpSolver::<f64>::new());
+        for (k, e) in self.entries.iter().enumerate() {
+            let psi = match &e.gap {
+                GapSource::Pairing(name) => {
+                    if !names.contains(name) {
+                        return Err(DemoFileError::UnknownPairing(name.clone()));
+                    }
+                    match psi_of.get(name) {
+                        Some(p) => p.as_slice(),
+                        None => return Err(DemoFileError::UnknownPairing(name.clone())),
+                    }
                 }
-            }
+                GapSource::Generated(psi) => psi.as_slice(),
+            };
             if e.set.iter().any(|&a| a as usize >= inst.surrogate.m) {
                 return Err(DemoFileError::Malformed(format!(
-                    "set {:?} names an actuator outside 0..{}",
-                    e.set, inst.surrogate.m
+                    "{}: set {:?} names an actuator outside 0..{}",
+                    entry_name(k, &e.gap),
+                    e.set,
+                    inst.surrogate.m
                 )));
+            }
+            // The recorded MG is the set's LP optimum on this data (the same f64 solver).
+            let lp_mg = if e.set.is_empty() {
+                psi.iter().fold(0.0f64, |a, v| a.max(v.abs()))
+            } else {
+                lp.solve(&plant, psi, &e.set).map_err(|err| {
+                    DemoFileError::Malformed(format!("{}: LP: {err}", entry_name(k, &e.gap)))
+                })?;
+                lp.mg()
+            };
+            if (lp_mg - e.mg).abs() > 1e-9 * e.mg.abs().max(lp_mg.abs()) + 1e-12 {
+                return Err(DemoFileError::WrongMg {
+                    entry: entry_name(k, &e.gap),
+                    file: e.mg,
+                    lp: lp_mg,
+                });
             }
         }
         Ok(())
@@ -510,6 +660,53 @@ impl Default for GenConfig {
     }
 }
 
+/// Dirichlet weights of one side of a generated gap.
+///
+/// For `alpha >= 1` they are Gamma(alpha) draws over their sum (the generator's weights since
+/// it was written). Below 1 a Gamma(alpha) draw underflows to zero for small `alpha` (every
+/// draw of `alpha = 1e-300` is 0), which dropped a whole side of the gap or, with both sides
+/// zero, retried for ever; there the draws are made in log space, `ln G = ln G' + ln(U) /
+/// alpha` with `G' ~ Gamma(alpha + 1)` and `U` uniform (Marsaglia and Tsang's boost), and
+/// normalised by their largest, so the weights always sum to 1 (the limit `alpha -> 0` puts all
+/// the weight on one shape per side: a rescaled real pairing).
+struct Dirichlet {
+    alpha: f64,
+    gamma: Gamma<f64>,
+}
+
+impl Dirichlet {
+    fn new(alpha: f64) -> Result<Self, crate::Error> {
+        let shape = if alpha >= 1.0 { alpha } else { alpha + 1.0 };
+        let gamma =
+            Gamma::new(shape, 1.0).map_err(|e| crate::Error::Input(format!("--gen-alpha: {e}")))?;
+        Ok(Dirichlet { alpha, gamma })
+    }
+
+    fn sample<R: Rng>(&self, k: usize, rng: &mut R) -> Vec<f64> {
+        if self.alpha >= 1.0 {
+            let w: Vec<f64> = (0..k).map(|_| self.gamma.sample(rng)).collect();
+            let total: f64 = w.iter().sum();
+            return w.into_iter().map(|x| x / total).collect();
+        }
+        let logs: Vec<f64> = (0..k)
+            .map(|_| {
+                let g: f64 = self.gamma.sample(rng);
+                // `gen` is in [0, 1): 1 - u is in (0, 1], so its log is finite.
+                let u: f64 = 1.0 - rng.gen::<f64>();
+                g.ln() + u.ln() / self.alpha
+            })
+            .collect();
+        let top = logs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if !top.is_finite() {
+            // Every draw underflowed even in log space (not seen): equal weights.
+            return vec![1.0 / k as f64; k];
+        }
+        let w: Vec<f64> = logs.iter().map(|l| (l - top).exp()).collect();
+        let total: f64 = w.iter().sum();
+        w.into_iter().map(|x| x / total).collect()
+    }
+}
+
 /// `count` generated gaps in the span of the training shapes' variation, never a test shape.
 ///
 /// Each gap is the difference of two random convex combinations (Dirichlet weights) of `mix`
@@ -544,23 +741,21 @@ pub fn generate_gaps<R: Rng>(
             "no training pairing to take the initial-MG distribution from".into(),
         ));
     }
-    let gamma =
-        Gamma::new(cfg.alpha, 1.0).map_err(|e| crate::Error::Input(format!("--gen-alpha: {e}")))?;
+    let dirichlet = Dirichlet::new(cfg.alpha)?;
     let n = inst.surrogate.n;
     let mut idx: Vec<usize> = (0..shapes.len()).collect();
     let mut out = Vec::with_capacity(count);
+    // A draw is retried only when its two sides are the same shape (a zero gap); the data
+    // checks refuse identical training shapes, so this bound is never reached on real data.
+    let mut zero_gaps = 0usize;
     while out.len() < count {
         idx.shuffle(rng);
         let mut g = vec![0.0; n];
         for (side, sign) in [(0usize, 1.0f64), (1, -1.0)] {
             let members = &idx[side * cfg.mix..(side + 1) * cfg.mix];
-            let w: Vec<f64> = members.iter().map(|_| gamma.sample(rng)).collect();
-            let total: f64 = w.iter().sum();
-            if total <= 0.0 || !total.is_finite() {
-                continue;
-            }
+            let w = dirichlet.sample(members.len(), rng);
             for (&s, &wi) in members.iter().zip(&w) {
-                let c = sign * wi / total;
+                let c = sign * wi;
                 for (gi, &x) in g.iter_mut().zip(&shapes[s].coords) {
                     *gi += c * x;
                 }
@@ -568,6 +763,12 @@ pub fn generate_gaps<R: Rng>(
         }
         let mg = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));
         if mg <= 0.0 || !mg.is_finite() {
+            zero_gaps += 1;
+            if zero_gaps > 1000 + 10 * count {
+                return Err(crate::Error::Input(format!(
+                    "the generator gave {zero_gaps} zero gaps: the training shapes do not differ"
+                )));
+            }
             continue;
         }
         let target = pairings_mg[rng.gen_range(0..pairings_mg.len())];
@@ -579,8 +780,13 @@ pub fn generate_gaps<R: Rng>(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
+
+    /// Read from the file the generator of commit cfc0f69 wrote (before the log-space draws).
+    const PINNED_ALPHA1: &str = "1.015260987395e-1 2.431508799985e1";
 
     fn sample() -> DemoFile {
         DemoFile {
@@ -616,6 +822,172 @@ mod tests {
             );
         }
         Ok(())
+    }
+
+    /// The error of `f` written with a valid CRC and read back.
+    fn refusal(f: &DemoFile) -> String {
+        let b = f.to_bytes().expect("serialises");
+        match DemoFile::from_bytes(&b) {
+            Ok(_) => panic!("accepted: {f:?}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn content_no_solver_writes_is_refused_naming_the_entry() {
+        // On main each of these was accepted behind a valid CRC (a NaN was caught later by the
+        // trainer, naming no file).
+        let base = DemoFile {
+            actuators: 3,
+            mg_spec: None,
+            fingerprint: 1,
+            n: 2,
+            entries: vec![
+                DemoEntry {
+                    gap: GapSource::Pairing("A->B".into()),
+                    set: vec![0, 4, 7],
+                    mg: 0.5,
+                },
+                DemoEntry {
+                    gap: GapSource::Generated(vec![0.25, -1.0]),
+                    set: vec![1, 2, 3],
+                    mg: 0.125,
+                },
+            ],
+        };
+        assert!(DemoFile::from_bytes(&base.to_bytes().unwrap()).is_ok());
+        let with = |k: usize, e: DemoEntry| {
+            let mut f = base.clone();
+            f.entries[k] = e;
+            f
+        };
+        let gen = |psi: Vec<f64>| DemoEntry {
+            gap: GapSource::Generated(psi),
+            set: vec![1, 2, 3],
+            mg: 0.125,
+        };
+        for (psi, what) in [
+            (vec![f64::NAN, 1.0], "value 0 of the gap is NaN"),
+            (vec![1e300, 1.0], "value 0 of the gap is 1e300"),
+            (vec![0.5, 1e5], "value 1 of the gap is 1e5"),
+            (vec![0.0, 0.0], "zero everywhere"),
+        ] {
+            let e = refusal(&with(1, gen(psi)));
+            assert!(
+                e.contains("entry 1 (a generated gap)") && e.contains(what),
+                "{e}"
+            );
+        }
+        let set = |set: Vec<u8>, mg: f64| DemoEntry {
+            gap: GapSource::Pairing("A->B".into()),
+            set,
+            mg,
+        };
+        for (entry, what) in [
+            (set(vec![], 0.5), "has 0 members, the file is for M = 3"),
+            (set(vec![0, 4], 0.5), "has 2 members"),
+            (set(vec![4, 0, 7], 0.5), "not a sorted set"),
+            (set(vec![0, 4, 4], 0.5), "not a sorted set"),
+            (set(vec![0, 4, 7], 0.0), "MG 0e0 is not a positive gap"),
+            (set(vec![0, 4, 7], 1e300), "MG 1e300 is not a positive gap"),
+            (set(vec![0, 4, 7], f64::NAN), "MG NaN"),
+        ] {
+            let e = refusal(&with(0, entry));
+            assert!(
+                e.contains("entry 0 (pairing A->B)") && e.contains(what),
+                "{e}"
+            );
+        }
+        // Duplicates: the same pairing, the same generated gap.
+        let mut dup = base.clone();
+        dup.entries.push(base.entries[0].clone());
+        let e = refusal(&dup);
+        assert!(
+            e.contains("entry 2 (pairing A->B): the same pairing as entry 0"),
+            "{e}"
+        );
+        let mut dup = base.clone();
+        dup.entries.push(base.entries[1].clone());
+        let e = refusal(&dup);
+        assert!(
+            e.contains("entry 2 (a generated gap): the same gap as entry 1"),
+            "{e}"
+        );
+        // Spec mode: fewer than M only when the spec is met.
+        let spec = DemoFile {
+            mg_spec: Some(0.2),
+            entries: vec![set(vec![0, 4], 0.1)],
+            ..base.clone()
+        };
+        assert!(DemoFile::from_bytes(&spec.to_bytes().unwrap()).is_ok());
+        let e = refusal(&DemoFile {
+            entries: vec![set(vec![0, 4], 0.3)],
+            ..spec
+        });
+        assert!(
+            e.contains("has 2 members, the file is for M <= 3 with spec 0.2"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn tiny_dirichlet_concentrations_mix_both_sides_and_terminate() {
+        let inst = crate::builtin::instance(&crate::builtin::BuiltinConfig::default()).unwrap();
+        let initial: Vec<f64> = inst
+            .training_pairings()
+            .iter()
+            .map(|p| p.psi.iter().fold(0.0f64, |a, v| a.max(v.abs())))
+            .collect();
+        let shapes: Vec<Vec<f64>> = inst
+            .shapes_of(Split::Train)
+            .iter()
+            .map(|s| s.coords.clone())
+            .collect();
+        let cos = |a: &[f64], b: &[f64]| {
+            let d: f64 = a.iter().zip(b).map(|(x, y)| x * y).sum();
+            let na: f64 = a.iter().map(|x| x * x).sum::<f64>().sqrt();
+            let nb: f64 = b.iter().map(|x| x * x).sum::<f64>().sqrt();
+            d / (na * nb)
+        };
+        // On main 1e-300 looped for ever (every Gamma draw underflowed to 0) and 0.001 dropped
+        // a side in 6 of 40 gaps, which were then a rescaled whole shape.
+        for alpha in [1e-300, 1e-3, 0.3] {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+            let cfg = GenConfig { mix: 3, alpha };
+            let gaps = generate_gaps(&inst, &initial, 40, cfg, &mut rng).unwrap();
+            assert_eq!(gaps.len(), 40);
+            for g in &gaps {
+                assert!(g.iter().all(|v| v.is_finite()));
+                let worst = shapes.iter().map(|s| cos(g, s).abs()).fold(0.0, f64::max);
+                assert!(
+                    worst < 0.999,
+                    "alpha {alpha}: a gap is a whole shape ({worst})"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_generator_at_alpha_one_is_the_one_the_committed_files_were_made_with() {
+        // The weights of alpha >= 1 are drawn and normalised as before the log-space draws
+        // were added: the first two generated gaps of `sapo demos --pairings 80 --generated
+        // 40 --seed 2` on the built-in model (the pairings are shuffled first), pinned.
+        let inst = crate::builtin::instance(&crate::builtin::BuiltinConfig::default()).unwrap();
+        let mut pairings = inst.training_pairings();
+        let initial: Vec<f64> = pairings
+            .iter()
+            .map(|p| p.psi.iter().fold(0.0f64, |a, v| a.max(v.abs())))
+            .collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        pairings.shuffle(&mut rng);
+        let g = generate_gaps(&inst, &initial, 2, GenConfig::default(), &mut rng).unwrap();
+        let sum: f64 = g[1].iter().sum();
+        assert_eq!(
+            format!("{:.12e} {sum:.12e}", g[0][0]),
+            PINNED_ALPHA1,
+            "{:?}",
+            &g[0][..4]
+        );
     }
 
     #[test]

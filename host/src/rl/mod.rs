@@ -18,6 +18,8 @@
 //! - [`rank`]: ranking quality (top-1/3/6 recall of the optimal set's next member).
 //! - [`agent`]: a trained network as a core [`sapo_core::policy::Policy`] for evaluation.
 //! - [`checkpoint`]: safetensors + JSON sidecar.
+//! - [`recipe`]: `sapo train`'s default: the demonstrations files it builds or reuses, and the
+//!   widest network within the controller's budgets.
 //!
 //! **Determinism.** Every random draw comes from one ChaCha generator seeded by the run's seed
 //! (weights included: candle's CPU initialisers are unseeded). candle's matmul splits work
@@ -33,6 +35,7 @@ pub mod demos;
 pub mod env;
 pub mod net;
 pub mod rank;
+pub mod recipe;
 pub mod rees;
 pub mod replay;
 pub mod trainer;
@@ -113,6 +116,25 @@ pub struct Hyper {
     /// DQfD margin towards every unchosen member of the optimal set (true) or towards the
     /// demonstrated action only (false, Hester et al.).
     pub set_margin: bool,
+    /// The loss on demonstrations ([`d3qn`]): DQfD's large margin (the best expert above the
+    /// rest), pairwise (every expert above every non-expert) or listwise (softmax
+    /// cross-entropy towards the experts).
+    pub rank_loss: RankLoss,
+    /// Temperature of the listwise loss's softmax over the Q-values.
+    pub rank_temperature: f64,
+    /// Share of demonstrations in each minibatch during the episodes (`None`: drawn uniformly
+    /// from demonstrations and agent transitions together, so their share falls as the
+    /// agent's transitions accumulate).
+    pub demo_ratio: Option<f64>,
+    /// Evaluations during pre-training (the random network first, then evenly spaced; 0 =
+    /// only the pre-trained network): the learning curve's first part.
+    pub pretrain_evals: usize,
+    /// DAgger rounds after pre-training: the network's own episodes on the training gaps
+    /// with a known optimum, every state off the optimal path labelled by its certified
+    /// optimal completion and added to the demonstrations, then `dagger_epochs` passes.
+    pub dagger_rounds: usize,
+    /// Passes over the demonstrations after each DAgger round.
+    pub dagger_epochs: f64,
     /// Training pairings held out for checkpoint selection.
     pub val_pairings: usize,
     /// Checkpoint selection of a count-mode run for an agent that also serves spec mode: with
@@ -155,12 +177,31 @@ impl Default for Hyper {
             pretrain_epochs: 10.0,
             demo_orders: 1,
             set_margin: true,
+            rank_loss: RankLoss::Margin,
+            rank_temperature: 0.05,
+            demo_ratio: None,
+            pretrain_evals: 0,
+            dagger_rounds: 0,
+            dagger_epochs: 1.0,
             val_pairings: 60,
             select_spec: None,
             select_slack: 0.02,
             average_from: None,
         }
     }
+}
+
+/// The loss on demonstration transitions ([`d3qn`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum RankLoss {
+    /// DQfD's large margin: the best expert action above every other by the margin.
+    #[default]
+    Margin,
+    /// Every expert action above every non-expert one by the margin (hinge on the best rival).
+    Pairwise,
+    /// Softmax cross-entropy of the Q-values towards the expert actions (uniform target).
+    Listwise,
 }
 
 /// One training run.

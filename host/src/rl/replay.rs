@@ -146,6 +146,23 @@ impl Replay {
         out.extend((0..b).map(|_| rng.gen_range(0..len)));
     }
 
+    /// `b` indices with a fixed share of demonstrations: `round(ratio b)` drawn uniformly from
+    /// the demonstrations and the rest from the agent's transitions (all from whichever is
+    /// held when the other is empty), so that the demonstrations' weight in the loss does not
+    /// fade as the agent's own transitions accumulate.
+    pub fn sample_mixed<R: Rng>(&self, rng: &mut R, b: usize, ratio: f64, out: &mut Vec<usize>) {
+        out.clear();
+        let (d, a) = (self.demos.len(), self.ring.len());
+        let k = match (d, a) {
+            (0, 0) => return,
+            (0, _) => 0,
+            (_, 0) => b,
+            _ => ((ratio.clamp(0.0, 1.0) * b as f64).round() as usize).min(b),
+        };
+        out.extend((0..k).map(|_| rng.gen_range(0..d)));
+        out.extend((k..b).map(|_| d + rng.gen_range(0..a)));
+    }
+
     /// `b` indices drawn uniformly with replacement from the demonstrations only.
     pub fn sample_demos<R: Rng>(&self, rng: &mut R, b: usize, out: &mut Vec<usize>) {
         out.clear();

@@ -58,6 +58,43 @@ pub(super) fn check(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
             h.select_slack
         ));
     }
+    if !(h.margin.is_finite() && h.margin >= 0.0) {
+        return bad(format!(
+            "--margin must be a non-negative number, got {}",
+            h.margin
+        ));
+    }
+    if !(h.margin_weight.is_finite() && h.margin_weight >= 0.0) {
+        return bad(format!(
+            "--margin-weight must be a non-negative number, got {}",
+            h.margin_weight
+        ));
+    }
+    if !(h.rank_temperature.is_finite() && h.rank_temperature > 0.0) {
+        return bad(format!(
+            "--rank-temperature must be a positive number, got {}",
+            h.rank_temperature
+        ));
+    }
+    if let Some(r) = h.demo_ratio {
+        if !(0.0..=1.0).contains(&r) {
+            return bad(format!("--demo-ratio is a share in [0, 1], got {r}"));
+        }
+    }
+    if h.dagger_rounds > 0 && (cfg.mg_spec.is_some() || cfg.demos_file.is_none()) {
+        return bad(
+            "--dagger-rounds labels the agent's own states by optimal completions of M-sets: a count-mode run with a demonstrations file".into(),
+        );
+    }
+    if !(h.dagger_epochs.is_finite() && h.dagger_epochs >= 0.0) {
+        return bad(format!(
+            "--dagger-epochs must be a non-negative number, got {}",
+            h.dagger_epochs
+        ));
+    }
+    if h.replay == 0 {
+        return bad("--replay must be positive".into());
+    }
     if h.batch == 0 || h.update_every == 0 || h.target_every == 0 || h.n_step == 0 {
         return bad("batch, update interval, target interval and n-step must be positive".into());
     }

@@ -102,7 +102,7 @@ pub(super) fn run(
         progress.episode(ep + 1, recent.iter().sum::<f64>() / recent.len() as f64);
         let last = ep + 1 == cfg.episodes;
         if last || (cfg.eval_every > 0 && (ep + 1) % cfg.eval_every == 0) {
-            selector.evaluate(ep + 1, learner.weights(), progress)?;
+            selector.evaluate(ep + 1, learner.updates(), true, learner.weights(), progress)?;
         }
     }
     Ok(env_steps)

@@ -29,9 +29,11 @@
 //! fixes the whole run.
 
 mod config;
+mod dagger;
 mod data;
 mod episodes;
 mod pretrain;
+mod refs;
 mod select;
 
 use std::time::Instant;
@@ -159,6 +161,12 @@ fn greedy_mean(inst: &Instance, pairs: &[Pair], stop: StopRule) -> Result<f64, R
     Ok(total / pairs.len().max(1) as f64)
 }
 
+/// Refuses settings `train` cannot honour (what it checks first), so that a caller can refuse
+/// them before any costly preparation.
+pub fn check_settings(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
+    config::check(inst, cfg)
+}
+
 /// Trains one agent on `inst` (training shapes only) and returns the best checkpoint by
 /// validation MG.
 pub fn train(
@@ -201,22 +209,18 @@ pub fn train(
         h.n_step
     };
     let mut replay = Replay::new(h.replay);
-    let demos = pretrain::run(
-        cfg,
-        surrogate,
-        &mut optima,
-        &mut env,
-        &mut learner,
-        &mut replay,
-        n_step,
-        &mut rng,
-        progress,
-    )?;
     let val_greedy_mg = greedy_mean(inst, &val_pairs, stop)?;
+    let val_references =
+        refs::validation_references(surrogate, &val_pairs, stop, cfg.demos_file.as_deref())?;
     progress.message(&format!(
-        "{} training pairings, {} validation pairings (greedy MG on them {val_greedy_mg:.5})",
+        "{} training pairings, {} validation pairings (on them: {})",
         train_pairs.len(),
-        val_pairs.len()
+        val_pairs.len(),
+        val_references
+            .iter()
+            .map(|r| format!("{} MG {:.5}", r.label, r.mg))
+            .collect::<Vec<_>>()
+            .join(", ")
     ));
     let val_refs: Vec<&Pair> = val_pairs.iter().collect();
     let mut selector = select::Selector::new(select::EvalSets {
@@ -233,9 +237,21 @@ pub fn train(
             .map(|f| ((f * cfg.episodes as f64).ceil() as usize).min(cfg.episodes)),
         t0,
     });
+    let demos = pretrain::run(
+        cfg,
+        surrogate,
+        &mut optima,
+        &mut env,
+        &mut learner,
+        &mut replay,
+        n_step,
+        &mut rng,
+        &mut selector,
+        progress,
+    )?;
     if demos.used {
         // The pre-trained network, before any episode of its own.
-        selector.evaluate(0, learner.weights(), progress)?;
+        selector.evaluate(0, learner.updates(), true, learner.weights(), progress)?;
     }
     let env_steps = episodes::run(
         cfg,
@@ -280,6 +296,9 @@ pub fn train(
         val_pairings: val_pairs.len(),
         best_val_mg: kept.val_mg,
         best_episode: kept.episode,
+        best_updates: kept.updates,
+        val_references,
+        dagger: demos.dagger,
         val_greedy_mg,
         wall_s: t0.elapsed().as_secs_f64(),
         demo_wall_s: demos.wall_s,
@@ -290,6 +309,9 @@ pub fn train(
         updates: learner.updates(),
         env_steps,
         history: kept.history,
+        demo_files: Vec::new(),
+        demo_build_s: 0.0,
+        plant: None,
     };
     Ok(TrainOutcome {
         weights: kept.weights,

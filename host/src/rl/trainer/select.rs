@@ -26,8 +26,14 @@ use super::Progress;
 /// Where a candidate of the checkpoint selection comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Origin {
-    /// The weights at the evaluation after this episode.
-    Episode(usize),
+    /// The weights at the evaluation after this many episodes and gradient updates (episode 0:
+    /// during or at the end of pre-training).
+    At {
+        /// Episodes done.
+        episode: usize,
+        /// Gradient updates done, pre-training included.
+        updates: usize,
+    },
     /// The mean of the evaluated weights (`Hyper::average_from`).
     Average,
 }
@@ -35,7 +41,7 @@ enum Origin {
 impl std::fmt::Display for Origin {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Origin::Episode(e) => write!(f, "episode {e}"),
+            Origin::At { episode, updates } => write!(f, "episode {episode} ({updates} updates)"),
             Origin::Average => write!(f, "the weight average"),
         }
     }
@@ -110,6 +116,8 @@ pub(super) struct Kept {
     pub val_mg: f64,
     /// The episode of its evaluation (the last episode for the weight average).
     pub episode: usize,
+    /// The gradient updates at its evaluation (the last for the weight average).
+    pub updates: usize,
     /// The weight average's record, if the run averaged.
     pub average: Option<WeightAverage>,
     /// Every evaluation.
@@ -130,6 +138,8 @@ pub(super) struct Selector<'a> {
     eval_clock: f64,
     /// The running mean of the evaluated weights: (mean, count, first episode).
     average: Option<(Weights, usize, usize)>,
+    /// Updates at the last evaluation.
+    last_updates: usize,
 }
 
 impl<'a> Selector<'a> {
@@ -142,6 +152,7 @@ impl<'a> Selector<'a> {
             history: Vec::new(),
             eval_clock: 0.0,
             average: None,
+            last_updates: 0,
         }
     }
 
@@ -163,14 +174,19 @@ impl<'a> Selector<'a> {
             .is_none_or(|(bc, bm, _, _)| count < *bc || (count == *bc && mg < *bm))
     }
 
-    /// Evaluates the weights after `episode` episodes, records the point and keeps them if
-    /// they are a candidate.
+    /// Evaluates the weights after `episode` episodes and `updates` gradient updates, records
+    /// the point and keeps them if they are a candidate; `settled` is false during
+    /// pre-training (such weights do not join the weight average).
     pub fn evaluate(
         &mut self,
         episode: usize,
+        updates: usize,
+        settled: bool,
         w: &Weights,
         progress: &mut dyn Progress,
     ) -> Result<(), RlError> {
+        self.last_updates = updates;
+        let origin = Origin::At { episode, updates };
         let te0 = Instant::now();
         let agent = Agent::new(w.clone(), self.sets.check_top);
         let stop = self.sets.stop;
@@ -183,19 +199,15 @@ impl<'a> Selector<'a> {
         };
         self.eval_clock += te0.elapsed().as_secs_f64();
         if self.sets.select_spec.is_some() {
-            offer(
-                &mut self.front,
-                val_count,
-                v.mg,
-                Origin::Episode(episode),
-                w,
-            )?;
+            offer(&mut self.front, val_count, v.mg, origin, w)?;
         }
         let point = EvalPoint {
             episode: episode as u64,
             train_mg: tr.mg,
             train_rmsg: tr.rmsg,
             val_mg: v.mg,
+            val_rmsg: v.rmsg,
+            updates: Some(updates as u64),
             test_mg: te.mg,
             test_rmsg: te.rmsg,
             test_count: te.count,
@@ -208,12 +220,12 @@ impl<'a> Selector<'a> {
         let count = if self.sets.spec_mode { v.count } else { 0.0 };
         let improved = self.improves(count, v.mg);
         if improved {
-            self.best = Some((count, v.mg, Origin::Episode(episode), w.frozen_copy()?));
+            self.best = Some((count, v.mg, origin, w.frozen_copy()?));
         }
         progress.eval(&point, improved);
         self.history.push(point);
         // The running mean of the evaluated weights from `average_start` on.
-        if self.sets.average_start.is_some_and(|s| episode >= s) {
+        if settled && self.sets.average_start.is_some_and(|s| episode >= s) {
             self.average = Some(match self.average.take() {
                 None => (w.frozen_copy()?, 1, episode),
                 Some((mean, k, from)) => (mean.blend(w, 1.0 / (k + 1) as f64)?, k + 1, from),
@@ -286,8 +298,12 @@ impl<'a> Selector<'a> {
             val_mg: best_val_mg,
             // The average holds the last evaluation, so its episode is the end of the run.
             episode: match kept {
-                Origin::Episode(e) => e,
+                Origin::At { episode, .. } => episode,
                 Origin::Average => episodes,
+            },
+            updates: match kept {
+                Origin::At { updates, .. } => updates,
+                Origin::Average => self.last_updates,
             },
             average: average_report,
             history: self.history,
