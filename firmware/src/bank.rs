@@ -1,6 +1,6 @@
-//! The actuator outputs of the QEMU image: a bank that records the commanded forces (the
-//! firmware prints them over semihosting after each request, outside the timed region). A
-//! board binds [`ActuatorBank`] to its DACs or drive interfaces instead.
+//! The actuator outputs of both images: a bank that records the commanded forces (the QEMU
+//! image prints them over semihosting after each request, outside the timed region). A
+//! station binds [`ActuatorBank`] to its DACs or drive interfaces instead.
 
 use sapo_core::controller::{ActuatorBank, ActuatorFault};
 use sapo_core::M_MAX;
@@ -30,7 +30,6 @@ impl RecordingBank {
     }
 
     /// Returns and resets the command counters.
-    #[cfg_attr(feature = "stm32f407", allow(dead_code))]
     pub fn take_commands(&mut self) -> (u32, u32) {
         let r = (self.commands, self.zeroed);
         self.commands = 0;

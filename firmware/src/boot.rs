@@ -1,5 +1,5 @@
-//! Boot, common to both boards: parse the model in flash, check that the weights are bound to
-//! this surrogate, build the controller; and the refusal loop a board runs when that fails.
+//! Boot, common to both images: parse the model in flash, check that the weights are bound to
+//! this surrogate, build the controller; and the refusal loop an image runs when that fails.
 
 use crate::model;
 use core::fmt;
@@ -47,7 +47,9 @@ pub fn version() -> (u16, u16, u16) {
     )
 }
 
-/// The controller for the model in flash, working in `mem`.
+/// The controller for the model in flash, working in `mem`. Never inlined: the parse's
+/// temporaries must not stay in the caller's frame (the image's `main`, under every mode).
+#[inline(never)]
 pub fn controller(mem: &'static mut ControllerMemory) -> Result<Controller<'static>, BootError> {
     let sv = parse_surrogate(model::surrogate()).map_err(BootError::Surrogate)?;
     let plant = sv.plant().map_err(BootError::Plant)?;
@@ -69,8 +71,9 @@ pub fn controller(mem: &'static mut ControllerMemory) -> Result<Controller<'stat
 
 /// The image without a controller: every actuator stays at zero force, and every request
 /// frame is answered with [`Status::NoModel`] (its id when it decodes, else
-/// [`Status::BadFrame`]). Never returns.
-pub fn refuse_forever<L: Link, B: ActuatorBank>(link: &mut L, bank: &mut B) -> ! {
+/// [`Status::BadFrame`]). Never returns (a watchdog is fed through `link`, see
+/// [`crate::watchdog::Fed`]).
+pub fn refuse_forever<L: Link + ?Sized, B: ActuatorBank>(link: &mut L, bank: &mut B) -> ! {
     bank.zero_all();
     let mut rx = FrameAccumulator::<REQUEST_FRAME_LEN>::new();
     let mut enc = [0u8; REPLY_MAX_SIZE];

@@ -1,4 +1,4 @@
-//! Instruction (cycle) counting with SysTick.
+//! Instruction (cycle) counting with SysTick (target only).
 //!
 //! SysTick runs from the core clock as a 24-bit down-counter; its wrap exception extends it to
 //! 64 bits. On an STM32F407 one tick is one CPU cycle. Under QEMU's `mps2-an386` the SysTick
@@ -11,15 +11,38 @@
 use core::sync::atomic::{AtomicU32, Ordering};
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m::peripheral::{SCB, SYST};
-use cortex_m_rt::exception;
 use sapo_core::controller::Clock;
 
 const RELOAD: u32 = 0x00FF_FFFF;
 static WRAPS: AtomicU32 = AtomicU32::new(0);
 
-#[exception]
-fn SysTick() {
+/// The SysTick exception's work: counts a wrap. Each image's `SysTick` handler calls it (the
+/// handler is defined in the binary, where the linker is sure to keep it).
+pub fn on_systick() {
     WRAPS.fetch_add(1, Ordering::Relaxed);
+}
+
+/// Raw SysTick ticks since [`Counter::start`] (also from an exception handler).
+///
+/// Read with interrupts masked, so the wrap count cannot change under us. The exception
+/// fires when the counter reaches 0; if it is pending but has not run, the wrap is counted
+/// here when `cur` is already in the new period (0, or just reloaded near `RELOAD`), and
+/// not when the counter reached 0 only after `cur` was read (then `cur` is small). A
+/// reading of 0 belongs to the new period, which keeps the count monotonic.
+pub fn raw_ticks() -> u64 {
+    cortex_m::interrupt::free(|_| {
+        let mut wraps = WRAPS.load(Ordering::Relaxed) as u64;
+        let cur = SYST::get_current();
+        if SCB::is_pendst_pending() && (cur == 0 || cur > RELOAD / 2) {
+            wraps += 1;
+        }
+        let phase = if cur == 0 {
+            0
+        } else {
+            (RELOAD + 1 - cur) as u64
+        };
+        wraps * (RELOAD as u64 + 1) + phase
+    })
 }
 
 /// The 64-bit tick counter (owns SysTick).
@@ -50,27 +73,9 @@ impl Counter {
         }
     }
 
-    /// Raw SysTick ticks since start.
-    ///
-    /// Read with interrupts masked, so the wrap count cannot change under us. The exception
-    /// fires when the counter reaches 0; if it is pending but has not run, the wrap is counted
-    /// here when `cur` is already in the new period (0, or just reloaded near `RELOAD`), and
-    /// not when the counter reached 0 only after `cur` was read (then `cur` is small). A
-    /// reading of 0 belongs to the new period, which keeps the count monotonic.
+    /// Raw SysTick ticks since start ([`raw_ticks`]).
     pub fn ticks(&mut self) -> u64 {
-        cortex_m::interrupt::free(|_| {
-            let mut wraps = WRAPS.load(Ordering::Relaxed) as u64;
-            let cur = SYST::get_current();
-            if SCB::is_pendst_pending() && (cur == 0 || cur > RELOAD / 2) {
-                wraps += 1;
-            }
-            let phase = if cur == 0 {
-                0
-            } else {
-                (RELOAD + 1 - cur) as u64
-            };
-            wraps * (RELOAD as u64 + 1) + phase
-        })
+        raw_ticks()
     }
 
     /// Measures instructions per tick with a loop of `2 * iterations` instructions

@@ -1,6 +1,6 @@
-//! The QEMU image's link: plan-request frames from a host file, reply frames to a host file or,
-//! without one, as hex lines on the console, all over semihosting. A board binds
-//! [`Link`] to its UART instead.
+//! The QEMU image's file link (target only): request frames from a host file, reply frames to
+//! a host file or, without one, as hex lines on the console, all over semihosting. The
+//! serial modes bind [`Link`] to a UART instead ([`crate::uart`]).
 
 use crate::semi::File;
 use core::fmt::Write;

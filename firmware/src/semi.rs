@@ -1,4 +1,4 @@
-//! Host I/O over Arm semihosting (QEMU `-semihosting-config enable=on,target=native`): the
+//! Host I/O over Arm semihosting (target only) (QEMU `-semihosting-config enable=on,target=native`): the
 //! command line, binary files, the console and the exit status.
 //!
 //! Every call is a `BKPT 0xAB` trap that the debugger or QEMU services; without one attached

@@ -22,6 +22,7 @@
 //! Every wait on a status flag is bounded ([`SPIN_LIMIT`] polls): a stuck peripheral gives
 //! [`UartError::Timeout`] (or a [`LinkError`]), never a hang.
 
+pub use crate::regs::{Mmio, Regs};
 use sapo_core::controller::{Link, LinkError};
 
 /// Largest number of status polls a wait makes before it gives up.
@@ -29,47 +30,6 @@ pub const SPIN_LIMIT: u32 = 1 << 24;
 
 /// The baud rate of the controller link on both boards.
 pub const BAUD: u32 = 115_200;
-
-/// 32-bit registers of one peripheral, addressed by byte offset.
-pub trait Regs {
-    /// Reads the register at `offset`.
-    fn read(&mut self, offset: usize) -> u32;
-    /// Writes `value` to the register at `offset`.
-    fn write(&mut self, offset: usize, value: u32);
-    /// Read-modify-write: clears `clear`, then sets `set`.
-    fn modify(&mut self, offset: usize, clear: u32, set: u32) {
-        let v = self.read(offset);
-        self.write(offset, (v & !clear) | set);
-    }
-}
-
-/// Memory-mapped registers at a fixed base address (volatile accesses).
-#[derive(Debug)]
-pub struct Mmio {
-    base: usize,
-}
-
-impl Mmio {
-    /// The peripheral at `base`.
-    ///
-    /// # Safety
-    /// `base` must be the address of a peripheral's register block on this chip, and nothing
-    /// else may drive that peripheral while this value lives.
-    pub const unsafe fn new(base: usize) -> Self {
-        Mmio { base }
-    }
-}
-
-impl Regs for Mmio {
-    fn read(&mut self, offset: usize) -> u32 {
-        // SAFETY: `new`'s contract: base + offset is a register of this peripheral.
-        unsafe { core::ptr::read_volatile((self.base + offset) as *const u32) }
-    }
-    fn write(&mut self, offset: usize, value: u32) {
-        // SAFETY: as for `read`.
-        unsafe { core::ptr::write_volatile((self.base + offset) as *mut u32, value) }
-    }
-}
 
 /// Why a UART could not be set up or used.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -91,13 +51,17 @@ impl core::fmt::Display for UartError {
 }
 
 /// Polls `cond` until it holds, at most [`SPIN_LIMIT`] times.
-fn wait(mut cond: impl FnMut() -> bool, what: &'static str) -> Result<(), UartError> {
-    for _ in 0..SPIN_LIMIT {
-        if cond() {
-            return Ok(());
-        }
+fn wait(cond: impl FnMut() -> bool, what: &'static str) -> Result<(), UartError> {
+    wait_limit(cond, SPIN_LIMIT, what)
+}
+
+/// Polls `cond` until it holds, at most `limit` times.
+fn wait_limit(cond: impl FnMut() -> bool, limit: u32, what: &'static str) -> Result<(), UartError> {
+    if crate::regs::wait_for(cond, limit) {
+        Ok(())
+    } else {
+        Err(UartError::Timeout(what))
     }
-    Err(UartError::Timeout(what))
 }
 
 /// Registers and bits of the CMSDK APB UART (Arm DDI 0479, "APB UART").
@@ -196,7 +160,7 @@ fn read_available(buf: &mut [u8], mut next: impl FnMut() -> Option<u8>) -> usize
 
 /// Registers and bits of the STM32F4 USART, RCC, GPIO and flash interface (RM0090).
 pub mod stm32 {
-    use super::{wait, Regs, UartError};
+    use super::{wait_limit, Regs, UartError};
 
     /// USART2 (APB1).
     pub const USART2_BASE: usize = 0x4000_4400;
@@ -270,9 +234,21 @@ pub mod stm32 {
     /// `FLASH_ACR` for 168 MHz at 2.7-3.6 V: 5 wait states, prefetch, I- and D-cache.
     pub const ACR_168MHZ: u32 = 5 | (1 << 8) | (1 << 9) | (1 << 10);
 
+    /// Most polls of the PLL's lock and of the clock switch. The PLL locks within 200 us
+    /// (STM32F405/407 datasheet, `t_LOCK`); a poll takes at least 4 cycles of the 16 MHz HSI,
+    /// so this waits at least 16 ms, 80 times that, and then gives up (QEMU's `netduinoplus2`
+    /// does not model the RCC: `PLLRDY` never comes).
+    pub const PLL_SPIN_LIMIT: u32 = 1 << 16;
+    /// `FLASH_ACR` on the HSI: 0 wait states (enough up to 30 MHz at 2.7-3.6 V), prefetch, I-
+    /// and D-cache.
+    pub const ACR_HSI: u32 = (1 << 8) | (1 << 9) | (1 << 10);
+
     /// Switches the core from the 16 MHz HSI to 168 MHz through the PLL (flash wait states
-    /// first, then the prescalers, the PLL, the switch). On a timeout the chip stays on the
-    /// HSI (the caller then sets the baud rate from [`HSI_HZ`]).
+    /// first, then the prescalers, the PLL, the switch). When the PLL does not lock or the
+    /// switch does not take within [`PLL_SPIN_LIMIT`] polls, everything is undone (system
+    /// clock back on the HSI, prescalers /1, PLL off, flash at 0 wait states), so the chip
+    /// runs on the HSI with APB1 at [`HSI_HZ`] (the caller then sets the baud rate from it),
+    /// and the error says which wait failed.
     pub fn clocks_168mhz(rcc: &mut impl Regs, flash: &mut impl Regs) -> Result<(), UartError> {
         flash.write(FLASH_ACR, ACR_168MHZ);
         rcc.modify(
@@ -282,12 +258,29 @@ pub mod stm32 {
         );
         rcc.write(RCC_PLLCFGR, PLLCFGR_168MHZ);
         rcc.modify(RCC_CR, 0, CR_PLLON);
-        wait(|| rcc.read(RCC_CR) & CR_PLLRDY != 0, "PLL lock")?;
-        rcc.modify(RCC_CFGR, 0b11, 0b10);
-        wait(
-            || (rcc.read(RCC_CFGR) >> 2) & 0b11 == 0b10,
-            "PLL as system clock",
+        let r = wait_limit(
+            || rcc.read(RCC_CR) & CR_PLLRDY != 0,
+            PLL_SPIN_LIMIT,
+            "PLL lock",
         )
+        .and_then(|()| {
+            rcc.modify(RCC_CFGR, 0b11, 0b10);
+            wait_limit(
+                || (rcc.read(RCC_CFGR) >> 2) & 0b11 == 0b10,
+                PLL_SPIN_LIMIT,
+                "PLL as system clock",
+            )
+        });
+        if r.is_err() {
+            rcc.modify(
+                RCC_CFGR,
+                0b11 | (0b111 << 10) | (0b111 << 13) | (0b1111 << 4),
+                0,
+            );
+            rcc.modify(RCC_CR, CR_PLLON, 0);
+            flash.write(FLASH_ACR, ACR_HSI);
+        }
+        r
     }
 
     /// Clocks GPIOA and USART2 and puts PA2 (TX) and PA3 (RX, pulled up) on alternate
@@ -377,57 +370,9 @@ mod tests {
     // `drop(u)` marks where a driver's borrow of the simulated registers ends.
     #![allow(clippy::unwrap_used, clippy::drop_non_drop)]
     use super::*;
+    use crate::regs::sim::{Access, Mem, Sim};
     use std::collections::VecDeque;
     use std::vec::Vec;
-
-    /// A simulated register file: plain memory (a write to a `w1c` offset clears the bits
-    /// written, as the CMSDK `STATE` register does), a log of writes, and a hook that plays
-    /// the hardware (it may change registers after every access).
-    struct Sim<F: FnMut(&mut [u32; 32], Access)> {
-        mem: [u32; 32],
-        writes: Vec<(usize, u32)>,
-        w1c: Option<usize>,
-        hw: F,
-    }
-
-    #[derive(Clone, Copy, Debug, PartialEq)]
-    enum Access {
-        Read(usize),
-        Write(usize, u32),
-    }
-
-    impl<F: FnMut(&mut [u32; 32], Access)> Sim<F> {
-        fn new(hw: F) -> Self {
-            Sim {
-                mem: [0; 32],
-                writes: Vec::new(),
-                w1c: None,
-                hw,
-            }
-        }
-
-        fn w1c(mut self, offset: usize) -> Self {
-            self.w1c = Some(offset);
-            self
-        }
-    }
-
-    impl<F: FnMut(&mut [u32; 32], Access)> Regs for &mut Sim<F> {
-        fn read(&mut self, o: usize) -> u32 {
-            let v = self.mem[o / 4];
-            (self.hw)(&mut self.mem, Access::Read(o));
-            v
-        }
-        fn write(&mut self, o: usize, v: u32) {
-            self.writes.push((o, v));
-            if self.w1c == Some(o) {
-                self.mem[o / 4] &= !v;
-            } else {
-                self.mem[o / 4] = v;
-            }
-            (self.hw)(&mut self.mem, Access::Write(o, v));
-        }
-    }
 
     #[test]
     fn cmsdk_setup_divides_the_clock_and_enables_both_directions() {
@@ -458,7 +403,7 @@ mod tests {
         rx: &[u8],
         busy: u32,
         sent: std::rc::Rc<std::cell::RefCell<Vec<u8>>>,
-    ) -> impl FnMut(&mut [u32; 32], Access) {
+    ) -> impl FnMut(&mut Mem, Access) {
         let mut rx: VecDeque<u8> = rx.iter().copied().collect();
         let mut left = 0u32;
         move |m, a| {
@@ -521,7 +466,7 @@ mod tests {
 
     #[test]
     fn a_transmitter_that_never_drains_is_a_link_error_not_a_hang() {
-        let mut sim = Sim::new(|m: &mut [u32; 32], _| m[cmsdk::STATE / 4] |= cmsdk::TX_FULL);
+        let mut sim = Sim::new(|m: &mut Mem, _| m[cmsdk::STATE / 4] |= cmsdk::TX_FULL);
         let mut u = CmsdkUart::new(&mut sim, cmsdk::CLOCK_HZ, BAUD).unwrap();
         assert_eq!(u.write_byte(1), Err(UartError::Timeout("TX room")));
         assert_eq!(u.write(&[1]), Err(LinkError));
@@ -548,7 +493,7 @@ mod tests {
         let sent = std::rc::Rc::new(std::cell::RefCell::new(Vec::new()));
         let tx = sent.clone();
         let mut rx: VecDeque<u8> = b"hi".iter().copied().collect();
-        let mut sim = Sim::new(move |m: &mut [u32; 32], a| {
+        let mut sim = Sim::new(move |m: &mut Mem, a| {
             let (sr, dr) = (stm32::SR / 4, stm32::DR / 4);
             match a {
                 Access::Write(o, v) if o == stm32::DR => {
@@ -586,7 +531,7 @@ mod tests {
 
     #[test]
     fn stm32_overrun_is_counted_and_cleared_by_the_data_read() {
-        let mut sim = Sim::new(|m: &mut [u32; 32], a| {
+        let mut sim = Sim::new(|m: &mut Mem, a| {
             if a == Access::Read(stm32::DR) {
                 m[0] &= !(stm32::SR_RXNE | stm32::SR_ORE);
             }
@@ -618,7 +563,7 @@ mod tests {
     #[test]
     fn stm32_pll_sequence_and_pins() {
         // RCC: PLLRDY follows PLLON, SWS follows SW.
-        let mut rcc = Sim::new(|m: &mut [u32; 32], _| {
+        let mut rcc = Sim::new(|m: &mut Mem, _| {
             let cr = stm32::RCC_CR / 4;
             if m[cr] & stm32::CR_PLLON != 0 {
                 m[cr] |= stm32::CR_PLLRDY;
@@ -643,6 +588,28 @@ mod tests {
             Err(UartError::Timeout("PLL lock"))
         );
         assert_eq!(dead.mem[stm32::RCC_CFGR / 4] & 0b11, 0, "still on the HSI");
+        // Undone: APB1 /1 again (USART2's clock is the HSI's 16 MHz, as the caller assumes),
+        // the PLL off, flash back to 0 wait states; and the wait was bounded.
+        assert_eq!(dead.mem[stm32::RCC_CFGR / 4], 0, "prescalers back to /1");
+        assert_eq!(dead.mem[stm32::RCC_CR / 4] & stm32::CR_PLLON, 0);
+        assert_eq!(
+            flash.writes.last(),
+            Some(&(stm32::FLASH_ACR, stm32::ACR_HSI))
+        );
+        let polls = dead.reads.iter().filter(|&&o| o == stm32::RCC_CR).count();
+        assert_eq!(
+            polls as u32,
+            stm32::PLL_SPIN_LIMIT + 2,
+            "PLL polls + two RMWs"
+        );
+        // A PLL that locks but a switch that never shows: undone too.
+        let mut stuck = Sim::new(|m: &mut Mem, _| m[stm32::RCC_CR / 4] |= stm32::CR_PLLRDY);
+        let mut flash = Sim::new(|_, _| {});
+        assert_eq!(
+            stm32::clocks_168mhz(&mut &mut stuck, &mut &mut flash),
+            Err(UartError::Timeout("PLL as system clock"))
+        );
+        assert_eq!(stuck.mem[stm32::RCC_CFGR / 4], 0, "SW back to the HSI");
 
         let mut rcc = Sim::new(|_, _| {});
         let mut gpio = Sim::new(|_, _| {});

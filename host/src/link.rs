@@ -36,7 +36,7 @@ impl Drop for Qemu {
 /// The image built with `--profile firmware` for the thumb target, in the workspace's `target/`.
 pub fn default_image() -> PathBuf {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    root.join("target/thumbv7em-none-eabihf/firmware/firmware")
+    root.join("target/thumbv7em-none-eabihf/firmware/mps2_an386")
 }
 
 impl Qemu {

@@ -61,40 +61,91 @@ pub fn elf_sizes(bytes: &[u8]) -> (u64, u64) {
     (flash, ram)
 }
 
-pub fn build_firmware(model: Option<&Path>, target_dir: &Path) -> Option<PathBuf> {
-    build_firmware_with(model, target_dir, &[])
+/// Prints the image's flash and static RAM ([`elf_sizes`]) and asserts they fit the part
+/// (256 KiB of flash, 96 KiB of static RAM); `(flash, ram)`.
+pub fn fits_the_part(elf: &Path, what: &str) -> (u64, u64) {
+    let (flash, ram) = elf_sizes(&std::fs::read(elf).unwrap());
+    eprintln!(
+        "{what}: flash {flash} B ({:.1} KiB), static RAM {ram} B ({:.1} KiB)",
+        flash as f64 / 1024.0,
+        ram as f64 / 1024.0
+    );
+    assert!(
+        flash <= 256 * 1024 && ram <= 96 * 1024,
+        "{what}: {flash} B flash (budget 256 KiB), {ram} B static RAM (budget 96 KiB)"
+    );
+    (flash, ram)
 }
 
-/// [`build_firmware`] with extra cargo arguments (e.g. `--features stm32f407`).
-pub fn build_firmware_with(
+/// The QEMU `mps2-an386` image (binary `mps2_an386`), built as it ships (`--profile firmware`,
+/// linked with flip-link) into `target_dir`, with the model in `model` (else the committed one).
+pub fn build_firmware(model: Option<&Path>, target_dir: &Path) -> Option<PathBuf> {
+    build_images(model, target_dir, &["mps2_an386"]).map(|mut v| v.remove(0))
+}
+
+/// The images `bins` (`mps2_an386`, `stm32f4`) built as they ship (`--profile firmware`, the
+/// thumb target, linked with flip-link) into `target_dir`, with the model in `model` (else
+/// the committed one); their paths, or `None` if the build failed (no thumb target, no
+/// flip-link).
+pub fn build_images(
     model: Option<&Path>,
     target_dir: &Path,
-    extra: &[&str],
-) -> Option<PathBuf> {
+    bins: &[&str],
+) -> Option<Vec<PathBuf>> {
     let mut cmd = Command::new(env!("CARGO"));
     if let Some(m) = model {
         cmd.env("SAPO_FIRMWARE_MODEL", m);
     }
-    let status = cmd
-        .current_dir(root())
-        .args([
-            "build",
-            "-p",
-            "firmware",
-            "--profile",
-            "firmware",
-            "--target",
-            "thumbv7em-none-eabihf",
-            "--target-dir",
-        ])
-        .arg(target_dir)
-        .args(extra)
-        .status()
-        .ok()?;
-    if !status.success() {
+    cmd.current_dir(root()).args([
+        "build",
+        "-p",
+        "firmware",
+        "--profile",
+        "firmware",
+        "--target",
+        "thumbv7em-none-eabihf",
+        "--target-dir",
+    ]);
+    cmd.arg(target_dir);
+    for b in bins {
+        cmd.args(["--bin", b]);
+    }
+    if !cmd.status().ok()?.success() {
         return None;
     }
-    Some(target_dir.join("thumbv7em-none-eabihf/firmware/firmware"))
+    Some(
+        bins.iter()
+            .map(|b| target_dir.join("thumbv7em-none-eabihf/firmware").join(b))
+            .collect(),
+    )
+}
+
+/// What a build failure of the images most likely lacks.
+pub const FIRMWARE_TOOLS: &str = "a firmware build for thumbv7em-none-eabihf (rustup target add thumbv7em-none-eabihf; cargo install flip-link)";
+
+/// `(used, size)` of every `stack: peak USED of SIZE bytes` line of the image's console.
+pub fn stack_peaks(console: &str) -> Vec<(u64, u64)> {
+    console
+        .lines()
+        .filter_map(|l| {
+            let rest = l.trim().strip_prefix("stack: peak ")?;
+            let mut w = rest.split_whitespace();
+            let used = w.next()?.parse().ok()?;
+            let size = w.nth(1)?.parse().ok()?;
+            Some((used, size))
+        })
+        .collect()
+}
+
+/// The deepest `(used, size)` of the console's stack lines and its headroom (fraction of the
+/// stack never touched); panics when there is none.
+pub fn stack_headroom(console: &str) -> (u64, u64, f64) {
+    let peaks = stack_peaks(console);
+    let &(used, size) = peaks
+        .iter()
+        .max_by_key(|p| p.0)
+        .unwrap_or_else(|| panic!("no stack line in the console:\n{console}"));
+    (used, size, 1.0 - used as f64 / size as f64)
 }
 
 /// The request frames for the image's link, one per request; with `corrupt_after = Some(i)`

@@ -8,6 +8,10 @@
 //! surrogate, which refuses to boot a controller (every actuator at zero, every request
 //! answered `NoModel`).
 //!
+//! The STM32F4 image, with the M = 5 agent, in QEMU's `netduinoplus2`: `Info` and plans on
+//! USART2 against the desktop controller, and the flash and RAM of both images with that
+//! agent (the largest).
+//!
 //! The image carries the real data's surrogate and the trained M = 10 agent of `models/`
 //! (exported as in `tests/tests/qemu_real.rs`). Needs the data set (`SAPO_DATA`, default
 //! `../shared/data/lutz2024`), `qemu-system-arm` and the thumb target: without them the test
@@ -19,8 +23,11 @@ use sapo::agent::{
 };
 use sapo_core::blob::{parse_qnet_bound, parse_surrogate, weights_fingerprint};
 use sapo_core::controller::{Controller, ControllerMemory, Identity, NoClock};
-use sapo_core::msg::{PlanRequest, Status, StopRule};
-use sapo_tests::{aligned, as_bytes, build_firmware, missing, root, sapo_binary, NullBank};
+use sapo_core::msg::{PlanRequest, Reply, Request, Status, StopRule};
+use sapo_tests::{
+    aligned, as_bytes, build_firmware, build_images, fits_the_part, missing, root, sapo_binary,
+    stack_headroom, NullBank, FIRMWARE_TOOLS,
+};
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -43,6 +50,26 @@ fn run(cmd: &mut Command) -> (Option<i32>, String, String) {
         String::from_utf8_lossy(&out.stdout).into_owned(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
+}
+
+/// The desktop controller on an image's blobs (the surrogate aligned in `store`, `sb_len`
+/// bytes, and the weights): the same core code, bound as the image's.
+fn desktop<'a>(
+    store: &'a [u32],
+    sb_len: usize,
+    wb: &'a [u8],
+    mem: &'a mut ControllerMemory,
+) -> Controller<'a> {
+    let sb = as_bytes(store, sb_len);
+    let sv = parse_surrogate(sb).unwrap();
+    let (q, bound) = parse_qnet_bound(wb).unwrap();
+    let id = Identity {
+        version: (0, 1, 0),
+        plant: sapo_core::blob::plant_fingerprint(sb).unwrap(),
+        weights: weights_fingerprint(wb),
+        weights_plant: bound,
+    };
+    Controller::new_bound(sv.plant().unwrap(), Some(q), mem, id).unwrap()
 }
 
 #[test]
@@ -75,7 +102,7 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
     std::fs::write(model.join("surrogate.bin"), &sb).unwrap();
     let tdir = root().join("target/thumbv7em-controller");
     let Some(elf) = build_firmware(Some(&model), &tdir) else {
-        return missing("a firmware build for thumbv7em-none-eabihf");
+        return missing(FIRMWARE_TOOLS);
     };
     let sapo = sapo_binary();
 
@@ -129,16 +156,8 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
 
     // The desktop controller: the same core code on the same blobs.
     let store = aligned(&sb);
-    let sv = parse_surrogate(as_bytes(&store, sb.len())).unwrap();
-    let (q, bound) = parse_qnet_bound(&wb).unwrap();
-    let id = Identity {
-        version: (0, 1, 0),
-        plant: fp,
-        weights: weights_fingerprint(&wb),
-        weights_plant: bound,
-    };
     let mut mem = Box::new(ControllerMemory::new());
-    let mut ctrl = Controller::new_bound(sv.plant().unwrap(), Some(q), &mut mem, id).unwrap();
+    let mut ctrl = desktop(&store, sb.len(), &wb, &mut mem);
     let mut same = 0;
     for (k, (row, p)) in rows.iter().zip(&pairs).enumerate() {
         assert_eq!(row["name"].as_str().unwrap(), p.name);
@@ -176,8 +195,10 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
     // with the fault, measure, re-plan), against the same matrix with the controller on the
     // desktop: the same flags and re-plans, the same MG.
     let base = sim::SimConfig::default(); // M = 10, plain policy
+    let uart_log = model.join("uart.log");
     let mut client =
-        sapo::link::Client::qemu(&elf, None, std::time::Duration::from_secs(60)).unwrap();
+        sapo::link::Client::qemu(&elf, Some(&uart_log), std::time::Duration::from_secs(60))
+            .unwrap();
     let mut call = |req: &sapo_core::msg::Request| {
         client
             .call(req)
@@ -185,6 +206,14 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
     };
     let (rows, runs) = sim::fault_matrix_via(&mut call, s, &pairs, &base, 5e-4, true).unwrap();
     drop(client);
+    // The stack over the whole matrix (plans, measures, re-plans) on UART0.
+    let (used, size, headroom) = stack_headroom(&std::fs::read_to_string(&uart_log).unwrap());
+    eprintln!(
+        "UART mode, trained M = 10 agent, fault matrix ({} requests): stack peak {used} of {size} B, headroom {:.1} %",
+        3 * runs.len(),
+        100.0 * headroom
+    );
+    assert!(headroom >= 0.25, "stack peak {used} of {size} B");
     let (want_rows, want_runs) =
         sim::fault_matrix(s, Some(&wb), &pairs, &base, 5e-4, false).unwrap();
     eprintln!("fault matrix over the emulated UART (30 real test pairs, M = 10, trained agent):");
@@ -257,15 +286,37 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
     std::fs::remove_dir_all(&model).unwrap();
 }
 
-/// The STM32F407 image (USART2 link, no semihosting) with the largest model, the trained
-/// M = 10 agent on the real surrogate, fits the budget: flash (vector table, code, read-only
-/// data: the ELF's allocated PROGBITS sections) <= 256 KiB, static RAM (.data, .bss) <= 96 KiB.
+/// A QEMU process stopped (and its folder removed) on drop.
+struct Qemu(std::process::Child, PathBuf);
+
+impl Drop for Qemu {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+        let _ = std::fs::remove_dir_all(&self.1);
+    }
+}
+
+/// Both images with the largest model, the trained M = 5 agent (hidden 92, 108.9 KB of
+/// weights) on the real surrogate, fit the part (flash: the ELF's allocated PROGBITS sections
+/// <= 256 KiB; static RAM: .data, .bss <= 96 KiB); and the STM32F4 image boots in QEMU's
+/// `netduinoplus2` (an STM32F405, no RCC: the clock set-up falls back to the HSI), serves on
+/// USART2 (QEMU's second serial port, through `firmware/qemu-run.sh --board stm32f4`) and
+/// answers `Info` and plans (the default search, M = 5 and a spec) as the desktop controller
+/// does on the same blobs.
 #[test]
-fn the_stm32f407_image_fits_flash_and_ram() {
+fn the_stm32f4_image_serves_info_and_plans_on_usart2_in_netduinoplus2() {
     let Some(data) = data_dir() else { return };
+    if Command::new("qemu-system-arm")
+        .arg("--version")
+        .output()
+        .is_err()
+    {
+        return missing("qemu-system-arm");
+    }
     let inst = sapo::data::load_dataset(&data, None).unwrap();
     let s = &inst.surrogate;
-    let net = FloatNet::load(&root().join("models/sapo-rl-m10.safetensors")).unwrap();
+    let net = FloatNet::load(&root().join("models/sapo-rl-m5.safetensors")).unwrap();
     let wb = export_blob(
         &net,
         s,
@@ -275,30 +326,123 @@ fn the_stm32f407_image_fits_flash_and_ram() {
     )
     .unwrap()
     .blob;
+    let sb = surrogate_blob(s).unwrap();
+    let fp = plant_fingerprint(s).unwrap();
     let model = std::env::temp_dir().join(format!("sapo-stm32-model-{}", std::process::id()));
     std::fs::create_dir_all(&model).unwrap();
     std::fs::write(model.join("weights.bin"), &wb).unwrap();
-    std::fs::write(model.join("surrogate.bin"), surrogate_blob(s).unwrap()).unwrap();
-    let Some(elf) = sapo_tests::build_firmware_with(
+    std::fs::write(model.join("surrogate.bin"), &sb).unwrap();
+    let Some(elfs) = build_images(
         Some(&model),
-        &root().join("target/thumbv7em-stm32f407"),
-        &["--features", "stm32f407"],
+        &root().join("target/thumbv7em-stm32f4"),
+        &["stm32f4", "mps2_an386"],
     ) else {
-        return missing("a firmware build for thumbv7em-none-eabihf");
+        return missing(FIRMWARE_TOOLS);
     };
-    let bytes = std::fs::read(&elf).unwrap();
-    let (flash, ram) = sapo_tests::elf_sizes(&bytes);
-    eprintln!(
-        "STM32F407 image with the trained agent: flash {flash} B ({:.1} KiB), static RAM {ram} B ({:.1} KiB)",
-        flash as f64 / 1024.0,
-        ram as f64 / 1024.0
+    for (elf, base) in elfs.iter().zip([0x0800_0000u32, 0]) {
+        let name = elf.file_name().unwrap().to_string_lossy().into_owned();
+        fits_the_part(
+            elf,
+            &format!("{name} with the M = 5 agent ({} B weights)", wb.len()),
+        );
+        // Linked for its board: the entry in the board's flash.
+        let bytes = std::fs::read(elf).unwrap();
+        let entry = u32::from_le_bytes([bytes[0x18], bytes[0x19], bytes[0x1a], bytes[0x1b]]);
+        assert_eq!(entry & 0xFF00_0000, base, "entry {entry:#010x}");
+    }
+
+    // Boot it with USART2 on a unix socket.
+    let dir = model.join("qemu");
+    std::fs::create_dir_all(&dir).unwrap();
+    let sock = dir.join("usart2.sock");
+    let child = Command::new(root().join("firmware/qemu-run.sh"))
+        .current_dir(root())
+        .env("QEMU_TIMEOUT", "0")
+        .args(["--board", "stm32f4", "--serial"])
+        .arg(format!("unix:{},server=on,wait=off", sock.display()))
+        .arg(&elfs[0])
+        .stdin(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let qemu = Qemu(child, dir);
+    let t0 = std::time::Instant::now();
+    while !sock.exists() && t0.elapsed().as_secs() < 20 {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // The USART drops what arrives before the image has enabled it (QEMU's model as the
+    // chip; here the PLL's timeout comes first): the first request is retried until the
+    // image answers, on a connection with a short timeout, then the session reconnects.
+    let mut info = None;
+    {
+        let mut probe =
+            sapo::link::Client::socket(&sock, std::time::Duration::from_secs(2)).unwrap();
+        for _ in 0..15 {
+            match probe.call(&Request::Info { id: 7 }) {
+                Ok(Reply::Info(i)) => {
+                    info = Some(i);
+                    break;
+                }
+                Ok(r) => panic!("{r:?}"),
+                Err(e) => eprintln!("netduinoplus2: not answering yet ({e:#}), retrying"),
+            }
+        }
+    }
+    let info = info.expect("the STM32 image answers Info on USART2");
+    let mut client =
+        sapo::link::Client::socket(&sock, std::time::Duration::from_secs(120)).unwrap();
+    eprintln!("netduinoplus2 USART2 info: {info:?}");
+    assert_eq!((info.id, info.n, info.m), (7, 354, 18));
+    assert_eq!(
+        (info.plant, info.weights, info.weights_plant),
+        (fp, weights_fingerprint(&wb), fp)
     );
-    assert!(
-        flash <= 256 * 1024 && ram <= 96 * 1024,
-        "{flash} B flash, {ram} B RAM"
-    );
-    // Linked for the chip: the vector table at the start of its flash (0x08000000).
-    let entry = u32::from_le_bytes([bytes[0x18], bytes[0x19], bytes[0x1a], bytes[0x1b]]);
-    assert_eq!(entry & 0xFF00_0000, 0x0800_0000, "entry {entry:#010x}");
+
+    // The desktop controller on the same blobs, and three real test pairs with the default
+    // search, at M = 5 and for the spec 0.03.
+    let store = aligned(&sb);
+    let mut mem = Box::new(ControllerMemory::new());
+    let mut ctrl = desktop(&store, sb.len(), &wb, &mut mem);
+    let c = sapo_core::planner::PlannerConfig::SEARCH;
+    let pairs = inst.pairs_of(Some(sapo::Split::Test));
+    let mut n = 0;
+    for (k, p) in pairs.iter().take(3).enumerate() {
+        let psi: Vec<f32> = p.psi.iter().map(|&v| v as f32).collect();
+        for stop in [StopRule::Count(5), StopRule::Spec { mg: 0.03, max: 18 }] {
+            let req = PlanRequest::new(100 + n, stop, c.check_top, &psi)
+                .unwrap()
+                .with_search(
+                    c.beam,
+                    sapo_core::msg::SwapMode::Best,
+                    c.swap_top,
+                    c.lp_budget.unwrap_or(0),
+                    0,
+                );
+            n += 1;
+            let got = match client.call(&Request::Plan(req.clone())).unwrap() {
+                Reply::Plan(r) => r,
+                r => panic!("{r:?}"),
+            };
+            let want = ctrl.handle_request(&req, &mut NullBank, &mut NoClock);
+            assert_eq!(got.status, Status::Ok, "pair {k}");
+            assert_eq!(
+                got.chosen, want.chosen,
+                "pair {k} {stop:?}: actuators differ"
+            );
+            assert_eq!(got.lp_solves, want.lp_solves, "pair {k} {stop:?}");
+            let rel = (got.mg_after - want.mg_after).abs() / want.mg_after.max(1e-12);
+            assert!(
+                rel <= 1e-4,
+                "pair {k}: MG {} vs {}",
+                got.mg_after,
+                want.mg_after
+            );
+            eprintln!(
+                "netduinoplus2 USART2 plan {} ({stop:?}, {}): actuators {:?}, MG {:.6} (desktop {:.6}), {} LP solves",
+                got.id, p.name, got.chosen, got.mg_after, want.mg_after, got.lp_solves
+            );
+        }
+    }
+    drop(client);
+    drop(qemu);
     std::fs::remove_dir_all(&model).unwrap();
 }

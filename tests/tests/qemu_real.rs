@@ -12,19 +12,30 @@
 //! lbf, and every episode must fit the budget by the image's instruction count (100 ms
 //! at 168 MHz plain, 250 ms with the top-3 check).
 //!
-//! Needs the data set (`SAPO_DATA`, default `../shared/data/lutz2024`), `qemu-system-arm` and the
-//! thumb target: without them the test prints a notice and passes, unless `CI` is set.
+//! Every run also reports the stack's painted peak, which must leave at least a quarter of the
+//! stack untouched: in file mode with both agents, and over UART0 with the M = 5 agent for
+//! the deepest requests (the default search, then a measurement with a dead actuator, which
+//! the controller flags and re-plans with the same search).
+//!
+//! Needs the data set (`SAPO_DATA`, default `../shared/data/lutz2024`), `qemu-system-arm`, the
+//! thumb target and flip-link: without them the test prints a notice and passes, unless `CI`
+//! is set.
 #![allow(clippy::unwrap_used)]
 
 use sapo::agent::{export_blob, surrogate_blob, FloatNet, Rounding, CALIBRATION_STATES};
 use sapo_core::blob::{parse_qnet, parse_surrogate};
 use sapo_core::controller::{Controller, ControllerMemory, NoClock};
-use sapo_core::msg::{PlanReply, PlanRequest, SearchCut, Status, StopRule, SwapMode};
+use sapo_core::msg::{
+    MeasureRequest, PlanReply, PlanRequest, Reply, Request, SearchCut, Status, StopRule, SwapMode,
+};
 use sapo_core::planner::PlannerConfig;
 use sapo_tests::{
-    aligned, as_bytes, build_firmware, elf_sizes, episode_instructions, episode_ms, frames,
-    missing, ms_at_168mhz, replies, root, NullBank,
+    aligned, as_bytes, build_firmware, episode_instructions, episode_ms, fits_the_part, frames,
+    missing, ms_at_168mhz, replies, root, stack_headroom, NullBank, FIRMWARE_TOOLS,
 };
+
+/// Least headroom of the stack at its painted peak.
+const MIN_HEADROOM: f64 = 0.25;
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -70,21 +81,13 @@ impl Image {
         std::fs::write(dir.join("surrogate.bin"), &sb).unwrap();
         let Some(elf) = build_firmware(Some(&dir), &root().join(format!("target/thumbv7em-{tag}")))
         else {
-            missing("a firmware build for thumbv7em-none-eabihf");
+            missing(FIRMWARE_TOOLS);
             return None;
         };
         // The trained agent's image fits the part too (its weights are the largest model's).
-        let (flash, ram) = elf_sizes(&std::fs::read(&elf).unwrap());
-        eprintln!(
-            "image with {} ({} B weights): flash {flash} B ({:.1} KiB), static RAM {ram} B ({:.1} KiB)",
-            agent.display(),
-            wb.len(),
-            flash as f64 / 1024.0,
-            ram as f64 / 1024.0
-        );
-        assert!(
-            flash <= 256 * 1024 && ram <= 96 * 1024,
-            "{flash} B flash, {ram} B RAM"
+        fits_the_part(
+            &elf,
+            &format!("image with {} ({} B weights)", agent.display(), wb.len()),
         );
         Some(Image { dir, elf, wb, sb })
     }
@@ -108,7 +111,85 @@ impl Image {
         );
         let got = replies(&std::fs::read(&rep).unwrap());
         assert_eq!(got.len(), reqs.len());
+        self.check_stack(&console, "file mode");
         (got, console)
+    }
+
+    /// Asserts the console's stack peak leaves at least [`MIN_HEADROOM`] of the stack.
+    fn check_stack(&self, console: &str, mode: &str) {
+        let (used, size, headroom) = stack_headroom(console);
+        eprintln!(
+            "{mode}, {}: stack peak {used} of {size} B, headroom {:.1} %",
+            self.elf.display(),
+            100.0 * headroom
+        );
+        assert!(
+            headroom >= MIN_HEADROOM,
+            "{mode}: stack peak {used} of {size} B"
+        );
+    }
+
+    /// Boots the image on UART0 (`sapo::link::Client::qemu`) and sends, for each pair, the
+    /// default search plan and then the measurement of that plan with its first actuator
+    /// dead (the controller flags it and re-plans with the same search: the deepest
+    /// requests); checks the flags and the stack's peak over the whole session.
+    fn uart_closed_loop(
+        &self,
+        inst: &sapo::Instance,
+        stop: StopRule,
+        pairs: &[&sapo::problem::Pair],
+    ) {
+        let s = &inst.surrogate;
+        let log = self.dir.join("uart.log");
+        let mut client =
+            sapo::link::Client::qemu(&self.elf, Some(&log), std::time::Duration::from_secs(120))
+                .unwrap();
+        for (k, p) in pairs.iter().enumerate() {
+            let id = 2 * k as u32 + 1;
+            let plan = match client
+                .call(&Request::Plan(search_request(id, stop, &f32_psi(p), 0)))
+                .unwrap()
+            {
+                Reply::Plan(r) => r,
+                r => panic!("{r:?}"),
+            };
+            assert_eq!(plan.status, Status::Ok, "{}", p.name);
+            let dead = plan.chosen[0] as usize;
+            let mut f = vec![0.0; s.m];
+            for (&e, &v) in plan.chosen.iter().zip(&plan.forces) {
+                if e as usize != dead {
+                    f[e as usize] = v as f64;
+                }
+            }
+            let measured: Vec<f32> = s.apply(&p.psi, &f).iter().map(|&v| v as f32).collect();
+            let meas = MeasureRequest {
+                id: id + 1,
+                plan: id,
+                psi: heapless::Vec::from_slice(&measured).unwrap(),
+            };
+            match client.call(&Request::Measure(meas)).unwrap() {
+                Reply::Measure(r) => {
+                    assert_eq!(r.status, Status::Ok, "{}", p.name);
+                    assert!(
+                        r.flagged.contains(&(dead as u8)),
+                        "{}: {:?}",
+                        p.name,
+                        r.flagged
+                    );
+                    assert!(r.replan.is_some(), "{}", p.name);
+                }
+                r => panic!("{r:?}"),
+            }
+        }
+        drop(client);
+        let console = std::fs::read_to_string(&log).unwrap();
+        self.check_stack(
+            &console,
+            &format!(
+                "UART mode ({} search plans, measures with a dead actuator, search re-plans)",
+                pairs.len()
+            ),
+        );
     }
 
     /// Checks QEMU's replies against the same controller on the desktop (no clock there, so
@@ -419,4 +500,6 @@ fn the_m5_agent_with_the_default_search_in_qemu() {
         "a planner episode took {:.0} ms (budget 2 s)",
         t1.max(u1)
     );
+    // The same image on UART0: the deepest requests, and the stack's peak.
+    image.uart_closed_loop(&inst, StopRule::Count(5), &pairs[..6]);
 }

@@ -60,7 +60,7 @@ pub struct Args {
     /// Baud rate of `--port`.
     #[arg(long, default_value_t = 115_200, requires = "port")]
     baud: u32,
-    /// The image `--qemu` boots (default: target/thumbv7em-none-eabihf/firmware/firmware).
+    /// The image `--qemu` boots (default: target/thumbv7em-none-eabihf/firmware/mps2_an386).
     #[arg(long, value_name = "ELF", requires = "qemu")]
     image: Option<PathBuf>,
     /// Write the QEMU image's console here (default: discarded).
