@@ -23,7 +23,7 @@ mod image {
     use board::watchdog::{iwdg, Fed, Iwdg, Watchdog};
     use cortex_m::peripheral::SCB;
     use cortex_m_rt::{entry, exception};
-    use sapo_core::controller::{ActuatorBank, ControllerMemory};
+    use sapo_core::controller::{ActuatorBank, Controller, ControllerMemory};
 
     static mut MEMORY: ControllerMemory = ControllerMemory::new();
 
@@ -93,12 +93,25 @@ mod image {
                 boot::refuse_forever(&mut Fed::new(&mut uart, &mut wd), &mut bank)
             }
         };
+        serve(&mut ctrl, &mut uart, &mut wd, &mut counter)
+    }
+
+    /// Serves request frames on USART2 forever, feeding the watchdog from the link loop.
+    /// Never inlined: the loop's buffers (a decoded request is 2 KB) stay off the stack of
+    /// the boot and of the refusal path.
+    #[inline(never)]
+    fn serve(
+        ctrl: &mut Controller<'_>,
+        uart: &mut Stm32Usart<Mmio>,
+        wd: &mut Iwdg<Mmio>,
+        counter: &mut Counter,
+    ) -> ! {
         let mut bank = RecordingBank::new(ctrl.plant().m());
         bank.zero_all();
         loop {
-            let mut link = Fed::new(&mut uart, &mut wd);
+            let mut link = Fed::new(&mut *uart, &mut *wd);
             if ctrl
-                .poll(&mut link, &mut bank, &mut counter, |_, _, _| {})
+                .poll(&mut link, &mut bank, counter, |_, _, _| {})
                 .is_err()
             {
                 bank.zero_all();
