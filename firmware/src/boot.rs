@@ -3,15 +3,15 @@
 
 use crate::model;
 use core::fmt;
-use sapo_core::blob::{
-    parse_qnet_bound, parse_surrogate, plant_fingerprint, weights_fingerprint, BlobError,
-};
 use sapo_core::controller::{
     ActuatorBank, Controller, ControllerError, ControllerMemory, Identity, Link, REQUEST_FRAME_LEN,
 };
-use sapo_core::frame::{decode_msg, encode_msg, Feed, FrameAccumulator};
-use sapo_core::msg::{PlanReply, Reply, Request, Status, REPLY_MAX_SIZE};
+use sapo_core::model::blob::{
+    parse_qnet_bound, parse_surrogate, plant_fingerprint, weights_fingerprint, BlobError,
+};
 use sapo_core::plant::PlantError;
+use sapo_core::wire::frame::{decode_msg, encode_msg, Feed, FrameAccumulator};
+use sapo_core::wire::msg::{PlanReply, Reply, Request, Status, REPLY_MAX_SIZE};
 
 /// Why the image has no controller.
 #[derive(Clone, Copy, Debug)]

@@ -114,10 +114,11 @@ mod app {
     use board::uart::{cmsdk, CmsdkUart, Mmio};
     use core::fmt::Write;
     use cortex_m_rt::{entry, exception, ExceptionFrame};
-    use sapo_core::controller::{ActuatorBank, Clock, Controller, ControllerMemory, Link, Stats};
-    use sapo_core::msg::{PlanReply, PlanRequest, Reply, Status, StopRule};
-    use sapo_core::qnet::{kernel, QScratch};
+    use sapo_core::clock::Clock;
+    use sapo_core::controller::{ActuatorBank, Controller, ControllerMemory, Link, Stats};
+    use sapo_core::net::qnet::{kernel, QScratch};
     use sapo_core::real::Real;
+    use sapo_core::wire::msg::{PlanReply, PlanRequest, Reply, Status, StopRule};
     use sapo_core::N_MAX;
 
     /// The controller's working memory (about 70 KB): a zero-initialised static in `.bss`.
@@ -547,7 +548,7 @@ mod app {
             let r2 = q.row_advantage_pair(&x[..n], &x[n..2 * n], &mut scratch);
             let t3 = counter.now();
             // The controller's path: layer 1's u block folded through U (accumulators given).
-            let acc = [1000i32; sapo_core::qnet::H_MAX];
+            let acc = [1000i32; sapo_core::net::qnet::H_MAX];
             let h1 = q.hidden().0;
             let t4 = counter.now();
             let r3 = q.advantage_pair_from_u_acc(&acc[..h1], &acc[..h1], &mut scratch);

@@ -3,9 +3,10 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use sapo_core::controller::{ActuatorBank, ActuatorFault, Controller, ControllerMemory, NoClock};
-use sapo_core::frame::{encode_frame, max_frame_len};
-use sapo_core::msg::{Reply, Status};
+use sapo_core::clock::NoClock;
+use sapo_core::controller::{ActuatorBank, ActuatorFault, Controller, ControllerMemory};
+use sapo_core::wire::frame::{encode_frame, max_frame_len};
+use sapo_core::wire::msg::{Reply, Status};
 use sapo_core::plant::Plant;
 
 struct Bank([f32; 4]);

@@ -12,12 +12,11 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use sapo_core::blob::{parse_qnet_bound, parse_surrogate, plant_fingerprint, weights_fingerprint};
-use sapo_core::controller::{
-    ActuatorBank, ActuatorFault, Controller, ControllerMemory, Identity, NoClock,
-};
-use sapo_core::frame::{encode_frame, max_frame_len};
-use sapo_core::msg::{Reply, Status};
+use sapo_core::model::blob::{parse_qnet_bound, parse_surrogate, plant_fingerprint, weights_fingerprint};
+use sapo_core::clock::NoClock;
+use sapo_core::controller::{ActuatorBank, ActuatorFault, Controller, ControllerMemory, Identity};
+use sapo_core::wire::frame::{encode_frame, max_frame_len};
+use sapo_core::wire::msg::{Reply, Status};
 use sapo_core::M_MAX;
 use std::sync::OnceLock;
 

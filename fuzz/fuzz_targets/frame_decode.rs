@@ -4,10 +4,10 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use sapo_core::frame::{
+use sapo_core::wire::frame::{
     decode_frame, decode_msg, encode_frame, encode_msg, max_frame_len, Feed, FrameAccumulator,
 };
-use sapo_core::msg::{Reply, Request, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use sapo_core::wire::msg::{Reply, Request, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
 
 fuzz_target!(|data: &[u8]| {
     // The raw frame decoder on the whole input.

@@ -22,7 +22,7 @@ use crate::ppo::{self, PpoConfig};
 use crate::problem::{Instance, Split};
 use crate::rl::{self, env::StopRule, Features, Hyper, Method, TrainConfig};
 use anyhow::Context;
-use sapo_core::episode::{run_episode, EpisodeWorkspace};
+use sapo_core::plan::episode::{run_episode, EpisodeWorkspace};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 

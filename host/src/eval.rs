@@ -4,10 +4,10 @@
 
 use crate::exact::{exact_count, exact_spec};
 use crate::problem::{Metrics, Pair, Surrogate};
-use sapo_core::controller::Clock;
-use sapo_core::episode::{run_layout, EpisodeWorkspace, Stop};
-use sapo_core::planner::{plan, Cut, PlannerConfig, PlannerWorkspace, Swap};
-use sapo_core::policy::{all_layout, uniform_layout, Greedy, Policy};
+use sapo_core::clock::Clock;
+use sapo_core::plan::episode::{run_layout, EpisodeWorkspace, Stop};
+use sapo_core::plan::planner::{plan, Cut, PlannerConfig, PlannerWorkspace, Swap};
+use sapo_core::plan::policy::{all_layout, uniform_layout, Greedy, Policy};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -91,7 +91,7 @@ fn plan_of(set: &[u8], forces_by_actuator: &[f64]) -> Plan {
 }
 
 /// A core [`Policy`] (greedy, learned agents) run through the core planner
-/// ([`sapo_core::planner`]): the plain episode, the top-K episode, or a beam and local search.
+/// ([`sapo_core::plan::planner`]): the plain episode, the top-K episode, or a beam and local search.
 #[derive(Debug)]
 pub struct EpisodePlanner<P> {
     /// The policy.

@@ -14,7 +14,7 @@
 //!   with `|I ∪ R| = M` is a leaf.
 //!
 //! The incumbent starts from the best heuristic set that is cheap to get, which makes the
-//! pruning sharp from the first node: by default the core planner's ([`sapo_core::planner`])
+//! pruning sharp from the first node: by default the core planner's ([`sapo_core::plan::planner`])
 //! LP-only beam (greedy ranking, W = 4) followed by best-improvement 1-swaps
 //! ([`Incumbent::Planner`]); [`Incumbent::GreedySwap`] is the earlier greedy (eq. 7) with
 //! first-improvement 1-swaps. Either way the result is the same optimum; only the work differs. Every LP is the core's exact active-set solver (f64), whose
@@ -24,10 +24,10 @@
 //! Spec mode (section 4.4): the smallest `M` for which `min_{|S| = M} f(S) <= spec`, found by
 //! increasing `M` with the spec as the incumbent bound (every node above the spec is pruned).
 
-use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
 use sapo_core::lp::{LpError, LpSolver};
+use sapo_core::plan::episode::{run_episode, EpisodeWorkspace, Stop};
+use sapo_core::plan::policy::Greedy;
 use sapo_core::plant::Plant;
-use sapo_core::policy::Greedy;
 use sapo_core::M_MAX;
 
 /// The heuristic set the branch and bound starts from.
@@ -51,10 +51,10 @@ pub enum ExactError {
     Lp(#[from] LpError),
     /// Greedy (the initial incumbent) failed.
     #[error("exact: initial incumbent: {0}")]
-    Episode(#[from] sapo_core::episode::EpisodeError),
+    Episode(#[from] sapo_core::plan::episode::EpisodeError),
     /// The planner (the initial incumbent) failed.
     #[error("exact: initial incumbent: {0}")]
-    Planner(#[from] sapo_core::planner::PlannerError),
+    Planner(#[from] sapo_core::plan::planner::PlannerError),
     /// `M` is zero or larger than the number of actuators.
     #[error("exact: cannot choose {0} of {1} actuators")]
     BadCount(usize, usize),
@@ -167,7 +167,7 @@ fn planner_incumbent(
     psi: &[f64],
     count: usize,
 ) -> Result<(u32, f64, u64), ExactError> {
-    use sapo_core::planner::{plan, PlannerConfig, PlannerWorkspace, Swap};
+    use sapo_core::plan::planner::{plan, PlannerConfig, PlannerWorkspace, Swap};
     let mut ws = Box::new(PlannerWorkspace::<f64>::new());
     let cfg = PlannerConfig {
         beam: INCUMBENT_BEAM,
@@ -180,7 +180,7 @@ fn planner_incumbent(
         Stop::Count(count as u8),
         &cfg,
         &mut Greedy,
-        &mut sapo_core::controller::NoClock,
+        &mut sapo_core::clock::NoClock,
         &mut ws,
     )?;
     let mask = out.set.iter().fold(0u32, |a, &e| a | (1 << e));

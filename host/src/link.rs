@@ -2,13 +2,13 @@
 //! (`serialport`), a unix socket, or a QEMU process it boots (`mps2-an386`, UART0 on a unix
 //! socket in a fresh temporary directory: nothing listens on the network), one request in
 //! flight at a time (the controllers' UARTs hold one byte). Frames are the core's
-//! (`sapo_core::frame`, `sapo_core::msg`). `sapo controller` is built on it; the QEMU tests
+//! (`sapo_core::wire::frame`, `sapo_core::wire::msg`). `sapo controller` is built on it; the QEMU tests
 //! drive the image through it.
 
 use anyhow::Context;
 use sapo_core::controller::REPLY_FRAME_LEN;
-use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::msg::{InfoReply, Reply, Request, Status, REQUEST_MAX_SIZE};
+use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
+use sapo_core::wire::msg::{InfoReply, Reply, Request, Status, REQUEST_MAX_SIZE};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command as Process, Stdio};

@@ -3,7 +3,7 @@
 //! rank-deficient `U`, tied `|psi|`, `psi` in the range of `U`, `psi = 0`, tiny `n`, `U` and/or
 //! `psi` scaled by 1e-8..1e8, asymmetric and one-sided bounds, the real data and its rounded
 //! variants), each instance solved by the core in f64 and f32, cold and warm, and checked by the
-//! core's certificate ([`sapo_core::cert::certify`]) and against clarabel.
+//! core's certificate ([`sapo_core::lp::cert::certify`]) and against clarabel.
 //!
 //! # Checks and tolerances
 //! Every figure is relative to the instance's own scale
@@ -50,7 +50,7 @@ use crate::reference::solve_reference;
 use crate::Instance;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sapo_core::cert::certify;
+use sapo_core::lp::cert::certify;
 use sapo_core::lp::{LpError, LpSolver};
 use sapo_core::plant::Plant;
 use sapo_core::real::Real;
@@ -725,7 +725,7 @@ fn check<T: Real>(
         || mg > reference + tol.wrong_rel * reference + tol.wrong_abs * s;
     let floor = (tol.floor * s).max(f64::MIN_POSITIVE);
     let rel_err = (mg - reference).abs() / reference.max(floor);
-    let judge = |ct: Option<sapo_core::cert::Certificate<f64>>| match ct {
+    let judge = |ct: Option<sapo_core::lp::cert::Certificate<f64>>| match ct {
         None => (true, f64::INFINITY),
         Some(ct) => {
             let ok = ct.is_optimal(tol.cert_rel, tol.cert_abs * s, tol.sign * amax.max(1.0))
@@ -733,7 +733,7 @@ fn check<T: Real>(
             (!ok, ct.gap / ct.mg.max(floor))
         }
     };
-    let widen = |ct: sapo_core::cert::Certificate<T>| sapo_core::cert::Certificate {
+    let widen = |ct: sapo_core::lp::cert::Certificate<T>| sapo_core::lp::cert::Certificate {
         mg: ct.mg.to_f64(),
         dual_bound: ct.dual_bound.to_f64(),
         gap: ct.gap.to_f64(),

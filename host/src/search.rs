@@ -9,9 +9,9 @@
 
 use crate::eval::{config_label, evaluate, EpisodePlanner, Exact, Layout, Planner};
 use crate::problem::{Pair, Surrogate};
-use sapo_core::episode::Stop;
-use sapo_core::planner::{PlannerConfig, Swap};
-use sapo_core::policy::Policy;
+use sapo_core::plan::episode::Stop;
+use sapo_core::plan::planner::{PlannerConfig, Swap};
+use sapo_core::plan::policy::Policy;
 use serde::{Deserialize, Serialize};
 
 /// One setting of the grid, measured.

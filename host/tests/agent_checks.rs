@@ -172,7 +172,7 @@ fn a_sapo_rl_checkpoint_is_not_a_sapo_rees_one() {
 #[test]
 fn a_checkpoint_alone_is_usable_and_flat_sidecars_still_load() {
     use sapo::agent::FloatNet;
-    use sapo_core::qnet::Features;
+    use sapo_core::net::qnet::Features;
     let inst = common::builtin_instance();
     let s = &inst.surrogate;
     let net = FloatNet::seeded(s.n, s.m, Features::PaperDuals, (16, 12), 4);

@@ -9,7 +9,7 @@ mod common;
 use sapo::agent::{export_blob, quant_cost, FloatNet, Rounding, CALIBRATION_STATES};
 use sapo::eval::{evaluate, EpisodePlanner};
 use sapo::problem::Split;
-use sapo_core::episode::Stop;
+use sapo_core::plan::episode::Stop;
 use std::path::PathBuf;
 
 type R = Result<(), Box<dyn std::error::Error>>;

@@ -5,8 +5,8 @@
 mod common;
 
 use sapo::agent::{calibrate, quant_cost, weight_blob, FloatNet};
-use sapo_core::blob::parse_qnet;
-use sapo_core::qnet::{Features, QScratch};
+use sapo_core::model::blob::parse_qnet;
+use sapo_core::net::qnet::{Features, QScratch};
 
 #[test]
 fn checkpoint_round_trip_and_export() {

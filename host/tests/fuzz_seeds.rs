@@ -9,9 +9,9 @@
 //! whenever a format changes (a blob version, a message field), then commit `fuzz/seeds/`.
 #![allow(clippy::unwrap_used)]
 
-use sapo_core::blob::parse_surrogate;
-use sapo_core::frame::{encode_msg, max_frame_len};
-use sapo_core::msg::{
+use sapo_core::model::blob::parse_surrogate;
+use sapo_core::wire::frame::{encode_msg, max_frame_len};
+use sapo_core::wire::msg::{
     MeasureRequest, PlanRequest, Reply, Request, StopRule, SwapMode, REPLY_MAX_SIZE,
     REQUEST_MAX_SIZE,
 };
@@ -144,9 +144,9 @@ fn write_fuzz_seeds() {
             .unwrap();
         }
     }
-    let reply = Reply::Plan(sapo_core::msg::PlanReply::error(
+    let reply = Reply::Plan(sapo_core::wire::msg::PlanReply::error(
         7,
-        sapo_core::msg::Status::BadFrame,
+        sapo_core::wire::msg::Status::BadFrame,
         0,
     ));
     std::fs::write(

@@ -12,7 +12,7 @@
 //! clone); the test fails if it is missing and env `CI` is set, and skips with a notice otherwise.
 #![allow(clippy::unwrap_used)]
 
-use sapo_core::cert::certify;
+use sapo_core::lp::cert::certify;
 use sapo_core::lp::LpSolver;
 use sapo_core::plant::Plant;
 use std::path::PathBuf;

@@ -12,7 +12,7 @@ use proptest::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sapo::reference::solve_reference;
-use sapo_core::cert::certify;
+use sapo_core::lp::cert::certify;
 use sapo_core::lp::LpSolver;
 use sapo_core::plant::Plant;
 

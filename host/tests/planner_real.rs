@@ -7,9 +7,9 @@ mod common;
 
 use sapo::eval::{evaluate, greedy, EpisodePlanner, EvalReport};
 use sapo::problem::Split;
-use sapo_core::episode::Stop;
-use sapo_core::planner::{PlannerConfig, Swap};
-use sapo_core::policy::Greedy;
+use sapo_core::plan::episode::Stop;
+use sapo_core::plan::planner::{PlannerConfig, Swap};
+use sapo_core::plan::policy::Greedy;
 use std::path::PathBuf;
 
 type R = Result<(), Box<dyn std::error::Error>>;

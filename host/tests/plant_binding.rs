@@ -75,7 +75,7 @@ fn export_and_eval_refuse_an_agent_of_another_plant() {
     assert_eq!(code, Some(0), "{err}");
     // The blob is bound to the surrogate it was exported for (the built-in one).
     let blob = std::fs::read(w).unwrap();
-    let (_, bound) = sapo_core::blob::parse_qnet_bound(&blob).unwrap();
+    let (_, bound) = sapo_core::model::blob::parse_qnet_bound(&blob).unwrap();
     assert_eq!(sapo::binding::hex(bound), BUILTIN);
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -5,8 +5,8 @@ mod common;
 
 use sapo::exact::{exact_count, exact_spec};
 use sapo::Split;
-use sapo_core::episode::{run_episode, run_layout, EpisodeWorkspace, Stop};
-use sapo_core::policy::{all_layout, uniform_layout, Greedy};
+use sapo_core::plan::episode::{run_episode, run_layout, EpisodeWorkspace, Stop};
+use sapo_core::plan::policy::{all_layout, uniform_layout, Greedy};
 use std::time::Instant;
 
 fn mean(v: &[f64]) -> f64 {

@@ -9,9 +9,9 @@ mod common;
 
 use sapo::agent::ptq::{equalise, round_net, round_net_split, split_layer2, SPLIT};
 use sapo::agent::{calibration_rows, export_blob, quant_cost, FloatNet, Rounding};
-use sapo_core::blob::parse_qnet;
-use sapo_core::qnet::Features;
-use sapo_core::quantise::weight_scale;
+use sapo_core::model::blob::parse_qnet;
+use sapo_core::model::quantise::weight_scale;
+use sapo_core::net::qnet::Features;
 
 #[test]
 fn the_head_fold_preserves_the_function_and_makes_the_head_plus_minus_one() {

@@ -10,8 +10,8 @@ use sapo::rl::env::{PlacementEnv, StopRule};
 use sapo::rl::trainer::split_pairings;
 use sapo::rl::{self, Features, Hyper, Method, NoProgress, TrainConfig};
 use sapo::Pair;
-use sapo_core::episode::{run_episode, EpisodeWorkspace};
-use sapo_core::policy::Greedy;
+use sapo_core::plan::episode::{run_episode, EpisodeWorkspace};
+use sapo_core::plan::policy::Greedy;
 
 type R = Result<(), Box<dyn std::error::Error>>;
 

@@ -72,14 +72,14 @@ fn greedy_reference_matches_a_brute_force_count() -> R {
     // measured 0.27).
     assert!(rep.duals.any[0] > 0.2, "duals top-1 {}", rep.duals.any[0]);
     // Greedy's own episodes give greedy's MG (the core's episode, same ties).
-    let mut ws = Box::new(sapo_core::episode::EpisodeWorkspace::<f64>::new());
+    let mut ws = Box::new(sapo_core::plan::episode::EpisodeWorkspace::<f64>::new());
     let mut g = 0.0;
     for p in &pairs {
-        g += sapo_core::episode::run_episode(
+        g += sapo_core::plan::episode::run_episode(
             &plant,
             &p.psi,
-            sapo_core::episode::Stop::Count(m as u8),
-            &mut sapo_core::policy::Greedy,
+            sapo_core::plan::episode::Stop::Count(m as u8),
+            &mut sapo_core::plan::policy::Greedy,
             0,
             &mut ws,
         )?

@@ -1,6 +1,6 @@
 //! CRC-32 (IEEE 802.3, the zlib / PNG / Ethernet polynomial), used by the weight blob, the
 //! surrogate blob and the link frames, and CRC-64/XZ, the plant fingerprint
-//! ([`crate::blob::plant_fingerprint`]).
+//! ([`crate::model::blob::plant_fingerprint`]).
 //!
 //! Both come from the `crc` crate's catalogue (no_std, tables built at compile time, so they
 //! live in flash and cost nothing at start-up): [`crc::CRC_32_ISO_HDLC`] (width 32, reflected

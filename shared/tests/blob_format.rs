@@ -1,17 +1,17 @@
 //! The weight blob (`SAPQ`) and surrogate blob (`SAPU`) against their specification in
-//! `sapo_core::blob`: exact bytes of a hand-assembled blob, zero-copy parsing, and a typed
+//! `sapo_core::model::blob`: exact bytes of a hand-assembled blob, zero-copy parsing, and a typed
 //! rejection for every kind of malformed input.
 #![allow(clippy::unwrap_used)]
 
 mod qnet_util;
 
 use qnet_util::fixture;
-use sapo_core::blob::{
+use sapo_core::crc::crc32;
+use sapo_core::model::blob::{
     encode_qnet, encode_surrogate, parse_qnet, parse_surrogate, surrogate_blob_len, BlobError,
     Bytes, LayerWire, QNetWire, HEADER_LEN,
 };
-use sapo_core::crc::crc32;
-use sapo_core::qnet::{Features, QScratch};
+use sapo_core::net::qnet::{Features, QScratch};
 
 /// A tiny network: n = 2, m = 1, in_dim = 4 -> 2 -> 1 -> 1.
 struct Tiny {
@@ -164,7 +164,7 @@ fn tiny_blob_has_the_specified_bytes() {
     assert_eq!(&buf[8..12], &(payload.len() as u32).to_le_bytes());
     assert_eq!(&buf[12..16], &crc32(&payload).to_le_bytes());
     // And it parses back to the same figures, with the plant it is bound to.
-    let (_, bound) = sapo_core::blob::parse_qnet_bound(&buf[..len]).unwrap();
+    let (_, bound) = sapo_core::model::blob::parse_qnet_bound(&buf[..len]).unwrap();
     assert_eq!(bound, 0x0123_4567_89AB_CDEF);
     let q = parse_qnet(&buf[..len]).unwrap();
     assert_eq!((q.n(), q.m(), q.in_dim(), q.hidden()), (2, 1, 4, (2, 1)));
@@ -188,7 +188,7 @@ fn v3_blobs_still_load_and_cannot_claim_the_duals_term() {
     let mut v3 = tiny_payload_by_hand(&t);
     v3.truncate(v3.len() - 4); // v3 ends at the plant fingerprint
     let b = v3_blob(&v3);
-    let (q, bound) = sapo_core::blob::parse_qnet_bound(&b).unwrap();
+    let (q, bound) = sapo_core::model::blob::parse_qnet_bound(&b).unwrap();
     assert_eq!(bound, 0x0123_4567_89AB_CDEF);
     assert_eq!((q.features(), q.duals_weight()), (Features::Paper, 0.0));
     let mut s = QScratch::new();
@@ -331,7 +331,7 @@ fn header_rejections_are_typed() {
     );
     // Blobs of the old formats (v1: int8 activations; v2: no plant binding) are refused, not
     // misread or run unbound.
-    assert_eq!(sapo_core::blob::QNET_VERSION, 4);
+    assert_eq!(sapo_core::model::blob::QNET_VERSION, 4);
     for old in [1, 2] {
         let mut b = good.clone();
         b[4] = old;

@@ -1,4 +1,4 @@
-//! The LP-duals feature (`sapo_core::qnet::Features` `duals` variants): the LP's first-order
+//! The LP-duals feature (`sapo_core::net::qnet::Features` `duals` variants): the LP's first-order
 //! gains ([`LpSolver::first_order_gains`]) against the multipliers of
 //! [`LpSolver::row_duals`] and against LP duality itself (`f(S + e) >= f(S) - g_e`, which
 //! fails if a multiplier or a sign is wrong), after solves, warm adds and restores; and the
@@ -10,13 +10,13 @@ mod qnet_util;
 use qnet_util::fixture_with_duals;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sapo_core::blob::parse_qnet;
-use sapo_core::episode::{EpisodeWorkspace, StepContext};
 use sapo_core::lp::LpSolver;
+use sapo_core::model::blob::parse_qnet;
+use sapo_core::net::qnet::Features;
+use sapo_core::net::qpolicy::{duals_feature, F32NetPolicy, QNetBuffers, QNetPolicy};
+use sapo_core::plan::episode::{EpisodeWorkspace, StepContext};
+use sapo_core::plan::policy::Policy;
 use sapo_core::plant::Plant;
-use sapo_core::policy::Policy;
-use sapo_core::qnet::Features;
-use sapo_core::qpolicy::{duals_feature, F32NetPolicy, QNetBuffers, QNetPolicy};
 use sapo_core::M_MAX;
 
 const N: usize = 80;

@@ -5,21 +5,22 @@
 mod qnet_util;
 
 use qnet_util::fixture;
-use sapo_core::blob::parse_qnet;
+use sapo_core::clock::{Clock, NoClock};
 use sapo_core::controller::{
-    ActuatorBank, ActuatorFault, Clock, Controller, ControllerError, ControllerMemory, Identity,
-    Link, LinkError, NoClock,
+    ActuatorBank, ActuatorFault, Controller, ControllerError, ControllerMemory, Identity, Link,
+    LinkError,
 };
-use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
-use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::msg::{
+use sapo_core::model::blob::parse_qnet;
+use sapo_core::net::qnet::Features;
+use sapo_core::net::qpolicy::{QNetBuffers, QNetPolicy};
+use sapo_core::plan::episode::{run_episode, EpisodeWorkspace, Stop};
+use sapo_core::plan::policy::Greedy;
+use sapo_core::plant::Plant;
+use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
+use sapo_core::wire::msg::{
     MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule,
     REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
-use sapo_core::plant::Plant;
-use sapo_core::policy::Greedy;
-use sapo_core::qnet::Features;
-use sapo_core::qpolicy::{QNetBuffers, QNetPolicy};
 use sapo_core::M_MAX;
 
 const N: usize = 40;

@@ -3,11 +3,13 @@
 #![allow(clippy::unwrap_used)]
 
 use sapo_core::crc::crc32;
-use sapo_core::frame::{
+use sapo_core::wire::frame::{
     cobs_decode_in_place, cobs_encode, cobs_max_len, decode_frame, decode_msg, encode_frame,
     encode_msg, max_frame_len, Feed, FrameAccumulator, FrameError,
 };
-use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use sapo_core::wire::msg::{
+    PlanReply, PlanRequest, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+};
 use sapo_core::N_MAX;
 
 fn enc(data: &[u8]) -> Vec<u8> {

@@ -7,7 +7,7 @@ mod lp_util;
 use lp_util::{random_case, random_set};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use sapo_core::cert::certify;
+use sapo_core::lp::cert::certify;
 use sapo_core::lp::LpSolver;
 use sapo_core::plant::Plant;
 

@@ -5,14 +5,14 @@
 
 #![allow(clippy::unwrap_used)]
 
-use sapo_core::controller::{Clock, NoClock};
-use sapo_core::episode::{run_episode, EpisodeWorkspace, StepContext, Stop};
+use sapo_core::clock::{Clock, NoClock};
 use sapo_core::lp::LpSolver;
-use sapo_core::planner::{
+use sapo_core::plan::episode::{run_episode, EpisodeWorkspace, StepContext, Stop};
+use sapo_core::plan::planner::{
     plan, Cut, Phase, PlanOutcome, PlannerConfig, PlannerError, PlannerWorkspace, Swap,
 };
+use sapo_core::plan::policy::{Greedy, Policy, PolicyError};
 use sapo_core::plant::Plant;
-use sapo_core::policy::{Greedy, Policy, PolicyError};
 use sapo_core::M_MAX;
 
 struct Rng(u64);

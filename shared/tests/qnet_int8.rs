@@ -21,8 +21,8 @@ mod qnet_util;
 use qnet_util::{fixture, Step};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use sapo_core::blob::parse_qnet;
-use sapo_core::qnet::{masked_argmax, Features, QNetError, QScratch};
+use sapo_core::model::blob::parse_qnet;
+use sapo_core::net::qnet::{masked_argmax, Features, QNetError, QScratch};
 use sapo_core::M_MAX;
 
 const N: usize = 354;

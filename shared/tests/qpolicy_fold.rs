@@ -1,5 +1,5 @@
 //! The controller's policy folds layer 1's candidate block through `U` and the state's
-//! Gram-Schmidt history ([`sapo_core::qpolicy`]). Checked here against the direct
+//! Gram-Schmidt history ([`sapo_core::net::qpolicy`]). Checked here against the direct
 //! computation: the candidate block of every row multiplied by the int8 weights in f64, then
 //! the same integer tail ([`QNet::advantage_from_u_acc`]); the scores agree to the rounding of
 //! the accumulators, the argmax at every step, including a column that the chosen ones span.
@@ -8,12 +8,12 @@
 mod qnet_util;
 
 use qnet_util::fixture;
-use sapo_core::blob::parse_qnet;
-use sapo_core::episode::{EpisodeWorkspace, StepContext};
+use sapo_core::model::blob::parse_qnet;
+use sapo_core::net::qnet::{masked_argmax, Features, QNet, QScratch};
+use sapo_core::net::qpolicy::{QNetBuffers, QNetPolicy};
+use sapo_core::plan::episode::{EpisodeWorkspace, StepContext};
+use sapo_core::plan::policy::{Policy, PolicyError};
 use sapo_core::plant::Plant;
-use sapo_core::policy::{Policy, PolicyError};
-use sapo_core::qnet::{masked_argmax, Features, QNet, QScratch};
-use sapo_core::qpolicy::{QNetBuffers, QNetPolicy};
 use sapo_core::M_MAX;
 
 const N: usize = 60;

@@ -11,10 +11,10 @@
 //! - **a lossy link**: every `k`-th request frame has one byte flipped on the way; the host
 //!   resends after a `BadFrame` reply, as a real planner would.
 //!
-//! Each test pair is planned through request/reply frames ([`sapo_core::frame`]), the forces
+//! Each test pair is planned through request/reply frames ([`sapo_core::wire::frame`]), the forces
 //! the bank actually delivered are applied to the true plant (f64), and the result is compared
 //! with the controller's own prediction and with the host's f32 policy of the same network
-//! ([`sapo_core::qpolicy::F32NetPolicy`], f64 episode).
+//! ([`sapo_core::net::qpolicy::F32NetPolicy`], f64 episode).
 //!
 //! **Note:** deterministic for a seed (one ChaCha8 stream for noise, then one for the link).
 
@@ -23,18 +23,19 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use sapo::agent::FloatNet;
 use sapo::problem::{Metrics, Pair, Surrogate};
-use sapo_core::blob::{parse_qnet, parse_surrogate};
+use sapo_core::clock::NoClock;
 use sapo_core::controller::{
-    ActuatorBank, ActuatorFault, Controller, ControllerMemory, Link, LinkError, NoClock,
+    ActuatorBank, ActuatorFault, Controller, ControllerMemory, Link, LinkError,
 };
-use sapo_core::episode::Stop;
-use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::msg::{
+use sapo_core::model::blob::{parse_qnet, parse_surrogate};
+use sapo_core::net::qpolicy::F32NetPolicy;
+use sapo_core::plan::episode::Stop;
+use sapo_core::plan::planner::{plan, PlannerConfig, PlannerWorkspace, Swap};
+use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
+use sapo_core::wire::msg::{
     MeasureRequest, PlanReply, PlanRequest, Reply, Request, Status, StopRule, SwapMode,
     REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
-use sapo_core::planner::{plan, PlannerConfig, PlannerWorkspace, Swap};
-use sapo_core::qpolicy::F32NetPolicy;
 use sapo_core::M_MAX;
 
 /// What can go wrong in a simulation run.
@@ -94,7 +95,7 @@ impl Default for SimConfig {
     }
 }
 
-/// The planner settings a request carries besides `check_top` (`sapo_core::planner`).
+/// The planner settings a request carries besides `check_top` (`sapo_core::plan::planner`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Search {
     /// Beam width (1 = one episode).

@@ -7,9 +7,9 @@
 use clap::Parser;
 use sapo::agent::{export_blob, FloatNet, Rounding, CALIBRATION_STATES};
 use sapo::cli::eval::SwapArg;
-use sapo_core::msg::{StopRule, SwapMode};
-use sapo_core::planner::BEAM_MAX;
-use sapo_core::qnet::Features;
+use sapo_core::net::qnet::Features;
+use sapo_core::plan::planner::BEAM_MAX;
+use sapo_core::wire::msg::{StopRule, SwapMode};
 use sim::{run, Fault, Search, SimConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;

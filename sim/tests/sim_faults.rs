@@ -3,8 +3,8 @@
 #![allow(clippy::unwrap_used)]
 
 use sapo::agent::{calibrate, weight_blob, FloatNet};
-use sapo_core::msg::StopRule;
-use sapo_core::qnet::Features;
+use sapo_core::net::qnet::Features;
+use sapo_core::wire::msg::StopRule;
 use sim::{run, Fault, SimConfig};
 
 #[test]

@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used)]
 
 use sapo::eval::{evaluate, greedy};
-use sapo_core::msg::StopRule;
+use sapo_core::wire::msg::StopRule;
 use sim::{run, Search, SimConfig};
 
 #[test]
@@ -26,7 +26,13 @@ fn greedy_is_the_same_at_every_check_top_and_matches_the_host() {
         }
     }
     // The host's f64 greedy: the same sets (f32 may break a near-tie the other way).
-    let host = evaluate(&mut greedy(), s, &pairs, sapo_core::episode::Stop::Count(5)).unwrap();
+    let host = evaluate(
+        &mut greedy(),
+        s,
+        &pairs,
+        sapo_core::plan::episode::Stop::Count(5),
+    )
+    .unwrap();
     let same = base
         .iter()
         .zip(&host.pairs)

@@ -3,8 +3,10 @@
 #![allow(clippy::unwrap_used)]
 
 use sapo_core::controller::{ActuatorBank, ActuatorFault};
-use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::msg::{PlanReply, PlanRequest, Reply, Request, REPLY_MAX_SIZE, REQUEST_MAX_SIZE};
+use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
+use sapo_core::wire::msg::{
+    PlanReply, PlanRequest, Reply, Request, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

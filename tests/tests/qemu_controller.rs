@@ -17,9 +17,10 @@
 use sapo::agent::{
     export_blob, plant_fingerprint, surrogate_blob, FloatNet, Rounding, CALIBRATION_STATES,
 };
-use sapo_core::blob::{parse_qnet_bound, parse_surrogate, weights_fingerprint};
-use sapo_core::controller::{Controller, ControllerMemory, Identity, NoClock};
-use sapo_core::msg::{PlanRequest, Status, StopRule};
+use sapo_core::clock::NoClock;
+use sapo_core::controller::{Controller, ControllerMemory, Identity};
+use sapo_core::model::blob::{parse_qnet_bound, parse_surrogate, weights_fingerprint};
+use sapo_core::wire::msg::{PlanRequest, Status, StopRule};
 use sapo_tests::{aligned, as_bytes, build_firmware, missing, root, sapo_binary, NullBank};
 use std::path::PathBuf;
 use std::process::Command;
@@ -178,7 +179,7 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
     let base = sim::SimConfig::default(); // M = 10, plain policy
     let mut client =
         sapo::link::Client::qemu(&elf, None, std::time::Duration::from_secs(60)).unwrap();
-    let mut call = |req: &sapo_core::msg::Request| {
+    let mut call = |req: &sapo_core::wire::msg::Request| {
         client
             .call(req)
             .map_err(|e| sim::SimError::Link(format!("{e:#}")))

@@ -15,9 +15,10 @@
 //! prints a notice and passes, unless env `CI` is set, where it fails.
 #![allow(clippy::unwrap_used)]
 
-use sapo_core::blob::{parse_qnet, parse_surrogate};
-use sapo_core::controller::{Controller, ControllerMemory, NoClock};
-use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule};
+use sapo_core::clock::NoClock;
+use sapo_core::controller::{Controller, ControllerMemory};
+use sapo_core::model::blob::{parse_qnet, parse_surrogate};
+use sapo_core::wire::msg::{PlanReply, PlanRequest, Status, StopRule};
 use sapo_tests::{
     aligned, as_bytes, build_firmware, elf_sizes, episode_instructions, frames, missing,
     ms_at_168mhz, replies, root, NullBank,

@@ -17,10 +17,11 @@
 #![allow(clippy::unwrap_used)]
 
 use sapo::agent::{export_blob, surrogate_blob, FloatNet, Rounding, CALIBRATION_STATES};
-use sapo_core::blob::{parse_qnet, parse_surrogate};
-use sapo_core::controller::{Controller, ControllerMemory, NoClock};
-use sapo_core::msg::{PlanReply, PlanRequest, SearchCut, Status, StopRule, SwapMode};
-use sapo_core::planner::PlannerConfig;
+use sapo_core::clock::NoClock;
+use sapo_core::controller::{Controller, ControllerMemory};
+use sapo_core::model::blob::{parse_qnet, parse_surrogate};
+use sapo_core::plan::planner::PlannerConfig;
+use sapo_core::wire::msg::{PlanReply, PlanRequest, SearchCut, Status, StopRule, SwapMode};
 use sapo_tests::{
     aligned, as_bytes, build_firmware, elf_sizes, episode_instructions, episode_ms, frames,
     missing, ms_at_168mhz, replies, root, NullBank,

@@ -1,6 +1,6 @@
 //! The host side of the quantised export (int8 weights, int16 activations; the scheme is
-//! [`sapo_core::qnet`]'s): from a [`FloatNet`], calibrate activation scales on states of training pairs, quantise with the
-//! core's quantiser ([`sapo_core::quantise`]) into a `SAPQ` weight blob, write the `SAPU`
+//! [`sapo_core::net::qnet`]'s): from a [`FloatNet`], calibrate activation scales on states of training pairs, quantise with the
+//! core's quantiser ([`sapo_core::model::quantise`]) into a `SAPQ` weight blob, write the `SAPU`
 //! surrogate blob, and measure what quantisation costs.
 //!
 //! # Calibration
@@ -12,14 +12,14 @@
 use super::FloatNet;
 use crate::problem::{Pair, Surrogate};
 use crate::Error;
-use sapo_core::blob::{encode_qnet, encode_surrogate, parse_qnet, surrogate_blob_len};
-use sapo_core::episode::{EpisodeWorkspace, StepContext, Stop};
-use sapo_core::policy::Policy;
-use sapo_core::qnet::masked_argmax;
-use sapo_core::qpolicy::{F32NetPolicy, QNetBuffers, QNetPolicy};
-use sapo_core::quantise::{
+use sapo_core::model::blob::{encode_qnet, encode_surrogate, parse_qnet, surrogate_blob_len};
+use sapo_core::model::quantise::{
     quantise_rounded, Calibrator, LayerStore, QuantSpec, QuantStore, StoreSizes,
 };
+use sapo_core::net::qnet::masked_argmax;
+use sapo_core::net::qpolicy::{F32NetPolicy, QNetBuffers, QNetPolicy};
+use sapo_core::plan::episode::{EpisodeWorkspace, StepContext, Stop};
+use sapo_core::plan::policy::Policy;
 use sapo_core::M_MAX;
 
 fn bad(msg: String) -> anyhow::Error {
@@ -284,7 +284,7 @@ pub fn export_blob(
         Rounding::Gptq | Rounding::GptqSplit => {
             let eq = super::ptq::equalise(net);
             let rows = calibration_rows(&eq, s, pairs, states)?;
-            let fits = 2 * net.hidden().1 <= sapo_core::qnet::H_MAX;
+            let fits = 2 * net.hidden().1 <= sapo_core::net::qnet::H_MAX;
             let k = if rounding == Rounding::GptqSplit && fits {
                 super::ptq::SPLIT
             } else {
@@ -303,11 +303,11 @@ pub fn export_blob(
     }
 }
 
-/// The plant fingerprint of `s` ([`sapo_core::blob::plant_fingerprint`] of its `SAPU` blob):
+/// The plant fingerprint of `s` ([`sapo_core::model::blob::plant_fingerprint`] of its `SAPU` blob):
 /// what a weight blob exported for `s` records, and what an agent's sidecar records of the
 /// data set it was trained on (the surrogate fitted from it).
 pub fn plant_fingerprint(s: &Surrogate) -> anyhow::Result<u64> {
-    sapo_core::blob::plant_fingerprint(&surrogate_blob(s)?)
+    sapo_core::model::blob::plant_fingerprint(&surrogate_blob(s)?)
         .map_err(|e| anyhow::anyhow!("surrogate blob: {e}"))
 }
 
@@ -425,7 +425,8 @@ pub fn quant_cost(
         }
         let mg_f = ws.mg();
         let set_f: Vec<u8> = ws.lp().set().to_vec();
-        let out_q = sapo_core::episode::run_episode(&p, &pair.psi, stop, &mut qp, k, &mut ws_q)?;
+        let out_q =
+            sapo_core::plan::episode::run_episode(&p, &pair.psi, stop, &mut qp, k, &mut ws_q)?;
         if out_q.set.as_slice() == set_f.as_slice() {
             c.identical_sets += 1;
         }

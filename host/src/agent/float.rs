@@ -24,7 +24,7 @@ use super::checkpoint::{self, Checkpoint, CheckpointError};
 use crate::Error;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sapo_core::qnet::{F32Net, Features, H_MAX};
+use sapo_core::net::qnet::{F32Net, Features, H_MAX};
 use std::collections::HashMap;
 use std::path::Path;
 

@@ -49,12 +49,12 @@
 //! on the validation pairings; it was dropped.)
 //!
 //! Everything is host-side: the result is a [`FloatNet`] whose weights lie on the int8 grid
-//! of its scales, which [`sapo_core::quantise::quantise_rounded`] turns into the blob (the
+//! of its scales, which [`sapo_core::model::quantise::quantise_rounded`] turns into the blob (the
 //! controller's format and kernels are unchanged).
 
 use super::FloatNet;
 use nalgebra::DMatrix;
-use sapo_core::quantise::weight_scale;
+use sapo_core::model::quantise::weight_scale;
 
 /// The function-preserving rescaling of the module docs: the head's magnitudes moved into
 /// layer 2. Channels with a zero head weight are left as they are.

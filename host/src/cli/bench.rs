@@ -10,10 +10,10 @@
 use super::{DataArgs, SplitArg};
 use crate::reference::ReferenceLp;
 use anyhow::Context;
-use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
 use sapo_core::lp::LpSolver;
+use sapo_core::plan::episode::{run_episode, EpisodeWorkspace, Stop};
+use sapo_core::plan::policy::Greedy;
 use sapo_core::plant::Plant;
-use sapo_core::policy::Greedy;
 use std::time::Instant;
 
 /// Benchmarks.

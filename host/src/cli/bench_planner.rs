@@ -7,8 +7,8 @@ use super::eval::SwapArg;
 use super::{DataArgs, SplitArg, StopArgs};
 use crate::search::{measure, references, settings, table, GridRow, Reference};
 use anyhow::Context;
-use sapo_core::planner::{PlannerConfig, Swap, BEAM_MAX};
-use sapo_core::policy::Greedy;
+use sapo_core::plan::planner::{PlannerConfig, Swap, BEAM_MAX};
+use sapo_core::plan::policy::Greedy;
 use serde::Serialize;
 use std::path::PathBuf;
 

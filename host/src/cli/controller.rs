@@ -7,7 +7,7 @@
 //! sapo controller --socket /tmp/uart.sock plan --source A.npy --target B.npy -M 10
 //! ```
 //!
-//! The link is the controller's: one frame per message (`sapo_core::frame`: COBS of the
+//! The link is the controller's: one frame per message (`sapo_core::wire::frame`: COBS of the
 //! postcard message and its CRC-32, `0x00`-delimited), a [`Request`] from the host and a
 //! [`Reply`] back, strictly one request in flight (the UARTs hold one byte). Transports:
 //!
@@ -32,8 +32,8 @@ use super::{DataArgs, SplitArg, StopArgs};
 use crate::eval::{evaluate, Plan, Planner};
 use crate::link::Client;
 use crate::problem::{Pair, Surrogate};
-use sapo_core::episode::Stop;
-use sapo_core::msg::{InfoReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule};
+use sapo_core::plan::episode::Stop;
+use sapo_core::wire::msg::{InfoReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -133,8 +133,8 @@ fn print_info(i: &InfoReply) {
         PolicyInfo::Greedy => println!("policy    greedy (no weights)"),
         PolicyInfo::QNet { features, hidden } => println!(
             "policy    int8 Q-network, features {}, hidden {} x {}",
-            sapo_core::qnet::Features::from_code(features)
-                .map(sapo_core::qnet::Features::name)
+            sapo_core::net::qnet::Features::from_code(features)
+                .map(sapo_core::net::qnet::Features::name)
                 .unwrap_or("unknown"),
             hidden.0,
             hidden.1

@@ -5,9 +5,9 @@
 use super::{DataArgs, SplitArg, StopArgs};
 use crate::eval::{config_label, evaluate, EpisodePlanner, Exact, Layout, Plan, Planner};
 use crate::problem::Surrogate;
-use sapo_core::episode::Stop;
-use sapo_core::planner::{PlannerConfig, Swap, BEAM_MAX};
-use sapo_core::policy::Greedy;
+use sapo_core::plan::episode::Stop;
+use sapo_core::plan::planner::{PlannerConfig, Swap, BEAM_MAX};
+use sapo_core::plan::policy::Greedy;
 use std::path::PathBuf;
 
 /// The placement policies.
@@ -73,7 +73,7 @@ pub enum SwapArg {
     Best,
 }
 
-impl From<SwapArg> for sapo_core::msg::SwapMode {
+impl From<SwapArg> for sapo_core::wire::msg::SwapMode {
     fn from(s: SwapArg) -> Self {
         match s {
             SwapArg::Off => Self::Off,
@@ -93,7 +93,7 @@ impl From<SwapArg> for Swap {
     }
 }
 
-/// The planner's search options (`sapo_core::planner`), for the sequential policies (greedy,
+/// The planner's search options (`sapo_core::plan::planner`), for the sequential policies (greedy,
 /// sapo-rl, sapo-rees). Without them a policy runs its plain episode.
 #[derive(clap::Args, Debug, Clone, Copy, Default)]
 pub struct SearchArgs {

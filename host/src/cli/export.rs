@@ -1,5 +1,5 @@
 //! `sapo export`: a trained agent (or a seeded stand-in) as the controller's quantised weight
-//! blob (int8 weights, int16 activations; `weights.bin`, format `SAPQ` in `sapo_core::blob`),
+//! blob (int8 weights, int16 activations; `weights.bin`, format `SAPQ` in `sapo_core::model::blob`),
 //! optionally with the surrogate blob (`surrogate.bin`, `SAPU`) and the quantisation cost on
 //! the test pairs.
 //!
@@ -18,7 +18,7 @@ use crate::agent::{export_blob, quant_cost, surrogate_blob, FloatNet, Rounding};
 use crate::rl::net::Features as FeatureArg;
 use crate::Split;
 use anyhow::Context;
-use sapo_core::blob::parse_qnet;
+use sapo_core::model::blob::parse_qnet;
 use std::path::PathBuf;
 
 /// Export an agent for the controller.
@@ -95,10 +95,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             FloatNet::load(path)?
         }
         (None, Some(seed)) => {
-            if args.hidden == 0 || args.hidden > sapo_core::qnet::H_MAX {
+            if args.hidden == 0 || args.hidden > sapo_core::net::qnet::H_MAX {
                 return Err(crate::Error::Input(format!(
                     "--hidden must be in 1..={}",
-                    sapo_core::qnet::H_MAX
+                    sapo_core::net::qnet::H_MAX
                 ))
                 .into());
             }

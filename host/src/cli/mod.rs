@@ -126,9 +126,9 @@ impl Provenance {
                     path: p.to_path_buf(),
                     reason: e.to_string(),
                 })?;
-                Some(crate::binding::hex(sapo_core::blob::weights_fingerprint(
-                    &bytes,
-                )))
+                Some(crate::binding::hex(
+                    sapo_core::model::blob::weights_fingerprint(&bytes),
+                ))
             }
             None => None,
         };
@@ -271,8 +271,8 @@ impl StopArgs {
         self,
         max: Option<u8>,
         m: usize,
-    ) -> anyhow::Result<sapo_core::episode::Stop<f64>> {
-        use sapo_core::episode::Stop;
+    ) -> anyhow::Result<sapo_core::plan::episode::Stop<f64>> {
+        use sapo_core::plan::episode::Stop;
         let cap = max.unwrap_or(m as u8);
         if cap == 0 || cap as usize > m {
             return Err(crate::Error::Input(format!(

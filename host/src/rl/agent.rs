@@ -1,15 +1,15 @@
 //! A trained network as a core placement policy ([`Policy<f64>`]): the scores are the Q-values
 //! (SAPO-RL) or the predicted rewards (SAPO-ReEs) of the unchosen candidates, computed from the
 //! core's projection state (and, with the `delta` features, the LP's current gap vector).
-//! The episode ([`sapo_core::episode::run_episode`]) takes the best, or LP-checks the top K.
+//! The episode ([`sapo_core::plan::episode::run_episode`]) takes the best, or LP-checks the top K.
 //!
 //! [`load_agent`] reads a checkpoint written by `sapo train`; [`evaluate`] runs the agent
 //! greedily over a list of pairs and averages the metrics.
 
 use std::path::Path;
 
-use sapo_core::episode::{run_episode, EpisodeWorkspace, StepContext};
-use sapo_core::policy::{Policy, PolicyError};
+use sapo_core::plan::episode::{run_episode, EpisodeWorkspace, StepContext};
+use sapo_core::plan::policy::{Policy, PolicyError};
 use sapo_core::M_MAX;
 
 use super::checkpoint::{self, CheckpointMeta};
@@ -87,7 +87,7 @@ impl Agent {
         let duals = a.features.duals().then(|| {
             let mut r = [0f32; M_MAX];
             let all = (1u32 << a.m) - 1;
-            sapo_core::qpolicy::duals_feature(ctx.plant, ctx.lp, !ctx.chosen & all, &mut r);
+            sapo_core::net::qpolicy::duals_feature(ctx.plant, ctx.lp, !ctx.chosen & all, &mut r);
             r
         });
         write_rows(

@@ -127,12 +127,12 @@ pub fn load(path: &Path) -> Result<(Weights, CheckpointMeta), RlError> {
         .meta_as()
         .map_err(|e| RlError::checkpoint(e.to_string()))?;
     let side = &cp.meta_path;
-    if meta.arch.hidden == 0 || meta.arch.hidden > sapo_core::qnet::H_MAX {
+    if meta.arch.hidden == 0 || meta.arch.hidden > sapo_core::net::qnet::H_MAX {
         return Err(RlError::checkpoint(format!(
             "{}: hidden width {}, expected 1..={}",
             side.display(),
             meta.arch.hidden,
-            sapo_core::qnet::H_MAX
+            sapo_core::net::qnet::H_MAX
         )));
     }
     if meta.in_dim != meta.arch.in_dim() {

@@ -16,10 +16,10 @@
 //! `[psi_o,norm | delta_S / ||delta_S||_2]` (the second block with the `delta` features only).
 //! [`PlacementEnv::write_snapshot`] rebuilds any state of any pair from a replay [`Snapshot`].
 
-use sapo_core::episode::EpisodeWorkspace;
 use sapo_core::lp::LpSolver;
+use sapo_core::plan::episode::EpisodeWorkspace;
+use sapo_core::plan::state::ProjectionState;
 use sapo_core::plant::Plant;
-use sapo_core::state::ProjectionState;
 use sapo_core::M_MAX;
 
 use super::net::{Features, StateBatch};
@@ -38,10 +38,10 @@ pub struct StopRule {
 
 impl StopRule {
     /// The core's stop rule.
-    pub fn to_core(self) -> sapo_core::episode::Stop<f64> {
+    pub fn to_core(self) -> sapo_core::plan::episode::Stop<f64> {
         match self.spec {
-            None => sapo_core::episode::Stop::Count(self.max as u8),
-            Some(mg) => sapo_core::episode::Stop::Spec {
+            None => sapo_core::plan::episode::Stop::Count(self.max as u8),
+            Some(mg) => sapo_core::plan::episode::Stop::Spec {
                 mg,
                 max: self.max as u8,
             },
@@ -213,11 +213,16 @@ impl<'a> PlacementEnv<'a> {
     }
 
     /// The LP-duals feature of the current state (the controller's
-    /// [`sapo_core::qpolicy::duals_feature`]).
+    /// [`sapo_core::net::qpolicy::duals_feature`]).
     fn duals_feature(&self) -> [f32; M_MAX] {
         let mut r = [0f32; M_MAX];
         let all = (1u32 << self.m()) - 1;
-        sapo_core::qpolicy::duals_feature(&self.plant, self.ws.lp(), !self.chosen() & all, &mut r);
+        sapo_core::net::qpolicy::duals_feature(
+            &self.plant,
+            self.ws.lp(),
+            !self.chosen() & all,
+            &mut r,
+        );
         r
     }
 

@@ -16,7 +16,7 @@
 //!   periodic evaluation (validation pairings select the checkpoint; test pairs are reported,
 //!   never used for selection) and the outcome.
 //! - [`rank`]: ranking quality (top-1/3/6 recall of the optimal set's next member).
-//! - [`agent`]: a trained network as a core [`sapo_core::policy::Policy`] for evaluation.
+//! - [`agent`]: a trained network as a core [`sapo_core::plan::policy::Policy`] for evaluation.
 //! - [`checkpoint`]: safetensors + JSON sidecar.
 //!
 //! **Determinism.** Every random draw comes from one ChaCha generator seeded by the run's seed
@@ -223,10 +223,10 @@ pub enum RlError {
     Plant(sapo_core::plant::PlantError),
     /// The core projection state failed.
     #[error("projection state: {0}")]
-    State(sapo_core::state::StateError),
+    State(sapo_core::plan::state::StateError),
     /// The core episode failed.
     #[error("episode: {0}")]
-    Episode(sapo_core::episode::EpisodeError),
+    Episode(sapo_core::plan::episode::EpisodeError),
     /// The exact solver failed (demonstrations).
     #[error("exact solver: {0}")]
     Exact(String),
@@ -273,14 +273,14 @@ impl From<sapo_core::plant::PlantError> for RlError {
     }
 }
 
-impl From<sapo_core::state::StateError> for RlError {
-    fn from(e: sapo_core::state::StateError) -> Self {
+impl From<sapo_core::plan::state::StateError> for RlError {
+    fn from(e: sapo_core::plan::state::StateError) -> Self {
         RlError::State(e)
     }
 }
 
-impl From<sapo_core::episode::EpisodeError> for RlError {
-    fn from(e: sapo_core::episode::EpisodeError) -> Self {
+impl From<sapo_core::plan::episode::EpisodeError> for RlError {
+    fn from(e: sapo_core::plan::episode::EpisodeError) -> Self {
         RlError::Episode(e)
     }
 }

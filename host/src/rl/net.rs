@@ -33,7 +33,7 @@ use serde::{Deserialize, Serialize};
 use super::RlError;
 
 /// Which blocks make up one candidate's row, and whether the advantage has the LP-duals term
-/// (the core's [`sapo_core::qnet::Features`]).
+/// (the core's [`sapo_core::net::qnet::Features`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Features {
@@ -65,8 +65,8 @@ impl Features {
     }
 
     /// The controller's variant.
-    pub fn core(self) -> sapo_core::qnet::Features {
-        use sapo_core::qnet::Features as F;
+    pub fn core(self) -> sapo_core::net::qnet::Features {
+        use sapo_core::net::qnet::Features as F;
         match self {
             Features::Paper => F::Paper,
             Features::Delta => F::PaperDelta,
@@ -81,7 +81,7 @@ impl Features {
     }
 
     /// The variant of the controller's `f` (inverse of [`Features::core`]).
-    pub fn of_core(f: sapo_core::qnet::Features) -> Features {
+    pub fn of_core(f: sapo_core::net::qnet::Features) -> Features {
         [
             Features::Paper,
             Features::Delta,

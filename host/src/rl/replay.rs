@@ -22,7 +22,7 @@ pub struct Snapshot {
     /// The LP's optimal forces for `set` (lbf, zero for unused actuators).
     pub forces: [f64; M_MAX],
     /// The LP-duals feature of every actuator at this state
-    /// ([`sapo_core::qpolicy::duals_feature`]; zeros unless the features have it): it needs
+    /// ([`sapo_core::net::qpolicy::duals_feature`]; zeros unless the features have it): it needs
     /// the LP's working set, which the forces alone do not give.
     pub duals: [f32; M_MAX],
 }

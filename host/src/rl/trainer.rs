@@ -9,7 +9,7 @@
 //! - **Schedule.** An update every `update_every` environment steps once `warmup` agent
 //!   transitions are stored; the D3QN target is copied every `target_every` environment steps.
 //! - **Evaluation** every `eval_every` episodes and at the end: greedy episodes through the core
-//!   ([`sapo_core::episode::run_episode`], with the configured top-K LP check) on the
+//!   ([`sapo_core::plan::episode::run_episode`], with the configured top-K LP check) on the
 //!   validation pairings, the data set's train pairs and its test pairs. The best validation
 //!   mean MG keeps a frozen copy of the weights; the test figures are reported only. With
 //!   `select_spec` (an agent that also serves spec mode) each evaluation also runs that spec
@@ -27,8 +27,8 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use sapo_core::episode::{run_episode, EpisodeWorkspace};
-use sapo_core::policy::Greedy;
+use sapo_core::plan::episode::{run_episode, EpisodeWorkspace};
+use sapo_core::plan::policy::Greedy;
 
 use super::agent::{evaluate, Agent, EvalSummary};
 use super::checkpoint::{CheckpointMeta, EvalPoint, WeightAverage, FORMAT};

@@ -5,9 +5,11 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sapo_core::blob::{encode_qnet, QNetWire};
-use sapo_core::qnet::{F32Net, Features};
-use sapo_core::quantise::{quantise, Calibrator, LayerStore, QuantSpec, QuantStore, StoreSizes};
+use sapo_core::model::blob::{encode_qnet, QNetWire};
+use sapo_core::model::quantise::{
+    quantise, Calibrator, LayerStore, QuantSpec, QuantStore, StoreSizes,
+};
+use sapo_core::net::qnet::{F32Net, Features};
 
 /// Owned f32 weights (PyTorch convention, `out x in` row-major).
 pub struct Weights {

@@ -26,7 +26,7 @@
 //!
 //! **Note:** memory is `(N_MAX x M_MAX + N_MAX) x size_of::<T>()`, 38 KB for f32; no heap.
 
-use crate::linalg;
+use crate::lp::linalg;
 use crate::plant::{Plant, PlantError};
 use crate::real::Real;
 use crate::{M_MAX, N_MAX};
@@ -203,7 +203,7 @@ impl<T: Real> ProjectionState<T> {
     /// unchosen then (0 for the others). In exact arithmetic the projected column is `P u_j =
     /// u_j - sum_k coef_k[j] q_k`, so any linear map `W` gives `W P u_j = W u_j - sum_k
     /// coef_k[j] W q_k` with `W q_k = inv_k (W P u_e)`: the controller's network folds its
-    /// first layer through `U` this way ([`crate::qpolicy`]) instead of multiplying every
+    /// first layer through `U` this way ([`crate::net::qpolicy`]) instead of multiplying every
     /// projected column.
     pub fn basis(&self, k: usize) -> Option<(u8, T, &[T; M_MAX])> {
         if k < self.basis_len {
@@ -361,9 +361,9 @@ impl<T: Real> ProjectionState<T> {
     }
 }
 
-/// The dot product of the state's Gram-Schmidt products, [`crate::linalg::dot`] (kept here
+/// The dot product of the state's Gram-Schmidt products, [`crate::lp::linalg::dot`] (kept here
 /// for callers that named it `state::dot`).
-pub use crate::linalg::dot;
+pub use crate::lp::linalg::dot;
 
 #[cfg(test)]
 mod tests {

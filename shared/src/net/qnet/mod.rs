@@ -59,7 +59,7 @@
 //! shared block's dot product is exact (bound above) before it is rescaled.
 //! [`QNet::row_advantage_pair`] scores two candidates per pass over the weights. The
 //! controller goes further: `W1u u_e` is linear in the projected column, so its policy
-//! ([`crate::qpolicy::QNetPolicy`]) folds it through `U` once and updates it with the
+//! ([`crate::net::qpolicy::QNetPolicy`]) folds it through `U` once and updates it with the
 //! state's Gram-Schmidt coefficients, and hands the accumulators to
 //! [`QNet::advantage_from_u_acc`] / [`QNet::advantage_pair_from_u_acc`] (the same integer
 //! tail; the `u` block is then not rounded to int16 at all).
@@ -76,7 +76,7 @@
 //! [`kernel::dot_ref`].
 //!
 //! **Note:** a [`QNet`] borrows its weights (from flash on the controller, see
-//! [`crate::blob`]); it is validated once when parsed, so the forward pass indexes without
+//! [`crate::model::blob`]); it is validated once when parsed, so the forward pass indexes without
 //! checks that could fail. Inputs are checked: a NaN or infinite value is an error, never a
 //! panic or a silently saturated score.
 #![allow(non_snake_case)]
@@ -288,7 +288,7 @@ fn le_f32(b: &[u8], i: usize) -> f32 {
     f32::from_bits(le_i32(b, i) as u32)
 }
 
-/// The quantised network, borrowed from a weight blob ([`crate::blob::parse_qnet`]).
+/// The quantised network, borrowed from a weight blob ([`crate::model::blob::parse_qnet`]).
 #[derive(Clone, Copy, Debug)]
 pub struct QNet<'a> {
     pub(crate) n: usize,
@@ -402,7 +402,7 @@ impl QScratch {
 /// go to the lowest index. `None` if no index qualifies.
 ///
 /// ```
-/// use sapo_core::qnet::masked_argmax;
+/// use sapo_core::net::qnet::masked_argmax;
 /// let s = [0.5f32, 3.0, 2.0, 9.0];
 /// assert_eq!(masked_argmax(&s, 0b0111), Some(1));
 /// assert_eq!(masked_argmax(&s, 0), None);
@@ -571,7 +571,7 @@ impl<'a> QNet<'a> {
 
     /// The advantage of one row of the current step from its layer-1 `u`-block accumulators
     /// (`acc[c]` = `W1u[c] . u` in the integer scale `s_u s_w[c]` of [`QNet::row_advantage`],
-    /// length H1), computed by the caller, e.g. folded through `U` ([`crate::qpolicy`]): the
+    /// length H1), computed by the caller, e.g. folded through `U` ([`crate::net::qpolicy`]): the
     /// shared blocks' part (from [`QNet::begin_step`]), the bias, the requantisation, layer 2
     /// and the head are exactly those of [`QNet::row_advantage`].
     pub fn advantage_from_u_acc(&self, acc: &[i32], s: &mut QScratch) -> Result<f32, QNetError> {

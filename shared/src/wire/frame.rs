@@ -11,7 +11,7 @@
 //!   after a final 254-byte run, as in the examples of the COBS paper); the decoder accepts both.
 //! - **CRC-32/IEEE** ([`crate::crc`]) over the payload catches what COBS cannot (flipped bits,
 //!   lost bytes inside a frame).
-//! - **Payload**: a postcard message ([`crate::msg`]); [`decode_msg`] also rejects bytes left
+//! - **Payload**: a postcard message ([`crate::wire::msg`]); [`decode_msg`] also rejects bytes left
 //!   over after the message.
 //!
 //! Decoding is done in place (COBS never grows data), so a receiver needs one buffer of
@@ -19,7 +19,7 @@
 //! byte stream into frames; an oversize frame is dropped up to its delimiter and reported once.
 //!
 //! ```
-//! use sapo_core::frame::{decode_frame, encode_frame};
+//! use sapo_core::wire::frame::{decode_frame, encode_frame};
 //! let mut out = [0u8; 32];
 //! let len = encode_frame(&[0x11, 0x00, 0x22], &mut out).unwrap();
 //! assert_eq!(out[len - 1], 0); // the delimiter

@@ -1,5 +1,5 @@
 //! The int8-weight x int16-activation inner-product kernels of the Q-network (see the
-//! [`crate::qnet`] module docs for the packing): `SXTB16` / `SMLAD` inline assembly on
+//! [`crate::net::qnet`] module docs for the packing): `SXTB16` / `SMLAD` inline assembly on
 //! ARMv7E-M, a bit-exact emulation elsewhere, and the portable reference they are checked
 //! against.
 

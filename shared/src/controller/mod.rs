@@ -1,5 +1,5 @@
 //! The actuator controller: receives plan requests over a byte link, plans actuators and forces
-//! with the planner ([`crate::planner`]: the policy's episode, or a beam and local search under
+//! with the planner ([`crate::plan::planner`]: the policy's episode, or a beam and local search under
 //! the request's LP budget and deadline), checks every force against its bounds, commands the
 //! actuators and answers. The firmware, the desktop sim and the tests run this same code; only
 //! the three small traits below differ (hardware in the firmware, fakes elsewhere).
@@ -21,7 +21,7 @@
 //! A frame carries a [`Request`]: `Plan` (above), `Info` (what the controller runs:
 //! [`Controller::info`], nothing commanded) or `Measure` (the gap measured after the last
 //! plan was applied: [`Controller::handle_measure`] fits the residual over all actuators
-//! ([`crate::residual`]), flags those that did not act and, if any, re-plans without them and
+//! ([`crate::controller::residual`]), flags those that did not act and, if any, re-plans without them and
 //! commands the re-plan). [`Controller::new_bound`] refuses weights bound to another
 //! surrogate than the plant's ([`ControllerError::PlantMismatch`]).
 //!
@@ -35,20 +35,30 @@
 //! separate [`ControllerMemory`] with a `const` all-zero constructor, so that on the
 //! controller it is a `static` in `.bss`; the [`Controller`] itself only borrows it.
 
-use crate::episode::{EpisodeError, Stop};
-use crate::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator, FrameError};
+//!
+//! # This folder
+//! The top of the core: the controller state machine here, and [`residual`], the closed
+//! loop's fit of what the actuators actually delivered. It uses everything below (the link's
+//! frames and messages, the planner, the network) and nothing in the core uses it.
+
+pub mod residual;
+use crate::clock::Clock;
 use crate::lp::LpError;
-use crate::msg::{
+use crate::net::qnet::QNet;
+use crate::net::qpolicy::{QNetBuffers, QNetPolicy};
+use crate::plan::episode::{EpisodeError, Stop};
+use crate::plan::planner::{
+    plan, Cut, PlanOutcome, PlannerConfig, PlannerError, PlannerWorkspace, Swap, BEAM_MAX,
+};
+use crate::plan::policy::{Greedy, Policy};
+use crate::plant::Plant;
+use crate::wire::frame::{
+    decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator, FrameError,
+};
+use crate::wire::msg::{
     InfoReply, MeasureReply, MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request,
     SearchCut, Status, StopRule, SwapMode, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
-use crate::planner::{
-    plan, Cut, PlanOutcome, PlannerConfig, PlannerError, PlannerWorkspace, Swap, BEAM_MAX,
-};
-use crate::plant::Plant;
-use crate::policy::{Greedy, Policy};
-use crate::qnet::QNet;
-use crate::qpolicy::{QNetBuffers, QNetPolicy};
 use crate::{K_MAX, M_MAX, N_MAX};
 use core::fmt;
 
@@ -84,31 +94,6 @@ pub trait Link {
     fn write(&mut self, bytes: &[u8]) -> Result<(), LinkError>;
 }
 
-/// A monotonic clock for the deadline and the timing figures.
-///
-/// Ticks are the controller's CPU cycles where it can count them (the STM32's SysTick on the
-/// core clock); under QEMU with `-icount shift=0` they are guest instructions, the stand-in for
-/// cycles (see `firmware/README.md`); on the desktop, nanoseconds.
-pub trait Clock {
-    /// Ticks since an arbitrary start.
-    fn now(&mut self) -> u64;
-    /// Ticks per microsecond (168 for a 168 MHz core).
-    fn ticks_per_us(&self) -> u64;
-}
-
-/// A clock for setups without a deadline (always 0).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct NoClock;
-
-impl Clock for NoClock {
-    fn now(&mut self) -> u64 {
-        0
-    }
-    fn ticks_per_us(&self) -> u64 {
-        1
-    }
-}
-
 /// The model pieces do not fit together.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[non_exhaustive]
@@ -140,8 +125,8 @@ impl fmt::Display for ControllerError {
 }
 
 /// What the controller reports of itself in [`Reply::Info`]: the firmware version and the
-/// fingerprints of its model ([`crate::blob::plant_fingerprint`],
-/// [`crate::blob::weights_fingerprint`]).
+/// fingerprints of its model ([`crate::model::blob::plant_fingerprint`],
+/// [`crate::model::blob::weights_fingerprint`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub struct Identity {
     /// Firmware version (major, minor, patch).
@@ -645,7 +630,7 @@ impl<'m> Controller<'m> {
     }
 
     /// Handles a measurement of the last applied plan: fits the residual, flags the
-    /// actuators that did not act ([`crate::residual`]) and, if any, re-plans without them
+    /// actuators that did not act ([`crate::controller::residual`]) and, if any, re-plans without them
     /// and commands the re-plan. Any failure zeroes every actuator.
     #[inline(never)]
     pub fn handle_measure<B: ActuatorBank, C: Clock>(
@@ -694,7 +679,7 @@ impl<'m> Controller<'m> {
         for (r, &a) in delta[..n].iter_mut().zip(psi) {
             *r = a - *r;
         }
-        let fit = crate::residual::force_errors(&self.plant, &delta[..n], mg_pred)
+        let fit = crate::controller::residual::force_errors(&self.plant, &delta[..n], mg_pred)
             .map_err(|_| Failure(Status::Lp, 6))?;
         let mut reply = MeasureReply::error(req.id, Status::Ok, 0);
         reply.sigma = fit.sigma;

@@ -1,5 +1,5 @@
 //! The planner: a search over actuator sets with the policy as ranker, under an LP-solve budget
-//! and a deadline. It generalises the episode ([`crate::episode`]): the episode is its beam of
+//! and a deadline. It generalises the episode ([`crate::plan::episode`]): the episode is its beam of
 //! width 1.
 //!
 //! ```text
@@ -13,14 +13,14 @@
 //!
 //! # Why
 //! What costs is LP solves, and the LP, not the network, decides. A beam with every candidate
-//! LP-solved (the LP-only beam, `W` > 1 with [`crate::policy::Greedy`]) and a 1-swap local
+//! LP-solved (the LP-only beam, `W` > 1 with [`crate::plan::policy::Greedy`]) and a 1-swap local
 //! search from greedy's set close most of the gap between greedy and the certified optimum on
 //! the real data (`../shared/docs/planner.md`); the network's job is to say which candidates
 //! are worth an LP (policy-guided search, as in game engines).
 //!
 //! # Contract
 //! - **Same as the episode at W = 1.** With `beam = 1` and no swap the planner *is* the
-//!   episode: the same sets, forces and MG bit for bit as [`crate::episode::run_episode`] with
+//!   episode: the same sets, forces and MG bit for bit as [`crate::plan::episode::run_episode`] with
 //!   the same `check_top` (asserted in the tests). Ties go to the better score, then the lower
 //!   index, as there.
 //! - **Anytime.** With a search (W > 1 or swap, or a budget or deadline on a K > 1 episode) the
@@ -45,13 +45,13 @@
 //! The workspace is two LP solvers, one projection state and `2 BEAM_MAX` nodes: 55.9 KB for
 //! f32 at the default capacities. Keep it in a `static` on the controller.
 
-use crate::controller::Clock;
-use crate::episode::{StepContext, Stop};
+use crate::clock::Clock;
 use crate::lp::{LpBasis, LpError, LpSolver};
+use crate::plan::episode::{StepContext, Stop};
+use crate::plan::policy::{Policy, PolicyError};
+use crate::plan::state::{ProjectionState, StateError};
 use crate::plant::{Plant, PlantError};
-use crate::policy::{Policy, PolicyError};
 use crate::real::Real;
-use crate::state::{ProjectionState, StateError};
 use crate::M_MAX;
 use core::fmt;
 
@@ -756,11 +756,11 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
 /// Plans a set and its forces for the measured gap `psi`.
 ///
 /// ```
-/// use sapo_core::controller::NoClock;
-/// use sapo_core::episode::Stop;
+/// use sapo_core::clock::NoClock;
+/// use sapo_core::plan::episode::Stop;
 /// use sapo_core::plant::Plant;
-/// use sapo_core::planner::{plan, PlannerConfig, PlannerWorkspace, Swap};
-/// use sapo_core::policy::Greedy;
+/// use sapo_core::plan::planner::{plan, PlannerConfig, PlannerWorkspace, Swap};
+/// use sapo_core::plan::policy::Greedy;
 /// // Three gap components, three actuators, each moving one component.
 /// let u = [1e-3, 0.0, 0.0, 0.0, 1e-3, 0.0, 0.0, 0.0, 1e-3];
 /// let plant = Plant::new(3, 3, &u, &[-1000.0; 3], &[1000.0; 3]).unwrap();

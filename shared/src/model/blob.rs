@@ -80,7 +80,7 @@
 //! value must be finite; the bounds as for the weights.
 //!
 //! ```
-//! use sapo_core::blob::{encode_surrogate, parse_surrogate, surrogate_blob_len};
+//! use sapo_core::model::blob::{encode_surrogate, parse_surrogate, surrogate_blob_len};
 //! let u = [1.0e-3f32, 2.0e-3, 3.0e-3, 4.0e-3, 5.0e-3, 6.0e-3];
 //! // An aligned buffer: u32 storage viewed as bytes.
 //! let mut store = [0u32; 64];
@@ -97,8 +97,8 @@
 //! ```
 
 use crate::crc::crc32;
+use crate::net::qnet::{Features, QLayer, QNet, BLOCKS_MAX, H_MAX};
 use crate::plant::{Plant, PlantError};
-use crate::qnet::{Features, QLayer, QNet, BLOCKS_MAX, H_MAX};
 use crate::{M_MAX, N_MAX};
 use core::fmt;
 use serde::{Deserialize, Serialize};

@@ -5,8 +5,8 @@
 //! least-squares start.
 //!
 //! # Why a module of its own
-//! These loops were written where they were first needed: the dot product in [`crate::state`],
-//! the Gaussian elimination in [`crate::cert`] (which the LP then borrowed for two of its own
+//! These loops were written where they were first needed: the dot product in [`crate::plan::state`],
+//! the Gaussian elimination in [`crate::lp::cert`] (which the LP then borrowed for two of its own
 //! solves), the Gauss-Jordan inverse and the rank-one update inside the LP's pivot. Kept here,
 //! each exists once, the certificate and the LP share the elimination without one reaching into
 //! the other, and the arithmetic every caller depends on is stated in one place.

@@ -2,14 +2,14 @@
 //! Q31 multipliers and shifts, the saturating rounding doubling high multiply, rounding
 //! divide by a power of two, and symmetric int8 / int16 quantisation (round half away from
 //! zero, saturating). Bit-exact with TFLite's reference kernels; the tests in
-//! [`crate::qnet`] pin their reference values.
+//! [`crate::net::qnet`] pin their reference values.
 
 /// Splits a positive real multiplier into a Q31 mantissa and a power-of-two shift, as TFLite's
 /// `QuantizeMultiplier`: `m ~= q * 2^(shift - 31)` with `q` in `[2^30, 2^31)`. Returns `(0, 0)`
 /// for `m <= 0` or non-finite `m`, and for multipliers below `2^-31` (they round to zero).
 ///
 /// ```
-/// use sapo_core::qnet::quantize_multiplier;
+/// use sapo_core::net::qnet::quantize_multiplier;
 /// assert_eq!(quantize_multiplier(0.5), (1 << 30, 0));
 /// assert_eq!(quantize_multiplier(1.0), (1 << 30, 1));
 /// let (q, s) = quantize_multiplier(0.0123);
@@ -82,7 +82,7 @@ pub fn multiply_by_quantized_multiplier(x: i32, q: i32, shift: i32) -> i32 {
 }
 
 /// Symmetric int8 quantisation of one weight (`inv_scale = 1 / s`), rounding half away from
-/// zero and saturating at `+-127`. The offline quantiser ([`crate::quantise`]) uses it for the
+/// zero and saturating at `+-127`. The offline quantiser ([`crate::model::quantise`]) uses it for the
 /// weights. The caller guarantees `v` is finite.
 #[inline]
 pub fn quantize_symmetric(v: f32, inv_scale: f32) -> i8 {

@@ -6,19 +6,19 @@
 //! Every frame from the host carries one [`Request`] and every frame from the controller one
 //! [`Reply`]: an envelope enum whose variant index (one varint byte) says which message
 //! follows, so new messages are new variants and old ones keep their bytes. Each message is
-//! one postcard-encoded value inside one frame ([`crate::frame`]: CRC-32 trailer, COBS, `0x00`
+//! one postcard-encoded value inside one frame ([`crate::wire::frame`]: CRC-32 trailer, COBS, `0x00`
 //! delimiter). The field order below *is* the wire format (postcard
 //! encodes structs as their fields in order: integers as varints, `f32` as 4 little-endian
 //! bytes, a `Vec` as a varint length then its items, an enum as a varint variant index then
 //! its fields).
 //!
 //! Buffer sizes come from postcard's `MaxSize` ([`REQUEST_MAX_SIZE`], [`REPLY_MAX_SIZE`]) and
-//! [`crate::frame::max_frame_len`], never from hand-counted numbers: at `N_MAX = 512` a request
+//! [`crate::wire::frame::max_frame_len`], never from hand-counted numbers: at `N_MAX = 512` a request
 //! is at most 2062 bytes and its frame 2075.
 //!
 //! ```
-//! use sapo_core::msg::{PlanRequest, StopRule, REQUEST_MAX_SIZE};
-//! use sapo_core::msg::SwapMode;
+//! use sapo_core::wire::msg::{PlanRequest, StopRule, REQUEST_MAX_SIZE};
+//! use sapo_core::wire::msg::SwapMode;
 //! let req = PlanRequest::new(7, StopRule::Count(10), 3, &[0.1, -0.2]).unwrap();
 //! let mut buf = [0u8; REQUEST_MAX_SIZE];
 //! let bytes = postcard::to_slice(&req, &mut buf).unwrap();
@@ -32,7 +32,7 @@
 //! let bytes = postcard::to_slice(&search, &mut buf).unwrap();
 //! assert_eq!(&bytes[3..11], &[3, 4, 2, 5, 0xd8, 0x04, 0xdc, 0x0b]);
 //! // In its envelope: variant 0 (`Request::Plan`) first.
-//! use sapo_core::msg::Request;
+//! use sapo_core::wire::msg::Request;
 //! let env = postcard::to_slice(&Request::Plan(req), &mut buf).unwrap();
 //! assert_eq!(&env[..11], &[0, 7, 0, 10, 3, 1, 0, 0, 0, 0, 2]);
 //! // An info request: variant 1, then the id.
@@ -58,7 +58,7 @@ pub enum StopRule {
     },
 }
 
-/// The planner's 1-swap local search ([`crate::planner::Swap`]).
+/// The planner's 1-swap local search ([`crate::plan::planner::Swap`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
 pub enum SwapMode {
     /// No local search.
@@ -241,7 +241,7 @@ pub enum Request {
         id: u32,
     },
     /// The gap measured after the last plan's forces were applied; answered by
-    /// [`Reply::Measure`] (the closed loop: [`crate::residual`]).
+    /// [`Reply::Measure`] (the closed loop: [`crate::controller::residual`]).
     Measure(MeasureRequest),
 }
 
@@ -318,9 +318,9 @@ pub struct InfoReply {
     pub hi: heapless::Vec<f32, M_MAX>,
     /// The policy.
     pub policy: PolicyInfo,
-    /// [`crate::blob::plant_fingerprint`] of the surrogate in the controller.
+    /// [`crate::model::blob::plant_fingerprint`] of the surrogate in the controller.
     pub plant: u64,
-    /// [`crate::blob::weights_fingerprint`] of its weight blob (0 without weights).
+    /// [`crate::model::blob::weights_fingerprint`] of its weight blob (0 without weights).
     pub weights: u64,
     /// The plant fingerprint the weights record (0 without weights; equal to `plant`, or the
     /// controller would have refused to boot).

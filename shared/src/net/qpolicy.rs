@@ -2,12 +2,12 @@
 //! controller runs ([`QNetPolicy`]) and the same network with f32 weights ([`F32NetPolicy`],
 //! the host's reference and the exporter's calibration driver).
 //!
-//! Both read the projection state of the step ([`crate::state::ProjectionState`]): the row of
+//! Both read the projection state of the step ([`crate::plan::state::ProjectionState`]): the row of
 //! candidate `e` is `features_row(e, delta)` = `[u_o,norm^e | psi_o,norm (| delta_norm)]`, with
 //! `delta` the gap of the current LP solution in the `paper+delta` variants. The score of `e` is
 //! its advantage (argmax Q = argmax A), so with `check_top = 1` the episode takes the argmax; in
 //! the `duals` variants the advantage has the LP-duals term `w_r r_e` (see
-//! [`crate::qnet::Features`]), added here in f32 after the network.
+//! [`crate::net::qnet::Features`]), added here in f32 after the network.
 //!
 //! **Note:** the quantised policy computes the shared blocks' layer-1 product once per step
 //! ([`QNet::begin_step`]) and gets the `u` block's through a fold of layer 1 with `U` and the
@@ -16,15 +16,15 @@
 //! ([`QNetBuffers`], ~31 KB) are borrowed, so that on the controller they live in a `static`;
 //! the f32 policy keeps its own (it runs on the host).
 
-use crate::episode::StepContext;
 use crate::lp::LpSolver;
-use crate::plant::Plant;
-use crate::policy::{Policy, PolicyError};
-use crate::qnet::{
+use crate::net::qnet::{
     round_half_away, F32Net, Features, QNet, QNetError, QScratch, BLOCKS_MAX, H_MAX,
 };
+use crate::plan::episode::StepContext;
+use crate::plan::policy::{Policy, PolicyError};
+use crate::plan::state::ProjectionState;
+use crate::plant::Plant;
 use crate::real::Real;
-use crate::state::ProjectionState;
 use crate::{M_MAX, N_MAX};
 use core::marker::PhantomData;
 
@@ -192,7 +192,7 @@ fn fold_column<T: Real>(
 /// only (~1 LSB of the int16 code per term). The shared blocks (`psi`, `delta`), layer 2 and
 /// the head are the integer path of [`QNet`], unchanged.
 ///
-/// [`ProjectionState::basis`]: crate::state::ProjectionState::basis
+/// [`ProjectionState::basis`]: crate::plan::state::ProjectionState::basis
 #[derive(Debug)]
 pub struct QNetPolicy<'a, 'b, T: Real> {
     net: QNet<'a>,

@@ -17,7 +17,7 @@
 //!   multiplier must be zero at the optimum, either sign may leave). The `(k+1) x (k+1)` matrix `B`
 //!   of their normals is kept as an explicit inverse, updated by a rank-one (product form) update
 //!   per pivot and refactored (Gauss-Jordan, partial pivoting) every `k + 1` pivots; both dense
-//!   kernels are in [`crate::linalg`].
+//!   kernels are in [`crate::lp::linalg`].
 //! - **Pivot:** multipliers `lambda = -B^-T e_d` (the `d` row of `B^-1`); the item with the most
 //!   negative multiplier (free items: `-|lambda|`) leaves; the direction is the matching column of
 //!   `B^-1`; `w = A p_x` is the only `O(nk)` step; a two-pass Harris ratio test over both signs of
@@ -49,13 +49,24 @@
 //!
 //! The reported optimum is recomputed from the final forces (`delta = psi + U F`,
 //! `d = max |delta_i|`), so round-off in the iteration cannot produce an infeasible answer.
-//! [`crate::cert`] checks optimality independently.
+//! [`crate::lp::cert`] checks optimality independently.
 //!
 //! **Note:** the solver holds its last solution; cloning it gives a warm start for branching
 //! (greedy tries every candidate from the same `S`). It is `~ (n + (k+1)^2) x size_of::<T>()`
 //! bytes, all inline: no heap.
 
-use crate::linalg::{self, NoPivot};
+//!
+//! # This folder
+//! The LP and what only it and its checks need: [`linalg`], the dense kernels (dot product,
+//! Gaussian elimination, Gauss-Jordan inverse, product-form update) that the solver, the
+//! certificate and the projection state ([`crate::plan::state`]) share, and [`cert`], the
+//! optimality certificate that checks a solution independently of the solver that found it.
+//! Nothing here knows about policies, networks or the link.
+
+pub mod cert;
+pub mod linalg;
+
+use crate::lp::linalg::NoPivot;
 use crate::plant::{Plant, PlantError};
 use crate::real::Real;
 use crate::{K_MAX, M_MAX, N_MAX};

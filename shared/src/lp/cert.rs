@@ -1,7 +1,7 @@
 //! An independent optimality certificate for a solution of the max-gap LP.
 //!
 //! Given the solver's final working set, the multipliers are recomputed from scratch (Gaussian
-//! elimination on `B^T lambda = -e_d` by [`crate::linalg::gauss_solve`], not the solver's
+//! elimination on `B^T lambda = -e_d` by [`crate::lp::linalg::gauss_solve`], not the solver's
 //! running inverse) and checked:
 //!
 //! - **dual feasibility:** multipliers of real constraints `>= -tol`, free items `~ 0`;
@@ -14,7 +14,7 @@
 //!
 //! Tests run this on every solve; the host can run it in production at `O(nk)` cost.
 
-use crate::linalg;
+use crate::lp::linalg;
 use crate::lp::{Active, LpSolver};
 use crate::plant::Plant;
 use crate::real::Real;

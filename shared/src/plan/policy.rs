@@ -1,17 +1,17 @@
 //! Placement policies: what picks the next actuator.
 //!
 //! A [`Policy`] scores the unchosen candidates from a [`StepContext`]; the episode
-//! ([`crate::episode`]) takes the best, or, with `check_top = K > 1`, solves the LP for the `K`
+//! ([`crate::plan::episode`]) takes the best, or, with `check_top = K > 1`, solves the LP for the `K`
 //! best and keeps the one with the smallest max gap. Greedy (eq. 7 of the paper) is exactly that
 //! with `K = m`: every candidate is LP-checked, so [`Greedy`] scores nothing and asks for all.
 //!
 //! Fixed layouts (`uniform`, `all`) are not sequential policies: [`uniform_layout`] and
-//! [`all_layout`] give the sets, and [`crate::episode::run_layout`] solves them.
+//! [`all_layout`] give the sets, and [`crate::plan::episode::run_layout`] solves them.
 
 use crate::lp::LpSolver;
+use crate::plan::state::ProjectionState;
 use crate::plant::Plant;
 use crate::real::Real;
-use crate::state::ProjectionState;
 use crate::M_MAX;
 use core::fmt;
 
@@ -46,7 +46,7 @@ impl fmt::Display for PolicyError {
 impl std::error::Error for PolicyError {}
 
 /// What a policy sees at one step (built by the episode and the planner; re-exported as
-/// `crate::episode::StepContext`).
+/// `crate::plan::episode::StepContext`).
 #[derive(Debug)]
 pub struct StepContext<'a, T: Real> {
     /// The plant.
@@ -78,7 +78,7 @@ pub trait Policy<T: Real> {
     }
 
     /// Whether the scores rank the candidates. [`Greedy`] scores nothing (its choice is the LP
-    /// check of every candidate), so the planner ([`crate::planner`]) LP-checks every candidate
+    /// check of every candidate), so the planner ([`crate::plan::planner`]) LP-checks every candidate
     /// for it whatever `check_top` says, instead of taking equal scores in index order.
     fn ranks(&self) -> bool {
         true
@@ -176,7 +176,7 @@ impl<T: Real> Policy<T> for FixedOrder {
 /// paper compares against (for m = 18, count = 10: {0,2,4,6,8,9,11,13,15,17}).
 ///
 /// ```
-/// let l = sapo_core::policy::uniform_layout(18, 10);
+/// let l = sapo_core::plan::policy::uniform_layout(18, 10);
 /// assert_eq!(l.as_slice(), &[0, 2, 4, 6, 8, 9, 11, 13, 15, 17]);
 /// ```
 pub fn uniform_layout(m: usize, count: usize) -> heapless::Vec<u8, M_MAX> {

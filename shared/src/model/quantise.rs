@@ -2,7 +2,7 @@
 //! calibration of the activation scales and conversion of f32 weights into a [`QNetWire`] (the
 //! payload of `weights.bin`).
 //!
-//! The scheme is the one [`crate::qnet`] documents (TFLite's 16x8 scheme): weights symmetric
+//! The scheme is the one [`crate::net::qnet`] documents (TFLite's 16x8 scheme): weights symmetric
 //! int8 per output channel, inputs symmetric int16 per block, hidden activations symmetric
 //! int16 per tensor (zero point 0, ReLU outputs in `[0, 32767]`), int32 biases, Q31
 //! requantisation multipliers. Scales come from the largest magnitude seen on calibration rows
@@ -16,8 +16,8 @@
 //! exporter uses. It allocates nothing: the caller lends the output buffers ([`QuantStore`],
 //! sized by [`StoreSizes`]); the host owns them as `Vec`s.
 
-use crate::blob::{Bytes, LayerWire, QNetWire};
-use crate::qnet::{
+use crate::model::blob::{Bytes, LayerWire, QNetWire};
+use crate::net::qnet::{
     quantize_multiplier, quantize_symmetric, F32Net, Features, QNetError, ACT_MAX, BLOCKS_MAX,
     H_MAX,
 };
@@ -193,7 +193,7 @@ pub struct QuantSpec<'a> {
 }
 
 /// Quantises `net` with the scales of `cal` into `store`; returns the blob payload borrowing
-/// it. Encode it with [`crate::blob::encode_qnet`]. Weights are rounded to the nearest code.
+/// it. Encode it with [`crate::model::blob::encode_qnet`]. Weights are rounded to the nearest code.
 pub fn quantise<'s>(
     net: &F32Net<'_>,
     cal: &Calibrator,

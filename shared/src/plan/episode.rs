@@ -16,11 +16,11 @@
 //! controller, not on the stack.
 
 use crate::lp::{LpError, LpSolver};
+pub use crate::plan::policy::StepContext;
+use crate::plan::policy::{Policy, PolicyError};
+use crate::plan::state::{ProjectionState, StateError};
 use crate::plant::{Plant, PlantError};
-pub use crate::policy::StepContext;
-use crate::policy::{Policy, PolicyError};
 use crate::real::Real;
-use crate::state::{ProjectionState, StateError};
 use crate::M_MAX;
 use core::fmt;
 
@@ -360,12 +360,12 @@ impl<T: Real> EpisodeWorkspace<T> {
 }
 
 /// Runs a whole episode. `check_top = 0` uses the policy's default
-/// ([`Policy::default_check_top`]: 1 for learned policies, all for [`crate::policy::Greedy`]).
+/// ([`Policy::default_check_top`]: 1 for learned policies, all for [`crate::plan::policy::Greedy`]).
 ///
 /// ```
-/// use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
+/// use sapo_core::plan::episode::{run_episode, EpisodeWorkspace, Stop};
 /// use sapo_core::plant::Plant;
-/// use sapo_core::policy::Greedy;
+/// use sapo_core::plan::policy::Greedy;
 /// // Three gap components, three actuators, each moving one component.
 /// let u = [1e-3, 0.0, 0.0, 0.0, 1e-3, 0.0, 0.0, 0.0, 1e-3];
 /// let plant = Plant::new(3, 3, &u, &[-1000.0; 3], &[1000.0; 3]).unwrap();
