@@ -70,6 +70,16 @@ pub fn config_label(cfg: &PlannerConfig) -> String {
     parts.join(" ")
 }
 
+/// The label of a core planner in tables: `sapo-rl` or `sapo-rl (W=4 K=3 swap=best)`.
+pub fn planner_label(name: &str, cfg: &PlannerConfig) -> String {
+    let l = config_label(cfg);
+    if l.is_empty() {
+        name.to_string()
+    } else {
+        format!("{name} ({l})")
+    }
+}
+
 /// Anything that plans forces for a measured gap.
 pub trait Planner {
     /// A short name for tables (`greedy`, `exact`, `sapo-rl`, ...).

@@ -6,6 +6,7 @@
 //! the `sapo` CLI ([`cli`]).
 
 pub mod agent;
+pub mod args;
 pub mod binding;
 pub mod builtin;
 pub mod cli;

@@ -10,10 +10,10 @@
 #![allow(clippy::unwrap_used)]
 
 use sapo_core::model::blob::parse_surrogate;
+use sapo_core::plan::planner::Swap;
 use sapo_core::wire::frame::{encode_msg, max_frame_len};
 use sapo_core::wire::msg::{
-    MeasureRequest, PlanRequest, Reply, Request, StopRule, SwapMode, REPLY_MAX_SIZE,
-    REQUEST_MAX_SIZE,
+    MeasureRequest, PlanRequest, Reply, Request, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
 use std::path::{Path, PathBuf};
 
@@ -29,10 +29,10 @@ fn payload_of<T: serde::Serialize>(msg: &T) -> Vec<u8> {
     postcard::to_allocvec(msg).unwrap()
 }
 
-fn plan(id: u32, stop: StopRule, check_top: u8, beam: u8, swap: SwapMode, psi: &[f32]) -> Request {
+fn plan(id: u32, stop: StopRule, check_top: u8, beam: u8, swap: Swap, psi: &[f32]) -> Request {
     let mut p = PlanRequest::new(id, stop, check_top, psi).unwrap();
-    p.beam = beam;
-    p.swap = swap;
+    p.search.beam = beam;
+    p.search.swap = swap;
     Request::Plan(p)
 }
 
@@ -48,15 +48,15 @@ fn requests(n: usize, m: usize, psis: &[Vec<f32>]) -> Vec<(String, Vec<Request>)
         let spec = StopRule::Spec { mg: 0.03, max: mm };
         out.push((
             format!("plan-count-{q}"),
-            vec![plan(id, stop_n, 1, 1, SwapMode::Off, psi)],
+            vec![plan(id, stop_n, 1, 1, Swap::Off, psi)],
         ));
         out.push((
             format!("plan-spec-top3-{q}"),
-            vec![plan(id, spec, 3, 1, SwapMode::Off, psi)],
+            vec![plan(id, spec, 3, 1, Swap::Off, psi)],
         ));
         out.push((
             format!("plan-beam-swap-{q}"),
-            vec![plan(id, stop_n, 2, 4, SwapMode::Best, psi)],
+            vec![plan(id, stop_n, 2, 4, Swap::Best, psi)],
         ));
         // A plan, then the measurement of its outcome (the gap a little off), then info.
         let measured: Vec<f32> = psi.iter().map(|v| 0.1 * v).collect();
@@ -68,7 +68,7 @@ fn requests(n: usize, m: usize, psis: &[Vec<f32>]) -> Vec<(String, Vec<Request>)
         out.push((
             format!("plan-measure-{q}"),
             vec![
-                plan(id, stop_n, 1, 1, SwapMode::First, psi),
+                plan(id, stop_n, 1, 1, Swap::First, psi),
                 meas,
                 Request::Info { id: 2 },
             ],

@@ -18,7 +18,7 @@ use sapo_core::plan::policy::Greedy;
 use sapo_core::plant::Plant;
 use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
 use sapo_core::wire::msg::{
-    MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule,
+    MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request, Search, Status, StopRule,
     REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
 use sapo_core::M_MAX;
@@ -186,6 +186,39 @@ fn every_failure_zeroes_every_actuator() {
             request(5, StopRule::Count(2), 20, &good),
             Status::BadRequest,
             1,
+        ),
+        // The search setting, checked by the planner's one check (`PlannerConfig::check`).
+        (
+            request(51, StopRule::Count(2), 0, &good).with_search(Search {
+                beam: 0,
+                ..Search::plain(0)
+            }),
+            Status::BadRequest,
+            2,
+        ),
+        (
+            request(52, StopRule::Count(2), 0, &good).with_search(Search {
+                beam: 17,
+                ..Search::plain(0)
+            }),
+            Status::BadRequest,
+            2,
+        ),
+        (
+            request(53, StopRule::Count(2), 0, &good).with_search(Search {
+                swap_top: 2,
+                ..Search::plain(0)
+            }),
+            Status::BadRequest,
+            2,
+        ),
+        (
+            request(54, StopRule::Count(2), 0, &good).with_search(Search {
+                deadline_us: Some(0),
+                ..Search::plain(0)
+            }),
+            Status::BadRequest,
+            2,
         ),
         (
             request(6, StopRule::Count(2), 0, &good[..N - 1]),

@@ -126,13 +126,14 @@ fn request_and_reply_round_trip_through_frames_exactly() {
     let mut scratch = [0u8; REQUEST_MAX_SIZE];
     let mut out = [0u8; max_frame_len(REQUEST_MAX_SIZE)];
     let n = encode_msg(&req, &mut scratch, &mut out).unwrap();
-    // The payload spelled out: id varint, Spec = variant 1, f32, max, check_top, beam, swap,
-    // lp_budget, deadline_ms, len varint.
+    // The payload spelled out: id varint, Spec = variant 1, f32, max, the search (check_top,
+    // beam, swap, swap_top, lp_budget, deadline_us), len varint.
     let payload = postcard::to_slice(&req, &mut scratch).unwrap().to_vec();
     assert_eq!(&payload[..5], &[0xEF, 0xFD, 0xB6, 0xF5, 0x0D]);
     assert_eq!(payload[5], 1);
     assert_eq!(&payload[6..10], &0.004f32.to_le_bytes());
-    // max, check_top, beam 1, swap Off, swap_top all, no budget, no deadline, 354 = e2 02
+    // max, check_top, beam 1, swap Off, swap_top all, no budget (None), no deadline (None),
+    // 354 = e2 02
     assert_eq!(&payload[10..19], &[12, 3, 1, 0, 0, 0, 0, 0xE2, 0x02]);
     assert_eq!(&payload[19..23], &psi[0].to_le_bytes());
     assert_eq!(payload.len(), 19 + 4 * 354);

@@ -9,7 +9,7 @@ use sapo_core::clock::{Clock, NoClock};
 use sapo_core::lp::LpSolver;
 use sapo_core::plan::episode::{run_episode, EpisodeWorkspace, StepContext, Stop};
 use sapo_core::plan::planner::{
-    plan, Cut, Phase, PlanOutcome, PlannerConfig, PlannerError, PlannerWorkspace, Swap,
+    plan, ConfigError, Cut, Phase, PlanOutcome, PlannerConfig, PlannerError, PlannerWorkspace, Swap,
 };
 use sapo_core::plan::policy::{Greedy, Policy, PolicyError};
 use sapo_core::plant::Plant;
@@ -186,7 +186,7 @@ fn greedy_ignores_check_top() {
             PlannerConfig::PLAIN,
             &mut Greedy,
         );
-        for k in [1u8, 2, 3, 8, 18, 255] {
+        for k in [1u8, 2, 3, 8, 18, 19] {
             let o = run(
                 &inst,
                 psi,
@@ -198,6 +198,18 @@ fn greedy_ignores_check_top() {
             assert_eq!(o.mg.to_bits(), base.mg.to_bits());
         }
     }
+    // Above K_MAX the setting is out of range, for any policy.
+    let mut ws = PlannerWorkspace::new();
+    let e = plan(
+        &inst.plant(),
+        &inst.psis[0],
+        Stop::Count(4),
+        &cfg(1, 20, Swap::Off),
+        &mut Greedy,
+        &mut NoClock,
+        &mut ws,
+    );
+    assert_eq!(e, Err(PlannerError::Config(ConfigError::CheckTop(20))));
 }
 
 #[test]
@@ -433,7 +445,7 @@ fn bad_settings_are_refused() {
             &mut NoClock,
             &mut ws,
         );
-        assert!(matches!(e, Err(PlannerError::BadConfig(_))), "{e:?}");
+        assert_eq!(e, Err(PlannerError::Config(ConfigError::Beam(beam))));
     }
     let e = plan(
         &plant,
@@ -457,6 +469,90 @@ fn bad_settings_are_refused() {
         &mut ws,
     );
     assert!(matches!(e, Err(PlannerError::Plant(_))), "{e:?}");
+}
+
+#[test]
+fn every_setting_out_of_range_is_refused_by_the_one_check() {
+    use sapo_core::plan::planner::DEADLINE_MAX_US;
+    let with = |f: &dyn Fn(&mut PlannerConfig)| {
+        let mut c = PlannerConfig::SEARCH;
+        f(&mut c);
+        c
+    };
+    for (c, want) in [
+        (with(&|c| c.check_top = 20), ConfigError::CheckTop(20)),
+        (with(&|c| c.beam = 0), ConfigError::Beam(0)),
+        (with(&|c| c.beam = 17), ConfigError::Beam(17)),
+        (with(&|c| c.swap_top = 19), ConfigError::SwapTop(19)),
+        (
+            with(&|c| c.swap = Swap::Off),
+            ConfigError::SwapTopWithoutSwap,
+        ),
+        (with(&|c| c.deadline_us = Some(0)), ConfigError::Deadline(0)),
+        (
+            with(&|c| c.deadline_us = Some(DEADLINE_MAX_US + 1)),
+            ConfigError::Deadline(DEADLINE_MAX_US + 1),
+        ),
+    ] {
+        assert_eq!(c.check(), Err(want), "{c:?}");
+        assert_eq!(c.check_for(true), Err(want));
+    }
+    // The defaults pass, each for its kind of policy; what greedy would ignore is refused.
+    for c in [PlannerConfig::PLAIN, PlannerConfig::SEARCH_LP_ONLY] {
+        assert_eq!(c.check_for(false), Ok(()));
+    }
+    for c in [PlannerConfig::plain(true), PlannerConfig::SEARCH] {
+        assert_eq!(c.check_for(true), Ok(()));
+    }
+    assert_eq!(
+        PlannerConfig::plain(true).check_for(false),
+        Err(ConfigError::CheckTopNeedsRanking)
+    );
+    assert_eq!(
+        with(&|c| c.check_top = 0).check_for(false),
+        Err(ConfigError::SwapTopNeedsRanking)
+    );
+    assert_eq!(
+        with(&|c| {
+            c.lp_budget = Some(0);
+            c.deadline_us = Some(DEADLINE_MAX_US);
+        })
+        .check(),
+        Ok(())
+    );
+}
+
+#[test]
+fn a_budget_of_zero_is_the_plain_policy_and_none_is_unlimited() {
+    let inst = Instance::new(17, 60, 10, 4);
+    for psi in &inst.psis {
+        let search = |b| PlannerConfig {
+            lp_budget: b,
+            ..PlannerConfig::search(true)
+        };
+        let plain = run(
+            &inst,
+            psi,
+            Stop::Count(4),
+            PlannerConfig::plain(true),
+            &mut Scrambled(5),
+        );
+        let zero = run(
+            &inst,
+            psi,
+            Stop::Count(4),
+            search(Some(0)),
+            &mut Scrambled(5),
+        );
+        let free = run(&inst, psi, Stop::Count(4), search(None), &mut Scrambled(5));
+        assert_eq!(zero.set, plain.set);
+        assert_eq!(zero.mg.to_bits(), plain.mg.to_bits());
+        assert_eq!(zero.cut, Some(Cut::Budget));
+        assert_eq!(zero.lp_solves, plain.lp_solves);
+        assert_eq!(free.cut, None);
+        assert!(free.lp_solves > plain.lp_solves);
+        assert!(free.mg <= plain.mg);
+    }
 }
 
 #[test]

@@ -17,23 +17,25 @@
 //! ([`sapo_core::net::qpolicy::F32NetPolicy`], f64 episode).
 //!
 //! **Note:** deterministic for a seed (one ChaCha8 stream for noise, then one for the link).
+//! The controller's clock is the host's ([`HostClock`]): without a deadline it only times, with
+//! one (`--deadline-ms`) a search it cuts depends on the machine's speed, as on a controller.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use sapo::agent::FloatNet;
+use sapo::eval::HostClock;
 use sapo::problem::{Metrics, Pair, Surrogate};
-use sapo_core::clock::NoClock;
 use sapo_core::controller::{
     ActuatorBank, ActuatorFault, Controller, ControllerMemory, Link, LinkError,
 };
 use sapo_core::model::blob::{parse_qnet, parse_surrogate};
 use sapo_core::net::qpolicy::F32NetPolicy;
 use sapo_core::plan::episode::Stop;
-use sapo_core::plan::planner::{plan, PlannerConfig, PlannerWorkspace, Swap};
+use sapo_core::plan::planner::{plan, PlannerConfig, PlannerWorkspace};
 use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
 use sapo_core::wire::msg::{
-    MeasureRequest, PlanReply, PlanRequest, Reply, Request, Status, StopRule, SwapMode,
+    MeasureRequest, PlanReply, PlanRequest, Reply, Request, Search, Status, StopRule,
     REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
 use sapo_core::M_MAX;
@@ -69,10 +71,8 @@ pub struct SimConfig {
     pub corrupt_every: usize,
     /// The stop rule of every request.
     pub stop: StopRule,
-    /// LP-check the top K candidates (0 = the policy's default).
-    pub check_top: u8,
-    /// The planner's search beyond `check_top` (beam, swaps, budget) of every request.
-    pub search: Search,
+    /// The planner's setting of every request (and of the host's f32 policy beside it).
+    pub search: PlannerConfig,
     /// Seed of the noise and the link.
     pub seed: u64,
     /// Close the loop: after the forces are applied, send the measured gap (with its own
@@ -87,76 +87,19 @@ impl Default for SimConfig {
             fault: None,
             corrupt_every: 0,
             stop: StopRule::Count(10),
-            check_top: 1,
-            search: Search::default(),
+            search: PlannerConfig::plain(true),
             seed: 1,
             closed_loop: false,
         }
     }
 }
 
-/// The planner settings a request carries besides `check_top` (`sapo_core::plan::planner`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Search {
-    /// Beam width (1 = one episode).
-    pub beam: u8,
-    /// Local search after the construction.
-    pub swap: SwapMode,
-    /// Swap candidates per actuator taken out (0 = all).
-    pub swap_top: u8,
-    /// Most LP solves of a plan (0 = no limit).
-    pub lp_budget: u32,
-}
-
-impl Default for Search {
-    fn default() -> Self {
-        Search {
-            beam: 1,
-            swap: SwapMode::Off,
-            swap_top: 0,
-            lp_budget: 0,
-        }
-    }
-}
-
-impl Search {
-    /// The controller's default search ([`PlannerConfig::search`]) for a policy that ranks
-    /// (the int8 network) or not (greedy); `check_top` goes with it.
-    pub fn default_for(ranks: bool) -> (u8, Search) {
-        let c = PlannerConfig::search(ranks);
-        let swap = match c.swap {
-            Swap::Off => SwapMode::Off,
-            Swap::First => SwapMode::First,
-            Swap::Best => SwapMode::Best,
-        };
-        let s = Search {
-            beam: c.beam,
-            swap,
-            swap_top: c.swap_top,
-            lp_budget: c.lp_budget.unwrap_or(0),
-        };
-        (c.check_top, s)
-    }
-
-    fn apply(&self, req: PlanRequest) -> PlanRequest {
-        req.with_search(self.beam, self.swap, self.swap_top, self.lp_budget, 0)
-    }
-
-    /// The same setting for the host's f64 planner.
-    fn config(&self, check_top: u8) -> PlannerConfig {
-        PlannerConfig {
-            beam: self.beam,
-            check_top,
-            swap: match self.swap {
-                SwapMode::Off => Swap::Off,
-                SwapMode::First => Swap::First,
-                SwapMode::Best => Swap::Best,
-            },
-            swap_top: self.swap_top,
-            lp_budget: (self.lp_budget > 0).then_some(self.lp_budget),
-            ..PlannerConfig::PLAIN
-        }
-    }
+/// The request for one gap under `cfg`'s stop rule and search.
+fn plan_request(id: u32, cfg: &SimConfig, psi: &[f32]) -> Result<PlanRequest, SimError> {
+    let search = Search::try_from(cfg.search).map_err(|e| SimError::Setup(e.to_string()))?;
+    PlanRequest::new(id, cfg.stop, 0, psi)
+        .map(|r| r.with_search(search))
+        .ok_or_else(|| SimError::Setup("gap longer than N_MAX".into()))
 }
 
 /// The actuator bank wired to the simulated plant.
@@ -398,16 +341,19 @@ pub fn run(
                 }) as f32
             })
             .collect();
-        let req = PlanRequest::new(k as u32 + 1, cfg.stop, cfg.check_top, &measured)
-            .map(|r| cfg.search.apply(r))
-            .ok_or_else(|| SimError::Setup("gap longer than N_MAX".into()))?;
+        let req = plan_request(k as u32 + 1, cfg, &measured)?;
         let frame = encode(&req);
         let mut attempts = 0;
         let reply = loop {
             attempts += 1;
             link.send(&frame);
-            ctrl.poll(&mut link, &mut bank, &mut NoClock, |_, _, _| {})
-                .map_err(|_| SimError::Link("write".into()))?;
+            ctrl.poll(
+                &mut link,
+                &mut bank,
+                &mut HostClock::default(),
+                |_, _, _| {},
+            )
+            .map_err(|_| SimError::Link("write".into()))?;
             let replies = decode_replies(&link.take_replies())?;
             let Some(last) = replies.into_iter().last() else {
                 return Err(SimError::Link("no reply".into()));
@@ -442,8 +388,13 @@ pub fn run(
                     .map_err(|_| SimError::Setup("gap longer than N_MAX".into()))?,
             };
             link.send(&encode_any(&Request::Measure(m)));
-            ctrl.poll(&mut link, &mut bank, &mut NoClock, |_, _, _| {})
-                .map_err(|_| SimError::Link("write".into()))?;
+            ctrl.poll(
+                &mut link,
+                &mut bank,
+                &mut HostClock::default(),
+                |_, _, _| {},
+            )
+            .map_err(|_| SimError::Link("write".into()))?;
             let Some(Reply::Measure(mr)) = decode_any(&link.take_replies())?.into_iter().last()
             else {
                 return Err(SimError::Link("no measure reply".into()));
@@ -472,14 +423,13 @@ pub fn run(
                     StopRule::Count(c) => Stop::Count(c),
                     StopRule::Spec { mg, max } => Stop::Spec { mg: mg as f64, max },
                 };
-                let pc = cfg.search.config(cfg.check_top);
                 match plan(
                     &p64,
                     &pair.psi,
                     stop,
-                    &pc,
+                    &cfg.search,
                     pol.as_mut(),
-                    &mut NoClock,
+                    &mut HostClock::default(),
                     &mut ws,
                 ) {
                     Ok(o) => {
@@ -592,9 +542,7 @@ pub fn closed_loop(
             .collect()
     };
     let psi = noisy(&pair.psi);
-    let req = PlanRequest::new(id, cfg.stop, cfg.check_top, &psi)
-        .map(|r| cfg.search.apply(r))
-        .ok_or_else(|| SimError::Setup("gap longer than N_MAX".into()))?;
+    let req = plan_request(id, cfg, &psi)?;
     let Reply::Plan(plan) = call(&Request::Plan(req))? else {
         return Err(SimError::Link("not a plan reply".into()));
     };
@@ -767,8 +715,12 @@ pub fn fault_matrix(
     let mut bank = PlantBank::new(None);
     let mut call = |req: &Request| -> Result<Reply, SimError> {
         Ok(match req {
-            Request::Plan(p) => Reply::Plan(ctrl.handle_request(p, &mut bank, &mut NoClock)),
-            Request::Measure(m) => Reply::Measure(ctrl.handle_measure(m, &mut bank, &mut NoClock)),
+            Request::Plan(p) => {
+                Reply::Plan(ctrl.handle_request(p, &mut bank, &mut HostClock::default()))
+            }
+            Request::Measure(m) => {
+                Reply::Measure(ctrl.handle_measure(m, &mut bank, &mut HostClock::default()))
+            }
             Request::Info { id } => Reply::Info(ctrl.info(*id)),
         })
     };

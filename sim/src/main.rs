@@ -6,11 +6,10 @@
 
 use clap::Parser;
 use sapo::agent::{export_blob, FloatNet, Rounding, CALIBRATION_STATES};
-use sapo::cli::eval::SwapArg;
+use sapo::args::SearchArgs;
 use sapo_core::net::qnet::Features;
-use sapo_core::plan::planner::BEAM_MAX;
-use sapo_core::wire::msg::{StopRule, SwapMode};
-use sim::{run, Fault, Search, SimConfig};
+use sapo_core::wire::msg::StopRule;
+use sim::{run, Fault, SimConfig};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -30,26 +29,10 @@ struct Args {
     /// Actuators per episode.
     #[arg(long, short = 'M', default_value_t = 10)]
     actuators: u8,
-    /// LP-check the top K candidates per node of the planner (default 1 = the plain policy;
-    /// greedy, without a network, checks every candidate).
-    #[arg(long)]
-    check_top: Option<u8>,
-    /// The controller's default search (beam 4, top 3, best swaps over the top 4, 300 LP
-    /// solves; greedy: first swaps, 300 LP solves); the options below override its parts.
-    #[arg(long)]
-    search: bool,
-    /// Beam width of the planner (1..=16).
-    #[arg(long, value_name = "W")]
-    beam: Option<u8>,
-    /// Local search after the construction (`--swap` alone: best).
-    #[arg(long, value_enum, value_name = "MODE", num_args = 0..=1, default_missing_value = "best")]
-    swap: Option<SwapArg>,
-    /// Swap candidates per actuator taken out (default all).
-    #[arg(long, value_name = "K")]
-    swap_top: Option<u8>,
-    /// Most LP solves per plan.
-    #[arg(long, value_name = "N")]
-    lp_budget: Option<u32>,
+    /// The planner's setting of every request: the options of `sapo eval` (the default search
+    /// for the controller's network, or greedy's without one).
+    #[command(flatten)]
+    search: SearchArgs,
     /// Measurement noise (standard deviation per gap component).
     #[arg(long, default_value_t = 0.0)]
     noise: f64,
@@ -138,46 +121,14 @@ fn main_inner(args: Args) -> anyhow::Result<()> {
         }
         (None, None) => None,
     };
-    // The planner's setting: the default search or the plain policy, then the options.
-    let ranks = net.is_some();
-    let (mut check_top, mut search) = if args.search {
-        Search::default_for(ranks)
-    } else {
-        (if ranks { 1 } else { 0 }, Search::default())
-    };
-    let bad = |m: String| anyhow::Error::from(sapo::Error::Input(m));
-    if let Some(k) = args.check_top {
-        if k == 0 {
-            return Err(bad("--check-top 0: K must be at least 1".into()));
-        }
-        check_top = k;
-    }
-    if let Some(w) = args.beam {
-        if w == 0 || w as usize > BEAM_MAX {
-            return Err(bad(format!(
-                "--beam {w}: the beam width must be 1..={BEAM_MAX}"
-            )));
-        }
-        search.beam = w;
-    }
-    if let Some(sw) = args.swap {
-        search.swap = sw.into();
-    }
-    if let Some(k) = args.swap_top {
-        if k == 0 || search.swap == SwapMode::Off {
-            return Err(bad("--swap-top needs --swap and K >= 1".into()));
-        }
-        search.swap_top = k;
-    }
-    if let Some(b) = args.lp_budget {
-        search.lp_budget = b;
-    }
+    // The planner's setting: the default search or the plain policy, then the options, for
+    // the controller's network (its scores rank) or greedy.
+    let search = args.search.config(net.is_some())?;
     let cfg = SimConfig {
         noise_std: args.noise,
         fault,
         corrupt_every: args.corrupt_every,
         stop: StopRule::Count(args.actuators),
-        check_top,
         search,
         seed: args.seed,
         closed_loop: args.closed_loop,

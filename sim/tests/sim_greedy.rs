@@ -4,17 +4,22 @@
 #![allow(clippy::unwrap_used)]
 
 use sapo::eval::{evaluate, greedy};
+use sapo_core::plan::planner::PlannerConfig;
 use sapo_core::wire::msg::StopRule;
-use sim::{run, Search, SimConfig};
+use sim::{run, SimConfig};
 
 #[test]
 fn greedy_is_the_same_at_every_check_top_and_matches_the_host() {
     let inst = sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default()).unwrap();
     let s = &inst.surrogate;
     let pairs = inst.pairs_of(Some(sapo::Split::Test));
+    // The controller takes any check_top for greedy (the command lines refuse it).
     let cfg = |k| SimConfig {
         stop: StopRule::Count(5),
-        check_top: k,
+        search: PlannerConfig {
+            check_top: k,
+            ..PlannerConfig::PLAIN
+        },
         ..SimConfig::default()
     };
     let base = run(s, None, None, &pairs, &cfg(1)).unwrap();
@@ -55,15 +60,13 @@ fn greedy_is_the_same_at_every_check_top_and_matches_the_host() {
         base.len()
     );
     // The default search without a network (first swaps, 300 LP solves) beats plain greedy.
-    let (k, search) = Search::default_for(false);
     let searched = run(
         s,
         None,
         None,
         &pairs,
         &SimConfig {
-            check_top: k,
-            search,
+            search: PlannerConfig::search(false),
             ..cfg(1)
         },
     )

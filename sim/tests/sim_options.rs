@@ -89,3 +89,71 @@ fn json_dash_is_standard_output() {
     assert_eq!(v["provenance"]["seed"], 5, "{v}");
     assert!(err.contains("mean: MG0"), "the table goes to stderr: {err}");
 }
+
+#[test]
+fn the_search_options_are_sapo_evals() {
+    // One definition (`sapo::args::SearchArgs`) and one validation (the core's): on cfc0f69
+    // `sim` took `--check-top 3` and `--swap --swap-top 3` for greedy, which `sapo eval`
+    // refuses, and answered `--check-top 20` with a "bad request" per pair and exit 0.
+    for (args, needle) in [
+        (
+            &["--check-top", "3"][..],
+            "--check-top does not apply to greedy",
+        ),
+        (
+            &["--swap", "--swap-top", "3"][..],
+            "--swap-top does not apply to greedy",
+        ),
+        (
+            &["--seeded", "1", "--swap-top", "3"][..],
+            "--swap-top needs --swap",
+        ),
+        (
+            &["--seeded", "1", "--check-top", "20"][..],
+            "--check-top 20",
+        ),
+        (&["--beam", "17"][..], "--beam 17"),
+        (&["--deadline-ms", "0"][..], "--deadline-ms 0"),
+    ] {
+        let (code, err) = sim(args);
+        assert_eq!(code, 2, "sim {args:?}: exit {code}: {err}");
+        assert!(
+            err.contains(needle),
+            "sim {args:?}: `{needle}` not in {err}"
+        );
+    }
+}
+
+#[test]
+fn an_lp_budget_of_zero_means_no_solve_beyond_the_plain_policy() {
+    // On cfc0f69 `sim --search --lp-budget 0` meant no limit (the wire's 0), while `sapo eval`
+    // read it as no solve beyond the plain episode (the core's `Some(0)`); the wire now carries
+    // `Option<u32>` and both mean the latter.
+    let rows = |extra: &[&str]| -> Vec<serde_json::Value> {
+        let out = Command::new(env!("CARGO_BIN_EXE_sim"))
+            .args(["--seeded", "3", "-M", "5", "--json", "-"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v["pairs"].as_array().unwrap().clone()
+    };
+    let key = |r: &serde_json::Value| (r["actuators"].to_string(), r["mg_predicted"].to_string());
+    let plain = rows(&[]);
+    let zero = rows(&["--search", "--lp-budget", "0"]);
+    let search = rows(&["--search"]);
+    assert_eq!(zero.len(), plain.len());
+    for (z, p) in zero.iter().zip(&plain) {
+        assert_eq!(key(z), key(p), "{}", z["name"]);
+    }
+    // The search itself does find something else on some pair.
+    assert!(
+        search.iter().zip(&plain).any(|(s, p)| key(s) != key(p)),
+        "the default search changed nothing"
+    );
+}

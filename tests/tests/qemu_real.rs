@@ -21,7 +21,7 @@ use sapo_core::clock::NoClock;
 use sapo_core::controller::{Controller, ControllerMemory};
 use sapo_core::model::blob::{parse_qnet, parse_surrogate};
 use sapo_core::plan::planner::PlannerConfig;
-use sapo_core::wire::msg::{PlanReply, PlanRequest, SearchCut, Status, StopRule, SwapMode};
+use sapo_core::wire::msg::{PlanReply, PlanRequest, Search, SearchCut, Status, StopRule};
 use sapo_tests::{
     aligned, as_bytes, build_firmware, elf_sizes, episode_instructions, episode_ms, frames,
     missing, ms_at_168mhz, replies, root, NullBank,
@@ -124,7 +124,7 @@ impl Image {
         let mut ctrl = Controller::new(plant, Some(q), &mut mem).unwrap();
         for (g, r) in got.iter().zip(reqs) {
             assert_eq!(
-                r.deadline_ms, 0,
+                r.search.deadline_us, None,
                 "desktop comparison needs requests without deadline"
             );
             let w = ctrl.handle_request(r, &mut NullBank, &mut NoClock);
@@ -184,18 +184,15 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
 }
 
-/// The default search request for one pair.
+/// The default search request for one pair (under a deadline if `deadline_ms > 0`).
 fn search_request(id: u32, stop: StopRule, psi: &[f32], deadline_ms: u32) -> PlanRequest {
-    let c = PlannerConfig::SEARCH;
-    PlanRequest::new(id, stop, c.check_top, psi)
+    let c = PlannerConfig {
+        deadline_us: (deadline_ms > 0).then_some(deadline_ms as u64 * 1000),
+        ..PlannerConfig::SEARCH
+    };
+    PlanRequest::new(id, stop, 0, psi)
         .unwrap()
-        .with_search(
-            c.beam,
-            SwapMode::Best,
-            c.swap_top,
-            c.lp_budget.unwrap_or(0),
-            deadline_ms,
-        )
+        .with_search(Search::try_from(c).unwrap())
 }
 
 fn f32_psi(p: &sapo::problem::Pair) -> Vec<f32> {
@@ -294,8 +291,9 @@ fn real_test_pairs_through_the_qemu_image_match_the_desktop_controller() {
     let lps = mean(got_search.iter().map(|r| r.lp_solves as f64));
     let (s0, smed, s1) = stats(search);
     eprintln!(
-        "default search (W = 4, K = 3, best swaps over the top 4, 300 LP solves at most) at M = 10, {np} pairs in QEMU: mean MG {mg_search:.6} \
-         (plain {mg_plain:.6}), {lps:.0} LP solves, episode min {s0:.0} ms, median {smed:.0} ms, max {s1:.0} ms at 168 MHz"
+        "default search ({:?}) at M = 10, {np} pairs in QEMU: mean MG {mg_search:.6} \
+         (plain {mg_plain:.6}), {lps:.0} LP solves, episode min {s0:.0} ms, median {smed:.0} ms, max {s1:.0} ms at 168 MHz",
+        PlannerConfig::SEARCH
     );
     assert!(
         mg_search <= 0.0088,

@@ -23,17 +23,21 @@
 //! `info` prints what the controller runs. `plan` first asks for `info` and refuses a
 //! controller whose plant is not the one of the data given (n, m or the plant fingerprint
 //! differ) unless `--allow-other-plant`; then every gap goes to the controller as a plan
-//! request and its reply's actuators and forces are evaluated on the host's surrogate exactly
-//! as `sapo eval` does (same table, same JSON). The gaps: the pairs of `--data` (`--pairs`,
+//! request with the search options of `sapo eval` (`--search`, `--beam`, ...: one definition,
+//! [`crate::args::SearchArgs`]) and its reply's actuators and forces are evaluated on the
+//! host's surrogate exactly as `sapo eval` does (same table, same JSON). The gaps: the pairs of `--data` (`--pairs`,
 //! `--split`), or one pair of shape files (`--source`, `--target`, `.npy` as in the data set),
 //! or one gap vector (`--gap`, a `.npy` of n float64 values).
 
 use super::{DataArgs, SplitArg, StopArgs};
-use crate::eval::{evaluate, Plan, Planner};
+use crate::args::SearchArgs;
+use crate::eval::{evaluate, planner_label, Plan, Planner};
 use crate::link::Client;
 use crate::problem::{Pair, Surrogate};
 use sapo_core::plan::episode::Stop;
-use sapo_core::wire::msg::{InfoReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule};
+use sapo_core::wire::msg::{
+    InfoReply, PlanRequest, PolicyInfo, Reply, Request, Search, Status, StopRule,
+};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -104,9 +108,8 @@ pub struct PlanArgs {
     /// Cap on the number of actuators in spec mode (default: all).
     #[arg(long, value_name = "M")]
     max_actuators: Option<u8>,
-    /// LP-check the K best candidates per step on the controller (0 or 1 = its policy's best).
-    #[arg(long, value_name = "K", default_value_t = 1)]
-    check_top: u8,
+    #[command(flatten)]
+    search: SearchArgs,
     /// Plan with a controller whose plant differs from the data's (a warning, not an error).
     #[arg(long)]
     allow_other_plant: bool,
@@ -153,7 +156,7 @@ fn print_info(i: &InfoReply) {
 /// The controller as a [`Planner`]: each gap is one plan request.
 struct ControllerPlanner {
     client: Client,
-    check_top: u8,
+    search: Search,
     label: String,
 }
 
@@ -169,9 +172,11 @@ impl Planner for ControllerPlanner {
         };
         let g: Vec<f32> = psi.iter().map(|&v| v as f32).collect();
         let id = self.client.id();
-        let req = PlanRequest::new(id, rule, self.check_top, &g).ok_or_else(|| {
-            crate::Error::Input(format!("a gap of {} values is longer than N_MAX", g.len()))
-        })?;
+        let req = PlanRequest::new(id, rule, 0, &g)
+            .ok_or_else(|| {
+                crate::Error::Input(format!("a gap of {} values is longer than N_MAX", g.len()))
+            })?
+            .with_search(self.search);
         let reply = match self.client.call(&Request::Plan(req))? {
             Reply::Plan(p) => p,
             _ => anyhow::bail!("the controller answered a plan with another message"),
@@ -191,9 +196,8 @@ impl Planner for ControllerPlanner {
         Ok(Plan {
             actuators: reply.chosen.to_vec(),
             forces: reply.forces.iter().map(|&f| f as f64).collect(),
-            // The plan reply does not carry them.
-            lp_solves: None,
-            cut: None,
+            lp_solves: Some(reply.lp_solves),
+            cut: reply.cut.into(),
         })
     }
 }
@@ -213,15 +217,10 @@ fn read_gap(path: &Path, n: usize) -> anyhow::Result<Vec<f64>> {
 
 /// Runs `sapo controller`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    // Bad plan options are refused before a controller is touched (or QEMU booted).
+    // Bad plan options are refused before a controller is touched (or QEMU booted): as for
+    // a controller with a network here, for greedy's too once `info` says which it runs.
     if let Command::Plan(p) = &args.command {
-        if p.check_top as usize > sapo_core::K_MAX {
-            return Err(crate::Error::Input(format!(
-                "--check-top must be at most {}",
-                sapo_core::K_MAX
-            ))
-            .into());
-        }
+        p.search.config(true)?;
     }
     if !(args.timeout.is_finite() && args.timeout > 0.0) {
         return Err(
@@ -296,19 +295,16 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
     if pairs.is_empty() {
         return Err(crate::Error::Input("no pairs in the chosen split".into()).into());
     }
-    let policy = match info.policy {
-        PolicyInfo::Greedy => "greedy".to_string(),
-        PolicyInfo::QNet { .. } => "int8 Q-network".to_string(),
+    let (policy, ranks) = match info.policy {
+        PolicyInfo::Greedy => ("greedy", false),
+        PolicyInfo::QNet { .. } => ("int8 Q-network", true),
     };
-    let label = if p.check_top > 1 {
-        format!("controller {policy} (top-{})", p.check_top)
-    } else {
-        format!("controller {policy}")
-    };
+    let cfg = p.search.config(ranks)?;
+    let search = Search::try_from(cfg).map_err(|e| crate::Error::Input(e.to_string()))?;
     let mut planner = ControllerPlanner {
         client,
-        check_top: p.check_top,
-        label,
+        search,
+        label: planner_label(&format!("controller {policy}"), &cfg),
     };
     let provenance = super::Provenance::of(&p.data, &inst, None)?;
     let report = evaluate(&mut planner, s, &pairs, stop)?;

@@ -3,10 +3,10 @@
 //! `pairs[].actuators`, `pairs[].forces`, `mean.mg`, `mean.rmsg`, `mean.actuators`, ...).
 
 use super::{DataArgs, SplitArg, StopArgs};
-use crate::eval::{config_label, evaluate, EpisodePlanner, Exact, Layout, Plan, Planner};
+use crate::args::SearchArgs;
+use crate::eval::{evaluate, planner_label, EpisodePlanner, Exact, Layout, Plan, Planner};
 use crate::problem::Surrogate;
 use sapo_core::plan::episode::Stop;
-use sapo_core::plan::planner::{PlannerConfig, Swap, BEAM_MAX};
 use sapo_core::plan::policy::Greedy;
 use std::path::PathBuf;
 
@@ -62,140 +62,6 @@ pub struct Args {
     allow_other_plant: bool,
 }
 
-/// The 1-swap local search of the planner.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SwapArg {
-    /// No local search.
-    Off,
-    /// Take the first improving swap (candidates in the policy's order), repeat.
-    First,
-    /// Take the best improving swap of every pass, repeat until none improves.
-    Best,
-}
-
-impl From<SwapArg> for sapo_core::wire::msg::SwapMode {
-    fn from(s: SwapArg) -> Self {
-        match s {
-            SwapArg::Off => Self::Off,
-            SwapArg::First => Self::First,
-            SwapArg::Best => Self::Best,
-        }
-    }
-}
-
-impl From<SwapArg> for Swap {
-    fn from(s: SwapArg) -> Swap {
-        match s {
-            SwapArg::Off => Swap::Off,
-            SwapArg::First => Swap::First,
-            SwapArg::Best => Swap::Best,
-        }
-    }
-}
-
-/// The planner's search options (`sapo_core::plan::planner`), for the sequential policies (greedy,
-/// sapo-rl, sapo-rees). Without them a policy runs its plain episode.
-#[derive(clap::Args, Debug, Clone, Copy, Default)]
-pub struct SearchArgs {
-    /// The default search: beam 4, the policy's top 3 candidates per node, best-improvement
-    /// swaps over its top 4, at most 300 LP solves (greedy: no beam, first-improvement swaps
-    /// over every candidate, 300 LP solves); the options below override its parts.
-    #[arg(long)]
-    pub search: bool,
-    /// Beam width W (1..=16): the W best sets by MG survive each step.
-    #[arg(long, value_name = "W")]
-    pub beam: Option<u8>,
-    /// LP-check the K best candidates by the policy's score at every node (learned policies;
-    /// default 1 = the plain policy). Greedy LP-checks every candidate by definition.
-    #[arg(long, value_name = "K")]
-    pub check_top: Option<u8>,
-    /// 1-swap local search of the best set after the construction (`--swap` alone: best).
-    #[arg(long, value_enum, value_name = "MODE", num_args = 0..=1, default_missing_value = "best")]
-    pub swap: Option<SwapArg>,
-    /// Swap candidates LP-tried per actuator taken out, the policy's best first (learned
-    /// policies; default all).
-    #[arg(long, value_name = "K")]
-    pub swap_top: Option<u8>,
-    /// Most LP solves per plan (the plain episode always completes).
-    #[arg(long, value_name = "N")]
-    pub lp_budget: Option<u32>,
-    /// Time allowed per plan in milliseconds (the search returns its best complete set then).
-    #[arg(long, value_name = "MS")]
-    pub deadline_ms: Option<f64>,
-}
-
-impl SearchArgs {
-    /// Whether any search option is given.
-    pub fn is_set(&self) -> bool {
-        self.search
-            || self.beam.is_some()
-            || self.check_top.is_some()
-            || self.swap.is_some()
-            || self.swap_top.is_some()
-            || self.lp_budget.is_some()
-            || self.deadline_ms.is_some()
-    }
-
-    /// The planner setting, checked; `greedy`: whether the policy is greedy (which refuses
-    /// `--check-top`: it LP-checks every candidate).
-    pub fn config(&self, greedy: bool) -> Result<PlannerConfig, crate::Error> {
-        let bad = |m: String| crate::Error::Input(m);
-        let base = if self.search {
-            PlannerConfig::search(!greedy)
-        } else {
-            PlannerConfig::PLAIN
-        };
-        let beam = self.beam.unwrap_or(base.beam);
-        if beam == 0 || beam as usize > BEAM_MAX {
-            return Err(bad(format!(
-                "--beam {beam}: the beam width must be 1..={BEAM_MAX}"
-            )));
-        }
-        if let Some(k) = self.check_top {
-            if greedy {
-                return Err(bad(
-                    "--check-top does not apply to greedy, which LP-checks every candidate".into(),
-                ));
-            }
-            if k == 0 {
-                return Err(bad("--check-top 0: K must be at least 1".into()));
-            }
-        }
-        let deadline_us = match self.deadline_ms {
-            None => None,
-            Some(ms) if ms.is_finite() && ms > 0.0 && ms <= 3.6e6 => Some((ms * 1e3) as u64),
-            Some(ms) => {
-                return Err(bad(format!(
-                "--deadline-ms {ms}: must be a positive number of milliseconds (at most one hour)"
-            )))
-            }
-        };
-        if let Some(k) = self.swap_top {
-            if greedy {
-                return Err(bad(
-                    "--swap-top does not apply to greedy, which LP-checks every candidate".into(),
-                ));
-            }
-            if k == 0 {
-                return Err(bad("--swap-top 0: K must be at least 1".into()));
-            }
-        }
-        let swap = self.swap.map_or(base.swap, Swap::from);
-        if self.swap_top.is_some() && swap == Swap::Off {
-            return Err(bad("--swap-top needs --swap".into()));
-        }
-        Ok(PlannerConfig {
-            beam,
-            check_top: self.check_top.unwrap_or(base.check_top),
-            swap,
-            swap_top: self.swap_top.unwrap_or(base.swap_top),
-            lp_budget: self.lp_budget.or(base.lp_budget),
-            deadline_us,
-            exclude: 0,
-        })
-    }
-}
-
 /// PPO forces through the planner interface: the agent sets all m forces at once and keeps the
 /// largest; its actuator count is the one it was trained with.
 struct PpoPlanner(crate::ppo::PpoAgent);
@@ -235,16 +101,6 @@ impl Planner for PpoPlanner {
     }
 }
 
-/// The label of a core planner in tables: `sapo-rl` or `sapo-rl (W=4 K=3 swap=best)`.
-fn label_of(name: &str, cfg: &PlannerConfig) -> String {
-    let l = config_label(cfg);
-    if l.is_empty() {
-        name.to_string()
-    } else {
-        format!("{name} ({l})")
-    }
-}
-
 /// Builds the planner for a policy choice; the search options apply to the sequential
 /// policies (greedy, sapo-rl, sapo-rees) and are refused for the others.
 pub fn planner(
@@ -276,10 +132,10 @@ pub fn planner(
     }
     Ok(match policy {
         PolicyArg::Greedy => {
-            let cfg = search.config(true)?;
+            let cfg = search.config(false)?;
             Box::new(EpisodePlanner::with_config(
                 Greedy,
-                label_of("greedy", &cfg),
+                planner_label("greedy", &cfg),
                 cfg,
             ))
         }
@@ -287,10 +143,7 @@ pub fn planner(
         PolicyArg::All => Box::new(Layout::All),
         PolicyArg::Exact => Box::new(Exact),
         PolicyArg::SapoRl | PolicyArg::SapoRees => {
-            let mut cfg = search.config(false)?;
-            if cfg.check_top == 0 {
-                cfg.check_top = 1;
-            }
+            let cfg = search.config(true)?;
             let path = need_agent()?;
             let a = crate::rl::load_agent(path)
                 .map_err(|e| crate::Error::Input(format!("{}: {e}", path.display())))?;
@@ -308,7 +161,11 @@ pub fn planner(
                 ))
                 .into());
             }
-            Box::new(EpisodePlanner::with_config(a, label_of(name, &cfg), cfg))
+            Box::new(EpisodePlanner::with_config(
+                a,
+                planner_label(name, &cfg),
+                cfg,
+            ))
         }
         PolicyArg::Ppo => {
             let path = need_agent()?;

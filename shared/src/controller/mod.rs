@@ -48,7 +48,7 @@ use crate::net::qnet::QNet;
 use crate::net::qpolicy::{QNetBuffers, QNetPolicy};
 use crate::plan::episode::{EpisodeError, Stop};
 use crate::plan::planner::{
-    plan, Cut, PlanOutcome, PlannerConfig, PlannerError, PlannerWorkspace, Swap, BEAM_MAX,
+    plan, ConfigError, PlanOutcome, PlannerConfig, PlannerError, PlannerWorkspace,
 };
 use crate::plan::policy::{Greedy, Policy};
 use crate::plant::Plant;
@@ -57,9 +57,9 @@ use crate::wire::frame::{
 };
 use crate::wire::msg::{
     InfoReply, MeasureReply, MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request,
-    SearchCut, Status, StopRule, SwapMode, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+    Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
-use crate::{K_MAX, M_MAX, N_MAX};
+use crate::{M_MAX, N_MAX};
 use core::fmt;
 
 /// Largest request frame (delimiter included).
@@ -234,7 +234,7 @@ fn command_and_reply<B: ActuatorBank>(
     reply.mg_after = mg_after;
     reply.lp_solves = outcome.lp_solves;
     reply.elapsed_us = (ticks / ticks_per_us.max(1)).min(u32::MAX as u64) as u32;
-    reply.cut = search_cut(outcome.cut);
+    reply.cut = outcome.cut.into();
     let stats = Stats {
         lp_solves: outcome.lp_solves,
         actuators: outcome.set.len() as u8,
@@ -243,15 +243,6 @@ fn command_and_reply<B: ActuatorBank>(
         request_ticks: 0,
     };
     Ok((reply, stats))
-}
-
-/// The reply's word for why the planner's search stopped early.
-fn search_cut(c: Option<Cut>) -> SearchCut {
-    match c {
-        None => SearchCut::None,
-        Some(Cut::Budget) => SearchCut::Budget,
-        Some(Cut::Deadline) => SearchCut::Deadline,
-    }
 }
 
 fn lp_code(e: LpError) -> u32 {
@@ -275,10 +266,19 @@ impl From<PlannerError> for Failure {
             PlannerError::Lp(l) => Failure(Status::Lp, lp_code(l)),
             PlannerError::Policy(_) | PlannerError::State(_) => Failure(Status::Policy, 0),
             PlannerError::BadStop | PlannerError::NoCandidate => Failure(Status::BadRequest, 0),
-            PlannerError::BadConfig(_) => Failure(Status::BadRequest, 2),
+            PlannerError::Config(c) => c.into(),
             PlannerError::Deadline(k) => Failure(Status::Deadline, k as u32),
             #[allow(unreachable_patterns)]
             _ => Failure(Status::Policy, 0),
+        }
+    }
+}
+
+impl From<ConfigError> for Failure {
+    fn from(e: ConfigError) -> Self {
+        match e {
+            ConfigError::CheckTop(_) => Failure(Status::BadRequest, 1),
+            _ => Failure(Status::BadRequest, 2),
         }
     }
 }
@@ -783,31 +783,15 @@ impl<'m> Controller<'m> {
         Ok(reply)
     }
 
-    /// The planner setting of a request: its search, and the shorter of its deadline and the
-    /// controller's own.
+    /// The planner setting of a request: its search, under the shorter of its deadline and
+    /// the controller's own.
     fn config_of(&self, req: &PlanRequest) -> PlannerConfig {
-        let deadline_us = match (req.deadline_ms, self.deadline_us) {
-            (0, d) => d,
-            (ms, None) => Some(ms as u64 * 1000),
-            (ms, Some(d)) => Some(d.min(ms as u64 * 1000)),
+        let cfg = PlannerConfig::from(req.search);
+        let deadline_us = match (cfg.deadline_us, self.deadline_us) {
+            (Some(r), Some(d)) => Some(r.min(d)),
+            (r, d) => r.or(d),
         };
-        PlannerConfig {
-            beam: req.beam,
-            check_top: req.check_top,
-            swap: match req.swap {
-                SwapMode::Off => Swap::Off,
-                SwapMode::First => Swap::First,
-                SwapMode::Best => Swap::Best,
-            },
-            swap_top: req.swap_top,
-            lp_budget: if req.lp_budget == 0 {
-                None
-            } else {
-                Some(req.lp_budget)
-            },
-            deadline_us,
-            exclude: 0,
-        }
+        PlannerConfig { deadline_us, ..cfg }
     }
 
     fn plan_and_command<B: ActuatorBank, C: Clock>(
@@ -827,12 +811,9 @@ impl<'m> Controller<'m> {
             }
             _ => return Err(Failure(Status::BadRequest, 0)),
         };
-        if req.check_top as usize > K_MAX {
-            return Err(Failure(Status::BadRequest, 1));
-        }
-        if req.beam == 0 || req.beam as usize > BEAM_MAX {
-            return Err(Failure(Status::BadRequest, 2));
-        }
+        // The search setting (its one validation), before the measurement is looked at.
+        let cfg = self.config_of(req);
+        cfg.check()?;
         // The measurement.
         let psi = req.psi.as_slice();
         if psi.len() != n {
@@ -841,7 +822,6 @@ impl<'m> Controller<'m> {
         if let Some(i) = psi.iter().position(|v| !v.is_finite()) {
             return Err(Failure(Status::BadMeasurement, i as u32));
         }
-        let cfg = self.config_of(req);
         let t0 = clock.now();
         let Controller {
             plant, net, mem, ..

@@ -52,17 +52,22 @@ use crate::plan::policy::{Policy, PolicyError};
 use crate::plan::state::{ProjectionState, StateError};
 use crate::plant::{Plant, PlantError};
 use crate::real::Real;
-use crate::M_MAX;
+use crate::{K_MAX, M_MAX};
 use core::fmt;
+use postcard::experimental::max_size::MaxSize;
+use serde::{Deserialize, Serialize};
 
 /// Largest beam width.
 pub const BEAM_MAX: usize = 16;
+/// Longest deadline of a plan: one hour, in microseconds.
+pub const DEADLINE_MAX_US: u64 = 3_600_000_000;
 /// Children evaluated per depth at most (`BEAM_MAX` parents x `M_MAX` candidates), for the
 /// duplicate check.
 const SEEN_MAX: usize = BEAM_MAX * M_MAX;
 
-/// The 1-swap local search after the construction.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// The 1-swap local search after the construction. Also its wire form in a plan request
+/// ([`crate::wire::msg::Search`]): the variant index is the byte.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
 pub enum Swap {
     /// No local search.
     Off,
@@ -72,24 +77,29 @@ pub enum Swap {
     Best,
 }
 
-/// How much to search.
+/// How much to search: the one definition of the planner's setting. Its defaults are the
+/// constants below ([`PlannerConfig::PLAIN`], [`PlannerConfig::SEARCH`],
+/// [`PlannerConfig::SEARCH_LP_ONLY`]), its one validation [`PlannerConfig::check`] (with
+/// [`PlannerConfig::check_for`] for what does not apply to a policy); a plan request carries it
+/// as [`crate::wire::msg::Search`] and the host's command line spells it as `sapo::search_args`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PlannerConfig {
     /// Beam width `W`, `1..=BEAM_MAX`.
     pub beam: u8,
-    /// Candidates LP-checked per node: `0` = the policy's default (learned policies 1, greedy
-    /// all); values `>= m` check all. Ignored (all) for a policy whose scores do not rank
-    /// ([`Policy::ranks`], greedy).
+    /// Candidates LP-checked per node, `0..=K_MAX`: `0` = the policy's default (learned
+    /// policies 1, greedy all); values `>= m` check all. Ignored (all) for a policy whose
+    /// scores do not rank ([`Policy::ranks`], greedy).
     pub check_top: u8,
     /// Local search.
     pub swap: Swap,
-    /// Swap candidates LP-tried per actuator taken out, the policy's best first: `0` = all.
-    /// Ignored (all) for a policy whose scores do not rank.
+    /// Swap candidates LP-tried per actuator taken out, the policy's best first, `0..=M_MAX`:
+    /// `0` = all. Needs a swap. Ignored (all) for a policy whose scores do not rank.
     pub swap_top: u8,
-    /// Most LP solves of the whole plan (`None`: no limit; the plain episode always completes).
+    /// Most LP solves of the whole plan (`None`: no limit). The plain episode always completes
+    /// whatever the budget, so `Some(0)` is the plain policy with no extra solve.
     pub lp_budget: Option<u32>,
-    /// Time allowed for the plan from its start, in microseconds of the [`Clock`] (`None`: no
-    /// limit).
+    /// Time allowed for the plan from its start, in microseconds of the [`Clock`],
+    /// `1..=DEADLINE_MAX_US` (`None`: no limit).
     pub deadline_us: Option<u64>,
     /// Actuators the plan may not use (bit `j`), e.g. those the closed loop found dead. The
     /// stop rule's count must fit the others.
@@ -150,10 +160,51 @@ impl PlannerConfig {
         }
     }
 
-    /// Checks the configuration.
-    pub fn check(&self) -> Result<(), PlannerError> {
+    /// The plain policy as the command lines and the sim run it: [`PlannerConfig::PLAIN`] with
+    /// the policy's single best candidate (`check_top = 1`) if its scores rank, whatever top-K
+    /// a trained agent records; greedy (every candidate) otherwise.
+    pub const fn plain(ranks: bool) -> PlannerConfig {
+        PlannerConfig {
+            check_top: if ranks { 1 } else { 0 },
+            ..Self::PLAIN
+        }
+    }
+
+    /// Checks every range of the setting (the one place they are checked: the planner, the
+    /// controller's requests and the command lines all come here), first failure reported.
+    pub const fn check(&self) -> Result<(), ConfigError> {
+        if self.check_top as usize > K_MAX {
+            return Err(ConfigError::CheckTop(self.check_top));
+        }
         if self.beam == 0 || self.beam as usize > BEAM_MAX {
-            return Err(PlannerError::BadConfig("beam width must be 1..=16"));
+            return Err(ConfigError::Beam(self.beam));
+        }
+        if self.swap_top as usize > M_MAX {
+            return Err(ConfigError::SwapTop(self.swap_top));
+        }
+        if self.swap_top > 0 && matches!(self.swap, Swap::Off) {
+            return Err(ConfigError::SwapTopWithoutSwap);
+        }
+        if let Some(d) = self.deadline_us {
+            if d == 0 || d > DEADLINE_MAX_US {
+                return Err(ConfigError::Deadline(d));
+            }
+        }
+        Ok(())
+    }
+
+    /// [`PlannerConfig::check`], and for a policy whose scores do not rank (`!ranks`: greedy,
+    /// which LP-checks every candidate) refuses `check_top` and `swap_top`, which would be
+    /// ignored: a setting is honoured or refused.
+    pub const fn check_for(&self, ranks: bool) -> Result<(), ConfigError> {
+        if let Err(e) = self.check() {
+            return Err(e);
+        }
+        if !ranks && self.check_top > 0 {
+            return Err(ConfigError::CheckTopNeedsRanking);
+        }
+        if !ranks && self.swap_top > 0 {
+            return Err(ConfigError::SwapTopNeedsRanking);
         }
         Ok(())
     }
@@ -164,6 +215,62 @@ impl PlannerConfig {
         self.beam > 1 || self.swap != Swap::Off
     }
 }
+
+/// A planner setting out of range ([`PlannerConfig::check`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// `check_top` is above `K_MAX`.
+    CheckTop(u8),
+    /// The beam width is outside `1..=BEAM_MAX`.
+    Beam(u8),
+    /// `swap_top` is above `M_MAX`.
+    SwapTop(u8),
+    /// `swap_top` is set but there is no swap.
+    SwapTopWithoutSwap,
+    /// The deadline (microseconds) is zero or longer than `DEADLINE_MAX_US`.
+    Deadline(u64),
+    /// `check_top` is set for a policy whose scores do not rank (greedy checks every candidate).
+    CheckTopNeedsRanking,
+    /// `swap_top` is set for a policy whose scores do not rank (greedy tries every candidate).
+    SwapTopNeedsRanking,
+    /// The stop rule's count does not fit the actuators left after the excluded ones.
+    TooManyExcluded,
+    /// A request cannot carry this setting (excluded actuators, the controller's own).
+    NotOnTheWire,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            ConfigError::CheckTop(k) => write!(f, "check_top {k}: at most {K_MAX}"),
+            ConfigError::Beam(w) => write!(f, "beam {w}: the beam width must be 1..={BEAM_MAX}"),
+            ConfigError::SwapTop(k) => write!(f, "swap_top {k}: at most {M_MAX}"),
+            ConfigError::SwapTopWithoutSwap => write!(f, "swap_top needs a swap"),
+            ConfigError::Deadline(d) => write!(
+                f,
+                "deadline {d} us: must be positive and at most one hour ({DEADLINE_MAX_US} us)"
+            ),
+            ConfigError::CheckTopNeedsRanking => write!(
+                f,
+                "check_top does not apply to a policy that does not rank its candidates (greedy LP-checks every one)"
+            ),
+            ConfigError::SwapTopNeedsRanking => write!(
+                f,
+                "swap_top does not apply to a policy that does not rank its candidates (greedy tries every one)"
+            ),
+            ConfigError::TooManyExcluded => {
+                write!(f, "more actuators asked for than are not excluded")
+            }
+            ConfigError::NotOnTheWire => {
+                write!(f, "excluded actuators are the controller's own, not a request's")
+            }
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for ConfigError {}
 
 /// Why the search stopped early.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -200,7 +307,7 @@ pub enum PlannerError {
     /// The stop rule asks for more actuators than exist, or a non-finite or negative spec.
     BadStop,
     /// A setting is out of range (which one).
-    BadConfig(&'static str),
+    Config(ConfigError),
     /// No unchosen actuator is left.
     NoCandidate,
     /// The deadline passed before the plain policy's episode was complete (actuators placed).
@@ -215,7 +322,7 @@ impl fmt::Display for PlannerError {
             PlannerError::Policy(e) => write!(f, "{e}"),
             PlannerError::State(e) => write!(f, "{e}"),
             PlannerError::BadStop => write!(f, "planner: invalid stop rule"),
-            PlannerError::BadConfig(w) => write!(f, "planner: {w}"),
+            PlannerError::Config(e) => write!(f, "planner: {e}"),
             PlannerError::NoCandidate => write!(f, "planner: no actuator left to choose"),
             PlannerError::Deadline(k) => write!(
                 f,
@@ -228,6 +335,11 @@ impl fmt::Display for PlannerError {
 #[cfg(feature = "std")]
 impl std::error::Error for PlannerError {}
 
+impl From<ConfigError> for PlannerError {
+    fn from(e: ConfigError) -> Self {
+        PlannerError::Config(e)
+    }
+}
 impl From<PlantError> for PlannerError {
     fn from(e: PlantError) -> Self {
         PlannerError::Plant(e)
@@ -790,9 +902,7 @@ pub fn plan<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized>(
     };
     let available = plant.m() - (cfg.exclude & all).count_ones() as usize;
     if matches!(stop, Stop::Count(c) if c as usize > available) {
-        return Err(PlannerError::BadConfig(
-            "more actuators asked for than are not excluded",
-        ));
+        return Err(ConfigError::TooManyExcluded.into());
     }
     plant.check_psi(psi)?;
     let m = plant.m();

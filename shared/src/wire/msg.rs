@@ -14,23 +14,34 @@
 //!
 //! Buffer sizes come from postcard's `MaxSize` ([`REQUEST_MAX_SIZE`], [`REPLY_MAX_SIZE`]) and
 //! [`crate::wire::frame::max_frame_len`], never from hand-counted numbers: at `N_MAX = 512` a request
-//! is at most 2062 bytes and its frame 2075.
+//! is at most 2078 bytes and its frame 2092 (delimiter included).
 //!
 //! ```
-//! use sapo_core::wire::msg::{PlanRequest, StopRule, REQUEST_MAX_SIZE};
-//! use sapo_core::wire::msg::SwapMode;
+//! use sapo_core::plan::planner::{PlannerConfig, Swap};
+//! use sapo_core::wire::msg::{PlanRequest, Search, StopRule, REQUEST_MAX_SIZE};
 //! let req = PlanRequest::new(7, StopRule::Count(10), 3, &[0.1, -0.2]).unwrap();
 //! let mut buf = [0u8; REQUEST_MAX_SIZE];
 //! let bytes = postcard::to_slice(&req, &mut buf).unwrap();
-//! // id 7, Count (variant 0) 10, check_top 3, beam 1, swap Off (0), swap_top all (0), no
-//! // budget (0), no deadline (0), two f32.
+//! // id 7, Count (variant 0) 10, then the search (its fields in order: check_top 3, beam 1,
+//! // swap Off (0), swap_top all (0), no budget (None: 0), no deadline (None: 0)), two f32.
 //! assert_eq!(&bytes[..10], &[7, 0, 10, 3, 1, 0, 0, 0, 0, 2]);
 //! assert_eq!(bytes.len(), 10 + 8);
-//! // The planner's search: beam 4, best-improvement swaps over the top 5, 600 LP solves,
-//! // 1500 ms.
-//! let search = req.clone().with_search(4, SwapMode::Best, 5, 600, 1500);
+//! // The planner's search: top 3, beam 4, best-improvement swaps over the top 5, at most 600
+//! // LP solves (Some: 1, then 600), 1.5 ms (Some: 1, then 1500 us).
+//! let cfg = PlannerConfig {
+//!     beam: 4,
+//!     check_top: 3,
+//!     swap: Swap::Best,
+//!     swap_top: 5,
+//!     lp_budget: Some(600),
+//!     deadline_us: Some(1500),
+//!     exclude: 0,
+//! };
+//! let search = req.clone().with_search(Search::try_from(cfg).unwrap());
 //! let bytes = postcard::to_slice(&search, &mut buf).unwrap();
-//! assert_eq!(&bytes[3..11], &[3, 4, 2, 5, 0xd8, 0x04, 0xdc, 0x0b]);
+//! assert_eq!(&bytes[3..13], &[3, 4, 2, 5, 1, 0xd8, 0x04, 1, 0xdc, 0x0b]);
+//! // Back on the controller: the same setting.
+//! assert_eq!(PlannerConfig::from(search.search), cfg);
 //! // In its envelope: variant 0 (`Request::Plan`) first.
 //! use sapo_core::wire::msg::Request;
 //! let env = postcard::to_slice(&Request::Plan(req), &mut buf).unwrap();
@@ -39,6 +50,7 @@
 //! assert_eq!(postcard::to_slice(&Request::Info { id: 300 }, &mut buf).unwrap(), &[1, 0xAC, 0x02]);
 //! ```
 
+use crate::plan::planner::{ConfigError, Cut, PlannerConfig, Swap};
 use crate::{M_MAX, N_MAX};
 use core::fmt;
 use postcard::experimental::max_size::MaxSize;
@@ -58,15 +70,80 @@ pub enum StopRule {
     },
 }
 
-/// The planner's 1-swap local search ([`crate::plan::planner::Swap`]).
+/// The planner's setting as a plan request carries it: [`PlannerConfig`] field for field with
+/// the same meaning, less the controller's own (the excluded actuators), the deadline in `u32`
+/// microseconds. `From`/`TryFrom` below are the only conversions between the two; the ranges
+/// are [`PlannerConfig::check`]'s.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
-pub enum SwapMode {
-    /// No local search.
-    Off,
-    /// First improving swap, repeated.
-    First,
-    /// Best improving swap of every pass, repeated.
-    Best,
+pub struct Search {
+    /// LP-check the best `check_top` candidates of the policy at every node of the search (0 =
+    /// the policy's default, its best; at most `K_MAX`). Greedy (no network) checks every one.
+    pub check_top: u8,
+    /// Beam width of the planner (`1..=16`; 1 = one episode).
+    pub beam: u8,
+    /// Local search after the construction.
+    pub swap: Swap,
+    /// Swap candidates LP-tried per actuator taken out, the policy's best first (0 = all).
+    pub swap_top: u8,
+    /// Most LP solves of the plan (`None`: no limit; `Some(0)`: none beyond the plain
+    /// policy's episode, which always completes).
+    pub lp_budget: Option<u32>,
+    /// Time allowed for the plan in microseconds (`None`: the controller's own limit only; the
+    /// shorter of the two applies). When it passes, the best complete set found so far is
+    /// commanded.
+    pub deadline_us: Option<u32>,
+}
+
+impl Search {
+    /// One plain episode with the top-`check_top` LP check (no search).
+    pub const fn plain(check_top: u8) -> Search {
+        Search {
+            check_top,
+            beam: 1,
+            swap: Swap::Off,
+            swap_top: 0,
+            lp_budget: None,
+            deadline_us: None,
+        }
+    }
+}
+
+impl From<Search> for PlannerConfig {
+    fn from(s: Search) -> PlannerConfig {
+        PlannerConfig {
+            beam: s.beam,
+            check_top: s.check_top,
+            swap: s.swap,
+            swap_top: s.swap_top,
+            lp_budget: s.lp_budget,
+            deadline_us: s.deadline_us.map(u64::from),
+            exclude: 0,
+        }
+    }
+}
+
+impl TryFrom<PlannerConfig> for Search {
+    type Error = ConfigError;
+    /// Checks the setting ([`PlannerConfig::check`]); excluded actuators are refused.
+    fn try_from(c: PlannerConfig) -> Result<Search, ConfigError> {
+        c.check()?;
+        if c.exclude != 0 {
+            return Err(ConfigError::NotOnTheWire);
+        }
+        let deadline_us = match c.deadline_us {
+            None => None,
+            // Checked: at most an hour, well within u32 microseconds.
+            Some(d) => Some(u32::try_from(d).map_err(|_| ConfigError::Deadline(d))?),
+        };
+        Ok(Search {
+            check_top: c.check_top,
+            beam: c.beam,
+            swap: c.swap,
+            swap_top: c.swap_top,
+            lp_budget: c.lp_budget,
+            deadline_us,
+        })
+    }
 }
 
 /// A request to plan (and apply) forces for one measured gap.
@@ -76,60 +153,32 @@ pub struct PlanRequest {
     pub id: u32,
     /// The stop rule.
     pub stop: StopRule,
-    /// LP-check the best `check_top` candidates of the policy at every node of the search (0 or
-    /// 1 = take the policy's best; at most `K_MAX`). Greedy (no network) checks every one.
-    pub check_top: u8,
-    /// Beam width of the planner (`1..=16`; 1 = one episode).
-    pub beam: u8,
-    /// Local search after the construction.
-    pub swap: SwapMode,
-    /// Swap candidates LP-tried per actuator taken out, the policy's best first (0 = all).
-    pub swap_top: u8,
-    /// Most LP solves of the plan (0 = no limit; the plain policy's episode always completes).
-    pub lp_budget: u32,
-    /// Time allowed for the plan in ms (0 = the controller's own limit only; the shorter of the
-    /// two applies). When it passes, the best complete set found so far is commanded.
-    pub deadline_ms: u32,
+    /// The planner's setting (on the wire its fields in order, as if they were this struct's).
+    pub search: Search,
     /// The measured gap vector `psi` (length n of the plant, interleaved `dy, dz`).
     pub psi: heapless::Vec<f32, N_MAX>,
 }
 
 impl PlanRequest {
-    /// Builds a request for one episode (no search); `None` if `psi` is longer than
-    /// [`N_MAX`].
+    /// Builds a request for one episode with the top-`check_top` LP check (no search); `None`
+    /// if `psi` is longer than [`N_MAX`].
     pub fn new(id: u32, stop: StopRule, check_top: u8, psi: &[f32]) -> Option<PlanRequest> {
         Some(PlanRequest {
             id,
             stop,
-            check_top,
-            beam: 1,
-            swap: SwapMode::Off,
-            swap_top: 0,
-            lp_budget: 0,
-            deadline_ms: 0,
+            search: Search::plain(check_top),
             psi: heapless::Vec::from_slice(psi).ok()?,
         })
     }
 
-    /// The same request with the planner's search settings.
-    pub fn with_search(
-        mut self,
-        beam: u8,
-        swap: SwapMode,
-        swap_top: u8,
-        lp_budget: u32,
-        deadline_ms: u32,
-    ) -> PlanRequest {
-        self.beam = beam;
-        self.swap = swap;
-        self.swap_top = swap_top;
-        self.lp_budget = lp_budget;
-        self.deadline_ms = deadline_ms;
+    /// The same request with the planner's setting `search` (its `check_top` included).
+    pub fn with_search(mut self, search: Search) -> PlanRequest {
+        self.search = search;
         self
     }
 }
 
-/// Why the planner's search stopped early.
+/// Why the planner's search stopped early ([`Cut`] on the wire).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
 pub enum SearchCut {
     /// It finished (or there was no search).
@@ -138,6 +187,26 @@ pub enum SearchCut {
     Budget,
     /// The deadline passed.
     Deadline,
+}
+
+impl From<Option<Cut>> for SearchCut {
+    fn from(c: Option<Cut>) -> SearchCut {
+        match c {
+            None => SearchCut::None,
+            Some(Cut::Budget) => SearchCut::Budget,
+            Some(Cut::Deadline) => SearchCut::Deadline,
+        }
+    }
+}
+
+impl From<SearchCut> for Option<Cut> {
+    fn from(c: SearchCut) -> Option<Cut> {
+        match c {
+            SearchCut::None => None,
+            SearchCut::Budget => Some(Cut::Budget),
+            SearchCut::Deadline => Some(Cut::Deadline),
+        }
+    }
 }
 
 /// The outcome of a request. On any status other than [`Status::Ok`] every actuator has
@@ -149,7 +218,9 @@ pub enum Status {
     Ok,
     /// The request frame did not decode (COBS, CRC, postcard, oversize); `id` is 0.
     BadFrame,
-    /// The stop rule or `check_top` is out of range.
+    /// The stop rule (`detail` 0) or the search setting (1: `check_top`, 2: another of its
+    /// fields, [`PlannerConfig::check`]) is out of range, or a measurement names no applied
+    /// plan (2).
     BadRequest,
     /// The measurement has the wrong length or a non-finite value (`detail` = index).
     BadMeasurement,
@@ -393,16 +464,31 @@ mod tests {
     #[test]
     fn max_sizes_are_reached_exactly() {
         // Envelope variant (1) + id: varint u32 (5) + stop: Spec (1 + 4 + 1) + check_top (1)
-        // + beam (1) + swap (1) + swap_top (1) + lp_budget (5) + deadline_ms (5) + psi: varint
-        // 512 (2) + 2048 (a measure request: 1 + 5 + 5 + 2 + 2048 is smaller).
+        // + beam (1) + swap (1) + swap_top (1) + lp_budget: Some (1 + 5) + deadline_us: Some
+        // (1 + 5) + psi: varint 512 (2) + 2048 (a measure request: 1 + 5 + 5 + 2 + 2048 is
+        // smaller).
         assert_eq!(
             REQUEST_MAX_SIZE,
-            1 + 5 + 6 + 1 + 1 + 1 + 1 + 5 + 5 + 2 + 4 * N_MAX
+            1 + 5 + 6 + 1 + 1 + 1 + 1 + 6 + 6 + 2 + 4 * N_MAX
+        );
+        assert_eq!(
+            (
+                REQUEST_MAX_SIZE,
+                crate::wire::frame::max_frame_len(REQUEST_MAX_SIZE)
+            ),
+            (2078, 2092)
         );
         let psi = [1.0f32; N_MAX];
         let req = PlanRequest::new(u32::MAX, StopRule::Spec { mg: 0.01, max: 255 }, 255, &psi)
             .unwrap()
-            .with_search(255, SwapMode::Best, 255, u32::MAX, u32::MAX);
+            .with_search(Search {
+                check_top: 255,
+                beam: 255,
+                swap: Swap::Best,
+                swap_top: 255,
+                lp_budget: Some(u32::MAX),
+                deadline_us: Some(u32::MAX),
+            });
         let mut buf = [0u8; REQUEST_MAX_SIZE + 8];
         assert_eq!(
             postcard::to_slice(&Request::Plan(req), &mut buf)
@@ -472,6 +558,78 @@ mod tests {
                 .len(),
             measure_max
         );
+    }
+
+    #[test]
+    fn the_search_setting_crosses_the_wire_unchanged() {
+        for cfg in [
+            PlannerConfig::PLAIN,
+            PlannerConfig::plain(true),
+            PlannerConfig::SEARCH,
+            PlannerConfig::SEARCH_LP_ONLY,
+            PlannerConfig {
+                lp_budget: Some(0),
+                deadline_us: Some(1),
+                ..PlannerConfig::SEARCH
+            },
+            PlannerConfig {
+                deadline_us: Some(crate::plan::planner::DEADLINE_MAX_US),
+                ..PlannerConfig::SEARCH
+            },
+        ] {
+            let s = Search::try_from(cfg).unwrap();
+            let req = PlanRequest::new(1, StopRule::Count(3), 0, &[0.5])
+                .unwrap()
+                .with_search(s);
+            let mut buf = [0u8; REQUEST_MAX_SIZE];
+            let bytes = postcard::to_slice(&Request::Plan(req), &mut buf).unwrap();
+            let Ok(Request::Plan(back)) = postcard::from_bytes::<Request>(bytes) else {
+                panic!("not a plan request");
+            };
+            assert_eq!(PlannerConfig::from(back.search), cfg);
+        }
+        // A budget of 0 (no solve beyond the plain episode) and no budget differ on the wire.
+        let none = Search::plain(1);
+        let zero = Search {
+            lp_budget: Some(0),
+            ..none
+        };
+        let mut a = [0u8; 16];
+        let mut b = [0u8; 16];
+        assert_ne!(
+            postcard::to_slice(&none, &mut a).unwrap(),
+            postcard::to_slice(&zero, &mut b).unwrap()
+        );
+        // What the wire cannot carry, or what is out of range, is refused by name.
+        let bad = |c: PlannerConfig| Search::try_from(c).unwrap_err();
+        assert_eq!(
+            bad(PlannerConfig {
+                exclude: 1,
+                ..PlannerConfig::PLAIN
+            }),
+            ConfigError::NotOnTheWire
+        );
+        assert_eq!(
+            bad(PlannerConfig {
+                beam: 17,
+                ..PlannerConfig::PLAIN
+            }),
+            ConfigError::Beam(17)
+        );
+        assert_eq!(
+            bad(PlannerConfig {
+                deadline_us: Some(u32::MAX as u64 + 1),
+                ..PlannerConfig::PLAIN
+            }),
+            ConfigError::Deadline(u32::MAX as u64 + 1)
+        );
+    }
+
+    #[test]
+    fn the_cut_crosses_the_wire_unchanged() {
+        for c in [None, Some(Cut::Budget), Some(Cut::Deadline)] {
+            assert_eq!(Option::<Cut>::from(SearchCut::from(c)), c);
+        }
     }
 
     #[test]
