@@ -11,11 +11,11 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
+use sapo_core::crc::crc32;
 use sapo_core::model::blob::{
     parse_qnet, parse_qnet_bound, parse_surrogate, plant_fingerprint, HEADER_LEN, QNET_MAGIC,
     QNET_VERSION, SURROGATE_MAGIC, SURROGATE_VERSION,
 };
-use sapo_core::crc::crc32;
 use sapo_core::net::qnet::QScratch;
 
 /// `payload` behind a valid header, in a 4-byte aligned buffer (the surrogate view borrows

@@ -5,9 +5,9 @@
 use libfuzzer_sys::fuzz_target;
 use sapo_core::clock::NoClock;
 use sapo_core::controller::{ActuatorBank, ActuatorFault, Controller, ControllerMemory};
-use sapo_core::wire::frame::{encode_frame, max_frame_len};
-use sapo_core::wire::msg::{Reply, Status};
 use sapo_core::plant::Plant;
+use sapo_core::wire::frame::{encode_frame, max_frame_len};
+use sapo_core::wire::msg::Status;
 
 struct Bank([f32; 4]);
 
@@ -38,16 +38,12 @@ fuzz_target!(|data: &[u8]| {
     } else {
         data.to_vec()
     };
-    let status = match c.handle_frame(&mut frame, &mut bank, &mut NoClock) {
-        Reply::Info(_) => {
-            // An info reply: nothing was commanded.
-            assert!(bank.0.iter().all(|&f| f == 7.0));
-            return;
-        }
-        Reply::Plan(p) => p.status,
-        // A measurement (of no plan here, or of one from this same input): an error zeroes
-        // every actuator like a failed plan.
-        Reply::Measure(m) => m.status,
+    // A reply without a status (info): nothing was commanded. Any other (a plan; a
+    // measurement, of no plan here or of one from this same input): an error zeroes every
+    // actuator.
+    let Some(status) = c.handle_frame(&mut frame, &mut bank, &mut NoClock).status() else {
+        assert!(bank.0.iter().all(|&f| f == 7.0));
+        return;
     };
     if status != Status::Ok {
         assert!(bank.0.iter().all(|&f| f == 0.0));

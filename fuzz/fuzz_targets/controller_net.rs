@@ -12,11 +12,13 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use sapo_core::model::blob::{parse_qnet_bound, parse_surrogate, plant_fingerprint, weights_fingerprint};
 use sapo_core::clock::NoClock;
 use sapo_core::controller::{ActuatorBank, ActuatorFault, Controller, ControllerMemory, Identity};
+use sapo_core::model::blob::{
+    parse_qnet_bound, parse_surrogate, plant_fingerprint, weights_fingerprint,
+};
 use sapo_core::wire::frame::{encode_frame, max_frame_len};
-use sapo_core::wire::msg::{Reply, Status};
+use sapo_core::wire::msg::Status;
 use sapo_core::M_MAX;
 use std::sync::OnceLock;
 
@@ -103,16 +105,21 @@ fuzz_target!(|data: &[u8]| {
     };
     for mut frame in frames {
         let before = bank.f;
-        let status = match c.handle_frame(&mut frame, &mut bank, &mut NoClock) {
-            Reply::Info(_) => {
-                assert!(bank.f == before, "an info reply commanded forces");
-                continue;
-            }
-            Reply::Plan(p) => p.status,
-            Reply::Measure(r) => r.status,
+        // A reply without a status (info) commands nothing.
+        let reply = c.handle_frame(&mut frame, &mut bank, &mut NoClock);
+        let Some(status) = reply.status() else {
+            assert!(
+                bank.f == before,
+                "an {} reply commanded forces",
+                reply.name()
+            );
+            continue;
         };
         if status != Status::Ok {
-            assert!(bank.f[..m].iter().all(|&f| f == 0.0), "{status:?} left forces applied");
+            assert!(
+                bank.f[..m].iter().all(|&f| f == 0.0),
+                "{status:?} left forces applied"
+            );
         } else {
             assert!(bank.f[..m].iter().all(|f| f.is_finite()));
         }

@@ -4,15 +4,81 @@
 //! flight at a time (the controllers' UARTs hold one byte). Frames are the core's
 //! (`sapo_core::wire::frame`, `sapo_core::wire::msg`). `sapo controller` is built on it; the QEMU tests
 //! drive the image through it.
+//!
+//! Requests are typed by their endpoint ([`Endpoint`]): [`Transport::send`] takes an
+//! `E::Request` and returns its `E::Reply` or a [`LinkError`], for a controller on a link
+//! ([`Client`]) or in the same process (the sim's).
 
 use anyhow::Context;
 use sapo_core::controller::REPLY_FRAME_LEN;
 use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::wire::msg::{InfoReply, Reply, Request, Status, REQUEST_MAX_SIZE};
+use sapo_core::wire::msg::{
+    Endpoint, InfoEndpoint, InfoReply, InfoRequest, Reply, Request, Status, REQUEST_MAX_SIZE,
+};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command as Process, Stdio};
 use std::time::{Duration, Instant};
+
+/// Why an exchange with the controller failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum LinkError {
+    /// The request did not fit a frame.
+    #[error("encoding the request: {0}")]
+    Encode(sapo_core::wire::frame::FrameError),
+    /// Writing to or reading from the link failed.
+    #[error("{what} the controller: {source}")]
+    Io {
+        /// `writing to` or `reading from`.
+        what: &'static str,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The controller closed the link.
+    #[error("the controller closed the link")]
+    Closed,
+    /// No reply within the timeout (seconds).
+    #[error("no reply from the controller within {0:.1} s")]
+    Timeout(f64),
+    /// The controller could not decode the request frame.
+    #[error("the controller could not decode the request frame")]
+    BadFrame,
+    /// The controller answered with another message than the endpoint's reply (a controller
+    /// without a usable model answers every request with a plan reply `no model`).
+    #[error("the controller answered {endpoint} with {}", match status {
+        Some(s) => format!("status `{s}` in a {got} reply"),
+        None => format!("a {got} reply"),
+    })]
+    WrongReply {
+        /// The endpoint asked.
+        endpoint: &'static str,
+        /// The endpoint whose reply came.
+        got: &'static str,
+        /// That reply's status, if it has one.
+        status: Option<Status>,
+    },
+}
+
+/// Something that answers requests: a controller over a link ([`Client`]) or in this process.
+pub trait Transport {
+    /// Sends one request and returns the reply that echoes its id.
+    fn call(&mut self, req: &Request) -> Result<Reply, LinkError>;
+
+    /// Sends `req` to endpoint `E` and returns its typed reply; any other reply is a
+    /// [`LinkError::WrongReply`].
+    fn send<E: Endpoint>(&mut self, req: &E::Request) -> Result<E::Reply, LinkError>
+    where
+        Self: Sized,
+    {
+        let reply = self.call(&E::request(req.clone()))?;
+        E::reply(reply).map_err(|other| LinkError::WrongReply {
+            endpoint: E::NAME,
+            got: other.endpoint,
+            status: other.status,
+        })
+    }
+}
 
 /// A byte stream to the controller.
 trait Stream: Read + Write + Send {}
@@ -162,27 +228,35 @@ impl Client {
         id
     }
 
+    /// Asks for the controller's [`InfoReply`].
+    pub fn info(&mut self) -> Result<InfoReply, LinkError> {
+        let id = self.id();
+        self.send::<InfoEndpoint>(&InfoRequest { id })
+    }
+}
+
+impl Transport for Client {
     /// Sends one request and waits for its reply (other frames are reported and skipped).
-    pub fn call(&mut self, req: &Request) -> anyhow::Result<Reply> {
+    fn call(&mut self, req: &Request) -> Result<Reply, LinkError> {
         let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
         let mut frame = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
-        let n = encode_msg(req, &mut scratch, &mut frame).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let n = encode_msg(req, &mut scratch, &mut frame).map_err(LinkError::Encode)?;
         self.stream
             .write_all(&frame[..n])
             .and_then(|_| self.stream.flush())
-            .context("writing to the controller")?;
+            .map_err(|source| LinkError::Io {
+                what: "writing to",
+                source,
+            })?;
         let want = req.id();
         let t0 = Instant::now();
         let mut buf = [0u8; 256];
         loop {
             if t0.elapsed() > self.timeout {
-                anyhow::bail!(
-                    "no reply from the controller within {:.1} s",
-                    self.timeout.as_secs_f64()
-                );
+                return Err(LinkError::Timeout(self.timeout.as_secs_f64()));
             }
             let got = match self.stream.read(&mut buf) {
-                Ok(0) => anyhow::bail!("the controller closed the link"),
+                Ok(0) => return Err(LinkError::Closed),
                 Ok(k) => k,
                 Err(e)
                     if matches!(
@@ -194,7 +268,12 @@ impl Client {
                 {
                     continue
                 }
-                Err(e) => return Err(anyhow::Error::new(e).context("reading from the controller")),
+                Err(source) => {
+                    return Err(LinkError::Io {
+                        what: "reading from",
+                        source,
+                    })
+                }
             };
             let mut rest = &buf[..got];
             let mut reply = None;
@@ -211,7 +290,7 @@ impl Client {
                         match r {
                             Ok(r) if r.id() == want => reply = Some(r),
                             Ok(Reply::Plan(p)) if p.status == Status::BadFrame => {
-                                anyhow::bail!("the controller could not decode the request frame")
+                                return Err(LinkError::BadFrame)
                             }
                             Ok(r) => eprintln!("warning: a reply to request {} ignored", r.id()),
                             Err(e) => eprintln!("warning: a reply frame did not decode ({e})"),
@@ -222,21 +301,6 @@ impl Client {
             if let Some(r) = reply {
                 return Ok(r);
             }
-        }
-    }
-
-    /// Asks for the controller's [`InfoReply`].
-    pub fn info(&mut self) -> anyhow::Result<InfoReply> {
-        let id = self.id();
-        match self.call(&Request::Info { id })? {
-            Reply::Info(i) => Ok(i),
-            Reply::Plan(p) => Err(anyhow::anyhow!(
-                "the controller answered info with status `{}` (no usable model)",
-                p.status
-            )),
-            Reply::Measure(_) => Err(anyhow::anyhow!(
-                "the controller answered info with a measure reply"
-            )),
         }
     }
 }

@@ -145,7 +145,7 @@ fn controller_plan_sends_the_search_of_sapo_eval() {
     let (code, err, reqs) = plan_with(&[]);
     assert_eq!(code, 0, "{err}");
     let s = searches(&reqs);
-    assert!(!s.is_empty() && matches!(reqs[0], Request::Info { .. }));
+    assert!(!s.is_empty() && matches!(reqs[0], Request::Info(_)));
     let plain = Search::try_from(PlannerConfig::plain(false)).unwrap();
     assert!(s.iter().all(|&x| x == plain), "{s:?}");
 
@@ -178,4 +178,52 @@ fn controller_plan_refuses_what_greedy_cannot_honour_before_planning() {
         assert!(err.contains(needle), "{args:?}: {err}");
         assert!(searches(&reqs).is_empty(), "{args:?}: a plan was requested");
     }
+}
+
+#[test]
+fn a_reply_of_another_endpoint_is_a_typed_error_naming_both() {
+    // A controller without a usable model answers every request with a plan reply `no model`
+    // (firmware/src/boot.rs): the typed client names the endpoint asked and what came.
+    use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
+    use sapo_core::wire::msg::{PlanReply, Reply, Status, REPLY_MAX_SIZE};
+    let dir = std::env::temp_dir().join(format!("sapo-ctl-nomodel-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let sock = dir.join("uart.sock");
+    let _ = std::fs::remove_file(&sock);
+    let listener = UnixListener::bind(&sock).unwrap();
+    let server = std::thread::spawn(move || {
+        let (mut s, _) = listener.accept().unwrap();
+        let mut acc: Box<FrameAccumulator<4096>> = Box::default();
+        let mut buf = [0u8; 256];
+        loop {
+            let k = match s.read(&mut buf) {
+                Ok(0) | Err(_) => return,
+                Ok(k) => k,
+            };
+            let mut rest = &buf[..k];
+            while let Feed::Frame { consumed, frame } = acc.feed(rest) {
+                let req: Request = decode_msg(frame).unwrap();
+                rest = &rest[consumed..];
+                let reply = Reply::Plan(PlanReply::error(req.id(), Status::NoModel, 0));
+                let mut enc = [0u8; REPLY_MAX_SIZE];
+                let mut out = [0u8; max_frame_len(REPLY_MAX_SIZE)];
+                let n = encode_msg(&reply, &mut enc, &mut out).unwrap();
+                s.write_all(&out[..n]).unwrap();
+            }
+        }
+    });
+    let out = std::process::Command::new(common::sapo_bin())
+        .args(["controller", "--socket"])
+        .arg(&sock)
+        .args(["--timeout", "20", "info"])
+        .output()
+        .unwrap();
+    server.join().unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("the controller answered info with status `no model` in a plan reply"),
+        "{err}"
+    );
 }

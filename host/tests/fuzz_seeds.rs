@@ -13,7 +13,8 @@ use sapo_core::model::blob::parse_surrogate;
 use sapo_core::plan::planner::Swap;
 use sapo_core::wire::frame::{encode_msg, max_frame_len};
 use sapo_core::wire::msg::{
-    MeasureRequest, PlanRequest, Reply, Request, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+    InfoRequest, MeasureRequest, PlanRequest, Reply, Request, StopRule, REPLY_MAX_SIZE,
+    REQUEST_MAX_SIZE,
 };
 use std::path::{Path, PathBuf};
 
@@ -40,7 +41,10 @@ fn plan(id: u32, stop: StopRule, check_top: u8, beam: u8, swap: Swap, psi: &[f32
 fn requests(n: usize, m: usize, psis: &[Vec<f32>]) -> Vec<(String, Vec<Request>)> {
     let mut out = Vec::new();
     let mm = m as u8;
-    out.push(("info".to_string(), vec![Request::Info { id: 1 }]));
+    out.push((
+        "info".to_string(),
+        vec![Request::Info(InfoRequest { id: 1 })],
+    ));
     for (q, psi) in psis.iter().enumerate() {
         assert_eq!(psi.len(), n);
         let id = 10 + q as u32;
@@ -70,7 +74,7 @@ fn requests(n: usize, m: usize, psis: &[Vec<f32>]) -> Vec<(String, Vec<Request>)
             vec![
                 plan(id, stop_n, 1, 1, Swap::First, psi),
                 meas,
-                Request::Info { id: 2 },
+                Request::Info(InfoRequest { id: 2 }),
             ],
         ));
     }

@@ -18,8 +18,8 @@ use sapo_core::plan::policy::Greedy;
 use sapo_core::plant::Plant;
 use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
 use sapo_core::wire::msg::{
-    MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request, Search, Status, StopRule,
-    REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+    Endpoint, InfoRequest, MeasureRequest, PlanEndpoint, PlanReply, PlanRequest, PolicyInfo, Reply,
+    Request, Search, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
 use sapo_core::M_MAX;
 
@@ -359,7 +359,7 @@ fn replies_of(bytes: &[u8]) -> Vec<PlanReply> {
     let mut rest = bytes;
     let mut out = Vec::new();
     while let Feed::Frame { consumed, frame } = acc.feed(rest) {
-        out.push(decode_msg::<Reply>(frame).unwrap().into_plan().unwrap());
+        out.push(PlanEndpoint::reply(decode_msg::<Reply>(frame).unwrap()).unwrap());
         rest = &rest[consumed..];
     }
     out
@@ -394,7 +394,7 @@ fn the_link_loop_answers_every_frame_in_order() {
     let mut seen = Vec::new();
     let n = c
         .poll(&mut link, &mut bank, &mut NoClock, |r, _, b| {
-            let r = r.clone().into_plan().unwrap();
+            let r = PlanEndpoint::reply(r.clone()).unwrap();
             seen.push((r.id, r.status, b.zeroed))
         })
         .unwrap();
@@ -479,7 +479,12 @@ fn weights_bound_to_another_surrogate_are_refused_and_info_names_the_model() {
     let mut c = Controller::new_bound(plant, Some(q), &mut mem, id).unwrap();
     let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
     let mut frame = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
-    let n = encode_msg(&Request::Info { id: 77 }, &mut scratch, &mut frame).unwrap();
+    let n = encode_msg(
+        &Request::Info(InfoRequest { id: 77 }),
+        &mut scratch,
+        &mut frame,
+    )
+    .unwrap();
     let mut link = MemLink {
         input: frame[..n].to_vec(),
         pos: 0,

@@ -25,18 +25,17 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use sapo::agent::FloatNet;
 use sapo::eval::HostClock;
+use sapo::link::Transport;
 use sapo::problem::{Metrics, Pair, Surrogate};
-use sapo_core::controller::{
-    ActuatorBank, ActuatorFault, Controller, ControllerMemory, Link, LinkError,
-};
+use sapo_core::controller::{ActuatorBank, ActuatorFault, Controller, ControllerMemory, Link};
 use sapo_core::model::blob::{parse_qnet, parse_surrogate};
 use sapo_core::net::qpolicy::F32NetPolicy;
 use sapo_core::plan::episode::Stop;
 use sapo_core::plan::planner::{plan, PlannerConfig, PlannerWorkspace};
 use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
 use sapo_core::wire::msg::{
-    MeasureRequest, PlanReply, PlanRequest, Reply, Request, Search, Status, StopRule,
-    REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+    Endpoint, MeasureEndpoint, MeasureRequest, PlanEndpoint, PlanRequest, Reply, Request, Search,
+    Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
 use sapo_core::M_MAX;
 
@@ -49,6 +48,12 @@ pub enum SimError {
     /// The link or the frames misbehaved beyond the configured faults.
     #[error("sim: link: {0}")]
     Link(String),
+}
+
+impl From<sapo::link::LinkError> for SimError {
+    fn from(e: sapo::link::LinkError) -> Self {
+        SimError::Link(e.to_string())
+    }
 }
 
 /// An actuator fault.
@@ -212,7 +217,7 @@ impl Link for LossyLink {
         self.pos += n;
         n
     }
-    fn write(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
+    fn write(&mut self, bytes: &[u8]) -> Result<(), sapo_core::controller::LinkError> {
         self.from_controller.extend_from_slice(bytes);
         Ok(())
     }
@@ -250,14 +255,11 @@ pub struct PairResult {
     pub replan_actuators: Vec<u8>,
 }
 
-fn encode(req: &PlanRequest) -> Vec<u8> {
-    encode_any(&Request::Plan(req.clone()))
-}
-
-fn encode_any(req: &Request) -> Vec<u8> {
+fn encode<E: Endpoint>(req: E::Request) -> Vec<u8> {
+    let req = E::request(req);
     let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
     let mut out = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
-    match encode_msg(req, &mut scratch, &mut out) {
+    match encode_msg(&req, &mut scratch, &mut out) {
         Ok(n) => {
             out.truncate(n);
             out
@@ -266,17 +268,8 @@ fn encode_any(req: &Request) -> Vec<u8> {
     }
 }
 
-fn decode_replies(bytes: &[u8]) -> Result<Vec<PlanReply>, SimError> {
-    decode_any(bytes)?
-        .into_iter()
-        .map(|r| {
-            r.into_plan()
-                .ok_or_else(|| SimError::Link("not a plan reply".into()))
-        })
-        .collect()
-}
-
-fn decode_any(bytes: &[u8]) -> Result<Vec<Reply>, SimError> {
+/// The replies in `bytes`, each of them `E`'s.
+fn decode<E: Endpoint>(bytes: &[u8]) -> Result<Vec<E::Reply>, SimError> {
     let mut acc: Box<FrameAccumulator<{ max_frame_len(REPLY_MAX_SIZE) }>> = Box::default();
     let mut rest = bytes;
     let mut out = Vec::new();
@@ -285,7 +278,10 @@ fn decode_any(bytes: &[u8]) -> Result<Vec<Reply>, SimError> {
             Feed::Pending => return Ok(out),
             Feed::Oversize { .. } => return Err(SimError::Link("oversize reply".into())),
             Feed::Frame { consumed, frame } => {
-                out.push(decode_msg::<Reply>(frame).map_err(|e| SimError::Link(e.to_string()))?);
+                let r = decode_msg::<Reply>(frame).map_err(|e| SimError::Link(e.to_string()))?;
+                out.push(E::reply(r).map_err(|r| {
+                    SimError::Link(format!("a {} reply to {}", r.endpoint, E::NAME))
+                })?);
                 rest = &rest[consumed..];
             }
         }
@@ -342,7 +338,7 @@ pub fn run(
             })
             .collect();
         let req = plan_request(k as u32 + 1, cfg, &measured)?;
-        let frame = encode(&req);
+        let frame = encode::<PlanEndpoint>(req);
         let mut attempts = 0;
         let reply = loop {
             attempts += 1;
@@ -354,7 +350,7 @@ pub fn run(
                 |_, _, _| {},
             )
             .map_err(|_| SimError::Link("write".into()))?;
-            let replies = decode_replies(&link.take_replies())?;
+            let replies = decode::<PlanEndpoint>(&link.take_replies())?;
             let Some(last) = replies.into_iter().last() else {
                 return Err(SimError::Link("no reply".into()));
             };
@@ -387,7 +383,7 @@ pub fn run(
                 psi: heapless::Vec::from_slice(&measured)
                     .map_err(|_| SimError::Setup("gap longer than N_MAX".into()))?,
             };
-            link.send(&encode_any(&Request::Measure(m)));
+            link.send(&encode::<MeasureEndpoint>(m));
             ctrl.poll(
                 &mut link,
                 &mut bank,
@@ -395,7 +391,9 @@ pub fn run(
                 |_, _, _| {},
             )
             .map_err(|_| SimError::Link("write".into()))?;
-            let Some(Reply::Measure(mr)) = decode_any(&link.take_replies())?.into_iter().last()
+            let Some(mr) = decode::<MeasureEndpoint>(&link.take_replies())?
+                .into_iter()
+                .last()
             else {
                 return Err(SimError::Link("no measure reply".into()));
             };
@@ -482,9 +480,24 @@ pub struct FaultRow {
     pub mean_mg_exact: Option<f64>,
 }
 
-/// Answers one request: the controller in this process ([`fault_matrix`]) or over a link
-/// (the QEMU image in `tests/tests/qemu_controller.rs`).
-pub type Call<'a> = dyn FnMut(&Request) -> Result<Reply, SimError> + 'a;
+/// The controller in this process as a [`Transport`], through its one dispatch
+/// ([`Controller::answer`]); the host's [`sapo::link::Client`] is the other (the QEMU image in
+/// `tests/tests/qemu_controller.rs`).
+#[derive(Debug)]
+pub struct InProcess<'c, 'm> {
+    /// The controller.
+    pub ctrl: &'c mut Controller<'m>,
+    /// Its actuators.
+    pub bank: PlantBank,
+}
+
+impl Transport for InProcess<'_, '_> {
+    fn call(&mut self, req: &Request) -> Result<Reply, sapo::link::LinkError> {
+        Ok(self
+            .ctrl
+            .answer(req, &mut self.bank, &mut HostClock::default()))
+    }
+}
 
 /// One closed-loop run of [`closed_loop`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -516,12 +529,12 @@ fn delivered(m: usize, chosen: &[u8], forces: &[f32], fault: Option<Fault>) -> V
     bank.delivered[..m].iter().map(|&f| f as f64).collect()
 }
 
-/// One pair in closed loop through `call`: the gap (with noise) as a plan request, the plant
+/// One pair in closed loop through `t`: the gap (with noise) as a plan request, the plant
 /// delivers the commanded forces (with the fault), the gap measured then (with fresh noise)
 /// as a measure request, and the re-plan delivered. The noise is drawn from `seed` alone, so
 /// two controllers given the same `seed` see the same gaps.
-pub fn closed_loop(
-    call: &mut Call<'_>,
+pub fn closed_loop<T: Transport>(
+    t: &mut T,
     s: &Surrogate,
     pair: &Pair,
     cfg: &SimConfig,
@@ -543,9 +556,7 @@ pub fn closed_loop(
     };
     let psi = noisy(&pair.psi);
     let req = plan_request(id, cfg, &psi)?;
-    let Reply::Plan(plan) = call(&Request::Plan(req))? else {
-        return Err(SimError::Link("not a plan reply".into()));
-    };
+    let plan = t.send::<PlanEndpoint>(&req)?;
     if plan.status != Status::Ok {
         return Err(SimError::Link(format!("plan refused: {}", plan.status)));
     }
@@ -558,9 +569,7 @@ pub fn closed_loop(
         psi: heapless::Vec::from_slice(&noisy(&delta))
             .map_err(|_| SimError::Setup("gap longer than N_MAX".into()))?,
     };
-    let Reply::Measure(mr) = call(&Request::Measure(meas))? else {
-        return Err(SimError::Link("not a measure reply".into()));
-    };
+    let mr = t.send::<MeasureEndpoint>(&meas)?;
     if mr.status != Status::Ok {
         return Err(SimError::Link(format!("measure refused: {}", mr.status)));
     }
@@ -581,7 +590,7 @@ pub fn closed_loop(
     })
 }
 
-/// The fault matrix through `call`: every pair clean (no fault, no noise), with measurement
+/// The fault matrix through `t`: every pair clean (no fault, no noise), with measurement
 /// noise of `noise_std` only, with one dead actuator and with one actuator stuck at a wrong
 /// force, all in closed loop ([`closed_loop`]; seed `base.seed + pair index`). The faulty
 /// actuator is the plan's actuator with the largest |force| in the clean run; stuck means it
@@ -589,8 +598,8 @@ pub fn closed_loop(
 /// the bounds) whatever it is commanded. With `exact`, the certified optimum without the
 /// faulty actuator (its delivered force kept; count stop only) is the reference. Returns the
 /// rows and every run (pair by pair, in the row order).
-pub fn fault_matrix_via(
-    call: &mut Call<'_>,
+pub fn fault_matrix_via<T: Transport>(
+    t: &mut T,
     surrogate: &Surrogate,
     pairs: &[&Pair],
     base: &SimConfig,
@@ -626,7 +635,7 @@ pub fn fault_matrix_via(
             ..base.clone()
         };
         let id = 10 * k as u32 + 1;
-        let clean = closed_loop(call, surrogate, pair, &cfg(None, 0.0), id)?;
+        let clean = closed_loop(t, surrogate, pair, &cfg(None, 0.0), id)?;
         let Some((pos, _)) = clean
             .forces
             .iter()
@@ -645,7 +654,7 @@ pub fn fault_matrix_via(
         let mut results = vec![(None, None, clean)];
         for (i, (fault, noise, d)) in cases.into_iter().enumerate() {
             let r = closed_loop(
-                call,
+                t,
                 surrogate,
                 pair,
                 &cfg(fault, noise),
@@ -712,19 +721,11 @@ pub fn fault_matrix(
     let mut mem = Box::new(ControllerMemory::new());
     let mut ctrl =
         Controller::new(plant, net, &mut mem).map_err(|e| SimError::Setup(e.to_string()))?;
-    let mut bank = PlantBank::new(None);
-    let mut call = |req: &Request| -> Result<Reply, SimError> {
-        Ok(match req {
-            Request::Plan(p) => {
-                Reply::Plan(ctrl.handle_request(p, &mut bank, &mut HostClock::default()))
-            }
-            Request::Measure(m) => {
-                Reply::Measure(ctrl.handle_measure(m, &mut bank, &mut HostClock::default()))
-            }
-            Request::Info { id } => Reply::Info(ctrl.info(*id)),
-        })
+    let mut t = InProcess {
+        ctrl: &mut ctrl,
+        bank: PlantBank::new(None),
     };
-    fault_matrix_via(&mut call, surrogate, pairs, base, noise_std, exact)
+    fault_matrix_via(&mut t, surrogate, pairs, base, noise_std, exact)
 }
 
 /// The certified optimum of `count` actuators without actuator `j`, which delivers `f`.

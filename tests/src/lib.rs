@@ -5,7 +5,8 @@
 use sapo_core::controller::{ActuatorBank, ActuatorFault};
 use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
 use sapo_core::wire::msg::{
-    PlanReply, PlanRequest, Reply, Request, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+    Endpoint, PlanEndpoint, PlanReply, PlanRequest, Reply, Request, REPLY_MAX_SIZE,
+    REQUEST_MAX_SIZE,
 };
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -145,7 +146,7 @@ pub fn replies(bytes: &[u8]) -> Vec<PlanReply> {
     let mut rest = bytes;
     let mut out = Vec::new();
     while let Feed::Frame { consumed, frame } = acc.feed(rest) {
-        out.push(decode_msg::<Reply>(frame).unwrap().into_plan().unwrap());
+        out.push(PlanEndpoint::reply(decode_msg::<Reply>(frame).unwrap()).unwrap());
         rest = &rest[consumed..];
     }
     out

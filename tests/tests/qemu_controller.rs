@@ -179,12 +179,7 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
     let base = sim::SimConfig::default(); // M = 10, plain policy
     let mut client =
         sapo::link::Client::qemu(&elf, None, std::time::Duration::from_secs(60)).unwrap();
-    let mut call = |req: &sapo_core::wire::msg::Request| {
-        client
-            .call(req)
-            .map_err(|e| sim::SimError::Link(format!("{e:#}")))
-    };
-    let (rows, runs) = sim::fault_matrix_via(&mut call, s, &pairs, &base, 5e-4, true).unwrap();
+    let (rows, runs) = sim::fault_matrix_via(&mut client, s, &pairs, &base, 5e-4, true).unwrap();
     drop(client);
     let (want_rows, want_runs) =
         sim::fault_matrix(s, Some(&wb), &pairs, &base, 5e-4, false).unwrap();

@@ -32,11 +32,11 @@
 use super::{DataArgs, SplitArg, StopArgs};
 use crate::args::SearchArgs;
 use crate::eval::{evaluate, planner_label, Plan, Planner};
-use crate::link::Client;
+use crate::link::{Client, Transport};
 use crate::problem::{Pair, Surrogate};
 use sapo_core::plan::episode::Stop;
 use sapo_core::wire::msg::{
-    InfoReply, PlanRequest, PolicyInfo, Reply, Request, Search, Status, StopRule,
+    InfoReply, PlanEndpoint, PlanRequest, PolicyInfo, Search, Status, StopRule,
 };
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -177,10 +177,7 @@ impl Planner for ControllerPlanner {
                 crate::Error::Input(format!("a gap of {} values is longer than N_MAX", g.len()))
             })?
             .with_search(self.search);
-        let reply = match self.client.call(&Request::Plan(req))? {
-            Reply::Plan(p) => p,
-            _ => anyhow::bail!("the controller answered a plan with another message"),
-        };
+        let reply = self.client.send::<PlanEndpoint>(&req)?;
         if reply.status != Status::Ok {
             anyhow::bail!(
                 "the controller refused request {id}: {} (detail {})",

@@ -527,10 +527,7 @@ impl<'m> Controller<'m> {
     }
 
     /// Answers one decoded (or undecodable) request. A frame that does not decode zeroes
-    /// every actuator (the safety rule); an info request commands nothing.
-    ///
-    /// By reference: a request carries up to 2 KB of gap, and every copy of it would be
-    /// controller stack.
+    /// every actuator (the safety rule) and is answered [`Status::BadFrame`].
     fn dispatch<B: ActuatorBank, C: Clock>(
         &mut self,
         decoded: &Result<Request, FrameError>,
@@ -538,17 +535,35 @@ impl<'m> Controller<'m> {
         clock: &mut C,
     ) -> Reply {
         match decoded {
-            Ok(Request::Plan(req)) => Reply::Plan(self.handle_request(req, bank, clock)),
-            Ok(Request::Info { id }) => {
-                self.stats = Stats::default();
-                Reply::Info(self.info(*id))
-            }
-            Ok(Request::Measure(req)) => Reply::Measure(self.handle_measure(req, bank, clock)),
+            Ok(req) => self.answer(req, bank, clock),
             Err(_) => {
                 self.stats = Stats::default();
                 bank.zero_all();
                 Reply::Plan(PlanReply::error(0, Status::BadFrame, 0))
             }
+        }
+    }
+
+    /// Answers one request: the controller's one dispatch, an arm per endpoint
+    /// ([`crate::wire::msg::Endpoint`]), used by the link loop ([`Controller::poll`],
+    /// [`Controller::handle_frame`]) and by callers in the same process (the sim). An info
+    /// request commands nothing.
+    ///
+    /// By reference: a request carries up to 2 KB of gap, and every copy of it would be
+    /// controller stack.
+    pub fn answer<B: ActuatorBank, C: Clock>(
+        &mut self,
+        req: &Request,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> Reply {
+        match req {
+            Request::Plan(r) => Reply::Plan(self.handle_request(r, bank, clock)),
+            Request::Info(r) => {
+                self.stats = Stats::default();
+                Reply::Info(self.info(r.id))
+            }
+            Request::Measure(r) => Reply::Measure(self.handle_measure(r, bank, clock)),
         }
     }
 

@@ -1,11 +1,15 @@
-//! The messages of the controller link: a plan request (the measured gap and how many
-//! actuators to use) and its reply (the chosen actuators with their forces, or an error), and
-//! an info request and its reply (what the controller runs: firmware version, plant, model
-//! fingerprints).
+//! The messages of the controller link, one [`Endpoint`] per exchange: `plan` (the measured
+//! gap, how many actuators and how to search; answered by the chosen actuators with their
+//! forces, or an error), `info` (what the controller runs: firmware version, plant, model
+//! fingerprints) and `measure` (the gap after a plan was applied; answered by what the
+//! actuators did and a re-plan).
 //!
 //! Every frame from the host carries one [`Request`] and every frame from the controller one
 //! [`Reply`]: an envelope enum whose variant index (one varint byte) says which message
-//! follows, so new messages are new variants and old ones keep their bytes. Each message is
+//! follows, so new messages are new variants and old ones keep their bytes. Both enums and the
+//! endpoints that pair their variants are declared together, once (`endpoints!` below):
+//! adding a message is a line there and its two structs here, its handler in the controller's
+//! dispatch (which the compiler then asks for) and the host command that sends it. Each message is
 //! one postcard-encoded value inside one frame ([`crate::wire::frame`]: CRC-32 trailer, COBS, `0x00`
 //! delimiter). The field order below *is* the wire format (postcard
 //! encodes structs as their fields in order: integers as varints, `f32` as 4 little-endian
@@ -47,7 +51,9 @@
 //! let env = postcard::to_slice(&Request::Plan(req), &mut buf).unwrap();
 //! assert_eq!(&env[..11], &[0, 7, 0, 10, 3, 1, 0, 0, 0, 0, 2]);
 //! // An info request: variant 1, then the id.
-//! assert_eq!(postcard::to_slice(&Request::Info { id: 300 }, &mut buf).unwrap(), &[1, 0xAC, 0x02]);
+//! use sapo_core::wire::msg::InfoRequest;
+//! let info = Request::Info(InfoRequest { id: 300 });
+//! assert_eq!(postcard::to_slice(&info, &mut buf).unwrap(), &[1, 0xAC, 0x02]);
 //! ```
 
 use crate::plan::planner::{ConfigError, Cut, PlannerConfig, Swap};
@@ -301,61 +307,146 @@ impl PlanReply {
     }
 }
 
-/// Every message from the host (the payload of every request frame).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
-pub enum Request {
-    /// Plan (and apply) forces for a measured gap; answered by [`Reply::Plan`].
-    Plan(PlanRequest),
-    /// Describe the controller; answered by [`Reply::Info`] (nothing is commanded).
-    Info {
-        /// Chosen by the sender, echoed in the reply.
-        id: u32,
-    },
-    /// The gap measured after the last plan's forces were applied; answered by
-    /// [`Reply::Measure`] (the closed loop: [`crate::controller::residual`]).
-    Measure(MeasureRequest),
+/// One message exchange: a request type and the reply type that answers it, paired once
+/// (postcard-rpc's `endpoint!`, over this link's envelope enums). The host's client sends
+/// `E::Request` and gets `E::Reply` back, typed; the controller answers every [`Request`]
+/// variant in one dispatch (`Controller::answer`).
+pub trait Endpoint {
+    /// What the host sends.
+    type Request: Clone;
+    /// What the controller answers.
+    type Reply;
+    /// A short name for messages and logs (`plan`, `info`, `measure`).
+    const NAME: &'static str;
+    /// The request in its envelope.
+    fn request(req: Self::Request) -> Request;
+    /// The reply out of its envelope; any other reply is an [`OtherReply`] saying what came.
+    fn reply(reply: Reply) -> Result<Self::Reply, OtherReply>;
 }
 
-/// Every message from the controller (the payload of every reply frame).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
-pub enum Reply {
-    /// The outcome of a [`Request::Plan`] (also the answer to a frame that does not decode:
-    /// [`Status::BadFrame`], id 0).
-    Plan(PlanReply),
-    /// The answer to a [`Request::Info`].
-    Info(InfoReply),
-    /// The answer to a [`Request::Measure`].
-    Measure(MeasureReply),
+/// A reply of another endpoint than the one asked: which one, and its status if it has one (a
+/// controller without a usable model answers every request with a plan reply `no model`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct OtherReply {
+    /// The endpoint whose reply came.
+    pub endpoint: &'static str,
+    /// Its status ([`Reply::status`]).
+    pub status: Option<Status>,
 }
 
-impl Request {
-    /// The id the reply will echo.
-    pub fn id(&self) -> u32 {
-        match self {
-            Request::Plan(p) => p.id,
-            Request::Info { id } => *id,
-            Request::Measure(m) => m.id,
+impl From<&Reply> for OtherReply {
+    fn from(r: &Reply) -> OtherReply {
+        OtherReply {
+            endpoint: r.name(),
+            status: r.status(),
         }
     }
+}
+
+/// Declares the link's endpoints once: each line is a request variant and the reply variant
+/// that answers it (same name, same index on both sides: declaration order is wire order, so
+/// a new message goes last), and the [`Endpoint`] that pairs them.
+macro_rules! endpoints {
+    ($($(#[$doc:meta])* $variant:ident($endpoint:ident, $name:literal): $req:ty => $rep:ty;)*) => {
+        /// Every message from the host (the payload of every request frame), one variant per
+        /// endpoint.
+        #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+        pub enum Request {
+            $($(#[$doc])* $variant($req),)*
+        }
+
+        /// Every message from the controller (the payload of every reply frame): the reply of
+        /// each endpoint under the same variant as its request. A frame that does not decode is
+        /// answered with [`Reply::Plan`] ([`Status::BadFrame`], id 0).
+        #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+        pub enum Reply {
+            $(#[doc = concat!("The answer to [`Request::", stringify!($variant), "`].")]
+            $variant($rep),)*
+        }
+
+        impl Request {
+            /// The id the reply will echo.
+            pub fn id(&self) -> u32 {
+                match self {
+                    $(Request::$variant(m) => m.id,)*
+                }
+            }
+
+            /// The endpoint's name.
+            pub fn name(&self) -> &'static str {
+                match self {
+                    $(Request::$variant(_) => $name,)*
+                }
+            }
+        }
+
+        impl Reply {
+            /// The id of the request this answers.
+            pub fn id(&self) -> u32 {
+                match self {
+                    $(Reply::$variant(m) => m.id,)*
+                }
+            }
+
+            /// The endpoint's name.
+            pub fn name(&self) -> &'static str {
+                match self {
+                    $(Reply::$variant(_) => $name,)*
+                }
+            }
+        }
+
+        $(
+            #[doc = concat!("The `", $name, "` endpoint: [`", stringify!($req), "`] answered by [`",
+                stringify!($rep), "`].")]
+            #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+            pub struct $endpoint;
+
+            impl Endpoint for $endpoint {
+                type Request = $req;
+                type Reply = $rep;
+                const NAME: &'static str = $name;
+                fn request(req: $req) -> Request {
+                    Request::$variant(req)
+                }
+                fn reply(reply: Reply) -> Result<$rep, OtherReply> {
+                    match reply {
+                        Reply::$variant(r) => Ok(r),
+                        #[allow(unreachable_patterns)]
+                        other => Err(OtherReply::from(&other)),
+                    }
+                }
+            }
+        )*
+    };
+}
+
+endpoints! {
+    /// Plan (and apply) forces for a measured gap.
+    Plan(PlanEndpoint, "plan"): PlanRequest => PlanReply;
+    /// Describe the controller (nothing is commanded).
+    Info(InfoEndpoint, "info"): InfoRequest => InfoReply;
+    /// The gap measured after the last plan's forces were applied (the closed loop:
+    /// [`crate::controller::residual`]).
+    Measure(MeasureEndpoint, "measure"): MeasureRequest => MeasureReply;
 }
 
 impl Reply {
-    /// The plan reply, if this is one.
-    pub fn into_plan(self) -> Option<PlanReply> {
+    /// The reply's status, where it has one (an info reply has none).
+    pub fn status(&self) -> Option<Status> {
         match self {
-            Reply::Plan(p) => Some(p),
-            _ => None,
+            Reply::Plan(p) => Some(p.status),
+            Reply::Info(_) => None,
+            Reply::Measure(m) => Some(m.status),
         }
     }
+}
 
-    /// The id of the request this answers.
-    pub fn id(&self) -> u32 {
-        match self {
-            Reply::Plan(p) => p.id,
-            Reply::Info(i) => i.id,
-            Reply::Measure(r) => r.id,
-        }
-    }
+/// A request for [`InfoReply`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub struct InfoRequest {
+    /// Chosen by the sender, echoed in the reply.
+    pub id: u32,
 }
 
 /// The controller's policy.
@@ -623,6 +714,74 @@ mod tests {
             }),
             ConfigError::Deadline(u32::MAX as u64 + 1)
         );
+    }
+
+    #[test]
+    fn each_endpoint_pairs_its_request_and_reply_variants() {
+        fn check<E: Endpoint>(req: E::Request, reply: Reply, index: u8)
+        where
+            E::Reply: PartialEq + fmt::Debug,
+        {
+            let env = E::request(req);
+            assert_eq!(env.name(), E::NAME);
+            assert_eq!(reply.name(), E::NAME);
+            // The variant index is the first byte on both sides.
+            let mut buf = [0u8; REQUEST_MAX_SIZE];
+            assert_eq!(postcard::to_slice(&env, &mut buf).unwrap()[0], index);
+            let mut buf = [0u8; REPLY_MAX_SIZE];
+            assert_eq!(postcard::to_slice(&reply, &mut buf).unwrap()[0], index);
+            assert!(E::reply(reply).is_ok());
+        }
+        let plan = PlanReply::error(4, Status::Ok, 0);
+        let info = InfoReply {
+            id: 5,
+            version: (0, 1, 0),
+            n: 2,
+            m: 1,
+            lo: heapless::Vec::new(),
+            hi: heapless::Vec::new(),
+            policy: PolicyInfo::Greedy,
+            plant: 0,
+            weights: 0,
+            weights_plant: 0,
+        };
+        let measure = MeasureReply::error(6, Status::Ok, 0);
+        let preq = PlanRequest::new(4, StopRule::Count(1), 0, &[0.0, 0.0]).unwrap();
+        let mreq = MeasureRequest {
+            id: 6,
+            plan: 4,
+            psi: heapless::Vec::new(),
+        };
+        check::<PlanEndpoint>(preq.clone(), Reply::Plan(plan.clone()), 0);
+        check::<InfoEndpoint>(InfoRequest { id: 5 }, Reply::Info(info.clone()), 1);
+        check::<MeasureEndpoint>(mreq.clone(), Reply::Measure(measure.clone()), 2);
+        // Another endpoint's reply is named, with its status.
+        let no_model = PlanReply::error(4, Status::NoModel, 0);
+        assert_eq!(
+            InfoEndpoint::reply(Reply::Plan(no_model.clone())),
+            Err(OtherReply {
+                endpoint: "plan",
+                status: Some(Status::NoModel)
+            })
+        );
+        assert_eq!(
+            PlanEndpoint::reply(Reply::Info(info)),
+            Err(OtherReply {
+                endpoint: "info",
+                status: None
+            })
+        );
+        assert_eq!(
+            MeasureEndpoint::reply(Reply::Plan(plan)),
+            Err(OtherReply {
+                endpoint: "plan",
+                status: Some(Status::Ok)
+            })
+        );
+        // Ids go through the envelopes.
+        assert_eq!(PlanEndpoint::request(preq).id(), 4);
+        assert_eq!(MeasureEndpoint::request(mreq).id(), 6);
+        assert_eq!(Reply::Measure(measure).id(), 6);
     }
 
     #[test]
