@@ -77,7 +77,7 @@ mod target {
     use core::fmt::Write;
     use core::sync::atomic::{AtomicU32, Ordering};
     use sapo_core::controller::{ActuatorBank, Controller, Link, Stats};
-    use sapo_core::msg::Reply;
+    use sapo_core::wire::msg::Reply;
 
     /// The console callback of the link loop, as one type for both modes (one copy of
     /// `Controller::poll` in flash).

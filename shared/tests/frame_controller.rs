@@ -5,21 +5,22 @@
 mod qnet_util;
 
 use qnet_util::fixture;
-use sapo_core::blob::parse_qnet;
+use sapo_core::clock::{Clock, NoClock};
 use sapo_core::controller::{
-    ActuatorBank, ActuatorFault, Clock, Controller, ControllerError, ControllerMemory, Identity,
-    Link, LinkError, NoClock,
+    ActuatorBank, ActuatorFault, Controller, ControllerError, ControllerMemory, Identity, Link,
+    LinkError,
 };
-use sapo_core::episode::{run_episode, EpisodeWorkspace, Stop};
-use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::msg::{
-    MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request, Status, StopRule,
-    REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
-};
+use sapo_core::model::blob::parse_qnet;
+use sapo_core::net::qnet::Features;
+use sapo_core::net::qpolicy::{QNetBuffers, QNetPolicy};
+use sapo_core::plan::episode::{run_episode, EpisodeWorkspace, Stop};
+use sapo_core::plan::policy::Greedy;
 use sapo_core::plant::Plant;
-use sapo_core::policy::Greedy;
-use sapo_core::qnet::Features;
-use sapo_core::qpolicy::{QNetBuffers, QNetPolicy};
+use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
+use sapo_core::wire::msg::{
+    Endpoint, InfoRequest, MeasureRequest, PlanEndpoint, PlanReply, PlanRequest, PolicyInfo, Reply,
+    Request, Search, Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+};
 use sapo_core::M_MAX;
 
 const N: usize = 40;
@@ -186,6 +187,39 @@ fn every_failure_zeroes_every_actuator() {
             Status::BadRequest,
             1,
         ),
+        // The search setting, checked by the planner's one check (`PlannerConfig::check`).
+        (
+            request(51, StopRule::Count(2), 0, &good).with_search(Search {
+                beam: 0,
+                ..Search::plain(0)
+            }),
+            Status::BadRequest,
+            2,
+        ),
+        (
+            request(52, StopRule::Count(2), 0, &good).with_search(Search {
+                beam: 17,
+                ..Search::plain(0)
+            }),
+            Status::BadRequest,
+            2,
+        ),
+        (
+            request(53, StopRule::Count(2), 0, &good).with_search(Search {
+                swap_top: 2,
+                ..Search::plain(0)
+            }),
+            Status::BadRequest,
+            2,
+        ),
+        (
+            request(54, StopRule::Count(2), 0, &good).with_search(Search {
+                deadline_us: Some(0),
+                ..Search::plain(0)
+            }),
+            Status::BadRequest,
+            2,
+        ),
         (
             request(6, StopRule::Count(2), 0, &good[..N - 1]),
             Status::BadMeasurement,
@@ -325,7 +359,7 @@ fn replies_of(bytes: &[u8]) -> Vec<PlanReply> {
     let mut rest = bytes;
     let mut out = Vec::new();
     while let Feed::Frame { consumed, frame } = acc.feed(rest) {
-        out.push(decode_msg::<Reply>(frame).unwrap().into_plan().unwrap());
+        out.push(PlanEndpoint::reply(decode_msg::<Reply>(frame).unwrap()).unwrap());
         rest = &rest[consumed..];
     }
     out
@@ -360,7 +394,7 @@ fn the_link_loop_answers_every_frame_in_order() {
     let mut seen = Vec::new();
     let n = c
         .poll(&mut link, &mut bank, &mut NoClock, |r, _, b| {
-            let r = r.clone().into_plan().unwrap();
+            let r = PlanEndpoint::reply(r.clone()).unwrap();
             seen.push((r.id, r.status, b.zeroed))
         })
         .unwrap();
@@ -445,7 +479,12 @@ fn weights_bound_to_another_surrogate_are_refused_and_info_names_the_model() {
     let mut c = Controller::new_bound(plant, Some(q), &mut mem, id).unwrap();
     let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
     let mut frame = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
-    let n = encode_msg(&Request::Info { id: 77 }, &mut scratch, &mut frame).unwrap();
+    let n = encode_msg(
+        &Request::Info(InfoRequest { id: 77 }),
+        &mut scratch,
+        &mut frame,
+    )
+    .unwrap();
     let mut link = MemLink {
         input: frame[..n].to_vec(),
         pos: 0,
