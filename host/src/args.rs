@@ -2,6 +2,9 @@
 //! clap definition each, flattened where they are used, so that an option means the same and
 //! is checked the same wherever it appears.
 //!
+//! - [`DataArgs`]: where the pairs come from (`--data`, `--pairs`, `--surrogate`,
+//!   `--model-seed`), for every command that reads a problem;
+//! - [`SplitArg`] and [`StopArgs`]: which pairs, and the stop rule (`-M`, `--mg-spec`);
 //! - [`SearchArgs`] (with [`SwapArg`]): the planner's search setting, `--search`, `--beam`,
 //!   `--check-top`, `--swap`, `--swap-top`, `--lp-budget`, `--deadline-ms`, as `sapo eval`,
 //!   `sapo controller plan` and `sim` take them. Its defaults and ranges are the core's
@@ -9,6 +12,131 @@
 
 use crate::eval::config_label;
 use sapo_core::plan::planner::{ConfigError, PlannerConfig, Swap};
+
+/// Where the pairs come from, shared by every subcommand that reads a problem.
+#[derive(clap::Args, Debug, Clone)]
+pub struct DataArgs {
+    /// Data set directory (the Lutz et al. layout: fea/, shapes/, pairs.csv). Without it the
+    /// built-in fuselage model is used.
+    #[arg(long, value_name = "DIR")]
+    pub data: Option<std::path::PathBuf>,
+    /// A pairs CSV in the `pairs.csv` format, at any path. Its shape cells are absolute
+    /// paths, paths relative to the data set's `shapes/`, or paths relative to the pairs file's
+    /// own folder (tried in that order).
+    #[arg(long, value_name = "FILE", requires = "data")]
+    pub pairs: Option<std::path::PathBuf>,
+    /// A surrogate file (what `sapo surrogate fit --out FILE` writes) used instead of fitting
+    /// U from the data set's fea/ runs.
+    #[arg(long, value_name = "FILE", requires = "data")]
+    pub surrogate: Option<std::path::PathBuf>,
+    /// Seed of the built-in model's shape generator (refused with --data).
+    #[arg(long, default_value_t = 2024, conflicts_with = "data")]
+    pub model_seed: u64,
+}
+
+impl DataArgs {
+    /// Loads the instance: the data set if `--data` is given (only the shapes its pairs use),
+    /// else the built-in model.
+    pub fn load(&self) -> anyhow::Result<crate::Instance> {
+        self.load_with(false)
+    }
+
+    /// [`DataArgs::load`] that also reads the data set's whole training pool (`shapes/train`),
+    /// for the subcommands that draw on [`crate::Instance::training_pairings`].
+    pub fn load_for_training(&self) -> anyhow::Result<crate::Instance> {
+        self.load_with(true)
+    }
+
+    fn load_with(&self, training_pool: bool) -> anyhow::Result<crate::Instance> {
+        match &self.data {
+            Some(dir) => Ok(crate::data::load(
+                dir,
+                &crate::data::LoadOptions {
+                    pairs: self.pairs.clone(),
+                    surrogate: self.surrogate.clone(),
+                    training_pool,
+                },
+            )?),
+            None => {
+                let cfg = crate::builtin::BuiltinConfig {
+                    seed: self.model_seed,
+                    ..Default::default()
+                };
+                Ok(crate::builtin::instance(&cfg)?)
+            }
+        }
+    }
+}
+
+/// Which pairs to use.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SplitArg {
+    /// Training pairs.
+    Train,
+    /// Test pairs.
+    Test,
+    /// Both.
+    All,
+}
+
+impl SplitArg {
+    /// As a filter for [`crate::Instance::pairs_of`].
+    pub fn filter(self) -> Option<crate::Split> {
+        match self {
+            SplitArg::Train => Some(crate::Split::Train),
+            SplitArg::Test => Some(crate::Split::Test),
+            SplitArg::All => None,
+        }
+    }
+}
+
+/// The stop rule options shared by `eval` and `train`.
+#[derive(clap::Args, Debug, Clone, Copy)]
+#[group(required = true, multiple = false, id = "stop")]
+pub struct StopArgs {
+    /// Stop at exactly M actuators.
+    #[arg(long, short = 'M', value_name = "M")]
+    pub actuators: Option<u8>,
+    /// Stop as soon as the max gap is <= X (fewest actuators for a tolerance).
+    #[arg(long, value_name = "X")]
+    pub mg_spec: Option<f64>,
+}
+
+impl StopArgs {
+    /// The core stop rule; `max` caps spec mode (default: all m actuators).
+    pub fn to_stop(
+        self,
+        max: Option<u8>,
+        m: usize,
+    ) -> anyhow::Result<sapo_core::plan::episode::Stop<f64>> {
+        use sapo_core::plan::episode::Stop;
+        let cap = max.unwrap_or(m as u8);
+        if cap == 0 || cap as usize > m {
+            return Err(crate::Error::Input(format!(
+                "--max-actuators {cap}: the cap must be in 1..={m}"
+            ))
+            .into());
+        }
+        if let (Some(c), Some(cap)) = (self.actuators, max) {
+            return Err(crate::Error::Input(format!(
+                "--max-actuators {cap} caps --mg-spec; with -M {c} the count is fixed"
+            ))
+            .into());
+        }
+        match (self.actuators, self.mg_spec) {
+            (Some(c), _) if c == 0 || c as usize > m => {
+                Err(crate::Error::Input(format!("--actuators must be in 1..={m}, got {c}")).into())
+            }
+            (Some(c), _) => Ok(Stop::Count(c)),
+            (None, Some(x)) if !(x.is_finite() && x >= 0.0) => Err(crate::Error::Input(format!(
+                "--mg-spec must be a finite non-negative gap, got {x}"
+            ))
+            .into()),
+            (None, Some(x)) => Ok(Stop::Spec { mg: x, max: cap }),
+            (None, None) => Err(crate::Error::Input("give --actuators or --mg-spec".into()).into()),
+        }
+    }
+}
 
 /// The 1-swap local search of the planner ([`Swap`]).
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]

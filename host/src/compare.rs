@@ -474,7 +474,7 @@ pub fn write_outputs(
     instance: &Instance,
     cfg: &CompareConfig,
     ppo_cfg: &PpoConfig,
-    provenance: &crate::cli::Provenance,
+    provenance: &crate::output::Provenance,
     runs: &[(CompareMethod, MethodRun)],
 ) -> anyhow::Result<Vec<PathBuf>> {
     let mut written = Vec::new();

@@ -43,7 +43,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    cli::default_sigpipe();
+    sapo::output::default_sigpipe();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(a) => cli::eval::run(a),
@@ -62,7 +62,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(cli::exit_code(&e))
+            ExitCode::from(sapo::error::exit_code(&e))
         }
     }
 }

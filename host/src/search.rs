@@ -78,7 +78,7 @@ pub fn measure<P: Policy<f64>>(
         lp_budget: cfg.lp_budget.unwrap_or(0),
         mean_mg: report.mean.mg,
         lp_solves: report.mean.lp_solves.unwrap_or(0.0),
-        median_us: crate::cli::bench::median(&mut times),
+        median_us: crate::stats::median(&mut times),
         cut: report.mean.cut,
     })
 }

@@ -9,7 +9,6 @@ mod common;
 use candle_core::{DType, Device, Tensor};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -47,10 +46,7 @@ fn edit_tensors(path: &Path, f: impl FnOnce(&mut HashMap<String, Tensor>)) {
 /// `(exit code, stderr)` of `sapo ARGS` (`SAPO_BIN` names another build to run the cases
 /// against, e.g. one of an older commit to see the defects).
 fn sapo(args: &[&str]) -> (i32, String) {
-    let out = Command::new(common::sapo_bin())
-        .args(args)
-        .output()
-        .unwrap();
+    let out = common::sapo_command().args(args).output().unwrap();
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stderr).into_owned(),

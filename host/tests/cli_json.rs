@@ -6,13 +6,12 @@
 mod common;
 
 use std::path::PathBuf;
-use std::process::Command;
 
 #[test]
 fn eval_json_dash_is_stdout_with_provenance() {
     let dir = std::env::temp_dir().join(format!("sapo-cli-json-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let out = Command::new(common::sapo_bin())
+    let out = common::sapo_command()
         .args(["eval", "--policy", "greedy", "-M", "4", "--json", "-"])
         .current_dir(&dir)
         .output()
@@ -43,7 +42,7 @@ fn eval_json_names_the_agent_and_the_data() {
     };
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let agent = root.join("models/sapo-rl-m10.safetensors");
-    let out = Command::new(common::sapo_bin())
+    let out = common::sapo_command()
         .args([
             "eval", "--policy", "sapo-rl", "-M", "10", "--quiet", "--json", "-",
         ])
@@ -71,7 +70,7 @@ fn eval_json_names_the_agent_and_the_data() {
     assert_eq!(p["plant"], side["plant"]);
     assert_eq!(p["agent_crc64"].as_str().unwrap().len(), 16);
     // --model-seed does not apply to a data set: refused, not ignored.
-    let out = Command::new(common::sapo_bin())
+    let out = common::sapo_command()
         .args(["eval", "--policy", "greedy", "-M", "4", "--model-seed", "7"])
         .arg("--data")
         .arg(&data)
@@ -88,7 +87,7 @@ fn rank_json_carries_the_provenance() {
         return;
     };
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    let out = Command::new(common::sapo_bin())
+    let out = common::sapo_command()
         .args(["rank", "--json", "-", "--data"])
         .arg(&data)
         .arg(root.join("models/sapo-rl-m10.safetensors"))

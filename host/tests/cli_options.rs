@@ -107,7 +107,7 @@ fn closed_pipe(mut cmd: Command) {
 
 #[test]
 fn a_closed_pipe_ends_eval_quietly() {
-    let mut cmd = Command::new(common::sapo_bin());
+    let mut cmd = common::sapo_command();
     cmd.args(["eval", "--policy", "greedy", "-M", "3"]);
     closed_pipe(cmd);
 }

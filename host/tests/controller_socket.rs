@@ -112,7 +112,7 @@ fn plan_with(args: &[&str]) -> (i32, String, Vec<Request>) {
     let listener = UnixListener::bind(&sock).unwrap();
     let (tx, rx) = mpsc::channel();
     let server = std::thread::spawn(move || serve(listener, tx));
-    let out = std::process::Command::new(common::sapo_bin())
+    let out = common::sapo_command()
         .args(["controller", "--socket"])
         .arg(&sock)
         .args(["--timeout", "20", "plan", "-M", "3", "--quiet"])
@@ -212,7 +212,7 @@ fn a_reply_of_another_endpoint_is_a_typed_error_naming_both() {
             }
         }
     });
-    let out = std::process::Command::new(common::sapo_bin())
+    let out = common::sapo_command()
         .args(["controller", "--socket"])
         .arg(&sock)
         .args(["--timeout", "20", "info"])

@@ -72,7 +72,7 @@ struct Args {
 
 fn main_inner(args: Args) -> anyhow::Result<()> {
     // With `--json -` the JSON is the result on standard output and the table goes to stderr.
-    let to_stderr = args.json.as_deref().is_some_and(sapo::cli::is_stdout);
+    let to_stderr = args.json.as_deref().is_some_and(sapo::output::is_stdout);
     let inst = match &args.data {
         Some(d) => sapo::data::load_dataset(d, None)?,
         None => sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default())?,
@@ -226,17 +226,17 @@ fn write_json(
     key: &str,
     rows: &impl serde::Serialize,
 ) -> anyhow::Result<()> {
-    let data = sapo::cli::DataArgs {
+    let data = sapo::args::DataArgs {
         data: args.data.clone(),
         pairs: None,
         surrogate: None,
         model_seed: sapo::builtin::BuiltinConfig::default().seed,
     };
     let provenance =
-        sapo::cli::Provenance::of(&data, inst, args.agent.as_deref())?.with_seed(args.seed);
+        sapo::output::Provenance::of(&data, inst, args.agent.as_deref())?.with_seed(args.seed);
     let mut value = serde_json::json!({ "provenance": provenance });
     value[key] = serde_json::to_value(rows)?;
-    sapo::cli::write_json(path, &value)
+    sapo::output::write_json(path, &value)
 }
 
 /// Refuses options outside the instance (`m` actuators) or without meaning: every option is
@@ -275,12 +275,12 @@ fn check_actuator(option: &str, j: usize, m: usize) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
-    sapo::cli::default_sigpipe();
+    sapo::output::default_sigpipe();
     match main_inner(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(sapo::cli::exit_code(&e))
+            ExitCode::from(sapo::error::exit_code(&e))
         }
     }
 }

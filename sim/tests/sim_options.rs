@@ -5,9 +5,19 @@
 use std::os::unix::process::ExitStatusExt;
 use std::process::{Command, Stdio};
 
+/// `sim` run in a scratch folder, never in the package's: a build that writes `--json -` to a
+/// file named `-` (as before 3060c51) leaves it there, not in the source tree.
+fn sim_cmd() -> Command {
+    let dir = std::env::temp_dir().join(format!("sim-test-cwd-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_sim"));
+    cmd.current_dir(dir);
+    cmd
+}
+
 /// `(exit code, stderr)` of `sim ARGS` on the built-in model (no network: greedy).
 fn sim(args: &[&str]) -> (i32, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_sim"))
+    let out = sim_cmd()
         .args(args)
         .output()
         .unwrap();
@@ -42,7 +52,7 @@ fn bad_options_are_refused() {
 
 #[test]
 fn a_closed_pipe_ends_sim_quietly() {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_sim"))
+    let mut child = sim_cmd()
         .args(["-M", "3"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -79,7 +89,7 @@ fn json_carries_the_provenance() {
 #[test]
 fn json_dash_is_standard_output() {
     // On 0c08c59 `--json -` wrote a file named `-` and the table went to stdout.
-    let out = Command::new(env!("CARGO_BIN_EXE_sim"))
+    let out = sim_cmd()
         .args(["-M", "3", "--seed", "5", "--json", "-"])
         .output()
         .unwrap();
@@ -130,7 +140,7 @@ fn an_lp_budget_of_zero_means_no_solve_beyond_the_plain_policy() {
     // read it as no solve beyond the plain episode (the core's `Some(0)`); the wire now carries
     // `Option<u32>` and both mean the latter.
     let rows = |extra: &[&str]| -> Vec<serde_json::Value> {
-        let out = Command::new(env!("CARGO_BIN_EXE_sim"))
+        let out = sim_cmd()
             .args(["--seeded", "3", "-M", "5", "--json", "-"])
             .args(extra)
             .output()

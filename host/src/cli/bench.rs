@@ -7,8 +7,9 @@
 //! and solve only). Each timing is the mean of a batch of repetitions; the table gives the median
 //! over instances and its ratio to the core's cold f64 solve. The objectives are compared too.
 
-use super::{DataArgs, SplitArg};
+use crate::args::{DataArgs, SplitArg};
 use crate::reference::ReferenceLp;
+use crate::stats::median;
 use anyhow::Context;
 use sapo_core::lp::LpSolver;
 use sapo_core::plan::episode::{run_episode, EpisodeWorkspace, Stop};
@@ -84,19 +85,6 @@ pub fn run(c: Command) -> anyhow::Result<()> {
         Command::Lp(a) => bench_lp(a),
         Command::Planner(a) => super::bench_planner::run(a),
         Command::LpCampaign(a) => bench_campaign(a),
-    }
-}
-
-pub(crate) fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let k = v.len();
-    if k % 2 == 1 {
-        v[k / 2]
-    } else {
-        0.5 * (v[k / 2 - 1] + v[k / 2])
     }
 }
 
@@ -368,7 +356,7 @@ fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
         .map_or_else(crate::lpcampaign::default_jobs, |j| j as usize);
     let rep = run_families(&chosen, per, a.seed, real.as_ref(), jobs, || bar.inc(1));
     bar.finish_and_clear();
-    let to_stderr = a.json.as_deref().is_some_and(super::is_stdout);
+    let to_stderr = a.json.as_deref().is_some_and(crate::output::is_stdout);
     let table = format!(
         "LP campaign: seed {}, {} instances per family x {} families, each f64/f32 x cold/warm ({:.0} s)\n{}",
         a.seed,
@@ -383,7 +371,7 @@ fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
         print!("{table}");
     }
     if let Some(path) = &a.json {
-        let provenance = super::Provenance {
+        let provenance = crate::output::Provenance {
             version: env!("CARGO_PKG_VERSION"),
             data: a
                 .data
@@ -397,9 +385,9 @@ fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
             agent_crc64: None,
             seed: Some(a.seed),
         };
-        super::write_json(
+        crate::output::write_json(
             path,
-            &super::WithProvenance {
+            &crate::output::WithProvenance {
                 provenance: &provenance,
                 result: &rep,
             },

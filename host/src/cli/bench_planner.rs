@@ -3,8 +3,8 @@
 //! greedy, uniform and (with `--exact`) the optimum as references. Prints the table; `--csv
 //! FILE` writes it for `sapo plot planner`.
 
-use super::{DataArgs, SplitArg, StopArgs};
 use crate::args::SwapArg;
+use crate::args::{DataArgs, SplitArg, StopArgs};
 use crate::search::{measure, references, settings, table, GridRow, Reference};
 use anyhow::Context;
 use sapo_core::plan::planner::{PlannerConfig, Swap, BEAM_MAX};

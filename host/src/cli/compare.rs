@@ -22,7 +22,7 @@ pub enum PpoPreset {
 pub struct Args {
     /// The problem: a data set (`--data DIR`, `--pairs`, `--surrogate`) or the built-in model.
     #[command(flatten)]
-    pub data: super::DataArgs,
+    pub data: crate::args::DataArgs,
     /// Training wall-clock budget per method, seconds (evaluations not counted).
     #[arg(long)]
     pub budget_secs: f64,
@@ -146,7 +146,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out_dir)
         .with_context(|| format!("creating {}", args.out_dir.display()))?;
     let ppo_cfg = ppo_config(&args)?;
-    let provenance = super::Provenance::of(&args.data, &instance, None)?.with_seed(args.seed);
+    let provenance =
+        crate::output::Provenance::of(&args.data, &instance, None)?.with_seed(args.seed);
     let source = provenance.data.clone();
     if args.clock == TimeBase::Cpu && crate::ppo::clock::process_cpu_s().is_none() {
         return Err(crate::Error::Input("--clock cpu needs /proc/self/stat (Linux)".into()).into());

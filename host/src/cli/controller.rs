@@ -29,8 +29,8 @@
 //! `--split`), or one pair of shape files (`--source`, `--target`, `.npy` as in the data set),
 //! or one gap vector (`--gap`, a `.npy` of n float64 values).
 
-use super::{DataArgs, SplitArg, StopArgs};
 use crate::args::SearchArgs;
+use crate::args::{DataArgs, SplitArg, StopArgs};
 use crate::eval::{evaluate, planner_label, Plan, Planner};
 use crate::link::{Client, Transport};
 use crate::problem::{Pair, Surrogate};
@@ -303,9 +303,9 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
         search,
         label: planner_label(&format!("controller {policy}"), &cfg),
     };
-    let provenance = super::Provenance::of(&p.data, &inst, None)?;
+    let provenance = crate::output::Provenance::of(&p.data, &inst, None)?;
     let report = evaluate(&mut planner, s, &pairs, stop)?;
-    super::emit_report(&report, p.quiet, p.json.as_deref(), &provenance)
+    crate::output::emit_report(&report, p.quiet, p.json.as_deref(), &provenance)
 }
 
 #[cfg(test)]

@@ -310,7 +310,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.actuators
     );
     let path = a.out.join("summary.json");
-    let source = super::DataArgs {
+    let source = crate::args::DataArgs {
         data: a.data.clone(),
         pairs: None,
         surrogate: None,
@@ -318,8 +318,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     let inst = source.load()?;
     let provenance =
-        super::Provenance::of(&source, &inst, Some(agent.as_path()))?.with_seed(a.seed);
-    super::write_json(
+        crate::output::Provenance::of(&source, &inst, Some(agent.as_path()))?.with_seed(a.seed);
+    crate::output::write_json(
         &path,
         &serde_json::json!({ "provenance": provenance, "policies": summary }),
     )?;

@@ -29,7 +29,7 @@ use crate::Error;
 pub struct Args {
     /// The problem: a data set (`--data DIR`, `--pairs`, `--surrogate`) or the built-in model.
     #[command(flatten)]
-    pub data: super::DataArgs,
+    pub data: crate::args::DataArgs,
     /// Actuators M (the cap with --mg-spec).
     #[arg(long, short = 'M', value_name = "M")]
     pub actuators: usize,

@@ -2,8 +2,8 @@
 //! per-pair table and means, optionally as JSON (`pairs[].mg`, `pairs[].rmsg`,
 //! `pairs[].actuators`, `pairs[].forces`, `mean.mg`, `mean.rmsg`, `mean.actuators`, ...).
 
-use super::{DataArgs, SplitArg, StopArgs};
 use crate::args::SearchArgs;
+use crate::args::{DataArgs, SplitArg, StopArgs};
 use crate::eval::{evaluate, planner_label, EpisodePlanner, Exact, Layout, Plan, Planner};
 use crate::problem::Surrogate;
 use sapo_core::plan::episode::Stop;
@@ -188,7 +188,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         crate::binding::check_agent_plant(a, &inst.surrogate, args.allow_other_plant)?;
     }
     let mut p = planner(args.policy, args.agent.as_deref(), &args.search)?;
-    let provenance = super::Provenance::of(&args.data, &inst, args.agent.as_deref())?;
+    let provenance = crate::output::Provenance::of(&args.data, &inst, args.agent.as_deref())?;
     let report = evaluate(p.as_mut(), &inst.surrogate, &pairs, stop)?;
-    super::emit_report(&report, args.quiet, args.json.as_deref(), &provenance)
+    crate::output::emit_report(&report, args.quiet, args.json.as_deref(), &provenance)
 }

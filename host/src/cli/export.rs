@@ -13,8 +13,8 @@
 //! output is deterministic: `host/tests/export_firmware_model.rs` regenerates it and compares
 //! bytes.
 
-use super::DataArgs;
 use crate::agent::{export_blob, quant_cost, surrogate_blob, FloatNet, Rounding};
+use crate::args::DataArgs;
 use crate::rl::net::Features as FeatureArg;
 use crate::Split;
 use anyhow::Context;
@@ -80,7 +80,7 @@ pub struct Args {
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
     // With `--json -` the JSON is the result on standard output and the report goes to stderr.
-    let to_stderr = args.json.as_deref().is_some_and(super::is_stdout);
+    let to_stderr = args.json.as_deref().is_some_and(crate::output::is_stdout);
     if args.out.is_none() && args.surrogate_out.is_none() && !args.report {
         return Err(crate::Error::Input(
             "nothing to do: give --out, --surrogate-out or --report".into(),
@@ -204,8 +204,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             reports.push(c);
         }
         if let Some(j) = &args.json {
-            let provenance = super::Provenance::of(&args.data, &inst, args.agent.as_deref())?;
-            super::write_json(
+            let provenance =
+                crate::output::Provenance::of(&args.data, &inst, args.agent.as_deref())?;
+            crate::output::write_json(
                 j,
                 &serde_json::json!({"provenance": provenance, "reports": reports}),
             )?;

@@ -29,7 +29,7 @@ use crate::Error;
 pub struct Args {
     /// The problem: a data set (`--data DIR`, `--pairs`, `--surrogate`) or the built-in model.
     #[command(flatten)]
-    pub data: super::DataArgs,
+    pub data: crate::args::DataArgs,
     /// Certified optima (`sapo demos`) to take the validation pairings' optimal sets from.
     #[arg(long, value_name = "FILE")]
     pub demos_file: Option<PathBuf>,
@@ -63,7 +63,7 @@ struct Row {
 /// Runs `sapo rank`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     // With `--json -` the JSON is the result on standard output and the table goes to stderr.
-    let to_stderr = args.json.as_deref().is_some_and(super::is_stdout);
+    let to_stderr = args.json.as_deref().is_some_and(crate::output::is_stdout);
     let inst = args.data.load_for_training()?;
     let file = match &args.demos_file {
         Some(p) => Some(
@@ -187,8 +187,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(j) = &args.json {
         // The agents are listed per row (path and figures); the provenance names the data.
-        let provenance = super::Provenance::of(&args.data, &inst, None)?;
-        super::write_json(
+        let provenance = crate::output::Provenance::of(&args.data, &inst, None)?;
+        crate::output::write_json(
             j,
             &serde_json::json!({ "provenance": provenance, "agents": rows }),
         )?;

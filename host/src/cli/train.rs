@@ -35,7 +35,7 @@ pub enum MethodArg {
 pub struct Args {
     /// The problem: a data set (`--data DIR`, `--pairs`, `--surrogate`) or the built-in model.
     #[command(flatten)]
-    pub data: super::DataArgs,
+    pub data: crate::args::DataArgs,
     /// No progress (bar, evaluations) on standard error; the summary (standard output) and
     /// the warnings remain.
     #[arg(long)]

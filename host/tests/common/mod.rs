@@ -41,9 +41,21 @@ pub fn sapo_bin() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_sapo")))
 }
 
-/// `(exit code, stdout, stderr)` of [`sapo_bin`] with `args`.
+/// [`sapo_bin`] as a command run in a scratch folder of this test process, never in the
+/// package's folder: whatever a build writes by a relative name (the file named `-` that a
+/// `--json -` of a build before 3060c51 wrote, and 3060c51 then committed as `host/-` after
+/// its tests were run against such a build with `SAPO_BIN`) lands there.
+pub fn sapo_command() -> std::process::Command {
+    let dir = std::env::temp_dir().join(format!("sapo-test-cwd-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("a scratch folder");
+    let mut cmd = std::process::Command::new(sapo_bin());
+    cmd.current_dir(dir);
+    cmd
+}
+
+/// `(exit code, stdout, stderr)` of [`sapo_command`] with `args`.
 pub fn run_sapo(args: &[&str]) -> (i32, String, String) {
-    let out = std::process::Command::new(sapo_bin())
+    let out = sapo_command()
         .args(args)
         .output()
         .expect("the sapo binary runs");
