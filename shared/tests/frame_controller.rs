@@ -153,6 +153,11 @@ fn every_failure_zeroes_every_actuator() {
     let mut mem = Box::new(ControllerMemory::new());
     let mut c = Controller::new(plant, None, &mut mem).unwrap();
     let good = psi();
+    let searching = |id, f: fn(&mut Search)| {
+        let mut search = Search::plain(0);
+        f(&mut search);
+        request(id, StopRule::Count(2), 0, &good).with_search(search)
+    };
     let cases: Vec<(PlanRequest, Status, u32)> = vec![
         (
             request(1, StopRule::Count(0), 0, &good),
@@ -188,35 +193,11 @@ fn every_failure_zeroes_every_actuator() {
             1,
         ),
         // The search setting, checked by the planner's one check (`PlannerConfig::check`).
+        (searching(51, |s| s.beam = 0), Status::BadRequest, 2),
+        (searching(52, |s| s.beam = 17), Status::BadRequest, 2),
+        (searching(53, |s| s.swap_top = 2), Status::BadRequest, 2),
         (
-            request(51, StopRule::Count(2), 0, &good).with_search(Search {
-                beam: 0,
-                ..Search::plain(0)
-            }),
-            Status::BadRequest,
-            2,
-        ),
-        (
-            request(52, StopRule::Count(2), 0, &good).with_search(Search {
-                beam: 17,
-                ..Search::plain(0)
-            }),
-            Status::BadRequest,
-            2,
-        ),
-        (
-            request(53, StopRule::Count(2), 0, &good).with_search(Search {
-                swap_top: 2,
-                ..Search::plain(0)
-            }),
-            Status::BadRequest,
-            2,
-        ),
-        (
-            request(54, StopRule::Count(2), 0, &good).with_search(Search {
-                deadline_us: Some(0),
-                ..Search::plain(0)
-            }),
+            searching(54, |s| s.deadline_us = Some(0)),
             Status::BadRequest,
             2,
         ),

@@ -268,6 +268,20 @@ fn encode<E: Endpoint>(req: E::Request) -> Vec<u8> {
     }
 }
 
+/// Sends `frame` over the lossy link, lets the controller answer, and returns its last reply
+/// (an `E` reply, or none).
+fn exchange<E: Endpoint>(
+    ctrl: &mut Controller<'_>,
+    link: &mut LossyLink,
+    bank: &mut PlantBank,
+    frame: &[u8],
+) -> Result<Option<E::Reply>, SimError> {
+    link.send(frame);
+    ctrl.poll(link, bank, &mut HostClock::default(), |_, _, _| {})
+        .map_err(|_| SimError::Link("write".into()))?;
+    Ok(decode::<E>(&link.take_replies())?.into_iter().last())
+}
+
 /// The replies in `bytes`, each of them `E`'s.
 fn decode<E: Endpoint>(bytes: &[u8]) -> Result<Vec<E::Reply>, SimError> {
     let mut acc: Box<FrameAccumulator<{ max_frame_len(REPLY_MAX_SIZE) }>> = Box::default();
@@ -342,16 +356,8 @@ pub fn run(
         let mut attempts = 0;
         let reply = loop {
             attempts += 1;
-            link.send(&frame);
-            ctrl.poll(
-                &mut link,
-                &mut bank,
-                &mut HostClock::default(),
-                |_, _, _| {},
-            )
-            .map_err(|_| SimError::Link("write".into()))?;
-            let replies = decode::<PlanEndpoint>(&link.take_replies())?;
-            let Some(last) = replies.into_iter().last() else {
+            let Some(last) = exchange::<PlanEndpoint>(&mut ctrl, &mut link, &mut bank, &frame)?
+            else {
                 return Err(SimError::Link("no reply".into()));
             };
             if last.status != Status::BadFrame || attempts >= 5 {
@@ -383,17 +389,8 @@ pub fn run(
                 psi: heapless::Vec::from_slice(&measured)
                     .map_err(|_| SimError::Setup("gap longer than N_MAX".into()))?,
             };
-            link.send(&encode::<MeasureEndpoint>(m));
-            ctrl.poll(
-                &mut link,
-                &mut bank,
-                &mut HostClock::default(),
-                |_, _, _| {},
-            )
-            .map_err(|_| SimError::Link("write".into()))?;
-            let Some(mr) = decode::<MeasureEndpoint>(&link.take_replies())?
-                .into_iter()
-                .last()
+            let frame = encode::<MeasureEndpoint>(m);
+            let Some(mr) = exchange::<MeasureEndpoint>(&mut ctrl, &mut link, &mut bank, &frame)?
             else {
                 return Err(SimError::Link("no measure reply".into()));
             };

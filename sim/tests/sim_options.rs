@@ -17,10 +17,7 @@ fn sim_cmd() -> Command {
 
 /// `(exit code, stderr)` of `sim ARGS` on the built-in model (no network: greedy).
 fn sim(args: &[&str]) -> (i32, String) {
-    let out = sim_cmd()
-        .args(args)
-        .output()
-        .unwrap();
+    let out = sim_cmd().args(args).output().unwrap();
     (
         out.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&out.stderr).into_owned(),
