@@ -255,7 +255,7 @@ impl SearchArgs {
                 sapo_core::M_MAX
             ),
             ConfigError::SwapTopWithoutSwap => "--swap-top needs --swap".into(),
-            ConfigError::Deadline(_) => format!(
+            ConfigError::Deadline => format!(
                 "--deadline-ms {}: must be a positive number of milliseconds (at least 0.001, at most one hour)",
                 self.deadline_ms.unwrap_or(0.0)
             ),

@@ -488,10 +488,10 @@ fn every_setting_out_of_range_is_refused_by_the_one_check() {
             with(&|c| c.swap = Swap::Off),
             ConfigError::SwapTopWithoutSwap,
         ),
-        (with(&|c| c.deadline_us = Some(0)), ConfigError::Deadline(0)),
+        (with(&|c| c.deadline_us = Some(0)), ConfigError::Deadline),
         (
             with(&|c| c.deadline_us = Some(DEADLINE_MAX_US + 1)),
-            ConfigError::Deadline(DEADLINE_MAX_US + 1),
+            ConfigError::Deadline,
         ),
     ] {
         assert_eq!(c.check(), Err(want), "{c:?}");

@@ -187,7 +187,7 @@ impl PlannerConfig {
         }
         if let Some(d) = self.deadline_us {
             if d == 0 || d > DEADLINE_MAX_US {
-                return Err(ConfigError::Deadline(d));
+                return Err(ConfigError::Deadline);
             }
         }
         Ok(())
@@ -228,8 +228,9 @@ pub enum ConfigError {
     SwapTop(u8),
     /// `swap_top` is set but there is no swap.
     SwapTopWithoutSwap,
-    /// The deadline (microseconds) is zero or longer than `DEADLINE_MAX_US`.
-    Deadline(u64),
+    /// The deadline is zero or longer than `DEADLINE_MAX_US` microseconds. (No payload: an
+    /// 8-byte one would make every planner `Result` on the controller's stack 8-aligned.)
+    Deadline,
     /// `check_top` is set for a policy whose scores do not rank (greedy checks every candidate).
     CheckTopNeedsRanking,
     /// `swap_top` is set for a policy whose scores do not rank (greedy tries every candidate).
@@ -247,9 +248,9 @@ impl fmt::Display for ConfigError {
             ConfigError::Beam(w) => write!(f, "beam {w}: the beam width must be 1..={BEAM_MAX}"),
             ConfigError::SwapTop(k) => write!(f, "swap_top {k}: at most {M_MAX}"),
             ConfigError::SwapTopWithoutSwap => write!(f, "swap_top needs a swap"),
-            ConfigError::Deadline(d) => write!(
+            ConfigError::Deadline => write!(
                 f,
-                "deadline {d} us: must be positive and at most one hour ({DEADLINE_MAX_US} us)"
+                "the deadline must be positive and at most one hour ({DEADLINE_MAX_US} us)"
             ),
             ConfigError::CheckTopNeedsRanking => write!(
                 f,

@@ -139,7 +139,7 @@ impl TryFrom<PlannerConfig> for Search {
         let deadline_us = match c.deadline_us {
             None => None,
             // Checked: at most an hour, well within u32 microseconds.
-            Some(d) => Some(u32::try_from(d).map_err(|_| ConfigError::Deadline(d))?),
+            Some(d) => Some(u32::try_from(d).map_err(|_| ConfigError::Deadline)?),
         };
         Ok(Search {
             check_top: c.check_top,
@@ -712,7 +712,7 @@ mod tests {
                 deadline_us: Some(u32::MAX as u64 + 1),
                 ..PlannerConfig::PLAIN
             }),
-            ConfigError::Deadline(u32::MAX as u64 + 1)
+            ConfigError::Deadline
         );
     }
 
