@@ -9,9 +9,9 @@
 
 use crate::eval::{config_label, evaluate, EpisodePlanner, Exact, Layout, Planner};
 use crate::problem::{Pair, Surrogate};
-use sapo_core::episode::Stop;
-use sapo_core::planner::{PlannerConfig, Swap};
-use sapo_core::policy::Policy;
+use sapo_core::plan::episode::Stop;
+use sapo_core::plan::planner::{PlannerConfig, Swap};
+use sapo_core::plan::policy::Policy;
 use serde::{Deserialize, Serialize};
 
 /// One setting of the grid, measured.
@@ -78,7 +78,7 @@ pub fn measure<P: Policy<f64>>(
         lp_budget: cfg.lp_budget.unwrap_or(0),
         mean_mg: report.mean.mg,
         lp_solves: report.mean.lp_solves.unwrap_or(0.0),
-        median_us: crate::cli::bench::median(&mut times),
+        median_us: crate::stats::median(&mut times),
         cut: report.mean.cut,
     })
 }

@@ -11,30 +11,32 @@
 //! - **a lossy link**: every `k`-th request frame has one byte flipped on the way; the host
 //!   resends after a `BadFrame` reply, as a real planner would.
 //!
-//! Each test pair is planned through request/reply frames ([`sapo_core::frame`]), the forces
+//! Each test pair is planned through request/reply frames ([`sapo_core::wire::frame`]), the forces
 //! the bank actually delivered are applied to the true plant (f64), and the result is compared
 //! with the controller's own prediction and with the host's f32 policy of the same network
-//! ([`sapo_core::qpolicy::F32NetPolicy`], f64 episode).
+//! ([`sapo_core::net::qpolicy::F32NetPolicy`], f64 episode).
 //!
 //! **Note:** deterministic for a seed (one ChaCha8 stream for noise, then one for the link).
+//! The controller's clock is the host's ([`HostClock`]): without a deadline it only times, with
+//! one (`--deadline-ms`) a search it cuts depends on the machine's speed, as on a controller.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use sapo::agent::FloatNet;
+use sapo::eval::HostClock;
+use sapo::link::Transport;
 use sapo::problem::{Metrics, Pair, Surrogate};
-use sapo_core::blob::{parse_qnet, parse_surrogate};
-use sapo_core::controller::{
-    ActuatorBank, ActuatorFault, Controller, ControllerMemory, Link, LinkError, NoClock,
+use sapo_core::controller::{ActuatorBank, ActuatorFault, Controller, ControllerMemory, Link};
+use sapo_core::model::blob::{parse_qnet, parse_surrogate};
+use sapo_core::net::qpolicy::F32NetPolicy;
+use sapo_core::plan::episode::Stop;
+use sapo_core::plan::planner::{plan, PlannerConfig, PlannerWorkspace};
+use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
+use sapo_core::wire::msg::{
+    Endpoint, MeasureEndpoint, MeasureRequest, PlanEndpoint, PlanRequest, Reply, Request, Search,
+    Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
 };
-use sapo_core::episode::Stop;
-use sapo_core::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
-use sapo_core::msg::{
-    MeasureRequest, PlanReply, PlanRequest, Reply, Request, Status, StopRule, SwapMode,
-    REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
-};
-use sapo_core::planner::{plan, PlannerConfig, PlannerWorkspace, Swap};
-use sapo_core::qpolicy::F32NetPolicy;
 use sapo_core::M_MAX;
 
 /// What can go wrong in a simulation run.
@@ -46,6 +48,12 @@ pub enum SimError {
     /// The link or the frames misbehaved beyond the configured faults.
     #[error("sim: link: {0}")]
     Link(String),
+}
+
+impl From<sapo::link::LinkError> for SimError {
+    fn from(e: sapo::link::LinkError) -> Self {
+        SimError::Link(e.to_string())
+    }
 }
 
 /// An actuator fault.
@@ -68,10 +76,8 @@ pub struct SimConfig {
     pub corrupt_every: usize,
     /// The stop rule of every request.
     pub stop: StopRule,
-    /// LP-check the top K candidates (0 = the policy's default).
-    pub check_top: u8,
-    /// The planner's search beyond `check_top` (beam, swaps, budget) of every request.
-    pub search: Search,
+    /// The planner's setting of every request (and of the host's f32 policy beside it).
+    pub search: PlannerConfig,
     /// Seed of the noise and the link.
     pub seed: u64,
     /// Close the loop: after the forces are applied, send the measured gap (with its own
@@ -86,76 +92,19 @@ impl Default for SimConfig {
             fault: None,
             corrupt_every: 0,
             stop: StopRule::Count(10),
-            check_top: 1,
-            search: Search::default(),
+            search: PlannerConfig::plain(true),
             seed: 1,
             closed_loop: false,
         }
     }
 }
 
-/// The planner settings a request carries besides `check_top` (`sapo_core::planner`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Search {
-    /// Beam width (1 = one episode).
-    pub beam: u8,
-    /// Local search after the construction.
-    pub swap: SwapMode,
-    /// Swap candidates per actuator taken out (0 = all).
-    pub swap_top: u8,
-    /// Most LP solves of a plan (0 = no limit).
-    pub lp_budget: u32,
-}
-
-impl Default for Search {
-    fn default() -> Self {
-        Search {
-            beam: 1,
-            swap: SwapMode::Off,
-            swap_top: 0,
-            lp_budget: 0,
-        }
-    }
-}
-
-impl Search {
-    /// The controller's default search ([`PlannerConfig::search`]) for a policy that ranks
-    /// (the int8 network) or not (greedy); `check_top` goes with it.
-    pub fn default_for(ranks: bool) -> (u8, Search) {
-        let c = PlannerConfig::search(ranks);
-        let swap = match c.swap {
-            Swap::Off => SwapMode::Off,
-            Swap::First => SwapMode::First,
-            Swap::Best => SwapMode::Best,
-        };
-        let s = Search {
-            beam: c.beam,
-            swap,
-            swap_top: c.swap_top,
-            lp_budget: c.lp_budget.unwrap_or(0),
-        };
-        (c.check_top, s)
-    }
-
-    fn apply(&self, req: PlanRequest) -> PlanRequest {
-        req.with_search(self.beam, self.swap, self.swap_top, self.lp_budget, 0)
-    }
-
-    /// The same setting for the host's f64 planner.
-    fn config(&self, check_top: u8) -> PlannerConfig {
-        PlannerConfig {
-            beam: self.beam,
-            check_top,
-            swap: match self.swap {
-                SwapMode::Off => Swap::Off,
-                SwapMode::First => Swap::First,
-                SwapMode::Best => Swap::Best,
-            },
-            swap_top: self.swap_top,
-            lp_budget: (self.lp_budget > 0).then_some(self.lp_budget),
-            ..PlannerConfig::PLAIN
-        }
-    }
+/// The request for one gap under `cfg`'s stop rule and search.
+fn plan_request(id: u32, cfg: &SimConfig, psi: &[f32]) -> Result<PlanRequest, SimError> {
+    let search = Search::try_from(cfg.search).map_err(|e| SimError::Setup(e.to_string()))?;
+    PlanRequest::new(id, cfg.stop, 0, psi)
+        .map(|r| r.with_search(search))
+        .ok_or_else(|| SimError::Setup("gap longer than N_MAX".into()))
 }
 
 /// The actuator bank wired to the simulated plant.
@@ -268,7 +217,7 @@ impl Link for LossyLink {
         self.pos += n;
         n
     }
-    fn write(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
+    fn write(&mut self, bytes: &[u8]) -> Result<(), sapo_core::controller::LinkError> {
         self.from_controller.extend_from_slice(bytes);
         Ok(())
     }
@@ -306,14 +255,11 @@ pub struct PairResult {
     pub replan_actuators: Vec<u8>,
 }
 
-fn encode(req: &PlanRequest) -> Vec<u8> {
-    encode_any(&Request::Plan(req.clone()))
-}
-
-fn encode_any(req: &Request) -> Vec<u8> {
+fn encode<E: Endpoint>(req: E::Request) -> Vec<u8> {
+    let req = E::request(req);
     let mut scratch = vec![0u8; REQUEST_MAX_SIZE];
     let mut out = vec![0u8; max_frame_len(REQUEST_MAX_SIZE)];
-    match encode_msg(req, &mut scratch, &mut out) {
+    match encode_msg(&req, &mut scratch, &mut out) {
         Ok(n) => {
             out.truncate(n);
             out
@@ -322,17 +268,22 @@ fn encode_any(req: &Request) -> Vec<u8> {
     }
 }
 
-fn decode_replies(bytes: &[u8]) -> Result<Vec<PlanReply>, SimError> {
-    decode_any(bytes)?
-        .into_iter()
-        .map(|r| {
-            r.into_plan()
-                .ok_or_else(|| SimError::Link("not a plan reply".into()))
-        })
-        .collect()
+/// Sends `frame` over the lossy link, lets the controller answer, and returns its last reply
+/// (an `E` reply, or none).
+fn exchange<E: Endpoint>(
+    ctrl: &mut Controller<'_>,
+    link: &mut LossyLink,
+    bank: &mut PlantBank,
+    frame: &[u8],
+) -> Result<Option<E::Reply>, SimError> {
+    link.send(frame);
+    ctrl.poll(link, bank, &mut HostClock::default(), |_, _, _| {})
+        .map_err(|_| SimError::Link("write".into()))?;
+    Ok(decode::<E>(&link.take_replies())?.into_iter().last())
 }
 
-fn decode_any(bytes: &[u8]) -> Result<Vec<Reply>, SimError> {
+/// The replies in `bytes`, each of them `E`'s.
+fn decode<E: Endpoint>(bytes: &[u8]) -> Result<Vec<E::Reply>, SimError> {
     let mut acc: Box<FrameAccumulator<{ max_frame_len(REPLY_MAX_SIZE) }>> = Box::default();
     let mut rest = bytes;
     let mut out = Vec::new();
@@ -341,7 +292,10 @@ fn decode_any(bytes: &[u8]) -> Result<Vec<Reply>, SimError> {
             Feed::Pending => return Ok(out),
             Feed::Oversize { .. } => return Err(SimError::Link("oversize reply".into())),
             Feed::Frame { consumed, frame } => {
-                out.push(decode_msg::<Reply>(frame).map_err(|e| SimError::Link(e.to_string()))?);
+                let r = decode_msg::<Reply>(frame).map_err(|e| SimError::Link(e.to_string()))?;
+                out.push(E::reply(r).map_err(|r| {
+                    SimError::Link(format!("a {} reply to {}", r.endpoint, E::NAME))
+                })?);
                 rest = &rest[consumed..];
             }
         }
@@ -397,18 +351,13 @@ pub fn run(
                 }) as f32
             })
             .collect();
-        let req = PlanRequest::new(k as u32 + 1, cfg.stop, cfg.check_top, &measured)
-            .map(|r| cfg.search.apply(r))
-            .ok_or_else(|| SimError::Setup("gap longer than N_MAX".into()))?;
-        let frame = encode(&req);
+        let req = plan_request(k as u32 + 1, cfg, &measured)?;
+        let frame = encode::<PlanEndpoint>(req);
         let mut attempts = 0;
         let reply = loop {
             attempts += 1;
-            link.send(&frame);
-            ctrl.poll(&mut link, &mut bank, &mut NoClock, |_, _, _| {})
-                .map_err(|_| SimError::Link("write".into()))?;
-            let replies = decode_replies(&link.take_replies())?;
-            let Some(last) = replies.into_iter().last() else {
+            let Some(last) = exchange::<PlanEndpoint>(&mut ctrl, &mut link, &mut bank, &frame)?
+            else {
                 return Err(SimError::Link("no reply".into()));
             };
             if last.status != Status::BadFrame || attempts >= 5 {
@@ -440,10 +389,8 @@ pub fn run(
                 psi: heapless::Vec::from_slice(&measured)
                     .map_err(|_| SimError::Setup("gap longer than N_MAX".into()))?,
             };
-            link.send(&encode_any(&Request::Measure(m)));
-            ctrl.poll(&mut link, &mut bank, &mut NoClock, |_, _, _| {})
-                .map_err(|_| SimError::Link("write".into()))?;
-            let Some(Reply::Measure(mr)) = decode_any(&link.take_replies())?.into_iter().last()
+            let frame = encode::<MeasureEndpoint>(m);
+            let Some(mr) = exchange::<MeasureEndpoint>(&mut ctrl, &mut link, &mut bank, &frame)?
             else {
                 return Err(SimError::Link("no measure reply".into()));
             };
@@ -471,14 +418,13 @@ pub fn run(
                     StopRule::Count(c) => Stop::Count(c),
                     StopRule::Spec { mg, max } => Stop::Spec { mg: mg as f64, max },
                 };
-                let pc = cfg.search.config(cfg.check_top);
                 match plan(
                     &p64,
                     &pair.psi,
                     stop,
-                    &pc,
+                    &cfg.search,
                     pol.as_mut(),
-                    &mut NoClock,
+                    &mut HostClock::default(),
                     &mut ws,
                 ) {
                     Ok(o) => {
@@ -531,9 +477,24 @@ pub struct FaultRow {
     pub mean_mg_exact: Option<f64>,
 }
 
-/// Answers one request: the controller in this process ([`fault_matrix`]) or over a link
-/// (the QEMU image in `tests/tests/qemu_controller.rs`).
-pub type Call<'a> = dyn FnMut(&Request) -> Result<Reply, SimError> + 'a;
+/// The controller in this process as a [`Transport`], through its one dispatch
+/// ([`Controller::answer`]); the host's [`sapo::link::Client`] is the other (the QEMU image in
+/// `tests/tests/qemu_controller.rs`).
+#[derive(Debug)]
+pub struct InProcess<'c, 'm> {
+    /// The controller.
+    pub ctrl: &'c mut Controller<'m>,
+    /// Its actuators.
+    pub bank: PlantBank,
+}
+
+impl Transport for InProcess<'_, '_> {
+    fn call(&mut self, req: &Request) -> Result<Reply, sapo::link::LinkError> {
+        Ok(self
+            .ctrl
+            .answer(req, &mut self.bank, &mut HostClock::default()))
+    }
+}
 
 /// One closed-loop run of [`closed_loop`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -565,12 +526,12 @@ fn delivered(m: usize, chosen: &[u8], forces: &[f32], fault: Option<Fault>) -> V
     bank.delivered[..m].iter().map(|&f| f as f64).collect()
 }
 
-/// One pair in closed loop through `call`: the gap (with noise) as a plan request, the plant
+/// One pair in closed loop through `t`: the gap (with noise) as a plan request, the plant
 /// delivers the commanded forces (with the fault), the gap measured then (with fresh noise)
 /// as a measure request, and the re-plan delivered. The noise is drawn from `seed` alone, so
 /// two controllers given the same `seed` see the same gaps.
-pub fn closed_loop(
-    call: &mut Call<'_>,
+pub fn closed_loop<T: Transport>(
+    t: &mut T,
     s: &Surrogate,
     pair: &Pair,
     cfg: &SimConfig,
@@ -591,12 +552,8 @@ pub fn closed_loop(
             .collect()
     };
     let psi = noisy(&pair.psi);
-    let req = PlanRequest::new(id, cfg.stop, cfg.check_top, &psi)
-        .map(|r| cfg.search.apply(r))
-        .ok_or_else(|| SimError::Setup("gap longer than N_MAX".into()))?;
-    let Reply::Plan(plan) = call(&Request::Plan(req))? else {
-        return Err(SimError::Link("not a plan reply".into()));
-    };
+    let req = plan_request(id, cfg, &psi)?;
+    let plan = t.send::<PlanEndpoint>(&req)?;
     if plan.status != Status::Ok {
         return Err(SimError::Link(format!("plan refused: {}", plan.status)));
     }
@@ -609,9 +566,7 @@ pub fn closed_loop(
         psi: heapless::Vec::from_slice(&noisy(&delta))
             .map_err(|_| SimError::Setup("gap longer than N_MAX".into()))?,
     };
-    let Reply::Measure(mr) = call(&Request::Measure(meas))? else {
-        return Err(SimError::Link("not a measure reply".into()));
-    };
+    let mr = t.send::<MeasureEndpoint>(&meas)?;
     if mr.status != Status::Ok {
         return Err(SimError::Link(format!("measure refused: {}", mr.status)));
     }
@@ -632,7 +587,7 @@ pub fn closed_loop(
     })
 }
 
-/// The fault matrix through `call`: every pair clean (no fault, no noise), with measurement
+/// The fault matrix through `t`: every pair clean (no fault, no noise), with measurement
 /// noise of `noise_std` only, with one dead actuator and with one actuator stuck at a wrong
 /// force, all in closed loop ([`closed_loop`]; seed `base.seed + pair index`). The faulty
 /// actuator is the plan's actuator with the largest |force| in the clean run; stuck means it
@@ -640,8 +595,8 @@ pub fn closed_loop(
 /// the bounds) whatever it is commanded. With `exact`, the certified optimum without the
 /// faulty actuator (its delivered force kept; count stop only) is the reference. Returns the
 /// rows and every run (pair by pair, in the row order).
-pub fn fault_matrix_via(
-    call: &mut Call<'_>,
+pub fn fault_matrix_via<T: Transport>(
+    t: &mut T,
     surrogate: &Surrogate,
     pairs: &[&Pair],
     base: &SimConfig,
@@ -677,7 +632,7 @@ pub fn fault_matrix_via(
             ..base.clone()
         };
         let id = 10 * k as u32 + 1;
-        let clean = closed_loop(call, surrogate, pair, &cfg(None, 0.0), id)?;
+        let clean = closed_loop(t, surrogate, pair, &cfg(None, 0.0), id)?;
         let Some((pos, _)) = clean
             .forces
             .iter()
@@ -696,7 +651,7 @@ pub fn fault_matrix_via(
         let mut results = vec![(None, None, clean)];
         for (i, (fault, noise, d)) in cases.into_iter().enumerate() {
             let r = closed_loop(
-                call,
+                t,
                 surrogate,
                 pair,
                 &cfg(fault, noise),
@@ -763,15 +718,11 @@ pub fn fault_matrix(
     let mut mem = Box::new(ControllerMemory::new());
     let mut ctrl =
         Controller::new(plant, net, &mut mem).map_err(|e| SimError::Setup(e.to_string()))?;
-    let mut bank = PlantBank::new(None);
-    let mut call = |req: &Request| -> Result<Reply, SimError> {
-        Ok(match req {
-            Request::Plan(p) => Reply::Plan(ctrl.handle_request(p, &mut bank, &mut NoClock)),
-            Request::Measure(m) => Reply::Measure(ctrl.handle_measure(m, &mut bank, &mut NoClock)),
-            Request::Info { id } => Reply::Info(ctrl.info(*id)),
-        })
+    let mut t = InProcess {
+        ctrl: &mut ctrl,
+        bank: PlantBank::new(None),
     };
-    fault_matrix_via(&mut call, surrogate, pairs, base, noise_std, exact)
+    fault_matrix_via(&mut t, surrogate, pairs, base, noise_std, exact)
 }
 
 /// The certified optimum of `count` actuators without actuator `j`, which delivers `f`.

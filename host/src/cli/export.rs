@@ -1,5 +1,5 @@
 //! `sapo export`: a trained agent (or a seeded stand-in) as the controller's quantised weight
-//! blob (int8 weights, int16 activations; `weights.bin`, format `SAPQ` in `sapo_core::blob`),
+//! blob (int8 weights, int16 activations; `weights.bin`, format `SAPQ` in `sapo_core::model::blob`),
 //! optionally with the surrogate blob (`surrogate.bin`, `SAPU`) and the quantisation cost on
 //! the test pairs.
 //!
@@ -13,12 +13,12 @@
 //! output is deterministic: `host/tests/export_firmware_model.rs` regenerates it and compares
 //! bytes.
 
-use super::DataArgs;
 use crate::agent::{export_blob, quant_cost, surrogate_blob, FloatNet, Rounding};
+use crate::args::DataArgs;
 use crate::rl::net::Features as FeatureArg;
 use crate::Split;
 use anyhow::Context;
-use sapo_core::blob::parse_qnet;
+use sapo_core::model::blob::parse_qnet;
 use std::path::PathBuf;
 
 /// Export an agent for the controller.
@@ -80,7 +80,7 @@ pub struct Args {
 /// Runs the subcommand.
 pub fn run(args: Args) -> anyhow::Result<()> {
     // With `--json -` the JSON is the result on standard output and the report goes to stderr.
-    let to_stderr = args.json.as_deref().is_some_and(super::is_stdout);
+    let to_stderr = args.json.as_deref().is_some_and(crate::output::is_stdout);
     if args.out.is_none() && args.surrogate_out.is_none() && !args.report {
         return Err(crate::Error::Input(
             "nothing to do: give --out, --surrogate-out or --report".into(),
@@ -95,10 +95,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             FloatNet::load(path)?
         }
         (None, Some(seed)) => {
-            if args.hidden == 0 || args.hidden > sapo_core::qnet::H_MAX {
+            if args.hidden == 0 || args.hidden > sapo_core::net::qnet::H_MAX {
                 return Err(crate::Error::Input(format!(
                     "--hidden must be in 1..={}",
-                    sapo_core::qnet::H_MAX
+                    sapo_core::net::qnet::H_MAX
                 ))
                 .into());
             }
@@ -204,8 +204,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             reports.push(c);
         }
         if let Some(j) = &args.json {
-            let provenance = super::Provenance::of(&args.data, &inst, args.agent.as_deref())?;
-            super::write_json(
+            let provenance =
+                crate::output::Provenance::of(&args.data, &inst, args.agent.as_deref())?;
+            crate::output::write_json(
                 j,
                 &serde_json::json!({"provenance": provenance, "reports": reports}),
             )?;

@@ -315,7 +315,7 @@ pub fn ensure(
 /// multiply-accumulates per decision step and [`INT8_BUDGET_BYTES`] of int8 weights
 /// ([`Arch::check`]). `None` when not even width 1 fits.
 pub fn widest_hidden(kind: NetKind, n: usize, m: usize, features: Features) -> Option<usize> {
-    (1..=sapo_core::qnet::H_MAX).rev().find(|&hidden| {
+    (1..=sapo_core::net::qnet::H_MAX).rev().find(|&hidden| {
         let a = Arch {
             kind,
             n,
@@ -410,7 +410,7 @@ mod tests {
                 hidden,
             };
             assert!(at(h).check().is_ok());
-            if h < sapo_core::qnet::H_MAX {
+            if h < sapo_core::net::qnet::H_MAX {
                 assert!(at(h + 1).check().is_err());
             }
         }

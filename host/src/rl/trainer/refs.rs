@@ -4,9 +4,9 @@
 //! demonstrations file, which holds every pairing it was made for (training skips the
 //! validation ones); without it, or when it lacks one of them, there is no exact line.
 
-use sapo_core::episode::{run_episode, EpisodeWorkspace};
 use sapo_core::lp::LpSolver;
-use sapo_core::policy::{uniform_layout, Greedy};
+use sapo_core::plan::episode::{run_episode, EpisodeWorkspace};
+use sapo_core::plan::policy::{uniform_layout, Greedy};
 
 use crate::problem::{Metrics, Pair, Surrogate};
 use crate::rl::checkpoint::ValReference;

@@ -1,5 +1,5 @@
 //! The actuator controller: receives plan requests over a byte link, plans actuators and forces
-//! with the planner ([`crate::planner`]: the policy's episode, or a beam and local search under
+//! with the planner ([`crate::plan::planner`]: the policy's episode, or a beam and local search under
 //! the request's LP budget and deadline), checks every force against its bounds, commands the
 //! actuators and answers. The firmware, the desktop sim and the tests run this same code; only
 //! the three small traits below differ (hardware in the firmware, fakes elsewhere).
@@ -21,7 +21,7 @@
 //! A frame carries a [`Request`]: `Plan` (above), `Info` (what the controller runs:
 //! [`Controller::info`], nothing commanded) or `Measure` (the gap measured after the last
 //! plan was applied: [`Controller::handle_measure`] fits the residual over all actuators
-//! ([`crate::residual`]), flags those that did not act and, if any, re-plans without them and
+//! ([`crate::controller::residual`]), flags those that did not act and, if any, re-plans without them and
 //! commands the re-plan). [`Controller::new_bound`] refuses weights bound to another
 //! surrogate than the plant's ([`ControllerError::PlantMismatch`]).
 //!
@@ -35,21 +35,31 @@
 //! separate [`ControllerMemory`] with a `const` all-zero constructor, so that on the
 //! controller it is a `static` in `.bss`; the [`Controller`] itself only borrows it.
 
-use crate::episode::{EpisodeError, Stop};
-use crate::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator, FrameError};
+//!
+//! # This folder
+//! The top of the core: the controller state machine here, and [`residual`], the closed
+//! loop's fit of what the actuators actually delivered. It uses everything below (the link's
+//! frames and messages, the planner, the network) and nothing in the core uses it.
+
+pub mod residual;
+use crate::clock::Clock;
 use crate::lp::LpError;
-use crate::msg::{
-    InfoReply, MeasureReply, MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request,
-    SearchCut, Status, StopRule, SwapMode, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+use crate::net::qnet::QNet;
+use crate::net::qpolicy::{QNetBuffers, QNetPolicy};
+use crate::plan::episode::{EpisodeError, Stop};
+use crate::plan::planner::{
+    plan, ConfigError, PlanOutcome, PlannerConfig, PlannerError, PlannerWorkspace,
 };
-use crate::planner::{
-    plan, Cut, PlanOutcome, PlannerConfig, PlannerError, PlannerWorkspace, Swap, BEAM_MAX,
-};
+use crate::plan::policy::{Greedy, Policy};
 use crate::plant::Plant;
-use crate::policy::{Greedy, Policy};
-use crate::qnet::QNet;
-use crate::qpolicy::{QNetBuffers, QNetPolicy};
-use crate::{K_MAX, M_MAX, N_MAX};
+use crate::wire::frame::{
+    decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator, FrameError,
+};
+use crate::wire::msg::{
+    InfoReply, MeasureReply, MeasureRequest, PlanReply, PlanRequest, PolicyInfo, Reply, Request,
+    Status, StopRule, REPLY_MAX_SIZE, REQUEST_MAX_SIZE,
+};
+use crate::{M_MAX, N_MAX};
 use core::fmt;
 
 /// Largest request frame (delimiter included).
@@ -84,31 +94,6 @@ pub trait Link {
     fn write(&mut self, bytes: &[u8]) -> Result<(), LinkError>;
 }
 
-/// A monotonic clock for the deadline and the timing figures.
-///
-/// Ticks are the controller's CPU cycles where it can count them (the STM32's SysTick on the
-/// core clock); under QEMU with `-icount shift=0` they are guest instructions, the stand-in for
-/// cycles (see `firmware/README.md`); on the desktop, nanoseconds.
-pub trait Clock {
-    /// Ticks since an arbitrary start.
-    fn now(&mut self) -> u64;
-    /// Ticks per microsecond (168 for a 168 MHz core).
-    fn ticks_per_us(&self) -> u64;
-}
-
-/// A clock for setups without a deadline (always 0).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct NoClock;
-
-impl Clock for NoClock {
-    fn now(&mut self) -> u64 {
-        0
-    }
-    fn ticks_per_us(&self) -> u64 {
-        1
-    }
-}
-
 /// The model pieces do not fit together.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[non_exhaustive]
@@ -140,8 +125,8 @@ impl fmt::Display for ControllerError {
 }
 
 /// What the controller reports of itself in [`Reply::Info`]: the firmware version and the
-/// fingerprints of its model ([`crate::blob::plant_fingerprint`],
-/// [`crate::blob::weights_fingerprint`]).
+/// fingerprints of its model ([`crate::model::blob::plant_fingerprint`],
+/// [`crate::model::blob::weights_fingerprint`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub struct Identity {
     /// Firmware version (major, minor, patch).
@@ -249,7 +234,7 @@ fn command_and_reply<B: ActuatorBank>(
     reply.mg_after = mg_after;
     reply.lp_solves = outcome.lp_solves;
     reply.elapsed_us = (ticks / ticks_per_us.max(1)).min(u32::MAX as u64) as u32;
-    reply.cut = search_cut(outcome.cut);
+    reply.cut = outcome.cut.into();
     let stats = Stats {
         lp_solves: outcome.lp_solves,
         actuators: outcome.set.len() as u8,
@@ -258,15 +243,6 @@ fn command_and_reply<B: ActuatorBank>(
         request_ticks: 0,
     };
     Ok((reply, stats))
-}
-
-/// The reply's word for why the planner's search stopped early.
-fn search_cut(c: Option<Cut>) -> SearchCut {
-    match c {
-        None => SearchCut::None,
-        Some(Cut::Budget) => SearchCut::Budget,
-        Some(Cut::Deadline) => SearchCut::Deadline,
-    }
 }
 
 fn lp_code(e: LpError) -> u32 {
@@ -290,10 +266,19 @@ impl From<PlannerError> for Failure {
             PlannerError::Lp(l) => Failure(Status::Lp, lp_code(l)),
             PlannerError::Policy(_) | PlannerError::State(_) => Failure(Status::Policy, 0),
             PlannerError::BadStop | PlannerError::NoCandidate => Failure(Status::BadRequest, 0),
-            PlannerError::BadConfig(_) => Failure(Status::BadRequest, 2),
+            PlannerError::Config(c) => c.into(),
             PlannerError::Deadline(k) => Failure(Status::Deadline, k as u32),
             #[allow(unreachable_patterns)]
             _ => Failure(Status::Policy, 0),
+        }
+    }
+}
+
+impl From<ConfigError> for Failure {
+    fn from(e: ConfigError) -> Self {
+        match e {
+            ConfigError::CheckTop(_) => Failure(Status::BadRequest, 1),
+            _ => Failure(Status::BadRequest, 2),
         }
     }
 }
@@ -542,10 +527,7 @@ impl<'m> Controller<'m> {
     }
 
     /// Answers one decoded (or undecodable) request. A frame that does not decode zeroes
-    /// every actuator (the safety rule); an info request commands nothing.
-    ///
-    /// By reference: a request carries up to 2 KB of gap, and every copy of it would be
-    /// controller stack.
+    /// every actuator (the safety rule) and is answered [`Status::BadFrame`].
     fn dispatch<B: ActuatorBank, C: Clock>(
         &mut self,
         decoded: &Result<Request, FrameError>,
@@ -553,17 +535,35 @@ impl<'m> Controller<'m> {
         clock: &mut C,
     ) -> Reply {
         match decoded {
-            Ok(Request::Plan(req)) => Reply::Plan(self.handle_request(req, bank, clock)),
-            Ok(Request::Info { id }) => {
-                self.stats = Stats::default();
-                Reply::Info(self.info(*id))
-            }
-            Ok(Request::Measure(req)) => Reply::Measure(self.handle_measure(req, bank, clock)),
+            Ok(req) => self.answer(req, bank, clock),
             Err(_) => {
                 self.stats = Stats::default();
                 bank.zero_all();
                 Reply::Plan(PlanReply::error(0, Status::BadFrame, 0))
             }
+        }
+    }
+
+    /// Answers one request: the controller's one dispatch, an arm per endpoint
+    /// ([`crate::wire::msg::Endpoint`]), used by the link loop ([`Controller::poll`],
+    /// [`Controller::handle_frame`]) and by callers in the same process (the sim). An info
+    /// request commands nothing.
+    ///
+    /// By reference: a request carries up to 2 KB of gap, and every copy of it would be
+    /// controller stack.
+    pub fn answer<B: ActuatorBank, C: Clock>(
+        &mut self,
+        req: &Request,
+        bank: &mut B,
+        clock: &mut C,
+    ) -> Reply {
+        match req {
+            Request::Plan(r) => Reply::Plan(self.handle_request(r, bank, clock)),
+            Request::Info(r) => {
+                self.stats = Stats::default();
+                Reply::Info(self.info(r.id))
+            }
+            Request::Measure(r) => Reply::Measure(self.handle_measure(r, bank, clock)),
         }
     }
 
@@ -645,7 +645,7 @@ impl<'m> Controller<'m> {
     }
 
     /// Handles a measurement of the last applied plan: fits the residual, flags the
-    /// actuators that did not act ([`crate::residual`]) and, if any, re-plans without them
+    /// actuators that did not act ([`crate::controller::residual`]) and, if any, re-plans without them
     /// and commands the re-plan. Any failure zeroes every actuator.
     #[inline(never)]
     pub fn handle_measure<B: ActuatorBank, C: Clock>(
@@ -694,7 +694,7 @@ impl<'m> Controller<'m> {
         for (r, &a) in delta[..n].iter_mut().zip(psi) {
             *r = a - *r;
         }
-        let fit = crate::residual::force_errors(&self.plant, &delta[..n], mg_pred)
+        let fit = crate::controller::residual::force_errors(&self.plant, &delta[..n], mg_pred)
             .map_err(|_| Failure(Status::Lp, 6))?;
         let mut reply = MeasureReply::error(req.id, Status::Ok, 0);
         reply.sigma = fit.sigma;
@@ -798,31 +798,15 @@ impl<'m> Controller<'m> {
         Ok(reply)
     }
 
-    /// The planner setting of a request: its search, and the shorter of its deadline and the
-    /// controller's own.
+    /// The planner setting of a request: its search, under the shorter of its deadline and
+    /// the controller's own.
     fn config_of(&self, req: &PlanRequest) -> PlannerConfig {
-        let deadline_us = match (req.deadline_ms, self.deadline_us) {
-            (0, d) => d,
-            (ms, None) => Some(ms as u64 * 1000),
-            (ms, Some(d)) => Some(d.min(ms as u64 * 1000)),
+        let cfg = PlannerConfig::from(req.search);
+        let deadline_us = match (cfg.deadline_us, self.deadline_us) {
+            (Some(r), Some(d)) => Some(r.min(d)),
+            (r, d) => r.or(d),
         };
-        PlannerConfig {
-            beam: req.beam,
-            check_top: req.check_top,
-            swap: match req.swap {
-                SwapMode::Off => Swap::Off,
-                SwapMode::First => Swap::First,
-                SwapMode::Best => Swap::Best,
-            },
-            swap_top: req.swap_top,
-            lp_budget: if req.lp_budget == 0 {
-                None
-            } else {
-                Some(req.lp_budget)
-            },
-            deadline_us,
-            exclude: 0,
-        }
+        PlannerConfig { deadline_us, ..cfg }
     }
 
     fn plan_and_command<B: ActuatorBank, C: Clock>(
@@ -842,12 +826,9 @@ impl<'m> Controller<'m> {
             }
             _ => return Err(Failure(Status::BadRequest, 0)),
         };
-        if req.check_top as usize > K_MAX {
-            return Err(Failure(Status::BadRequest, 1));
-        }
-        if req.beam == 0 || req.beam as usize > BEAM_MAX {
-            return Err(Failure(Status::BadRequest, 2));
-        }
+        // The search setting (its one validation), before the measurement is looked at.
+        let cfg = self.config_of(req);
+        cfg.check()?;
         // The measurement.
         let psi = req.psi.as_slice();
         if psi.len() != n {
@@ -856,7 +837,6 @@ impl<'m> Controller<'m> {
         if let Some(i) = psi.iter().position(|v| !v.is_finite()) {
             return Err(Failure(Status::BadMeasurement, i as u32));
         }
-        let cfg = self.config_of(req);
         let t0 = clock.now();
         let Controller {
             plant, net, mem, ..
