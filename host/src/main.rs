@@ -25,7 +25,7 @@ enum Command {
     /// Ranking quality of trained agents: top-1/3/6 recall of the optimal set's next member.
     Rank(cli::rank::Args),
     /// Train an agent (SAPO-RL, SAPO-ReEs or PPO).
-    Train(cli::train::Args),
+    Train(Box<cli::train::Args>),
     /// Export a trained agent as an int8 weight blob for the controller.
     Export(cli::export::Args),
     /// Draw figures (learning curves, cross-sections, actuator counts).
@@ -50,7 +50,7 @@ fn main() -> ExitCode {
         Command::Surrogate(c) => cli::surrogate::run(c),
         Command::Demos(a) => cli::demos::run(a),
         Command::Rank(a) => cli::rank::run(a),
-        Command::Train(a) => cli::train::run(a),
+        Command::Train(a) => cli::train::run(*a),
         Command::Export(a) => cli::export::run(a),
         Command::Plot(c) => cli::plot::run(c),
         Command::Bench(c) => cli::bench::run(c),

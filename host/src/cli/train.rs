@@ -43,6 +43,16 @@ pub enum MethodArg {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OrNone(pub Option<f64>);
 
+/// A finite non-negative number (`--margin`, `--margin-weight`), refused at parse time so
+/// that NaN, infinity or a negative value never reaches the run or its sidecar.
+fn parse_non_negative(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+    if !(v.is_finite() && v >= 0.0) {
+        return Err(format!("a finite non-negative number, got {v}"));
+    }
+    Ok(v)
+}
+
 /// A gap spec on the command line: a positive number, or `none`.
 fn parse_spec(s: &str) -> Result<OrNone, String> {
     if s.eq_ignore_ascii_case("none") {
@@ -186,6 +196,10 @@ pub struct Args {
     /// constant, the paper).
     #[arg(long, default_value_t = recipe::LR_END_FACTOR)]
     pub lr_end_factor: f64,
+    /// Learning rate at the end of pre-training (and of each DAgger round) as a fraction of
+    /// --lr (linear decay; 1 = constant); the episodes start from it.
+    #[arg(long, default_value_t = recipe::PRETRAIN_LR_END_FACTOR)]
+    pub pretrain_lr_end_factor: f64,
     /// Minibatch size.
     #[arg(long, default_value_t = 64)]
     pub batch: usize,
@@ -207,10 +221,10 @@ pub struct Args {
     #[arg(long, default_value_t = recipe::VAL_PAIRINGS)]
     pub val_pairings: usize,
     /// DQfD margin for non-expert actions (non-negative).
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = 0.05, value_parser = parse_non_negative)]
     pub margin: f64,
     /// Weight of the demonstration loss (non-negative; 0 = TD only).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = parse_non_negative)]
     pub margin_weight: f64,
     /// Updates on demonstrations alone before the first episode; 0 = the length given by
     /// --pretrain-epochs.
@@ -611,6 +625,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.threads == Some(0) {
         return Err(crate::Error::Input("--threads must be at least 1".into()).into());
     }
+    if args.no_demos && args.dagger_rounds > 0 {
+        return Err(crate::Error::Input(
+            "--dagger-rounds labels states by the optima of demonstrations: not with --no-demos"
+                .into(),
+        )
+        .into());
+    }
     // Every output is checked before any work.
     prepare_output(&args.out, "--out")?;
     if let Some(c) = &args.curves {
@@ -651,6 +672,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         hidden,
         lr: args.lr,
         lr_end_factor: args.lr_end_factor,
+        pretrain_lr_end_factor: args.pretrain_lr_end_factor,
         batch: args.batch,
         n_step: args.n_step,
         gamma: args.gamma,

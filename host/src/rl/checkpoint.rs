@@ -99,6 +99,9 @@ pub struct CheckpointMeta {
     /// Gradient updates at the kept checkpoint's evaluation (pre-training included).
     #[serde(default)]
     pub best_updates: usize,
+    /// The kept checkpoint's validation MG with the top-3 LP check (count mode).
+    #[serde(default)]
+    pub val_top3_mg: Option<f64>,
     /// Greedy's, the uniform layout's and the exact optimum's means on the validation
     /// pairings: the references of the validation curve (`sapo plot curves --split
     /// validation`).

@@ -76,9 +76,13 @@ pub struct Hyper {
     pub hidden: usize,
     /// Adam learning rate (at the start).
     pub lr: f64,
-    /// Learning rate at the last episode as a fraction of `lr` (linear decay; 1 = constant,
-    /// the paper's setting).
+    /// Learning rate at the last episode as a fraction of the episodes' first (linear decay;
+    /// 1 = constant, the paper's setting).
     pub lr_end_factor: f64,
+    /// Learning rate at the end of pre-training (and of each DAgger round's updates) as a
+    /// fraction of `lr` (linear decay; 1 = constant). The episodes then start from the rate
+    /// pre-training ended with.
+    pub pretrain_lr_end_factor: f64,
     /// Minibatch size.
     pub batch: usize,
     /// Discount (1: finite horizon).
@@ -158,6 +162,7 @@ impl Default for Hyper {
             hidden: 64,
             lr: 5e-4,
             lr_end_factor: 1.0,
+            pretrain_lr_end_factor: 1.0,
             batch: 64,
             gamma: 1.0,
             target_every: 1000,

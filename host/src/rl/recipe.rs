@@ -39,6 +39,8 @@ pub const GENERATED: usize = 6000;
 pub const PREFIX_GENERATED: usize = 3000;
 /// Final learning rate as a fraction of the first.
 pub const LR_END_FACTOR: f64 = 1.0;
+/// Final learning rate of pre-training as a fraction of the first.
+pub const PRETRAIN_LR_END_FACTOR: f64 = 1.0;
 /// Training pairings held out for the checkpoint selection.
 pub const VAL_PAIRINGS: usize = 200;
 /// Pre-training passes over the demonstrations.

@@ -4,8 +4,20 @@
 use crate::problem::Instance;
 use crate::rl::{RlError, TrainConfig};
 
-/// Refuses settings the run cannot honour.
+/// Refuses settings the run cannot honour, its demonstrations files included.
 pub(super) fn check(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
+    check_settings(inst, cfg)?;
+    if cfg.hyper.dagger_rounds > 0 && cfg.demos_file.is_none() {
+        return Err(RlError::Config(
+            "--dagger-rounds needs the optima of a demonstrations file (not --no-demos)".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// The checks that do not depend on the demonstrations files (a caller runs them before it
+/// builds the files).
+pub(super) fn check_settings(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
     let h = &cfg.hyper;
     let bad = |s: String| Err(RlError::Config(s));
     if cfg.episodes == 0 {
@@ -81,9 +93,9 @@ pub(super) fn check(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
             return bad(format!("--demo-ratio is a share in [0, 1], got {r}"));
         }
     }
-    if h.dagger_rounds > 0 && (cfg.mg_spec.is_some() || cfg.demos_file.is_none()) {
+    if h.dagger_rounds > 0 && cfg.mg_spec.is_some() {
         return bad(
-            "--dagger-rounds labels the agent's own states by optimal completions of M-sets: a count-mode run with a demonstrations file".into(),
+            "--dagger-rounds labels the agent's own states by optimal completions of M-sets: a count-mode run".into(),
         );
     }
     if !(h.dagger_epochs.is_finite() && h.dagger_epochs >= 0.0) {
@@ -100,6 +112,12 @@ pub(super) fn check(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
     }
     if !h.lr.is_finite() || h.lr <= 0.0 || !(0.0..=1.0).contains(&h.gamma) {
         return bad("learning rate must be positive and gamma in [0, 1]".into());
+    }
+    if !(h.pretrain_lr_end_factor > 0.0 && h.pretrain_lr_end_factor <= 1.0) {
+        return bad(format!(
+            "--pretrain-lr-end-factor must be in (0, 1], got {}",
+            h.pretrain_lr_end_factor
+        ));
     }
     if !(0.0..=1.0).contains(&h.lr_end_factor) {
         return bad("the final learning-rate factor must be in [0, 1]".into());

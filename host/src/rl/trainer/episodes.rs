@@ -31,10 +31,20 @@ pub(super) fn run(
     n_step: usize,
     rng: &mut ChaCha8Rng,
     selector: &mut Selector,
+    demonstrated: bool,
     progress: &mut dyn Progress,
 ) -> Result<usize, RlError> {
     let h = cfg.hyper;
     let m = env.m();
+    // The episodes start from the rate pre-training ended with.
+    let lr0 = if demonstrated {
+        h.lr * h.pretrain_lr_end_factor
+    } else {
+        h.lr
+    };
+    if lr0 != h.lr {
+        learner.set_lr(lr0);
+    }
     progress.start(cfg.episodes);
     let mut recent: Vec<f64> = Vec::with_capacity(100);
     let mut env_steps = 0usize;
@@ -45,7 +55,7 @@ pub(super) fn run(
         let eps = epsilon(&h, ep, cfg.episodes);
         if h.lr_end_factor != 1.0 {
             let frac = ep as f64 / cfg.episodes as f64;
-            learner.set_lr(h.lr * (1.0 - (1.0 - h.lr_end_factor) * frac));
+            learner.set_lr(lr0 * (1.0 - (1.0 - h.lr_end_factor) * frac));
         }
         let pair = rng.gen_range(0..env.num_pairs());
         traj.clear();

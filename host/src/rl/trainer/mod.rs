@@ -164,7 +164,7 @@ fn greedy_mean(inst: &Instance, pairs: &[Pair], stop: StopRule) -> Result<f64, R
 /// Refuses settings `train` cannot honour (what it checks first), so that a caller can refuse
 /// them before any costly preparation.
 pub fn check_settings(inst: &Instance, cfg: &TrainConfig) -> Result<(), RlError> {
-    config::check(inst, cfg)
+    config::check_settings(inst, cfg)
 }
 
 /// Trains one agent on `inst` (training shapes only) and returns the best checkpoint by
@@ -225,7 +225,7 @@ pub fn train(
     let val_refs: Vec<&Pair> = val_pairs.iter().collect();
     let mut selector = select::Selector::new(select::EvalSets {
         surrogate,
-        val: val_refs,
+        val: val_refs.clone(),
         train: inst.pairs_of(Some(Split::Train)),
         test: inst.pairs_of(Some(Split::Test)),
         stop,
@@ -261,9 +261,23 @@ pub fn train(
         n_step,
         &mut rng,
         &mut selector,
+        demos.used,
         progress,
     )?;
     let kept = selector.finish(cfg.episodes, h.select_slack, progress)?;
+    // The kept network with the top-3 LP check on validation: whether its ranking beyond the
+    // first choice helps (reported, not a selection criterion).
+    let val_top3_mg = if cfg.mg_spec.is_none() && surrogate.m >= 3 {
+        let agent = Agent::new(kept.weights.clone(), 3);
+        let v = super::agent::evaluate(&agent, surrogate, &val_refs, stop, 3)?;
+        progress.message(&format!(
+            "the kept checkpoint with --check-top 3 on validation: MG {:.5} (plain {:.5})",
+            v.mg, kept.val_mg
+        ));
+        Some(v.mg)
+    } else {
+        None
+    };
     let data = match &inst.source {
         Source::DataSet(p) => p.display().to_string(),
         Source::Builtin { seed } => format!("builtin:{seed}"),
@@ -297,6 +311,7 @@ pub fn train(
         best_val_mg: kept.val_mg,
         best_episode: kept.episode,
         best_updates: kept.updates,
+        val_top3_mg,
         val_references,
         dagger: demos.dagger,
         val_greedy_mg,

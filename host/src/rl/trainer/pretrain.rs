@@ -190,7 +190,12 @@ fn updates(
 ) -> Result<(), RlError> {
     let sync = (h.target_every / h.update_every).max(1);
     let mut loss_sum = 0.0f64;
+    let decay = h.pretrain_lr_end_factor != 1.0;
     for u in 0..count {
+        if decay {
+            let frac = u as f64 / count.max(1) as f64;
+            learner.set_lr(h.lr * (1.0 - (1.0 - h.pretrain_lr_end_factor) * frac));
+        }
         loss_sum += learner.update(replay, env, rng, true)?.unwrap_or(0.0) as f64;
         if (u + 1) % 1000 == 0 {
             progress.message(&format!(
