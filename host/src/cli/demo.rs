@@ -80,13 +80,15 @@ fn sapo(args: &[String], quiet: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `sapo plot curves` of the training log over the gradient updates: the test figure's
-/// baselines are test-pair means, the training figure's training-pair means
-/// (`--train-reference`), as each curve is (`LABEL=MG:RMSG`).
-fn curves_command(
+/// A reference line of a curve figure: label, mean MG, mean RMSG.
+type Reference<'a> = (&'a str, f64, f64);
+
+/// `sapo plot curves` of the training log over the gradient updates, `split` (`None`: the
+/// training and test figures) with each reference flag's `LABEL=MG:RMSG` lines.
+fn plot_curves(
     curves: &Path,
-    test_refs: &[(&str, f64, f64)],
-    train_refs: &[(&str, f64, f64)],
+    split: Option<&str>,
+    refs: &[(&str, &[Reference])],
     out: &Path,
 ) -> Vec<String> {
     let mut c = vec![
@@ -97,34 +99,46 @@ fn curves_command(
         "--x".into(),
         "updates".into(),
     ];
-    for (n, v, r) in test_refs {
-        c.extend(["--reference".to_string(), format!("{n}={v}:{r}")]);
+    if let Some(split) = split {
+        c.extend(["--split".to_string(), split.into()]);
     }
-    for (n, v, r) in train_refs {
-        c.extend(["--train-reference".to_string(), format!("{n}={v}:{r}")]);
+    for (flag, lines) in refs {
+        for (n, v, r) in lines.iter() {
+            c.extend([flag.to_string(), format!("{n}={v}:{r}")]);
+        }
     }
     c.extend(["--out".to_string(), s(out)]);
     c
 }
 
+/// The training and test figures: the test figure's baselines are test-pair means, the
+/// training figure's training-pair means (`--train-reference`), as each curve is.
+fn curves_command(
+    curves: &Path,
+    test_refs: &[(&str, f64, f64)],
+    train_refs: &[(&str, f64, f64)],
+    out: &Path,
+) -> Vec<String> {
+    plot_curves(
+        curves,
+        None,
+        &[
+            ("--reference", test_refs),
+            ("--train-reference", train_refs),
+        ],
+        out,
+    )
+}
+
 /// `sapo plot curves --split validation` with the references measured on the validation
 /// pairings.
 fn validation_curve_command(curves: &Path, refs: &[(&str, f64, f64)], out: &Path) -> Vec<String> {
-    let mut c = vec![
-        "plot".to_string(),
-        "curves".into(),
-        "--run".into(),
-        format!("sapo-rl={}", s(curves)),
-        "--split".into(),
-        "validation".into(),
-        "--x".into(),
-        "updates".into(),
-    ];
-    for (n, v, r) in refs {
-        c.extend(["--val-reference".to_string(), format!("{n}={v}:{r}")]);
-    }
-    c.extend(["--out".to_string(), s(out)]);
-    c
+    plot_curves(
+        curves,
+        Some("validation"),
+        &[("--val-reference", refs)],
+        out,
+    )
 }
 
 fn s(x: impl AsRef<std::ffi::OsStr>) -> String {
