@@ -37,17 +37,17 @@ pub struct DataArgs {
 impl DataArgs {
     /// Loads the instance: the data set if `--data` is given (only the shapes its pairs use),
     /// else the built-in model.
-    pub fn load(&self) -> anyhow::Result<crate::Instance> {
+    pub fn load(&self) -> crate::Result<crate::Instance> {
         self.load_with(false)
     }
 
     /// [`DataArgs::load`] that also reads the data set's whole training pool (`shapes/train`),
     /// for the subcommands that draw on [`crate::Instance::training_pairings`].
-    pub fn load_for_training(&self) -> anyhow::Result<crate::Instance> {
+    pub fn load_for_training(&self) -> crate::Result<crate::Instance> {
         self.load_with(true)
     }
 
-    fn load_with(&self, training_pool: bool) -> anyhow::Result<crate::Instance> {
+    fn load_with(&self, training_pool: bool) -> crate::Result<crate::Instance> {
         match &self.data {
             Some(dir) => Ok(crate::data::load(
                 dir,
@@ -108,32 +108,29 @@ impl StopArgs {
         self,
         max: Option<u8>,
         m: usize,
-    ) -> anyhow::Result<sapo_core::plan::episode::Stop<f64>> {
+    ) -> crate::Result<sapo_core::plan::episode::Stop<f64>> {
         use sapo_core::plan::episode::Stop;
         let cap = max.unwrap_or(m as u8);
         if cap == 0 || cap as usize > m {
             return Err(crate::Error::Input(format!(
                 "--max-actuators {cap}: the cap must be in 1..={m}"
-            ))
-            .into());
+            )));
         }
         if let (Some(c), Some(cap)) = (self.actuators, max) {
             return Err(crate::Error::Input(format!(
                 "--max-actuators {cap} caps --mg-spec; with -M {c} the count is fixed"
-            ))
-            .into());
+            )));
         }
         match (self.actuators, self.mg_spec) {
-            (Some(c), _) if c == 0 || c as usize > m => {
-                Err(crate::Error::Input(format!("--actuators must be in 1..={m}, got {c}")).into())
-            }
+            (Some(c), _) if c == 0 || c as usize > m => Err(crate::Error::Input(format!(
+                "--actuators must be in 1..={m}, got {c}"
+            ))),
             (Some(c), _) => Ok(Stop::Count(c)),
             (None, Some(x)) if !(x.is_finite() && x >= 0.0) => Err(crate::Error::Input(format!(
                 "--mg-spec must be a finite non-negative gap, got {x}"
-            ))
-            .into()),
+            ))),
             (None, Some(x)) => Ok(Stop::Spec { mg: x, max: cap }),
-            (None, None) => Err(crate::Error::Input("give --actuators or --mg-spec".into()).into()),
+            (None, None) => Err(crate::Error::Input("give --actuators or --mg-spec".into())),
         }
     }
 }

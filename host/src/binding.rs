@@ -22,7 +22,7 @@ pub fn hex(fp: u64) -> String {
 
 /// The plant fingerprint an agent's metadata records (its sidecar, or the copy in the
 /// checkpoint's header when there is no sidecar), if it records one.
-pub fn agent_plant(agent: &Path) -> anyhow::Result<Option<u64>> {
+pub fn agent_plant(agent: &Path) -> crate::Result<Option<u64>> {
     let side = crate::agent::checkpoint::sidecar_path(agent);
     let v = crate::agent::checkpoint::read_metadata(agent)?;
     match v.get(KEY) {
@@ -32,25 +32,27 @@ pub fn agent_plant(agent: &Path) -> anyhow::Result<Option<u64>> {
                 "{}: `{KEY}` must be 16 hex digits, got `{s}`",
                 side.display()
             ))
-            .into()
         }),
         Some(other) => Err(crate::Error::Input(format!(
             "{}: `{KEY}` must be a hex string, got {other}",
             side.display()
-        ))
-        .into()),
+        ))),
     }
 }
 
 /// Writes the plant fingerprint into an agent's sidecar as its last field (every other field
 /// keeps its text and order).
-pub fn record_agent_plant(agent: &Path, fp: u64) -> anyhow::Result<()> {
-    let side = crate::rl::checkpoint::sidecar_path(agent);
-    let text = std::fs::read_to_string(&side)?;
+pub fn record_agent_plant(agent: &Path, fp: u64) -> crate::Result<()> {
+    let side = crate::agent::checkpoint::sidecar_path(agent);
+    let failed = |e: std::io::Error| crate::Error::write(&side, e);
+    let text = std::fs::read_to_string(&side).map_err(failed)?;
     let v: serde_json::Value = serde_json::from_str(&text)?;
-    let obj = v
-        .as_object()
-        .ok_or_else(|| anyhow::anyhow!("{}: not a JSON object", side.display()))?;
+    let obj = v.as_object().ok_or_else(|| {
+        failed(std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            "not a JSON object",
+        ))
+    })?;
     let out = if obj.contains_key(KEY) || obj.is_empty() {
         let mut v = v.clone();
         if let Some(o) = v.as_object_mut() {
@@ -63,10 +65,11 @@ pub fn record_agent_plant(agent: &Path, fp: u64) -> anyhow::Result<()> {
         let body = body.strip_suffix('}').unwrap_or(body).trim_end();
         format!("{body},\n  \"{KEY}\": \"{}\"\n}}\n", hex(fp))
     };
-    std::fs::write(&side, out)?;
+    std::fs::write(&side, out).map_err(failed)?;
     // The header's copy says the same (a checkpoint alone stays bound to its plant).
     if agent.is_file() {
-        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&side)?)?;
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&side).map_err(failed)?)?;
         crate::agent::checkpoint::rewrite_header(agent, &v)?;
     }
     Ok(())
@@ -74,7 +77,7 @@ pub fn record_agent_plant(agent: &Path, fp: u64) -> anyhow::Result<()> {
 
 /// Checks that `agent` was trained on the plant of `surrogate` (see the module docs);
 /// `allow` (`--allow-other-plant`) turns a mismatch into a warning.
-pub fn check_agent_plant(agent: &Path, surrogate: &Surrogate, allow: bool) -> anyhow::Result<()> {
+pub fn check_agent_plant(agent: &Path, surrogate: &Surrogate, allow: bool) -> crate::Result<()> {
     let here = crate::agent::plant_fingerprint(surrogate)?;
     match agent_plant(agent)? {
         Some(fp) if fp == here => Ok(()),
@@ -91,8 +94,7 @@ pub fn check_agent_plant(agent: &Path, surrogate: &Surrogate, allow: bool) -> an
             } else {
                 Err(crate::Error::Input(format!(
                     "{msg}; give the agent's data set with --data, or --allow-other-plant to use it anyway"
-                ))
-                .into())
+                )))
             }
         }
         None => {

@@ -20,8 +20,7 @@ use crate::plot::curves::{plot_curves, CurvesFigure, LogRow, Run, XAxis};
 use crate::ppo::clock::{Stopwatch, TimeBase};
 use crate::ppo::{self, PpoConfig};
 use crate::problem::{Instance, Split};
-use crate::rl::{self, env::StopRule, Features, Hyper, Method, TrainConfig};
-use anyhow::Context;
+use crate::rl::{self, env::StopRule, Features, Hyper, Method, RlError, TrainConfig};
 use sapo_core::plan::episode::{run_episode, EpisodeWorkspace};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -131,7 +130,7 @@ fn run_ppo(
     ppo_cfg: &PpoConfig,
     out_dir: &Path,
     quiet: bool,
-) -> anyhow::Result<MethodRun> {
+) -> crate::Result<MethodRun> {
     let mut progress = |p: &ppo::EvalPoint| {
         if quiet {
             return;
@@ -276,7 +275,7 @@ fn run_sapo_rl(
     instance: &Instance,
     cfg: &CompareConfig,
     out_dir: &Path,
-) -> anyhow::Result<MethodRun> {
+) -> crate::Result<MethodRun> {
     // `rl::train` runs a fixed number of episodes (its epsilon schedule is set by it), so the
     // budget is turned into episodes from the rate of a short calibration run, measured after
     // the replay warm-up.
@@ -294,10 +293,14 @@ fn run_sapo_rl(
     let (Some(t_warm), Some(t_half), Some(t_end)) =
         (at(warm), at(half), at(RL_CALIBRATION_EPISODES))
     else {
-        anyhow::bail!("SAPO-RL calibration run reported no episode timings");
+        return Err(
+            RlError::Config("SAPO-RL calibration run reported no episode timings".into()).into(),
+        );
     };
     if t_end <= t_half {
-        anyhow::bail!("SAPO-RL calibration run measured no training time");
+        return Err(
+            RlError::Config("SAPO-RL calibration run measured no training time".into()).into(),
+        );
     }
     let per_episode = (t_end - t_half) / (RL_CALIBRATION_EPISODES - half) as f64;
     let episodes = if cfg.budget_secs <= t_warm {
@@ -329,18 +332,21 @@ fn run_sapo_rl(
         .collect();
     let curve_path = out_dir.join("curve_sapo_rl.csv");
     crate::curve::write_csv(&curve_path, &points)
-        .with_context(|| format!("writing {}", curve_path.display()))?;
+        .map_err(|e| crate::Error::write(&curve_path, e))?;
 
     // The selected checkpoint (best validation MG) on every test pair, plain greedy.
     let agent = outcome.agent();
-    let plant = instance.surrogate.plant()?;
+    let plant = instance
+        .surrogate
+        .plant()
+        .map_err(crate::eval::EvalError::from)?;
     let stop = StopRule {
         max: cfg.actuators,
         spec: None,
     };
     let mut ws = Box::new(EpisodeWorkspace::<f64>::new());
     let m = instance.surrogate.m;
-    let mut run_pairs = |split: Split| -> anyhow::Result<Vec<PairResult>> {
+    let mut run_pairs = |split: Split| -> crate::Result<Vec<PairResult>> {
         let mut rows = Vec::new();
         for p in instance.pairs_of(Some(split)) {
             let mut policy = agent.clone();
@@ -429,7 +435,7 @@ fn summarise(
     }
 }
 
-fn write_table_csv(path: &Path, rows: &[MethodSummary]) -> anyhow::Result<()> {
+fn write_table_csv(path: &Path, rows: &[MethodSummary]) -> crate::Result<()> {
     let mut s = String::from(
         "method,train_wall_s,episodes,steps,test_pairs,test_mg,test_rmsg,test_max_node,\
          test_max_force_mean,test_max_force,test_actuators,train_mg,train_rmsg\n",
@@ -452,7 +458,7 @@ fn write_table_csv(path: &Path, rows: &[MethodSummary]) -> anyhow::Result<()> {
             r.train_rmsg
         ));
     }
-    std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+    std::fs::write(path, s).map_err(|e| crate::Error::write(path, e))
 }
 
 /// Trains and evaluates one method (saving its agent and curve in `cfg.out_dir`).
@@ -461,7 +467,7 @@ pub fn run_method(
     cfg: &CompareConfig,
     ppo_cfg: &PpoConfig,
     method: CompareMethod,
-) -> anyhow::Result<MethodRun> {
+) -> crate::Result<MethodRun> {
     match method {
         CompareMethod::Ppo => run_ppo(instance, ppo_cfg, &cfg.out_dir, cfg.quiet),
         CompareMethod::SapoRl => run_sapo_rl(instance, cfg, &cfg.out_dir),
@@ -476,7 +482,7 @@ pub fn write_outputs(
     ppo_cfg: &PpoConfig,
     provenance: &crate::output::Provenance,
     runs: &[(CompareMethod, MethodRun)],
-) -> anyhow::Result<Vec<PathBuf>> {
+) -> crate::Result<Vec<PathBuf>> {
     let mut written = Vec::new();
     let summaries: Vec<MethodSummary> = runs.iter().map(|(_, r)| r.summary.clone()).collect();
     let csv_path = cfg.out_dir.join("compare.csv");
@@ -496,7 +502,7 @@ pub fn write_outputs(
     });
     let json_path = cfg.out_dir.join("compare.json");
     std::fs::write(&json_path, serde_json::to_string_pretty(&json)? + "\n")
-        .with_context(|| format!("writing {}", json_path.display()))?;
+        .map_err(|e| crate::Error::write(&json_path, e))?;
     written.push(json_path);
 
     let plot_runs: Vec<Run> = runs

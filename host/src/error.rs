@@ -2,22 +2,27 @@
 //! whether a failure is the user's input (exit code 2) or the run's (exit code 1).
 //!
 //! Module errors stay typed enums in their modules ([`DataError`], [`CheckpointError`],
-//! [`RlError`], [`PpoError`], [`PlotError`], ...); each says itself which of its variants are
-//! bad input (`is_input`), and [`Error::is_input`] delegates to it. Bad input that no module
-//! owns (an option out of range, two options that contradict each other, a malformed settings
-//! file) is [`Error::Input`].
+//! [`ExportError`], [`EvalError`], [`LinkError`], [`RlError`], [`PpoError`], [`PlotError`],
+//! ...); each says itself which of its variants are bad input (`is_input`), and
+//! [`Error::is_input`] delegates to it. Bad input that no module owns (an option out of range,
+//! two options that contradict each other, a malformed settings file) is [`Error::Input`]; an
+//! output file that cannot be written is [`Error::Write`].
 //!
-//! **Note:** the CLI code returns `anyhow::Result` so that it can add context; [`exit_code`]
-//! reads the first cause in the chain that is one of the host's error types, so a module error
-//! keeps its exit code whether or not it was wrapped in [`Error`] first.
+//! **Note:** the library returns these types; only the CLI's top level (`cli/`, `main`) uses
+//! `anyhow`, to add context. [`exit_code`] reads the first cause in the chain that is one of
+//! the host's error types, so a module error keeps its exit code whether or not it was
+//! wrapped in [`Error`] first.
 
-use crate::agent::CheckpointError;
+use crate::agent::{CheckpointError, ExportError};
 use crate::builtin::BuiltinError;
 use crate::data::DataError;
+use crate::eval::EvalError;
+use crate::link::LinkError;
 use crate::plot::PlotError;
 use crate::ppo::PpoError;
 use crate::rl::demofile::DemoFileError;
 use crate::rl::RlError;
+use std::path::PathBuf;
 
 /// Any failure of the host library or the CLI.
 #[derive(Debug, thiserror::Error)]
@@ -44,6 +49,27 @@ pub enum Error {
     /// Drawing a figure ([`PlotError::is_input`] decides).
     #[error(transparent)]
     Plot(#[from] PlotError),
+    /// Quantising and exporting an agent ([`ExportError::is_input`] decides).
+    #[error(transparent)]
+    Export(#[from] ExportError),
+    /// Planning and evaluating (a failure of the run: the inputs were checked before).
+    #[error(transparent)]
+    Eval(#[from] EvalError),
+    /// The controller link ([`LinkError::is_input`] decides).
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    /// An output file or folder that cannot be written (a failure of the run; an output
+    /// refused before any work is [`Error::Input`]).
+    #[error("writing {}: {cause}", path.display())]
+    Write {
+        /// The file or folder.
+        path: PathBuf,
+        /// The I/O error.
+        cause: std::io::Error,
+    },
+    /// A result that cannot be serialised as JSON.
+    #[error("JSON: {0}")]
+    Json(#[from] serde_json::Error),
     /// Bad input no module owns: an option out of range, contradicting options, a malformed
     /// settings file. The message names the option or the file.
     #[error("{0}")]
@@ -65,12 +91,23 @@ impl Error {
             Error::Rl(e) => e.is_input(),
             Error::Ppo(e) => e.is_input(),
             Error::Plot(e) => e.is_input(),
+            Error::Export(e) => e.is_input(),
+            Error::Link(e) => e.is_input(),
+            Error::Eval(_) | Error::Write { .. } | Error::Json(_) => false,
         }
     }
 
     /// Bad input named by `msg` (see [`Error::Input`]), as an `anyhow::Error` for the CLI.
     pub fn input(msg: impl Into<String>) -> anyhow::Error {
         Error::Input(msg.into()).into()
+    }
+
+    /// [`Error::Write`] of `path`.
+    pub fn write(path: impl Into<PathBuf>, cause: std::io::Error) -> Error {
+        Error::Write {
+            path: path.into(),
+            cause,
+        }
     }
 
     /// Whether `cause` (one link of an error chain) is a host error, and if so whether it is
@@ -88,6 +125,15 @@ impl Error {
         }
         if let Some(e) = cause.downcast_ref::<PlotError>() {
             return Some(e.is_input());
+        }
+        if let Some(e) = cause.downcast_ref::<ExportError>() {
+            return Some(e.is_input());
+        }
+        if let Some(e) = cause.downcast_ref::<LinkError>() {
+            return Some(e.is_input());
+        }
+        if cause.is::<EvalError>() {
+            return Some(false);
         }
         let always_input = cause.is::<DataError>()
             || cause.is::<CheckpointError>()

@@ -11,6 +11,40 @@ use sapo_core::plan::policy::{all_layout, uniform_layout, Greedy, Policy};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
+/// Why a plan or an evaluation failed: the core refused the plant or failed in a solve, or a
+/// planner returned a force outside its actuator's bounds. A failure of the run (the inputs
+/// were checked before), exit code 1.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum EvalError {
+    /// The core refused the surrogate as a plant.
+    #[error(transparent)]
+    Plant(#[from] sapo_core::plant::PlantError),
+    /// The core planner failed.
+    #[error(transparent)]
+    Planner(#[from] sapo_core::plan::planner::PlannerError),
+    /// A fixed layout's episode failed.
+    #[error(transparent)]
+    Episode(#[from] sapo_core::plan::episode::EpisodeError),
+    /// The exact branch and bound failed.
+    #[error(transparent)]
+    Exact(#[from] crate::exact::ExactError),
+    /// A plan with a force outside its actuator's bounds (or not finite).
+    #[error("{planner}: force {force} of actuator {actuator} outside [{lo}, {hi}]")]
+    Force {
+        /// The planner's name.
+        planner: String,
+        /// The actuator.
+        actuator: u8,
+        /// The force (lbf).
+        force: f64,
+        /// Its lower bound.
+        lo: f64,
+        /// Its upper bound.
+        hi: f64,
+    },
+}
+
 /// A plan for one pair: which actuators, which forces.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Plan {
@@ -84,9 +118,10 @@ pub fn planner_label(name: &str, cfg: &PlannerConfig) -> String {
 pub trait Planner {
     /// A short name for tables (`greedy`, `exact`, `sapo-rl`, ...).
     fn name(&self) -> String;
-    /// Plans for one pair under a stop rule.
-    fn plan(&mut self, surrogate: &Surrogate, psi: &[f64], stop: Stop<f64>)
-        -> anyhow::Result<Plan>;
+    /// Plans for one pair under a stop rule: a stop rule the planner cannot serve is
+    /// [`crate::Error::Input`], a failure of the planner itself its own module's error
+    /// ([`EvalError`] for the core's planners).
+    fn plan(&mut self, surrogate: &Surrogate, psi: &[f64], stop: Stop<f64>) -> crate::Result<Plan>;
 }
 
 fn plan_of(set: &[u8], forces_by_actuator: &[f64]) -> Plan {
@@ -138,8 +173,8 @@ impl<P: Policy<f64>> Planner for EpisodePlanner<P> {
     fn name(&self) -> String {
         self.label.clone()
     }
-    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
-        let plant = s.plant()?;
+    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> crate::Result<Plan> {
+        let plant = s.plant().map_err(EvalError::from)?;
         let out = plan(
             &plant,
             psi,
@@ -148,7 +183,8 @@ impl<P: Policy<f64>> Planner for EpisodePlanner<P> {
             &mut self.policy,
             &mut HostClock::default(),
             &mut self.ws,
-        )?;
+        )
+        .map_err(EvalError::from)?;
         Ok(Plan {
             lp_solves: Some(out.lp_solves),
             cut: out.cut,
@@ -178,26 +214,25 @@ impl Planner for Layout {
             Layout::All => "all".into(),
         }
     }
-    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
-        let plant = s.plant()?;
+    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> crate::Result<Plan> {
+        let plant = s.plant().map_err(EvalError::from)?;
         let mut ws = EpisodeWorkspace::new();
         let m = s.m;
         let out = match self {
-            Layout::Uniform => run_layout(&plant, psi, stop, |c| uniform_layout(m, c), &mut ws)?,
+            Layout::Uniform => run_layout(&plant, psi, stop, |c| uniform_layout(m, c), &mut ws)
+                .map_err(EvalError::from)?,
             Layout::All => {
                 // "All" is m actuators: a smaller count or cap is refused, not replaced.
                 match stop {
                     Stop::Count(c) if c as usize != m => {
                         return Err(crate::Error::Input(format!(
                             "-M {c}: the `all` policy uses all {m} actuators (give -M {m} or --mg-spec)"
-                        ))
-                        .into())
+                        )))
                     }
                     Stop::Spec { max, .. } if (max as usize) < m => {
                         return Err(crate::Error::Input(format!(
                             "--max-actuators {max}: the `all` policy uses all {m} actuators"
-                        ))
-                        .into())
+                        )))
                     }
                     _ => {}
                 }
@@ -208,7 +243,8 @@ impl Planner for Layout {
                     stop,
                     |c| if c == 0 { all_layout(0) } else { all_layout(m) },
                     &mut ws,
-                )?
+                )
+                .map_err(EvalError::from)?
             }
         };
         Ok(plan_of(&out.set, &out.forces))
@@ -223,12 +259,13 @@ impl Planner for Exact {
     fn name(&self) -> String {
         "exact".into()
     }
-    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
-        let plant = s.plant()?;
+    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> crate::Result<Plan> {
+        let plant = s.plant().map_err(EvalError::from)?;
         let sol = match stop {
-            Stop::Count(c) => exact_count(&plant, psi, c as usize)?,
-            Stop::Spec { mg, max } => exact_spec(&plant, psi, mg, max as usize)?,
-        };
+            Stop::Count(c) => exact_count(&plant, psi, c as usize),
+            Stop::Spec { mg, max } => exact_spec(&plant, psi, mg, max as usize),
+        }
+        .map_err(EvalError::from)?;
         Ok(Plan {
             actuators: sol.set,
             forces: sol.forces,
@@ -376,7 +413,7 @@ pub fn evaluate(
     surrogate: &Surrogate,
     pairs: &[&Pair],
     stop: Stop<f64>,
-) -> anyhow::Result<EvalReport> {
+) -> crate::Result<EvalReport> {
     let t0 = Instant::now();
     let mut rows = Vec::with_capacity(pairs.len());
     for p in pairs {
@@ -386,11 +423,16 @@ pub fn evaluate(
         let mut full = vec![0.0; surrogate.m];
         for (&e, &f) in plan.actuators.iter().zip(&plan.forces) {
             let (lo, hi) = (surrogate.lo[e as usize], surrogate.hi[e as usize]);
-            anyhow::ensure!(
-                f.is_finite() && f >= lo - 1e-9 && f <= hi + 1e-9,
-                "{}: force {f} of actuator {e} outside [{lo}, {hi}]",
-                planner.name()
-            );
+            if !(f.is_finite() && f >= lo - 1e-9 && f <= hi + 1e-9) {
+                return Err(EvalError::Force {
+                    planner: planner.name(),
+                    actuator: e,
+                    force: f,
+                    lo,
+                    hi,
+                }
+                .into());
+            }
             full[e as usize] = f;
         }
         let spec = match stop {

@@ -32,4 +32,4 @@ pub mod stats;
 
 pub use problem::{Instance, Metrics, Pair, Shape, Source, Split, Surrogate};
 
-pub use error::Error;
+pub use error::{Error, Result};

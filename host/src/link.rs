@@ -9,7 +9,6 @@
 //! `E::Request` and returns its `E::Reply` or a [`LinkError`], for a controller on a link
 //! ([`Client`]) or in the same process (the sim's).
 
-use anyhow::Context;
 use sapo_core::controller::REPLY_FRAME_LEN;
 use sapo_core::wire::frame::{decode_msg, encode_msg, max_frame_len, Feed, FrameAccumulator};
 use sapo_core::wire::msg::{
@@ -58,6 +57,66 @@ pub enum LinkError {
         /// That reply's status, if it has one.
         status: Option<Status>,
     },
+    /// The controller answered a plan request with a refusal.
+    #[error("the controller refused request {id}: {status} (detail {detail})")]
+    Refused {
+        /// The request.
+        id: u32,
+        /// The reply's status.
+        status: Status,
+        /// The reply's detail code.
+        detail: u32,
+    },
+    /// A plan reply whose actuators and forces do not match, or name actuators the plant does
+    /// not have.
+    #[error("malformed plan reply")]
+    MalformedReply,
+    /// No controller image at the path given (bad input).
+    #[error(
+        "no controller image at {} (build it with `cargo build -p firmware --profile firmware --target thumbv7em-none-eabihf`, or give --image)",
+        .0.display()
+    )]
+    NoImage(PathBuf),
+    /// The serial port cannot be opened (bad input).
+    #[error("serial port {port}: {reason}")]
+    Port {
+        /// The port.
+        port: String,
+        /// Why.
+        reason: String,
+    },
+    /// Nothing accepts a connection on the socket.
+    #[error("connecting to {}: {cause}", path.display())]
+    Connect {
+        /// The socket.
+        path: PathBuf,
+        /// The last connection error.
+        cause: std::io::Error,
+    },
+    /// Booting QEMU failed: its folder, its log or the process could not be made.
+    #[error("{what}: {cause}")]
+    Boot {
+        /// What failed (`creating DIR`, `starting qemu-system-arm`).
+        what: String,
+        /// The I/O error.
+        cause: std::io::Error,
+    },
+    /// QEMU exited before its UART could be reached.
+    #[error("QEMU exited: {status}: {cause}")]
+    QemuExited {
+        /// Its exit status, if known.
+        status: String,
+        /// The connection error.
+        cause: Box<LinkError>,
+    },
+}
+
+impl LinkError {
+    /// Whether the error is bad user input (exit code 2: no image, a port that cannot be
+    /// opened) rather than a failure of the exchange.
+    pub fn is_input(&self) -> bool {
+        matches!(self, LinkError::NoImage(_) | LinkError::Port { .. })
+    }
 }
 
 /// Something that answers requests: a controller over a link ([`Client`]) or in this process.
@@ -107,24 +166,21 @@ pub fn default_image() -> PathBuf {
 
 impl Qemu {
     /// Boots `image` in its `uart` mode with UART0 on a socket in a fresh temporary directory.
-    fn boot(image: &Path, log: Option<&Path>) -> anyhow::Result<(Qemu, PathBuf)> {
+    fn boot(image: &Path, log: Option<&Path>) -> Result<(Qemu, PathBuf), LinkError> {
         if !image.is_file() {
-            return Err(crate::Error::Input(format!(
-                "no controller image at {} (build it with `cargo build -p firmware --profile firmware --target thumbv7em-none-eabihf`, or give --image)",
-                image.display()
-            ))
-            .into());
+            return Err(LinkError::NoImage(image.to_path_buf()));
         }
         let dir = std::env::temp_dir().join(format!(
             "sapo-qemu-{}-{}",
             std::process::id(),
             Instant::now().elapsed().as_nanos()
         ));
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let boot = |what: String| move |cause| LinkError::Boot { what, cause };
+        std::fs::create_dir_all(&dir).map_err(boot(format!("creating {}", dir.display())))?;
         let sock = dir.join("uart0.sock");
         let stdout = match log {
             Some(p) => Stdio::from(
-                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?,
+                std::fs::File::create(p).map_err(boot(format!("creating {}", p.display())))?,
             ),
             None => Stdio::null(),
         };
@@ -143,7 +199,7 @@ impl Qemu {
             .stdout(stdout)
             .stderr(Stdio::inherit())
             .spawn()
-            .context("starting qemu-system-arm")?;
+            .map_err(boot("starting qemu-system-arm".into()))?;
         Ok((Qemu { child, dir }, sock))
     }
 }
@@ -166,17 +222,32 @@ impl std::fmt::Debug for Client {
     }
 }
 
-fn connect_socket(path: &Path, wait: Duration) -> anyhow::Result<std::os::unix::net::UnixStream> {
+fn connect_socket(
+    path: &Path,
+    wait: Duration,
+) -> Result<std::os::unix::net::UnixStream, LinkError> {
     let t0 = Instant::now();
     loop {
         match std::os::unix::net::UnixStream::connect(path) {
             Ok(s) => return Ok(s),
-            Err(e) if t0.elapsed() > wait => {
-                return Err(anyhow::anyhow!("connecting to {}: {e}", path.display()))
+            Err(cause) if t0.elapsed() > wait => {
+                return Err(LinkError::Connect {
+                    path: path.to_path_buf(),
+                    cause,
+                })
             }
             Err(_) => std::thread::sleep(Duration::from_millis(20)),
         }
     }
+}
+
+/// The link's poll interval as the socket's read timeout.
+fn set_read_timeout(s: &std::os::unix::net::UnixStream) -> Result<(), LinkError> {
+    s.set_read_timeout(Some(Duration::from_millis(50)))
+        .map_err(|source| LinkError::Io {
+            what: "configuring the socket to",
+            source,
+        })
 }
 
 impl Client {
@@ -191,33 +262,39 @@ impl Client {
     }
 
     /// A controller on a serial port.
-    pub fn port(port: &str, baud: u32, timeout: Duration) -> anyhow::Result<Client> {
+    pub fn port(port: &str, baud: u32, timeout: Duration) -> Result<Client, LinkError> {
         let p = serialport::new(port, baud)
             .timeout(Duration::from_millis(50))
             .open()
-            .map_err(|e| crate::Error::Input(format!("serial port {port}: {e}")))?;
+            .map_err(|e| LinkError::Port {
+                port: port.to_string(),
+                reason: e.to_string(),
+            })?;
         Ok(Client::new(Box::new(p), timeout, None))
     }
 
     /// A controller behind a unix socket (QEMU's `-serial unix:PATH,server=on`).
-    pub fn socket(path: &Path, timeout: Duration) -> anyhow::Result<Client> {
+    pub fn socket(path: &Path, timeout: Duration) -> Result<Client, LinkError> {
         let s = connect_socket(path, Duration::from_secs(2))?;
-        s.set_read_timeout(Some(Duration::from_millis(50)))?;
+        set_read_timeout(&s)?;
         Ok(Client::new(Box::new(s), timeout, None))
     }
 
     /// Boots `image` in QEMU (see the module docs) and connects to its UART0; QEMU is stopped
     /// when the client is dropped.
-    pub fn qemu(image: &Path, log: Option<&Path>, timeout: Duration) -> anyhow::Result<Client> {
+    pub fn qemu(image: &Path, log: Option<&Path>, timeout: Duration) -> Result<Client, LinkError> {
         let (mut q, sock) = Qemu::boot(image, log)?;
         let s = match connect_socket(&sock, Duration::from_secs(10)) {
             Ok(s) => s,
             Err(e) => {
                 let status = q.child.try_wait().ok().flatten();
-                return Err(e.context(format!("QEMU exited: {status:?}")));
+                return Err(LinkError::QemuExited {
+                    status: format!("{status:?}"),
+                    cause: Box::new(e),
+                });
             }
         };
-        s.set_read_timeout(Some(Duration::from_millis(50)))?;
+        set_read_timeout(&s)?;
         Ok(Client::new(Box::new(s), timeout, Some(q)))
     }
 

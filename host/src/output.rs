@@ -55,7 +55,7 @@ impl Provenance {
         data: &DataArgs,
         inst: &crate::Instance,
         agent: Option<&std::path::Path>,
-    ) -> anyhow::Result<Provenance> {
+    ) -> crate::Result<Provenance> {
         let agent_crc64 = match agent {
             Some(p) => {
                 let bytes = std::fs::read(p).map_err(|e| crate::agent::CheckpointError::Io {
@@ -111,7 +111,7 @@ pub fn emit_report(
     quiet: bool,
     json: Option<&std::path::Path>,
     provenance: &Provenance,
-) -> anyhow::Result<()> {
+) -> crate::Result<()> {
     let table = if quiet {
         format!("{}\n", report.table().lines().last().unwrap_or_default())
     } else {
@@ -153,16 +153,15 @@ pub fn is_stdout(path: &std::path::Path) -> bool {
 }
 
 /// Writes `value` as pretty JSON to `path`, or to standard output for `-`.
-pub fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> anyhow::Result<()> {
-    use anyhow::Context;
+pub fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> crate::Result<()> {
     use std::io::Write;
     let text = serde_json::to_string_pretty(value)? + "\n";
     if is_stdout(path) {
         let mut out = std::io::stdout().lock();
         out.write_all(text.as_bytes())
             .and_then(|()| out.flush())
-            .context("writing the JSON to standard output")
+            .map_err(|e| crate::Error::write("standard output", e))
     } else {
-        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+        std::fs::write(path, text).map_err(|e| crate::Error::write(path, e))
     }
 }

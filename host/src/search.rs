@@ -65,7 +65,7 @@ pub fn measure<P: Policy<f64>>(
     surrogate: &Surrogate,
     pairs: &[&Pair],
     stop: Stop<f64>,
-) -> anyhow::Result<GridRow> {
+) -> crate::Result<GridRow> {
     let mut planner = EpisodePlanner::with_config(policy, name, cfg);
     let report = evaluate(&mut planner, surrogate, pairs, stop)?;
     let mut times: Vec<f64> = report.pairs.iter().map(|p| p.planner_us).collect();
@@ -109,7 +109,7 @@ pub fn references(
     pairs: &[&Pair],
     stop: Stop<f64>,
     with_exact: bool,
-) -> anyhow::Result<Vec<Reference>> {
+) -> crate::Result<Vec<Reference>> {
     let mut out = Vec::new();
     let mut methods: Vec<(&str, Box<dyn Planner>)> = vec![
         ("greedy", Box::new(crate::eval::greedy())),

@@ -199,6 +199,9 @@ fn a_checkpoint_alone_is_usable_and_flat_sidecars_still_load() {
         serde_json::json!({"arch": {"n": s.n, "m": s.m, "features": "duals", "hidden": 16}});
     std::fs::write(&side, nested.to_string()).unwrap();
     let err = FloatNet::load(&path).unwrap_err();
-    assert!(err.is::<sapo::agent::CheckpointError>(), "{err:#}");
+    assert!(
+        matches!(err, sapo::agent::CheckpointError::Sidecar { .. }),
+        "{err}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

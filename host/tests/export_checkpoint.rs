@@ -24,7 +24,10 @@ fn checkpoint_round_trip_and_export() {
     let side = serde_json::json!({"arch": {"n": s.n, "m": s.m, "features": "delta", "hidden": 32}, "in_dim": 3 * s.n, "actuators": 8});
     std::fs::write(dir.join("agent.safetensors.json"), side.to_string()).unwrap();
     let err = FloatNet::load(&path).unwrap_err();
-    assert!(err.is::<sapo::agent::CheckpointError>(), "{err:#}");
+    assert!(
+        matches!(err, sapo::agent::CheckpointError::Sidecar { .. }),
+        "{err}"
+    );
     net.save(&path).unwrap();
     // Export and compare the int8 network with the f32 one on calibration-like rows.
     let train = inst.training_pairings();
@@ -64,6 +67,9 @@ fn checkpoint_round_trip_and_export() {
     )
     .unwrap();
     let err = FloatNet::load(&path).unwrap_err();
-    assert!(err.is::<sapo::agent::CheckpointError>(), "{err:#}");
+    assert!(
+        matches!(err, sapo::agent::CheckpointError::Sidecar { .. }),
+        "{err}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -236,7 +236,7 @@ fn write_json(
         sapo::output::Provenance::of(&data, inst, args.agent.as_deref())?.with_seed(args.seed);
     let mut value = serde_json::json!({ "provenance": provenance });
     value[key] = serde_json::to_value(rows)?;
-    sapo::output::write_json(path, &value)
+    Ok(sapo::output::write_json(path, &value)?)
 }
 
 /// Refuses options outside the instance (`m` actuators) or without meaning: every option is

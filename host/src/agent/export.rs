@@ -9,34 +9,118 @@
 //! unchosen candidate's row is fed to the [`Calibrator`]. The default 200 states (20 pairings
 //! x 10 steps, ~2,700 rows) take well under a second.
 
-use super::FloatNet;
+use super::ptq::PtqError;
+use super::{CheckpointError, FloatNet};
 use crate::problem::{Pair, Surrogate};
-use crate::Error;
-use sapo_core::model::blob::{encode_qnet, encode_surrogate, parse_qnet, surrogate_blob_len};
-use sapo_core::model::quantise::{
-    quantise_rounded, Calibrator, LayerStore, QuantSpec, QuantStore, StoreSizes,
+use sapo_core::model::blob::{
+    encode_qnet, encode_surrogate, parse_qnet, surrogate_blob_len, BlobError,
 };
-use sapo_core::net::qnet::masked_argmax;
+use sapo_core::model::quantise::{
+    quantise_rounded, Calibrator, LayerStore, QuantError, QuantSpec, QuantStore, StoreSizes,
+};
+use sapo_core::net::qnet::{masked_argmax, QNetError};
 use sapo_core::net::qpolicy::{F32NetPolicy, QNetBuffers, QNetPolicy};
-use sapo_core::plan::episode::{EpisodeWorkspace, StepContext, Stop};
-use sapo_core::plan::policy::Policy;
+use sapo_core::plan::episode::{EpisodeError, EpisodeWorkspace, StepContext, Stop};
+use sapo_core::plan::policy::{Policy, PolicyError};
+use sapo_core::plant::PlantError;
 use sapo_core::M_MAX;
 
-fn bad(msg: String) -> anyhow::Error {
-    Error::Input(msg).into()
+/// Why an agent could not be loaded, quantised or exported, or its export not measured.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ExportError {
+    /// The network is for another plant size than the surrogate (bad input).
+    #[error("agent is for n = {net_n}, m = {net_m}; the surrogate has n = {n}, m = {m}")]
+    OtherPlant {
+        /// The network's gap components.
+        net_n: usize,
+        /// The network's actuators.
+        net_m: usize,
+        /// The surrogate's gap components.
+        n: usize,
+        /// The surrogate's actuators.
+        m: usize,
+    },
+    /// The core refuses the network's weights (bad input).
+    #[error("network: {0}")]
+    Net(QNetError),
+    /// The core refuses a policy over the network or the blob (bad input).
+    #[error("{0}")]
+    Policy(PolicyError),
+    /// The core refuses the surrogate as a plant (bad input).
+    #[error("surrogate: {0}")]
+    Surrogate(PlantError),
+    /// No training pairs to calibrate on (bad input).
+    #[error("no calibration states: the instance has no training pairs")]
+    NoCalibration,
+    /// A weight blob given to be measured that does not parse (bad input).
+    #[error("weight blob: {0}")]
+    WeightBlob(BlobError),
+    /// A checkpoint that cannot be read or written (bad input).
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// The calibrator refused a row (a failure of the run).
+    #[error("{0}")]
+    Calibration(QuantError),
+    /// A calibration row could not be built (a failure of the run).
+    #[error("calibration row: {0}")]
+    Row(PolicyError),
+    /// A policy failed to rank its candidates (a failure of the run).
+    #[error("{0}")]
+    Rank(PolicyError),
+    /// An episode of the calibration or of the measurement failed (a failure of the run).
+    #[error(transparent)]
+    Episode(#[from] EpisodeError),
+    /// The quantiser failed (a failure of the run).
+    #[error("{0}")]
+    Quantise(QuantError),
+    /// The weight blob could not be encoded (a failure of the run).
+    #[error("{0}")]
+    Encode(BlobError),
+    /// The exported weight blob does not parse back (a failure of the run: the exporter never
+    /// writes what the controller would reject).
+    #[error("exported blob does not parse: {0}")]
+    Unparseable(BlobError),
+    /// The surrogate blob could not be encoded (a failure of the run).
+    #[error("surrogate blob: {0}")]
+    SurrogateBlob(BlobError),
+    /// The post-training quantisation failed (a failure of the run).
+    #[error(transparent)]
+    Ptq(#[from] PtqError),
+    /// A tensor of a checkpoint being written could not be made (a failure of the run).
+    #[error("candle: {0}")]
+    Candle(#[from] candle_core::Error),
+}
+
+impl ExportError {
+    /// Whether the error is bad user input (exit code 2) rather than a failure of the run.
+    pub fn is_input(&self) -> bool {
+        matches!(
+            self,
+            ExportError::OtherPlant { .. }
+                | ExportError::Net(_)
+                | ExportError::Policy(_)
+                | ExportError::Surrogate(_)
+                | ExportError::NoCalibration
+                | ExportError::WeightBlob(_)
+                | ExportError::Checkpoint(_)
+        )
+    }
 }
 
 /// The plant the episodes run on (f64) and its force bounds.
-fn plant(s: &Surrogate) -> anyhow::Result<sapo_core::plant::Plant<'_, f64>> {
-    s.plant().map_err(|e| bad(format!("surrogate: {e}")))
+fn plant(s: &Surrogate) -> Result<sapo_core::plant::Plant<'_, f64>, ExportError> {
+    s.plant().map_err(ExportError::Surrogate)
 }
 
-fn check_fits(net: &FloatNet, s: &Surrogate) -> anyhow::Result<()> {
+fn check_fits(net: &FloatNet, s: &Surrogate) -> Result<(), ExportError> {
     if net.n != s.n || net.m != s.m {
-        return Err(bad(format!(
-            "agent is for n = {}, m = {}; the surrogate has n = {}, m = {}",
-            net.n, net.m, s.n, s.m
-        )));
+        return Err(ExportError::OtherPlant {
+            net_n: net.n,
+            net_m: net.m,
+            n: s.n,
+            m: s.m,
+        });
     }
     Ok(())
 }
@@ -58,33 +142,30 @@ pub fn calibrate(
     s: &Surrogate,
     pairs: &[Pair],
     states: usize,
-) -> anyhow::Result<Calibrator> {
+) -> Result<Calibrator, ExportError> {
     let f32net = net.net()?;
     let mut cal = Calibrator::new(net.n, net.features);
     for_calibration_rows(net, s, pairs, states, |row| {
-        cal.observe(&f32net, row)
-            .map_err(|e| anyhow::anyhow!("{e}"))
+        cal.observe(&f32net, row).map_err(ExportError::Calibration)
     })?;
     nonempty(cal)
 }
 
 /// The calibrator of `net` over calibration rows already collected ([`calibration_rows`]).
-fn calibrator_on(net: &FloatNet, rows: &[f32]) -> anyhow::Result<Calibrator> {
+fn calibrator_on(net: &FloatNet, rows: &[f32]) -> Result<Calibrator, ExportError> {
     let f32net = net.net()?;
     let mut cal = Calibrator::new(net.n, net.features);
     for row in rows.chunks(net.in_dim()) {
         cal.observe(&f32net, row)
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            .map_err(ExportError::Calibration)?;
     }
     nonempty(cal)
 }
 
 /// A calibrator that saw no row would quantise with arbitrary scales: refuse it.
-fn nonempty(cal: Calibrator) -> anyhow::Result<Calibrator> {
+fn nonempty(cal: Calibrator) -> Result<Calibrator, ExportError> {
     if cal.rows() == 0 {
-        return Err(bad(
-            "no calibration states: the instance has no training pairs".into(),
-        ));
+        return Err(ExportError::NoCalibration);
     }
     Ok(cal)
 }
@@ -97,7 +178,7 @@ pub fn calibration_rows(
     s: &Surrogate,
     pairs: &[Pair],
     states: usize,
-) -> anyhow::Result<Vec<f32>> {
+) -> Result<Vec<f32>, ExportError> {
     let mut rows = Vec::new();
     for_calibration_rows(net, s, pairs, states, |row| {
         rows.extend_from_slice(row);
@@ -113,14 +194,14 @@ fn for_calibration_rows(
     s: &Surrogate,
     pairs: &[Pair],
     states: usize,
-    mut f: impl FnMut(&[f32]) -> anyhow::Result<()>,
-) -> anyhow::Result<()> {
+    mut f: impl FnMut(&[f32]) -> Result<(), ExportError>,
+) -> Result<(), ExportError> {
     check_fits(net, s)?;
     let p = plant(s)?;
     let f32net = net.net()?;
     let mut policy = Box::new(
         F32NetPolicy::<f64>::new(f32net, net.n, net.m, net.features)
-            .map_err(|e| bad(format!("{e}")))?,
+            .map_err(ExportError::Policy)?,
     );
     let mut ws = Box::new(EpisodeWorkspace::<f64>::new());
     let steps = net.actuators.max(1) as usize;
@@ -145,9 +226,7 @@ fn for_calibration_rows(
             };
             for e in 0..net.m {
                 if candidates & (1 << e) != 0 {
-                    let row = policy
-                        .row_of(&ctx, e)
-                        .map_err(|e| anyhow::anyhow!("calibration row: {e}"))?;
+                    let row = policy.row_of(&ctx, e).map_err(ExportError::Row)?;
                     f(row)?;
                 }
             }
@@ -160,7 +239,11 @@ fn for_calibration_rows(
 
 /// Quantises `net` with `cal` into a weight blob for the force bounds of `s` (nearest
 /// rounding).
-pub fn weight_blob(net: &FloatNet, s: &Surrogate, cal: &Calibrator) -> anyhow::Result<Vec<u8>> {
+pub fn weight_blob(
+    net: &FloatNet,
+    s: &Surrogate,
+    cal: &Calibrator,
+) -> Result<Vec<u8>, ExportError> {
     weight_blob_rounded(net, net, s, cal)
 }
 
@@ -171,34 +254,27 @@ pub fn weight_blob_rounded(
     rounded: &FloatNet,
     s: &Surrogate,
     cal: &Calibrator,
-) -> anyhow::Result<Vec<u8>> {
+) -> Result<Vec<u8>, ExportError> {
     check_fits(net, s)?;
     let (h1, h2) = net.hidden();
     let sizes = StoreSizes::new(net.in_dim(), h1, h2);
-    let mut bufs: Vec<[Vec<u8>; 5]> = sizes
-        .layers
-        .iter()
-        .map(|l| {
-            let mult = if l.shifts > 0 { l.per_channel } else { 0 };
-            [
-                vec![0; l.weights],
-                vec![0; l.per_channel],
-                vec![0; l.per_channel],
-                vec![0; mult],
-                vec![0; l.shifts],
-            ]
-        })
-        .collect();
-    let mut stores = bufs.iter_mut().map(|[w, sc, b, mu, sh]| LayerStore {
+    let mut bufs: [[Vec<u8>; 5]; 3] = sizes.layers.map(|l| {
+        let mult = if l.shifts > 0 { l.per_channel } else { 0 };
+        [
+            vec![0; l.weights],
+            vec![0; l.per_channel],
+            vec![0; l.per_channel],
+            vec![0; mult],
+            vec![0; l.shifts],
+        ]
+    });
+    let layers = bufs.each_mut().map(|[w, sc, b, mu, sh]| LayerStore {
         weights: w,
         w_scale: sc,
         bias: b,
         mult: mu,
         shift: sh,
     });
-    let (Some(a), Some(b), Some(c)) = (stores.next(), stores.next(), stores.next()) else {
-        anyhow::bail!("three layer stores expected");
-    };
     let lo: Vec<f32> = s.lo.iter().map(|&v| v as f32).collect();
     let hi: Vec<f32> = s.hi.iter().map(|&v| v as f32).collect();
     let spec = QuantSpec {
@@ -213,16 +289,16 @@ pub fn weight_blob_rounded(
         &rounded.net()?,
         cal,
         &spec,
-        QuantStore { layers: [a, b, c] },
+        QuantStore { layers },
     )
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    .map_err(ExportError::Quantise)?;
     // Bind the weights to the surrogate they are exported for.
     wire.plant = plant_fingerprint(s)?;
     let mut out = vec![0u8; net.in_dim() * h1 + h1 * h2 + 16 * (h1 + h2) + 4096];
-    let len = encode_qnet(&wire, &mut out).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let len = encode_qnet(&wire, &mut out).map_err(ExportError::Encode)?;
     out.truncate(len);
     // The blob must parse back: the exporter never writes what the controller would reject.
-    parse_qnet(&out).map_err(|e| anyhow::anyhow!("exported blob does not parse: {e}"))?;
+    parse_qnet(&out).map_err(ExportError::Unparseable)?;
     Ok(out)
 }
 
@@ -270,7 +346,7 @@ pub fn export_blob(
     pairs: &[Pair],
     states: usize,
     rounding: Rounding,
-) -> anyhow::Result<Exported> {
+) -> Result<Exported, ExportError> {
     match rounding {
         Rounding::Nearest => {
             let cal = calibrate(net, s, pairs, states)?;
@@ -306,18 +382,18 @@ pub fn export_blob(
 /// The plant fingerprint of `s` ([`sapo_core::model::blob::plant_fingerprint`] of its `SAPU` blob):
 /// what a weight blob exported for `s` records, and what an agent's sidecar records of the
 /// data set it was trained on (the surrogate fitted from it).
-pub fn plant_fingerprint(s: &Surrogate) -> anyhow::Result<u64> {
+pub fn plant_fingerprint(s: &Surrogate) -> Result<u64, ExportError> {
     sapo_core::model::blob::plant_fingerprint(&surrogate_blob(s)?)
-        .map_err(|e| anyhow::anyhow!("surrogate blob: {e}"))
+        .map_err(ExportError::SurrogateBlob)
 }
 
 /// The `SAPU` surrogate blob of `s` (U rounded to f32).
-pub fn surrogate_blob(s: &Surrogate) -> anyhow::Result<Vec<u8>> {
+pub fn surrogate_blob(s: &Surrogate) -> Result<Vec<u8>, ExportError> {
     let lo: Vec<f32> = s.lo.iter().map(|&v| v as f32).collect();
     let hi: Vec<f32> = s.hi.iter().map(|&v| v as f32).collect();
     let mut out = vec![0u8; surrogate_blob_len(s.n, s.m)];
     encode_surrogate(s.n, s.m, &lo, &hi, &s.u_f32(), &mut out)
-        .map_err(|e| anyhow::anyhow!("surrogate blob: {e}"))?;
+        .map_err(ExportError::SurrogateBlob)?;
     Ok(out)
 }
 
@@ -356,18 +432,18 @@ pub fn quant_cost(
     pairs: &[&Pair],
     actuators: u8,
     check_top: u8,
-) -> anyhow::Result<QuantCost> {
+) -> Result<QuantCost, ExportError> {
     let k = check_top.max(1);
     check_fits(net, s)?;
     let p = plant(s)?;
     let f32net = net.net()?;
-    let q = parse_qnet(blob).map_err(|e| bad(format!("weight blob: {e}")))?;
+    let q = parse_qnet(blob).map_err(ExportError::WeightBlob)?;
     let mut fp = Box::new(
         F32NetPolicy::<f64>::new(f32net, net.n, net.m, net.features)
-            .map_err(|e| bad(format!("{e}")))?,
+            .map_err(ExportError::Policy)?,
     );
     let mut qbufs = Box::new(QNetBuffers::<f64>::new());
-    let mut qp = QNetPolicy::new(q, &p, &mut qbufs).map_err(|e| bad(format!("{e}")))?;
+    let mut qp = QNetPolicy::new(q, &p, &mut qbufs).map_err(ExportError::Policy)?;
     let mut ws = Box::new(EpisodeWorkspace::<f64>::new());
     let mut ws_q = Box::new(EpisodeWorkspace::<f64>::new());
     let stop = Stop::Count(actuators);
@@ -399,8 +475,7 @@ pub fn quant_cost(
             // The f32 policy's scores (the network and, with the duals features, its LP-duals
             // term), as the episode ranks them.
             let mut f64s = [f64::NEG_INFINITY; M_MAX];
-            fp.rank(&ctx, &mut f64s)
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            fp.rank(&ctx, &mut f64s).map_err(ExportError::Rank)?;
             let mut fs = [f32::NEG_INFINITY; M_MAX];
             for e in 0..net.m {
                 if candidates & (1 << e) != 0 {
@@ -409,8 +484,7 @@ pub fn quant_cost(
             }
             // The quantised scores exactly as the controller computes them.
             let mut q64 = [f64::NEG_INFINITY; M_MAX];
-            qp.rank(&ctx, &mut q64)
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            qp.rank(&ctx, &mut q64).map_err(ExportError::Rank)?;
             let mut qs = [f32::NEG_INFINITY; M_MAX];
             for e in 0..net.m {
                 if candidates & (1 << e) != 0 {

@@ -21,7 +21,7 @@
 //! the committed firmware artefacts regenerate bit for bit.
 
 use super::checkpoint::{self, Checkpoint, CheckpointError};
-use crate::Error;
+use super::ExportError;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sapo_core::net::qnet::{F32Net, Features, H_MAX};
@@ -56,10 +56,6 @@ pub struct FloatNet {
     pub duals: f32,
 }
 
-fn bad(msg: String) -> anyhow::Error {
-    Error::Input(msg).into()
-}
-
 impl FloatNet {
     /// Row length.
     pub fn in_dim(&self) -> usize {
@@ -72,7 +68,7 @@ impl FloatNet {
     }
 
     /// The core's borrowed view.
-    pub fn net(&self) -> anyhow::Result<F32Net<'_>> {
+    pub fn net(&self) -> Result<F32Net<'_>, ExportError> {
         F32Net::new(
             self.in_dim(),
             &self.w1,
@@ -83,7 +79,7 @@ impl FloatNet {
             self.b3,
         )
         .and_then(|n| n.with_duals_weight(self.duals))
-        .map_err(|e| bad(format!("network: {e}")))
+        .map_err(ExportError::Net)
     }
 
     /// A seeded network (see the module docs).
@@ -123,9 +119,8 @@ impl FloatNet {
     }
 
     /// Loads a checkpoint of a SAPO agent (see the module docs for the accepted metadata).
-    pub fn load(path: &Path) -> anyhow::Result<FloatNet> {
-        let cp = checkpoint::read(path)?;
-        Ok(FloatNet::from_checkpoint(&cp)?)
+    pub fn load(path: &Path) -> Result<FloatNet, CheckpointError> {
+        FloatNet::from_checkpoint(&checkpoint::read(path)?)
     }
 
     /// The float net of a checkpoint already read.
@@ -208,7 +203,7 @@ impl FloatNet {
     }
 
     /// Writes the network as a checkpoint with the flat metadata (for tests and hand-offs).
-    pub fn save(&self, path: &Path) -> anyhow::Result<()> {
+    pub fn save(&self, path: &Path) -> Result<(), ExportError> {
         use candle_core::{Device, Tensor};
         let (h1, h2) = self.hidden();
         let dev = Device::Cpu;

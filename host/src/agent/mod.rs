@@ -20,6 +20,7 @@ pub mod ptq;
 pub use checkpoint::{Checkpoint, CheckpointError};
 pub use export::{
     calibrate, calibration_rows, export_blob, plant_fingerprint, quant_cost, surrogate_blob,
-    weight_blob, weight_blob_rounded, Exported, QuantCost, Rounding, CALIBRATION_STATES,
+    weight_blob, weight_blob_rounded, ExportError, Exported, QuantCost, Rounding,
+    CALIBRATION_STATES,
 };
 pub use float::FloatNet;

@@ -56,6 +56,30 @@ use super::FloatNet;
 use nalgebra::DMatrix;
 use sapo_core::model::quantise::weight_scale;
 
+/// Why the post-training quantisation failed (a failure of the run: its inputs are the
+/// exporter's own).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum PtqError {
+    /// A layer-2 split finer than the int8 codes allow.
+    #[error("layer-2 split of fineness {0}: at most 127")]
+    SplitFineness(usize),
+    /// A layer-2 code that no pair of int8 codes represents.
+    #[error("layer-2 split: code {0} out of range")]
+    SplitCode(i64),
+    /// Calibration values that are not whole rows of the network's input.
+    #[error("gptq: {values} calibration values for rows of {row}")]
+    Rows {
+        /// Values given.
+        values: usize,
+        /// Row length.
+        row: usize,
+    },
+    /// A second-moment matrix of the calibration inputs that is not positive definite.
+    #[error("gptq: {0} second moments not positive definite")]
+    NotPositiveDefinite(&'static str),
+}
+
 /// The function-preserving rescaling of the module docs: the head's magnitudes moved into
 /// layer 2. Channels with a zero head weight are left as they are.
 pub fn equalise(net: &FloatNet) -> FloatNet {
@@ -118,13 +142,13 @@ pub fn round_net_split(
     net: &FloatNet,
     rows: &[f32],
     k: usize,
-) -> anyhow::Result<(FloatNet, FloatNet, [LayerGain; 3])> {
+) -> Result<(FloatNet, FloatNet, [LayerGain; 3]), PtqError> {
     if k <= 1 {
         let (r, g) = round_net(net, rows)?;
         return Ok((net.clone(), r, g));
     }
     if k > 127 {
-        anyhow::bail!("layer-2 split of fineness {k}: at most 127");
+        return Err(PtqError::SplitFineness(k));
     }
     let (h1, h2) = net.hidden();
     let (whole, gains, x2) = round_net_on(net, rows, k)?;
@@ -150,7 +174,7 @@ pub fn round_net_split(
                     let cost = |e: f64| e * (2.0 * he[i] + e * h[(i, i)]);
                     cost(a.2).total_cmp(&cost(b.2))
                 })
-                .ok_or_else(|| anyhow::anyhow!("layer-2 split: code {q} out of range"))?;
+                .ok_or(PtqError::SplitCode(q))?;
             if e != 0.0 {
                 for (j, v) in he.iter_mut().enumerate() {
                     *v += e * h[(j, i)];
@@ -181,7 +205,7 @@ pub struct LayerGain {
 
 /// Rounds `net`'s weights with GPTQ on `rows` (calibration rows, `in_dim` values each,
 /// row-major) and corrects the biases; returns the rounded network and the per-layer errors.
-pub fn round_net(net: &FloatNet, rows: &[f32]) -> anyhow::Result<(FloatNet, [LayerGain; 3])> {
+pub fn round_net(net: &FloatNet, rows: &[f32]) -> Result<(FloatNet, [LayerGain; 3]), PtqError> {
     let (out, gains, _) = round_net_on(net, rows, 1)?;
     Ok((out, gains))
 }
@@ -193,10 +217,13 @@ fn round_net_on(
     net: &FloatNet,
     rows: &[f32],
     k: usize,
-) -> anyhow::Result<(FloatNet, [LayerGain; 3], DMatrix<f64>)> {
+) -> Result<(FloatNet, [LayerGain; 3], DMatrix<f64>), PtqError> {
     let d = net.in_dim();
     if d == 0 || rows.is_empty() || !rows.len().is_multiple_of(d) {
-        anyhow::bail!("gptq: {} calibration values for rows of {d}", rows.len());
+        return Err(PtqError::Rows {
+            values: rows.len(),
+            row: d,
+        });
     }
     let n_rows = rows.len() / d;
     let (h1, h2) = net.hidden();
@@ -226,7 +253,7 @@ fn round_layer2(
     net: &FloatNet,
     x2: &DMatrix<f64>,
     k: usize,
-) -> anyhow::Result<LayerGain> {
+) -> Result<LayerGain, PtqError> {
     let (h1, h2) = net.hidden();
     let z = preact(x2, &net.w2, &net.b2, h2);
     let mut g = LayerGain {
@@ -286,7 +313,7 @@ fn round_layer(
     d: usize,
     x: &DMatrix<f64>,
     k: usize,
-) -> anyhow::Result<LayerGain> {
+) -> Result<LayerGain, PtqError> {
     let qmax = 127.0 * k as f64;
     let n = x.nrows() as f64;
     let mut h = (x.transpose() * x) / n;
@@ -307,12 +334,12 @@ fn round_layer(
     let hinv = h
         .clone()
         .cholesky()
-        .ok_or_else(|| anyhow::anyhow!("gptq: input second moments not positive definite"))?
+        .ok_or(PtqError::NotPositiveDefinite("input"))?
         .inverse();
     // Hinv = L L^T; GPTQ walks the rows of the upper factor U = L^T.
     let l = hinv
         .cholesky()
-        .ok_or_else(|| anyhow::anyhow!("gptq: inverse second moments not positive definite"))?
+        .ok_or(PtqError::NotPositiveDefinite("inverse"))?
         .unpack();
     let mut err_nearest = 0.0;
     let mut err_gptq = 0.0;

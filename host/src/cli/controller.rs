@@ -32,7 +32,7 @@
 use crate::args::SearchArgs;
 use crate::args::{DataArgs, SplitArg, StopArgs};
 use crate::eval::{evaluate, planner_label, Plan, Planner};
-use crate::link::{Client, Transport};
+use crate::link::{Client, LinkError, Transport};
 use crate::problem::{Pair, Surrogate};
 use sapo_core::plan::episode::Stop;
 use sapo_core::wire::msg::{
@@ -165,7 +165,7 @@ impl Planner for ControllerPlanner {
         self.label.clone()
     }
 
-    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
+    fn plan(&mut self, s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> crate::Result<Plan> {
         let rule = match stop {
             Stop::Count(c) => StopRule::Count(c),
             Stop::Spec { mg, max } => StopRule::Spec { mg: mg as f32, max },
@@ -179,17 +179,18 @@ impl Planner for ControllerPlanner {
             .with_search(self.search);
         let reply = self.client.send::<PlanEndpoint>(&req)?;
         if reply.status != Status::Ok {
-            anyhow::bail!(
-                "the controller refused request {id}: {} (detail {})",
-                reply.status,
-                reply.detail
-            );
+            return Err(LinkError::Refused {
+                id,
+                status: reply.status,
+                detail: reply.detail,
+            }
+            .into());
         }
-        anyhow::ensure!(
-            reply.chosen.len() == reply.forces.len()
-                && reply.chosen.iter().all(|&e| (e as usize) < s.m),
-            "malformed plan reply"
-        );
+        if !(reply.chosen.len() == reply.forces.len()
+            && reply.chosen.iter().all(|&e| (e as usize) < s.m))
+        {
+            return Err(LinkError::MalformedReply.into());
+        }
         Ok(Plan {
             actuators: reply.chosen.to_vec(),
             forces: reply.forces.iter().map(|&f| f as f64).collect(),
@@ -305,7 +306,12 @@ fn plan(client: Client, info: &InfoReply, p: PlanArgs) -> anyhow::Result<()> {
     };
     let provenance = crate::output::Provenance::of(&p.data, &inst, None)?;
     let report = evaluate(&mut planner, s, &pairs, stop)?;
-    crate::output::emit_report(&report, p.quiet, p.json.as_deref(), &provenance)
+    Ok(crate::output::emit_report(
+        &report,
+        p.quiet,
+        p.json.as_deref(),
+        &provenance,
+    )?)
 }
 
 #[cfg(test)]

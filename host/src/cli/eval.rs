@@ -70,7 +70,7 @@ impl Planner for PpoPlanner {
     fn name(&self) -> String {
         "ppo".into()
     }
-    fn plan(&mut self, _s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> anyhow::Result<Plan> {
+    fn plan(&mut self, _s: &Surrogate, psi: &[f64], stop: Stop<f64>) -> crate::Result<Plan> {
         // The agent's count is fixed by training: -M must say it, and a spec cannot be met.
         let trained = self.0.meta.n_actuators;
         match stop {
@@ -78,14 +78,12 @@ impl Planner for PpoPlanner {
             Stop::Count(c) => {
                 return Err(crate::Error::Input(format!(
                     "-M {c}: this PPO agent was trained for {trained} actuators (give -M {trained})"
-                ))
-                .into())
+                )))
             }
             Stop::Spec { .. } => {
                 return Err(crate::Error::Input(format!(
                     "--mg-spec: a PPO agent sets a fixed count of actuators ({trained}); give -M {trained}"
-                ))
-                .into())
+                )))
             }
         }
         let f = self.0.act(psi)?;
@@ -190,5 +188,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut p = planner(args.policy, args.agent.as_deref(), &args.search)?;
     let provenance = crate::output::Provenance::of(&args.data, &inst, args.agent.as_deref())?;
     let report = evaluate(p.as_mut(), &inst.surrogate, &pairs, stop)?;
-    crate::output::emit_report(&report, args.quiet, args.json.as_deref(), &provenance)
+    Ok(crate::output::emit_report(
+        &report,
+        args.quiet,
+        args.json.as_deref(),
+        &provenance,
+    )?)
 }
