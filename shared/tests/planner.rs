@@ -294,6 +294,57 @@ fn swap_search_reaches_a_local_optimum_close_to_the_exact_one() {
 }
 
 #[test]
+fn a_top_k_episode_under_a_budget_is_never_worse_than_the_plain_policy() {
+    // Issue 25: `--check-top 3 --lp-budget N` returned the top-3 episode's set even where it
+    // was worse than the plain (top-1) episode. With a budget the plain episode is the
+    // incumbent; the top-K episode replaces it only when better.
+    let inst = Instance::new(23, 70, 10, 24);
+    let (mut worse_alone, mut better_alone) = (0, 0);
+    for psi in &inst.psis {
+        let plain = run(
+            &inst,
+            psi,
+            Stop::Count(4),
+            PlannerConfig::PLAIN,
+            &mut Scrambled(3),
+        );
+        let top3 = run(
+            &inst,
+            psi,
+            Stop::Count(4),
+            cfg(1, 3, Swap::Off),
+            &mut Scrambled(3),
+        );
+        let c = PlannerConfig {
+            lp_budget: Some(100_000),
+            ..cfg(1, 3, Swap::Off)
+        };
+        let o = run(&inst, psi, Stop::Count(4), c, &mut Scrambled(3));
+        assert!(
+            o.mg <= plain.mg,
+            "budgeted top-3 {} > plain {}",
+            o.mg,
+            plain.mg
+        );
+        assert_eq!(o.mg.to_bits(), top3.mg.min(plain.mg).to_bits());
+        assert_eq!(o.plain_mg.map(f64::to_bits), Some(plain.mg.to_bits()));
+        if top3.mg > plain.mg {
+            worse_alone += 1;
+            assert_eq!(o.found_by, Phase::Plain);
+            assert_eq!(o.set, plain.set);
+        } else if top3.mg < plain.mg {
+            better_alone += 1;
+            assert_eq!(o.set, top3.set);
+        }
+    }
+    // The case must occur in this instance, or the test could not fail.
+    assert!(
+        worse_alone >= 2 && better_alone >= 2,
+        "{worse_alone} worse, {better_alone} better"
+    );
+}
+
+#[test]
 fn budget_cuts_the_search_not_the_incumbent() {
     let inst = Instance::new(19, 60, 10, 6);
     for psi in &inst.psis {

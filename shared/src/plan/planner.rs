@@ -968,8 +968,10 @@ pub fn plan<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized>(
         // With K = 1 a beam never branches: it would repeat the incumbent.
         if (w > 1 && k > 1) || k != k_plain {
             if let Some(b) = run.construct(ws, w, k, true)? {
-                // W = 1 without a swap is the top-K episode: its set when it completes.
-                if (w == 1 && cfg.swap == Swap::Off) || better(stop, &b, &best) {
+                // Kept only when better, also at W = 1 without a swap (the top-K episode under
+                // a budget or deadline): the plain episode stays the incumbent, so a search is
+                // never worse than the plain policy.
+                if better(stop, &b, &best) {
                     best = b;
                     found_by = Phase::Beam;
                 }
