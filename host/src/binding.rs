@@ -75,9 +75,38 @@ pub fn record_agent_plant(agent: &Path, fp: u64) -> crate::Result<()> {
     Ok(())
 }
 
+/// Refuses an agent whose metadata (the sidecar, or the checkpoint's header) is for another
+/// plant size than the data's (`n` gap components, `m` actuators): no flag makes such an
+/// agent usable. Bad input naming the metadata's file and both sizes.
+pub fn check_agent_size(agent: &Path, surrogate: &Surrogate) -> crate::Result<()> {
+    let v = crate::agent::checkpoint::read_metadata(agent)?;
+    let sizes = v.get("arch").unwrap_or(&v);
+    let size = |k: &str| sizes.get(k).and_then(|x| x.as_u64());
+    let (Some(n), Some(m)) = (size("n"), size("m")) else {
+        // The checkpoint reader refuses metadata without the sizes, naming what is missing.
+        return Ok(());
+    };
+    if (n, m) != (surrogate.n as u64, surrogate.m as u64) {
+        let side = crate::agent::checkpoint::sidecar_path(agent);
+        let from = if side.is_file() {
+            side
+        } else {
+            agent.to_path_buf()
+        };
+        return Err(crate::Error::Input(format!(
+            "{}: the agent is for n = {n}, m = {m}; the data has n = {}, m = {}",
+            from.display(),
+            surrogate.n,
+            surrogate.m
+        )));
+    }
+    Ok(())
+}
+
 /// Checks that `agent` was trained on the plant of `surrogate` (see the module docs);
 /// `allow` (`--allow-other-plant`) turns a mismatch into a warning.
 pub fn check_agent_plant(agent: &Path, surrogate: &Surrogate, allow: bool) -> crate::Result<()> {
+    check_agent_size(agent, surrogate)?;
     let here = crate::agent::plant_fingerprint(surrogate)?;
     match agent_plant(agent)? {
         Some(fp) if fp == here => Ok(()),

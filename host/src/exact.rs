@@ -33,7 +33,7 @@ use sapo_core::M_MAX;
 /// The heuristic set the branch and bound starts from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum Incumbent {
-    /// The planner: LP-only beam of width [`INCUMBENT_BEAM`], then best-improvement 1-swaps.
+    /// The planner: LP-only beam of width 4 (`INCUMBENT_BEAM`), then best-improvement 1-swaps.
     #[default]
     Planner,
     /// Greedy (eq. 7), then first-improvement 1-swaps (at most 4 passes).

@@ -1,8 +1,9 @@
 //! What the commands write besides their tables: JSON results with their provenance
 //! ([`Provenance`], [`write_json`], `-` for standard output: [`is_stdout`]), the evaluation
 //! report of `sapo eval` and `sapo controller plan` ([`emit_report`]), one report line to the
-//! right stream ([`crate::report_line!`]), and the Unix behaviour on a closed pipe
-//! ([`default_sigpipe`]). Shared by `sapo`'s subcommands, `sim` and the library's own reports.
+//! right stream ([`crate::report_line!`]), the Unix behaviour on a closed pipe
+//! ([`default_sigpipe`]), and the check of every output path before any work
+//! ([`check_output`], [`check_output_dir`]). Shared by `sapo`'s subcommands, `sim` and the library's own reports.
 
 use crate::args::DataArgs;
 
@@ -164,4 +165,67 @@ pub fn write_json(path: &std::path::Path, value: &impl serde::Serialize) -> crat
     } else {
         std::fs::write(path, text).map_err(|e| crate::Error::write(path, e))
     }
+}
+
+/// Checks, before any work, that the command can write the file `path` given with `option`
+/// (`--json`, `--out`, ...): makes its folder (as `plot` does) and refuses a folder in place of
+/// the file, a folder that cannot be made or written and an existing file that cannot be
+/// written, as bad input (exit code 2) naming the option and the path. `-` (standard output)
+/// passes. An existing file is left as it is until the run replaces it; nothing is left
+/// behind for a file that did not exist.
+pub fn check_output(path: &std::path::Path, option: &str) -> crate::Result<()> {
+    if is_stdout(path) {
+        return Ok(());
+    }
+    let bad = |why: String| crate::Error::Input(format!("{option} {}: {why}", path.display()));
+    if path.as_os_str().is_empty() {
+        return Err(bad("empty path".into()));
+    }
+    if path.is_dir() {
+        return Err(bad("is a folder".into()));
+    }
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => std::path::Path::new("."),
+    };
+    probe_dir(dir).map_err(bad)?;
+    if path.exists() {
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .map_err(|e| bad(format!("cannot be written: {e}")))?;
+    }
+    Ok(())
+}
+
+/// [`check_output`] of a folder the command writes its files into (`compare --out-dir`): made
+/// if absent, refused if it is a file or a file cannot be created in it.
+pub fn check_output_dir(dir: &std::path::Path, option: &str) -> crate::Result<()> {
+    let bad = |why: String| crate::Error::Input(format!("{option} {}: {why}", dir.display()));
+    if dir.as_os_str().is_empty() {
+        return Err(bad("empty path".into()));
+    }
+    if dir.exists() && !dir.is_dir() {
+        return Err(bad("is not a folder".into()));
+    }
+    probe_dir(dir).map_err(bad)
+}
+
+/// [`check_output`] of every output given (`None`: not asked for).
+pub fn check_outputs(outputs: &[(Option<&std::path::Path>, &str)]) -> crate::Result<()> {
+    for &(path, option) in outputs {
+        if let Some(p) = path {
+            check_output(p, option)?;
+        }
+    }
+    Ok(())
+}
+
+/// Makes `dir` and writes and removes a probe file in it; the reason on failure.
+fn probe_dir(dir: &std::path::Path) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot make its folder: {e}"))?;
+    let probe = dir.join(format!(".sapo-probe-{}", std::process::id()));
+    std::fs::write(&probe, b"").map_err(|e| format!("cannot write in its folder: {e}"))?;
+    let _ = std::fs::remove_file(&probe);
+    Ok(())
 }

@@ -205,3 +205,57 @@ fn a_checkpoint_alone_is_usable_and_flat_sidecars_still_load() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Issue 25: a checkpoint whose tensors are not the architecture its sidecar describes, or
+/// whose sidecar is for another plant size, or whose weights are absurd. Before: `export` wrote
+/// a blob from a checkpoint without `val2.bias` or `val1.weight` (exit 0; the value stream is
+/// not exported, but a checkpoint without it is not the architecture); a sidecar saying `paper`
+/// on the `duals` checkpoint was taken by `eval` and `export` (exit 0, MG 0.0444 instead of
+/// 0.0095 on M = 10: the duals weight silently dropped); a sidecar for m = 10 on the m = 18
+/// data failed naming no file (`eval`: "policy: model does not match the plant (m)", exit 1);
+/// a 3e38 weight passed `export`.
+#[test]
+fn tensors_sidecar_and_magnitudes_are_checked_against_each_other() {
+    let Some(data) = common::data_dir() else {
+        return;
+    };
+    for name in ["val2.bias", "val1.weight"] {
+        let a = copy_agent(&name.replace('.', "-"));
+        edit_tensors(&a, |t| {
+            t.remove(name);
+        });
+        both_refuse(&data, &a, &format!("tensor `{name}`: missing"));
+    }
+    let a = copy_agent("paper");
+    edit_sidecar(&a, |v| v["arch"]["features"] = "paper".into());
+    both_refuse(
+        &data,
+        &a,
+        "tensor `duals.weight`: not a tensor of the architecture",
+    );
+    let a = copy_agent("m10");
+    edit_sidecar(&a, |v| v["arch"]["m"] = 10.into());
+    let side = a.with_extension("safetensors.json");
+    both_refuse(
+        &data,
+        &a,
+        &format!(
+            "{}: the agent is for n = 354, m = 10; the data has n = 354, m = 18",
+            side.display()
+        ),
+    );
+    let a = copy_agent("huge");
+    edit_tensors(&a, |t| {
+        let w = &t["enc2.weight"];
+        let mut v = w.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        v[3] = 3e38;
+        let back = Tensor::from_vec(v, w.dims(), &Device::Cpu).unwrap();
+        t.insert("enc2.weight".into(), back);
+    });
+    let (code, err) = export(&data, &a);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("tensor `enc2.weight` holds 3e38, beyond the exportable magnitude 1e4"),
+        "{err}"
+    );
+}

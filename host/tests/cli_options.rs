@@ -176,3 +176,151 @@ fn quiet_silences_the_progress_of_train_and_compare() {
     assert!(out.contains("best validation MG"), "{out}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Issue 25: every output path is checked (its folder made) before any work. Each case names
+/// a file under a regular file (its folder cannot be made): before, every command did its work
+/// first and then failed to write (exit 1, or exit 0 for `bench planner --csv` after the whole
+/// grid); now each is refused at once, exit 2, naming the option.
+#[test]
+fn every_output_path_is_checked_before_any_work() {
+    let dir = std::env::temp_dir().join(format!("sapo-outputs-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("a-file");
+    std::fs::write(&file, "").unwrap();
+    let under = file.join("x.out");
+    let u = under.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec![
+                "eval", "--policy", "greedy", "-M", "5", "--quiet", "--json", u,
+            ],
+            "--json",
+        ),
+        (vec!["export", "--seeded", "1", "--out", u], "--out"),
+        (
+            vec!["export", "--seeded", "1", "--surrogate-out", u],
+            "--surrogate-out",
+        ),
+        (
+            vec!["export", "--seeded", "1", "--report", "--json", u],
+            "--json",
+        ),
+        (vec!["surrogate", "fit", "--out", u], "--out"),
+        (vec!["surrogate", "info", "--out", u], "--out"),
+        (
+            vec!["bench", "lp", "--reps", "1", "--quiet", "--csv", u],
+            "--csv",
+        ),
+        (
+            vec!["bench", "planner", "-M", "5", "--quiet", "--csv", u],
+            "--csv",
+        ),
+        (
+            vec![
+                "bench",
+                "lp-campaign",
+                "--instances",
+                "10",
+                "--quiet",
+                "--json",
+                u,
+            ],
+            "--json",
+        ),
+        (
+            vec!["compare", "--budget-secs", "1", "--quiet", "--out-dir", u],
+            "--out-dir",
+        ),
+        (
+            vec!["plot", "counts", "--eval", "x.json", "--out", u],
+            "--out",
+        ),
+    ];
+    for (args, option) in cases {
+        let (code, out, err) = sapo(&args);
+        assert_eq!(code, 2, "sapo {args:?}: exit {code}\n{out}\n{err}");
+        assert!(
+            err.contains(&format!("{option} {u}")),
+            "sapo {args:?}: `{option} {u}` not in: {err}"
+        );
+        assert!(out.is_empty(), "sapo {args:?} worked first: {out}");
+    }
+    // A folder that does not exist yet is made, as `plot` makes its own.
+    let nested = dir.join("new/deeper/eval.json");
+    let n = nested.to_str().unwrap();
+    let (code, _, err) = sapo(&[
+        "eval", "--policy", "greedy", "-M", "5", "--quiet", "--json", n,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(nested.is_file());
+    // A folder in place of the file is refused before the work.
+    let d = dir.to_str().unwrap();
+    let (code, _, err) = sapo(&[
+        "eval", "--policy", "greedy", "-M", "5", "--quiet", "--json", d,
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("is a folder"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The subcommands of `sapo HELP_PATH --help` (the names under `Commands:`).
+fn subcommands(path: &[&str]) -> Vec<String> {
+    let mut args = path.to_vec();
+    args.push("--help");
+    let (code, out, err) = sapo(&args);
+    assert_eq!(code, 0, "{args:?}: {err}");
+    out.lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| !l.trim().is_empty())
+        .filter_map(|l| l.split_whitespace().next())
+        .filter(|c| *c != "help")
+        .map(str::to_string)
+        .collect()
+}
+
+/// Issue 25: clap takes the doc comments, so rustdoc's link syntax (`[`x`]`, `crate::`)
+/// leaked into `--help` (`sapo compare --help` showed "[`PpoConfig::default`]", `sapo demos
+/// --help` "[`INCUMBENT_BEAM`]"). No `--help` of any subcommand, at any depth, has it.
+#[test]
+fn no_help_text_carries_rustdoc_link_syntax() {
+    let mut todo: Vec<Vec<String>> = vec![vec![]];
+    let mut seen = 0;
+    while let Some(path) = todo.pop() {
+        let p: Vec<&str> = path.iter().map(String::as_str).collect();
+        let mut args = p.clone();
+        args.push("--help");
+        let (code, out, err) = sapo(&args);
+        assert_eq!(code, 0, "{args:?}: {err}");
+        for bad in ["[`", "`]", "crate::"] {
+            assert!(
+                !out.contains(bad),
+                "sapo {}: `{bad}` in:\n{}",
+                p.join(" "),
+                out.lines()
+                    .filter(|l| l.contains(bad))
+                    .collect::<Vec<_>>()
+                    .join("\n")
+            );
+        }
+        seen += 1;
+        for c in subcommands(&p) {
+            let mut next = path.clone();
+            next.push(c);
+            todo.push(next);
+        }
+    }
+    // sapo, its subcommands and theirs (bench, controller, plot, surrogate have their own).
+    assert!(seen >= 20, "{seen} help texts");
+}
+
+/// Issue 25: `bench planner` had no `--quiet`: its grid rows went to standard error always.
+#[test]
+fn bench_planner_is_quiet_with_quiet() {
+    let (code, out, err) = sapo(&[
+        "bench", "planner", "-M", "3", "--beams", "1", "--tops", "1", "--swaps", "off", "--quiet",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.trim().is_empty(), "stderr with --quiet: {err}");
+    assert!(out.contains("greedy"), "{out}");
+}

@@ -164,3 +164,17 @@ fn an_lp_budget_of_zero_means_no_solve_beyond_the_plain_policy() {
         "the default search changed nothing"
     );
 }
+
+/// Issue 25: clap takes the doc comments, so rustdoc's link syntax could leak into `--help`
+/// (it did in `sapo compare` and `sapo demos`; `host/tests/cli_options.rs` walks every `sapo`
+/// subcommand). `sim --help` has none.
+#[test]
+fn the_help_text_carries_no_rustdoc_link_syntax() {
+    let out = sim_cmd().arg("--help").output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("Usage"), "{text}");
+    for bad in ["[`", "`]", "crate::"] {
+        assert!(!text.contains(bad), "`{bad}` in sim --help:\n{text}");
+    }
+}

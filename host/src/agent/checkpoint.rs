@@ -157,6 +157,37 @@ impl Checkpoint {
         Ok(t)
     }
 
+    /// Refuses a checkpoint whose tensors are not exactly `expected` (`(name, shape)`), the
+    /// ones of the architecture its metadata describes (`arch`, for the message): a missing
+    /// tensor or one of another shape, and a tensor the architecture does not have (a
+    /// `duals.weight` under a sidecar that says `paper` features: the metadata does not
+    /// describe these weights).
+    pub fn expect_tensors(
+        &self,
+        expected: &[(String, Vec<usize>)],
+        arch: &str,
+    ) -> Result<(), CheckpointError> {
+        for (name, shape) in expected {
+            self.tensor(name, shape)?;
+        }
+        let mut extra: Vec<&String> = self
+            .tensors
+            .keys()
+            .filter(|k| !expected.iter().any(|(n, _)| n == *k))
+            .collect();
+        extra.sort();
+        match extra.first() {
+            Some(name) => Err(self.bad_tensor(
+                name,
+                format!(
+                    "not a tensor of the architecture {} describes ({arch})",
+                    self.meta_path.display()
+                ),
+            )),
+            None => Ok(()),
+        }
+    }
+
     /// The values of [`Checkpoint::tensor`], flattened row-major.
     pub fn values(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, CheckpointError> {
         flat_values(self.tensor(name, shape)?).map_err(|e| self.bad_tensor(name, e))

@@ -50,6 +50,16 @@ pub enum ExportError {
     /// The core refuses the surrogate as a plant (bad input).
     #[error("surrogate: {0}")]
     Surrogate(PlantError),
+    /// A weight or bias beyond [`EXPORT_MAGNITUDE_LIMIT`] (bad input).
+    #[error(
+        "tensor `{tensor}` holds {value:e}, beyond the exportable magnitude {EXPORT_MAGNITUDE_LIMIT:e} (the int8 scales and int32 biases would overflow; trained weights are of order 1)"
+    )]
+    Magnitude {
+        /// The tensor.
+        tensor: &'static str,
+        /// Its largest magnitude.
+        value: f32,
+    },
     /// No training pairs to calibrate on (bad input).
     #[error("no calibration states: the instance has no training pairs")]
     NoCalibration,
@@ -98,6 +108,7 @@ impl ExportError {
         matches!(
             self,
             ExportError::OtherPlant { .. }
+                | ExportError::Magnitude { .. }
                 | ExportError::Net(_)
                 | ExportError::Policy(_)
                 | ExportError::Surrogate(_)
@@ -107,6 +118,12 @@ impl ExportError {
         )
     }
 }
+
+/// The largest weight or bias magnitude [`export_blob`] quantises: four orders above a trained
+/// agent's (at most 1.09 in the committed agents), far below where the f32 scale of the int8
+/// codes (`max |w| / 127`) times the activation scales, and the int32 biases in those units,
+/// overflow.
+pub const EXPORT_MAGNITUDE_LIMIT: f32 = 1e4;
 
 /// The plant the episodes run on (f64) and its force bounds.
 fn plant(s: &Surrogate) -> Result<sapo_core::plant::Plant<'_, f64>, ExportError> {
@@ -347,6 +364,10 @@ pub fn export_blob(
     states: usize,
     rounding: Rounding,
 ) -> Result<Exported, ExportError> {
+    let (tensor, value) = net.max_magnitude();
+    if value > EXPORT_MAGNITUDE_LIMIT {
+        return Err(ExportError::Magnitude { tensor, value });
+    }
     match rounding {
         Rounding::Nearest => {
             let cal = calibrate(net, s, pairs, states)?;

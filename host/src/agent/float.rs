@@ -126,7 +126,7 @@ impl FloatNet {
     /// The float net of a checkpoint already read.
     pub fn from_checkpoint(cp: &Checkpoint) -> Result<FloatNet, CheckpointError> {
         cp.expect_method(&["sapo-rl", "sapo-rees", "flat"])?;
-        let (n, m, features, (h1, h2), actuators) = if cp.method() == "flat" {
+        let (n, m, features, (h1, h2), actuators, expected, arch) = if cp.method() == "flat" {
             let f: FlatMeta = cp.meta_as()?;
             let features = match f.features.as_str() {
                 "paper" => Features::Paper,
@@ -149,7 +149,17 @@ impl FloatNet {
                 }
             }
             let h = (f.hidden[0], f.hidden[1]);
-            (f.n, f.m, features, h, f.actuators.unwrap_or(10))
+            let expected = flat_tensors(f.n, features, h);
+            let arch = format!("features {:?}, hidden {:?}", f.features, f.hidden);
+            (
+                f.n,
+                f.m,
+                features,
+                h,
+                f.actuators.unwrap_or(10),
+                expected,
+                arch,
+            )
         } else {
             let meta: crate::rl::CheckpointMeta = cp.meta_as()?;
             let a = meta.arch;
@@ -168,6 +178,8 @@ impl FloatNet {
                 a.features.core(),
                 (a.hidden, a.hidden),
                 meta.actuators,
+                arch_tensors(&a),
+                arch_label(&a),
             )
         };
         if n == 0 || n > sapo_core::N_MAX || m == 0 || m > sapo_core::M_MAX {
@@ -179,6 +191,7 @@ impl FloatNet {
         }
         check_hidden(cp, h1)?;
         check_hidden(cp, h2)?;
+        cp.expect_tensors(&expected, &arch)?;
         let in_dim = features.blocks() * n;
         let duals = if features.duals() {
             cp.values("duals.weight", &[1])?[0]
@@ -200,6 +213,23 @@ impl FloatNet {
         };
         net.net().map_err(|e| cp.bad_meta(format!("{e:#}")))?;
         Ok(net)
+    }
+
+    /// The largest magnitude of any weight, bias or the duals weight, with the tensor holding
+    /// it.
+    pub fn max_magnitude(&self) -> (&'static str, f32) {
+        let max = |v: &[f32]| v.iter().fold(0f32, |a, x| a.max(x.abs()));
+        [
+            ("enc1.weight", max(&self.w1)),
+            ("enc1.bias", max(&self.b1)),
+            ("enc2.weight", max(&self.w2)),
+            ("enc2.bias", max(&self.b2)),
+            ("adv.weight", max(&self.w3)),
+            ("adv.bias", self.b3.abs()),
+            ("duals.weight", self.duals.abs()),
+        ]
+        .into_iter()
+        .fold(("enc1.weight", 0.0), |a, b| if b.1 > a.1 { b } else { a })
     }
 
     /// Writes the network as a checkpoint with the flat metadata (for tests and hand-offs).
@@ -274,4 +304,50 @@ fn check_hidden(cp: &Checkpoint, h: usize) -> Result<(), CheckpointError> {
         return Err(cp.bad_meta(format!("hidden width {h}, expected 1..={H_MAX}")));
     }
     Ok(())
+}
+
+/// `(name, shape)` of every tensor of a bare network's checkpoint.
+fn flat_tensors(
+    n: usize,
+    features: Features,
+    (h1, h2): (usize, usize),
+) -> Vec<(String, Vec<usize>)> {
+    let mut v = vec![
+        ("enc1.weight".to_string(), vec![h1, features.blocks() * n]),
+        ("enc1.bias".to_string(), vec![h1]),
+        ("enc2.weight".to_string(), vec![h2, h1]),
+        ("enc2.bias".to_string(), vec![h2]),
+        ("adv.weight".to_string(), vec![1, h2]),
+        ("adv.bias".to_string(), vec![1]),
+    ];
+    if features.duals() {
+        v.push(("duals.weight".to_string(), vec![1]));
+    }
+    v
+}
+
+/// `(name, shape)` of every tensor a trained agent of architecture `a` has: each layer's
+/// weight and bias (the value stream's too for the dueling net, which the export does not
+/// use but a checkpoint of that architecture must carry) and the duals weight with the duals
+/// features.
+pub fn arch_tensors(a: &crate::rl::Arch) -> Vec<(String, Vec<usize>)> {
+    let mut v = Vec::new();
+    for (name, rows, cols) in a.layers() {
+        v.push((format!("{name}.weight"), vec![rows, cols]));
+        v.push((format!("{name}.bias"), vec![rows]));
+    }
+    if a.features.duals() {
+        v.push(("duals.weight".to_string(), vec![1]));
+    }
+    v
+}
+
+/// The architecture as the sidecar says it, for messages.
+pub fn arch_label(a: &crate::rl::Arch) -> String {
+    format!(
+        "{:?} net, features `{}`, hidden {}",
+        a.kind,
+        a.features.name(),
+        a.hidden
+    )
 }

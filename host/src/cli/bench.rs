@@ -111,6 +111,7 @@ struct Row {
 }
 
 fn bench_lp(a: LpArgs) -> anyhow::Result<()> {
+    crate::output::check_outputs(&[(a.csv.as_deref(), "--csv")])?;
     let inst = a.data.load()?;
     let s = &inst.surrogate;
     let plant = s.plant()?;
@@ -300,6 +301,7 @@ fn progress_bar(len: u64, quiet: bool) -> indicatif::ProgressBar {
 }
 
 fn bench_campaign(a: CampaignArgs) -> anyhow::Result<()> {
+    crate::output::check_outputs(&[(a.json.as_deref(), "--json")])?;
     use crate::lpcampaign::{run_families, Family, RealData};
     // The campaign's families are generated; only the real-data ones read a plant.
     let mut plant = None;

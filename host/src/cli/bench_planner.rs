@@ -56,6 +56,10 @@ pub struct PlannerArgs {
     /// Write the grid and the references as CSV.
     #[arg(long, value_name = "FILE")]
     csv: Option<PathBuf>,
+    /// No progress (the grid's rows as they are measured) on standard error; the table is
+    /// still printed.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Serialize)]
@@ -119,6 +123,7 @@ pub fn write_csv(
 /// Runs `sapo bench planner`.
 pub fn run(a: PlannerArgs) -> anyhow::Result<()> {
     let bad = |m: String| anyhow::Error::from(crate::Error::Input(m));
+    crate::output::check_outputs(&[(a.csv.as_deref(), "--csv")])?;
     if let Some(&w) = a.beams.iter().find(|&&w| w == 0 || w as usize > BEAM_MAX) {
         return Err(bad(format!(
             "--beams: {w} is not a beam width in 1..={BEAM_MAX}"
@@ -150,10 +155,12 @@ pub fn run(a: PlannerArgs) -> anyhow::Result<()> {
             &pairs,
             stop,
         )?);
-        eprintln!(
-            "{}",
-            crate::search::row_label(rows.last().expect("just pushed"))
-        );
+        if !a.quiet {
+            eprintln!(
+                "{}",
+                crate::search::row_label(rows.last().expect("just pushed"))
+            );
+        }
     }
     if let Some(path) = &a.agent {
         let mut agent =
@@ -173,10 +180,12 @@ pub fn run(a: PlannerArgs) -> anyhow::Result<()> {
                 &pairs,
                 stop,
             )?);
-            eprintln!(
-                "{}",
-                crate::search::row_label(rows.last().expect("just pushed"))
-            );
+            if !a.quiet {
+                eprintln!(
+                    "{}",
+                    crate::search::row_label(rows.last().expect("just pushed"))
+                );
+            }
         }
     }
     let refs = references(&inst.surrogate, &pairs, stop, a.exact)?;

@@ -5,15 +5,14 @@ use crate::compare::{self, CompareConfig, CompareMethod, MethodRun};
 use crate::ppo::clock::TimeBase;
 use crate::ppo::PpoConfig;
 use crate::problem::Split;
-use anyhow::Context;
 use std::path::PathBuf;
 
 /// Starting point of the PPO settings (a `--ppo-config` file overrides fields of it).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum PpoPreset {
-    /// [`PpoConfig::default`]: their algorithm with a schedule for minutes of CPU.
+    /// The default PPO settings: their algorithm with a schedule for minutes of CPU.
     Fast,
-    /// [`PpoConfig::lutz2024`]: their script's settings verbatim (annealed over the budget).
+    /// Their script's settings verbatim (annealed over the budget).
     Lutz2024,
 }
 
@@ -135,6 +134,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.methods.is_empty() {
         return Err(crate::Error::Input("--methods is empty".into()).into());
     }
+    crate::output::check_output_dir(&args.out_dir, "--out-dir")?;
     let instance = args.data.load_for_training()?;
     if args.actuators == 0 || args.actuators > instance.surrogate.m {
         return Err(crate::Error::Input(format!(
@@ -143,8 +143,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ))
         .into());
     }
-    std::fs::create_dir_all(&args.out_dir)
-        .with_context(|| format!("creating {}", args.out_dir.display()))?;
     let ppo_cfg = ppo_config(&args)?;
     let provenance =
         crate::output::Provenance::of(&args.data, &instance, None)?.with_seed(args.seed);

@@ -176,6 +176,7 @@ pub fn planner(
 
 /// Runs `sapo eval`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    crate::output::check_outputs(&[(args.json.as_deref(), "--json")])?;
     let inst = args.data.load()?;
     let stop = args.stop.to_stop(args.max_actuators, inst.surrogate.m)?;
     let pairs = inst.pairs_of(args.split.filter());

@@ -87,6 +87,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )
         .into());
     }
+    crate::output::check_outputs(&[
+        (args.out.as_deref(), "--out"),
+        (args.surrogate_out.as_deref(), "--surrogate-out"),
+        (args.json.as_deref(), "--json"),
+    ])?;
     let inst = args.data.load_for_training()?;
     let s = &inst.surrogate;
     let net = match (&args.agent, args.seeded) {

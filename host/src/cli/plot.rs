@@ -118,21 +118,18 @@ pub struct CurvesArgs {
 #[derive(clap::Args, Debug)]
 #[command(
     after_help = "Each --eval file is written by `sapo eval --json` and must record, per pair, \
-`name`, `mg`, `actuators` and `forces`. The pair's psi and the surrogate come from --data (the real \
-data set) or, without it, from the built-in model with --model-seed; use the same source as the evaluation.\n\
+`name`, `mg`, `actuators` and `forces`. The pair's psi and the surrogate come from --data (a data \
+set, with --pairs and --surrogate as in `sapo eval`) or, without it, from the built-in model with \
+--model-seed; use the same source as the evaluation.\n\
 Forces are drawn along the radial line through each station (an assumption: the data set gives no \
 line of action), pointing the way the force moves the edge at its station.\n\
 Example: sapo plot section --data ../shared/data/lutz2024 --pair DP54->DP48 \
 --eval SAPO-RL=rl.json --eval greedy=greedy.json --out fig13"
 )]
 pub struct SectionArgs {
-    /// The real data set directory; without it, the built-in model.
-    #[arg(long, value_name = "DIR")]
-    pub data: Option<PathBuf>,
-    /// Seed of the built-in model's shape generator, as `sapo eval --model-seed` (refused
-    /// with --data).
-    #[arg(long, conflicts_with = "data")]
-    pub model_seed: Option<u64>,
+    /// Where the pairs and the surrogate come from, as in `sapo eval`.
+    #[command(flatten)]
+    pub data: crate::args::DataArgs,
     /// The pair `SOURCE->TARGET` (default: the first pair of the first --eval file).
     #[arg(long)]
     pub pair: Option<String>,
@@ -189,6 +186,14 @@ pub struct CountsArgs {
 
 /// Runs the subcommand.
 pub fn run(c: Command) -> anyhow::Result<()> {
+    // The figure's folder is made and checked before any input is read.
+    let out = match &c {
+        Command::Curves(a) => &a.out,
+        Command::Section(a) => &a.out,
+        Command::Counts(a) => &a.out,
+        Command::Planner(a) => &a.out,
+    };
+    crate::output::check_output(&crate::plot::with_suffix(out, "png"), "--out")?;
     let written = match c {
         Command::Curves(a) => run_curves(a)?,
         Command::Section(a) => vec![run_section(a)?],
@@ -347,20 +352,16 @@ fn run_section(a: SectionArgs) -> anyhow::Result<Written> {
             .map(|p| p.name.clone())
             .ok_or_else(|| bad_input("the first --eval file has no pairs".into()))?,
     };
-    let (instance, geometry) = match &a.data {
-        Some(dir) => (
-            crate::data::load_dataset(dir, None)?,
-            SectionGeometry::lutz(dir)?,
-        ),
+    // The training pool too: a pair named SOURCE->TARGET may join any two of its shapes.
+    let instance = a.data.load_for_training()?;
+    let geometry = match &a.data.data {
+        Some(dir) => SectionGeometry::lutz(dir)?,
         None => {
-            let mut cfg = BuiltinConfig::default();
-            if let Some(s) = a.model_seed {
-                cfg.seed = s;
-            }
-            (
-                crate::builtin::instance(&cfg).context("building the built-in model")?,
-                SectionGeometry::builtin(&cfg).context("building the built-in model")?,
-            )
+            let cfg = BuiltinConfig {
+                seed: a.data.model_seed,
+                ..BuiltinConfig::default()
+            };
+            SectionGeometry::builtin(&cfg).context("building the built-in model")?
         }
     };
     let pair = find_pair(&instance, &pair_name)?;

@@ -53,6 +53,11 @@ pub struct InfoArgs {
 
 /// Runs the subcommand.
 pub fn run(c: Command) -> anyhow::Result<()> {
+    let out = match &c {
+        Command::Fit(a) => &a.out,
+        Command::Info(a) => &a.out,
+    };
+    crate::output::check_outputs(&[(out.as_deref(), "--out")])?;
     match c {
         Command::Fit(a) => fit(&a),
         Command::Info(a) => info(&a),

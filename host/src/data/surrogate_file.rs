@@ -15,10 +15,15 @@
 //! **Note:** reading checks everything a run relies on and refuses with
 //! [`DataError::BadSurrogate`] naming the file: the format tag, `n` even and `<= N_MAX`,
 //! `1 <= m <= M_MAX`, the array lengths, finite values within [`LENGTH_LIMIT`] (U) and
-//! [`FORCE_LIMIT`] (bounds), `lo < hi` with zero inside, and the recorded fingerprint against
+//! [`FORCE_LIMIT`] (bounds), `lo < hi` with zero inside, a force range of at least
+//! [`MIN_FORCE_RANGE`] and no subnormal bound per actuator, and the recorded fingerprint against
 //! the one of the `U` read (an edited or truncated `U` is caught).
 
 use super::{io_error, DataError, FitReport, FORCE_LIMIT, LENGTH_LIMIT};
+
+/// The narrowest force range `hi - lo` a surrogate file may give an actuator (lbf): a
+/// microforce, far below any actuator's and far above where the LP's tolerances swallow it.
+pub const MIN_FORCE_RANGE: f64 = 1e-6;
 use crate::problem::Surrogate;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -155,6 +160,26 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<Surrogate, DataError> {
                 f.lo[j], f.hi[j]
             ),
         ));
+    }
+    // A usable force range: the controller works in f32, where a subnormal bound is lost (5e-324
+    // is 0 in f32) and a range narrower than MIN_FORCE_RANGE leaves the LP nothing to move.
+    for j in 0..f.m {
+        let (lo, hi) = (f.lo[j], f.hi[j]);
+        if let Some(v) = [lo, hi]
+            .into_iter()
+            .find(|&v| v != 0.0 && v.abs() < f32::MIN_POSITIVE as f64)
+        {
+            return Err(bad(
+                path,
+                format!("actuator {j}: bound {v:e} is subnormal (nonzero bounds are at least {:e} lbf in magnitude)", f32::MIN_POSITIVE),
+            ));
+        }
+        if hi - lo < MIN_FORCE_RANGE {
+            return Err(bad(
+                path,
+                format!("actuator {j}: bounds [{lo:e}, {hi:e}] leave a force range below {MIN_FORCE_RANGE:e} lbf"),
+            ));
+        }
     }
     let s = Surrogate {
         n: f.n,

@@ -188,7 +188,7 @@ pub struct Written {
 }
 
 /// `prefix` with `.ext` appended (not replacing: `fig.v2` gives `fig.v2.png`).
-fn with_suffix(prefix: &Path, ext: &str) -> PathBuf {
+pub(crate) fn with_suffix(prefix: &Path, ext: &str) -> PathBuf {
     let mut s = OsString::from(prefix.as_os_str());
     s.push(".");
     s.push(ext);

@@ -143,6 +143,11 @@ pub fn load(path: &Path) -> Result<(Weights, CheckpointMeta), RlError> {
             meta.arch.in_dim()
         )));
     }
+    cp.expect_tensors(
+        &crate::agent::float::arch_tensors(&meta.arch),
+        &crate::agent::float::arch_label(&meta.arch),
+    )
+    .map_err(|e| RlError::checkpoint(e.to_string()))?;
     let weights = Weights::from_named(meta.arch, &|name| cp.tensors.get(name).cloned())
         .map_err(|e| RlError::checkpoint(format!("{}: {e}", path.display())))?;
     Ok((weights, meta))
