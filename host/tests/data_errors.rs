@@ -509,16 +509,6 @@ fn path_escaping_shapes_in_pairs() -> TestResult {
         // there is no `../fea/X_train.csv` either.
         assert!(matches!(e, DataError::PairPath { line: 2, .. }), "{e:?}");
         assert!(e.to_string().contains("no such file under shapes/"), "{e}");
-        // The nominal shape exists but is neither a train nor a test shape.
-        c.edit_line("pairs.csv", 2, |_| {
-            "train,SolutionInputUndeformed.npy,train/SolutionInputDP00.npy".into()
-        })?;
-        let e = c.load().err().ok_or("accepted")?;
-        assert!(
-            e.to_string()
-                .contains("not a shape file of shapes/train or shapes/test"),
-            "{e}"
-        );
         Ok(())
     })
 }

@@ -281,6 +281,56 @@ fn eval_greedy(extra: &[&str], json: &Path) -> (i32, String, Option<f64>) {
     (code, err, mg)
 }
 
+/// Issue 24 item 8: any shape file that exists is a pair's end, the data set's nominal
+/// `shapes/SolutionInputUndeformed.npy` included (by its path relative to `shapes/` and by
+/// absolute path), with the split taken from the pairs file. Before, both were refused ("not
+/// a shape file of shapes/train or shapes/test", exit 2).
+#[test]
+fn a_pairs_file_with_the_nominal_shape_evaluates() {
+    let Some(real) = common::data_dir() else {
+        return;
+    };
+    let tmp = Tmp(std::env::temp_dir().join(format!("sapo-user-nominal-{}", std::process::id())));
+    std::fs::create_dir_all(&tmp.0).unwrap();
+    let real_s = real.display().to_string();
+    let nominal = "SolutionInputUndeformed.npy";
+    let abs = real.join("shapes").join(nominal).display().to_string();
+    let mut mgs = Vec::new();
+    for (name, body) in [
+        (
+            "rel.csv",
+            format!("test,{nominal},test/SolutionInputDP41.npy"),
+        ),
+        (
+            "abs.csv",
+            format!("train,{abs},train/SolutionInputDP08.npy"),
+        ),
+    ] {
+        let pairs = tmp.0.join(name);
+        std::fs::write(&pairs, format!("split,source,target\n{body}\n")).unwrap();
+        let p = pairs.display().to_string();
+        let (code, err, mg) = eval_greedy(
+            &["--data", &real_s, "--pairs", &p, "--split", "all"],
+            &tmp.0.join("o.json"),
+        );
+        assert_eq!(code, 0, "{name}: {err}");
+        mgs.push(mg.unwrap());
+    }
+    // A real gap (nominal to a deformed shape), closed by greedy to a small residual.
+    assert!(mgs.iter().all(|&g| g > 0.0 && g < 0.1), "{mgs:?}");
+    // Issue 25: `plot section` draws a user's own pairs (the shared --pairs / --surrogate;
+    // before, `--pairs` was an unexpected argument, exit 2).
+    let p = tmp.0.join("abs.csv").display().to_string();
+    let j = tmp.0.join("o.json").display().to_string();
+    let fig = tmp.0.join("figs/section");
+    let f = fig.display().to_string();
+    let (code, out, err) = sapo(&[
+        "plot", "section", "--data", &real_s, "--pairs", &p, "--eval", &j, "--out", &f,
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(fig.with_extension("png").is_file(), "{out}");
+}
+
 #[test]
 fn pair_cells_absolute_and_beside_the_pairs_file_on_the_real_set() {
     let Some(real) = common::data_dir() else {
@@ -393,4 +443,47 @@ fn a_bad_shape_file_breaks_only_the_pairs_that_use_it() {
         err.contains("SolutionInputDP99.npy") && err.contains("bad magic"),
         "{err}"
     );
+}
+
+/// Issue 25: a surrogate file whose bounds leave no usable force range (`[0, 5e-324]`: a
+/// subnormal, 0 in the controller's f32; `[0, 1e-9]`) passed validation and then failed inside
+/// the LP. It is refused on reading, naming the file and the actuator.
+#[test]
+fn a_surrogate_without_a_usable_force_range_is_refused_by_name() {
+    let Some(real) = common::data_dir() else {
+        return;
+    };
+    let tmp = Tmp(std::env::temp_dir().join(format!("sapo-user-bounds-{}", std::process::id())));
+    std::fs::create_dir_all(&tmp.0).unwrap();
+    let mut s = sapo::data::load_dataset(&real, None).unwrap().surrogate;
+    let real_s = real.display().to_string();
+    let path = tmp.0.join("s.json");
+    sapo::data::surrogate_file::write(&path, &s, None).unwrap();
+    assert!(sapo::data::surrogate_file::read(&path).is_ok());
+    for (hi, needle) in [(5e-324, "subnormal"), (1e-9, "force range below 1e-6")] {
+        s.lo[3] = 0.0;
+        s.hi[3] = hi;
+        sapo::data::surrogate_file::write(&path, &s, None).unwrap();
+        let e = sapo::data::surrogate_file::read(&path)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(&path.display().to_string()), "{e}");
+        assert!(e.contains("actuator 3") && e.contains(needle), "{e}");
+        // And the CLI says so with exit code 2, before any plan.
+        let p = path.display().to_string();
+        let (code, _, err) = sapo(&[
+            "eval",
+            "--data",
+            &real_s,
+            "--surrogate",
+            &p,
+            "--policy",
+            "greedy",
+            "-M",
+            "3",
+            "--quiet",
+        ]);
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains("actuator 3"), "{err}");
+    }
 }

@@ -224,7 +224,7 @@ pub enum DataError {
         /// The split cell.
         split: String,
     },
-    /// A pair path that is not an existing shape file inside `shapes/train` or `shapes/test`.
+    /// A pair path that is not an existing shape file (or names the same shape twice).
     #[error("{path}: line {line}: shape '{entry}': {reason}", path = .path.display())]
     PairPath {
         /// The pairs file.
@@ -586,8 +586,6 @@ struct ShapeStore<'a> {
     shapes_dir: &'a Path,
     /// Canonical `shapes/train` and `shapes/test` (when they exist).
     split_dirs: [(Option<PathBuf>, Split); 2],
-    /// Canonical `shapes/` (a shape inside it but outside both split folders is refused).
-    shapes_canon: Option<PathBuf>,
     /// `(canonical path, shape)` in the order read.
     shapes: Vec<(PathBuf, Shape)>,
 }
@@ -602,25 +600,19 @@ impl<'a> ShapeStore<'a> {
                 (canon(shapes_dir.join("train")), Split::Train),
                 (canon(shapes_dir.join("test")), Split::Test),
             ],
-            shapes_canon: canon(shapes_dir.to_path_buf()),
             shapes: Vec::new(),
         }
     }
 
     /// The split a file's folder gives it: `Some` inside `shapes/train` or `shapes/test`,
-    /// `Err(())` elsewhere inside the data set's `shapes/`, `None` outside it.
-    fn folder_split(&self, canon: &Path) -> Result<Option<Split>, ()> {
-        for (d, split) in &self.split_dirs {
-            if d.as_ref()
+    /// `None` anywhere else (the data set's nominal `shapes/SolutionInputUndeformed.npy`, a
+    /// user's own folder), where the pairs file's split cell says it.
+    fn folder_split(&self, canon: &Path) -> Option<Split> {
+        self.split_dirs.iter().find_map(|(d, split)| {
+            d.as_ref()
                 .is_some_and(|d| canon.parent() == Some(d.as_path()))
-            {
-                return Ok(Some(*split));
-            }
-        }
-        match &self.shapes_canon {
-            Some(s) if canon.starts_with(s) => Err(()),
-            _ => Ok(None),
-        }
+                .then_some(*split)
+        })
     }
 
     /// The shape at `canon` (read once), whose split is `split` (the folder's, or the first
@@ -740,17 +732,11 @@ fn load_pairs(pairs_path: &Path, store: &mut ShapeStore) -> Result<Vec<Pair>, Da
                 split: row.split.clone(),
                 entry: entry.clone(),
             };
-            match store.folder_split(&canon) {
-                Ok(Some(folder)) if folder != split => return Err(mismatch()),
-                Ok(_) => {}
-                Err(()) => {
-                    return Err(DataError::PairPath {
-                        path: pairs_path.to_path_buf(),
-                        line: row.line,
-                        entry: entry.clone(),
-                        reason: "not a shape file of shapes/train or shapes/test".into(),
-                    })
-                }
+            if store
+                .folder_split(&canon)
+                .is_some_and(|folder| folder != split)
+            {
+                return Err(mismatch());
             }
             ends[k] = store.get(&path, canon, split)?.map_err(|_| mismatch())?;
         }
