@@ -13,14 +13,14 @@
 use libfuzzer_sys::fuzz_target;
 use sapo_core::crc::crc32;
 use sapo_core::model::blob::{
-    parse_qnet, parse_qnet_bound, parse_surrogate, plant_fingerprint, HEADER_LEN, QNET_MAGIC,
-    QNET_VERSION, SURROGATE_MAGIC, SURROGATE_VERSION,
+    parse_qnet, parse_qnet_bound, parse_surrogate, plant_fingerprint, AlignedBlob, HEADER_LEN,
+    QNET_MAGIC, QNET_VERSION, SURROGATE_MAGIC, SURROGATE_VERSION,
 };
 use sapo_core::net::qnet::QScratch;
 
 /// `payload` behind a valid header, in a 4-byte aligned buffer (the surrogate view borrows
 /// `U` as `&[f32]` in place).
-fn with_header(magic: [u8; 4], version: u16, payload: &[u8]) -> Vec<u32> {
+fn with_header(magic: [u8; 4], version: u16, payload: &[u8]) -> AlignedBlob {
     let mut b = Vec::with_capacity(HEADER_LEN + payload.len());
     b.extend_from_slice(&magic);
     b.extend_from_slice(&version.to_le_bytes());
@@ -28,18 +28,7 @@ fn with_header(magic: [u8; 4], version: u16, payload: &[u8]) -> Vec<u32> {
     b.extend_from_slice(&(payload.len() as u32).to_le_bytes());
     b.extend_from_slice(&crc32(payload).to_le_bytes());
     b.extend_from_slice(payload);
-    let mut words = vec![0u32; b.len().div_ceil(4)];
-    for (w, c) in words.iter_mut().zip(b.chunks(4)) {
-        let mut q = [0u8; 4];
-        q[..c.len()].copy_from_slice(c);
-        *w = u32::from_ne_bytes(q);
-    }
-    words
-}
-
-fn bytes_of(words: &[u32], len: usize) -> &[u8] {
-    // SAFETY: u8 has no alignment or validity requirements; `len <= 4 * words.len()`.
-    unsafe { std::slice::from_raw_parts(words.as_ptr() as *const u8, len) }
+    AlignedBlob::from_bytes(&b)
 }
 
 fn weights(b: &[u8]) {
@@ -63,20 +52,14 @@ fn surrogate(b: &[u8]) {
 
 fuzz_target!(|data: &[u8]| {
     // The input as it is, aligned.
-    let mut words = vec![0u32; data.len().div_ceil(4)];
-    for (w, c) in words.iter_mut().zip(data.chunks(4)) {
-        let mut q = [0u8; 4];
-        q[..c.len()].copy_from_slice(c);
-        *w = u32::from_ne_bytes(q);
-    }
-    let aligned = bytes_of(&words, data.len());
+    let store = AlignedBlob::from_bytes(data);
+    let aligned = store.as_bytes();
     weights(aligned);
     surrogate(aligned);
     // Its payload behind correct headers of both kinds.
     let payload = data.get(HEADER_LEN..).unwrap_or(&[]);
-    let len = HEADER_LEN + payload.len();
     let q = with_header(QNET_MAGIC, QNET_VERSION, payload);
-    weights(bytes_of(&q, len));
+    weights(q.as_bytes());
     let s = with_header(SURROGATE_MAGIC, SURROGATE_VERSION, payload);
-    surrogate(bytes_of(&s, len));
+    surrogate(s.as_bytes());
 });

@@ -15,7 +15,7 @@ use libfuzzer_sys::fuzz_target;
 use sapo_core::clock::NoClock;
 use sapo_core::controller::{ActuatorBank, ActuatorFault, Controller, ControllerMemory, Identity};
 use sapo_core::model::blob::{
-    parse_qnet_bound, parse_surrogate, plant_fingerprint, weights_fingerprint,
+    parse_qnet_bound, parse_surrogate, plant_fingerprint, weights_fingerprint, AlignedBlob,
 };
 use sapo_core::wire::frame::{encode_frame, max_frame_len};
 use sapo_core::wire::msg::Status;
@@ -27,15 +27,8 @@ static WEIGHTS: &[u8] = include_bytes!("../../firmware/model/weights.bin");
 
 /// A 4-byte aligned copy (the surrogate view borrows `U` as `&[f32]`).
 fn aligned(b: &'static [u8]) -> &'static [u8] {
-    let mut w = vec![0u32; b.len().div_ceil(4)];
-    for (x, c) in w.iter_mut().zip(b.chunks(4)) {
-        let mut q = [0u8; 4];
-        q[..c.len()].copy_from_slice(c);
-        *x = u32::from_ne_bytes(q);
-    }
-    let w: &'static [u32] = Box::leak(w.into_boxed_slice());
-    // SAFETY: u8 has no alignment or validity requirements; the length is within the slice.
-    unsafe { std::slice::from_raw_parts(w.as_ptr() as *const u8, b.len()) }
+    let blob: &'static AlignedBlob = Box::leak(Box::new(AlignedBlob::from_bytes(b)));
+    blob.as_bytes()
 }
 
 fn blobs() -> (&'static [u8], &'static [u8]) {

@@ -23,6 +23,7 @@ pub mod link;
 pub mod lpcampaign;
 pub mod output;
 pub mod plot;
+pub mod pool;
 pub mod ppo;
 pub mod problem;
 pub mod reference;

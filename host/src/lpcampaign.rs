@@ -1022,7 +1022,7 @@ pub fn run_campaign(
 
 /// The default thread count of a campaign: every core (1 where that is unknown).
 pub fn default_jobs() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
+    crate::pool::default_threads()
 }
 
 /// [`run_campaign`] on the given families only, on `jobs` threads (at least 1). Each thread
@@ -1036,7 +1036,6 @@ pub fn run_families(
     jobs: usize,
     progress: impl Fn() + Sync,
 ) -> Report {
-    let jobs = jobs.max(1) as u64;
     let mut rep = Report {
         seed,
         ..Default::default()
@@ -1056,27 +1055,16 @@ pub fn run_families(
             let c = make_case(fam, seed, idx, real)?;
             Some((c.set.len(), check_case(&c)))
         };
-        let mut slots: Vec<Slot> = vec![None; per_family as usize];
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = (0..jobs)
-                .map(|t| {
-                    let run_one = &run_one;
-                    scope.spawn(move || {
-                        (t..per_family)
-                            .step_by(jobs as usize)
-                            .map(|idx| (idx, run_one(idx)))
-                            .collect::<Vec<_>>()
-                    })
-                })
-                .collect();
-            for h in handles {
-                // A worker that panicked is a bug in the core or the reference: re-raise it.
-                let part = h.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
-                for (idx, slot) in part {
-                    slots[idx as usize] = slot;
-                }
-            }
-        });
+        // A worker that panics (a bug in the core or the reference) re-raises it here.
+        let slots: Vec<Slot> = match crate::pool::par_map(
+            per_family as usize,
+            jobs,
+            &|idx| Ok::<_, std::convert::Infallible>(run_one(idx as u64)),
+            &|_| {},
+        ) {
+            Ok(v) => v,
+            Err(never) => match never {},
+        };
         for (idx, slot) in slots.into_iter().enumerate() {
             let idx = idx as u64;
             let Some((k, checked)) = slot else {

@@ -106,14 +106,8 @@ fn write_fuzz_seeds() {
         .unwrap_or_else(|| root.join("fuzz/seeds"));
     // controller_net: the committed firmware model (built-in fuselage, seed 2024).
     let sur = std::fs::read(root.join("firmware/model/surrogate.bin")).unwrap();
-    let mut words = vec![0u32; sur.len().div_ceil(4)];
-    for (w, c) in words.iter_mut().zip(sur.chunks(4)) {
-        let mut q = [0u8; 4];
-        q[..c.len()].copy_from_slice(c);
-        *w = u32::from_ne_bytes(q);
-    }
-    // SAFETY: u8 has no alignment or validity requirements; the length is within `words`.
-    let aligned = unsafe { std::slice::from_raw_parts(words.as_ptr() as *const u8, sur.len()) };
+    let store = sapo_core::model::blob::AlignedBlob::from_bytes(&sur);
+    let aligned = store.as_bytes();
     let sv = parse_surrogate(aligned).unwrap();
     let (n, m) = (sv.n(), sv.m());
     let inst = sapo::builtin::instance(&sapo::builtin::BuiltinConfig::default()).unwrap();

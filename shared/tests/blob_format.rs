@@ -539,26 +539,21 @@ fn undecodable_and_trailing_payloads_are_typed() {
     ));
 }
 
-/// u32 storage viewed as bytes, so the surrogate blob is 4-byte aligned.
-fn aligned(len: usize) -> Vec<u32> {
-    vec![0u32; len.div_ceil(4) + 1]
-}
-
-fn bytes_mut(v: &mut [u32]) -> &mut [u8] {
-    // SAFETY: u8 has no alignment or validity requirements; the length is in bytes.
-    unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr() as *mut u8, v.len() * 4) }
-}
-
+/// The surrogate blob borrows `U` in place, so it needs the host's aligned buffer
+/// (`AlignedBlob`, feature `std`: on in every workspace build, which `host` and `sim` enable it
+/// for).
+#[cfg(feature = "std")]
 #[test]
 fn surrogate_round_trip_and_rejections() {
+    use sapo_core::model::blob::AlignedBlob;
     let (n, m) = (5, 3);
     let u: Vec<f32> = (0..n * m).map(|i| 1e-3 * (i as f32 - 7.0)).collect();
     let lo = [-1000.0f32, -500.0, -200.0];
     let hi = [1000.0f32, 500.0, 800.0];
     let len = surrogate_blob_len(n, m);
     assert_eq!(len, 16 + 8 + 24 + 60);
-    let mut store = aligned(len);
-    let bytes = bytes_mut(&mut store);
+    let mut store = AlignedBlob::zeroed(len);
+    let bytes = store.as_bytes_mut();
     assert_eq!(encode_surrogate(n, m, &lo, &hi, &u, bytes).unwrap(), len);
     let blob = bytes[..len].to_vec();
     {
@@ -581,8 +576,8 @@ fn surrogate_round_trip_and_rejections() {
     assert_eq!(&blob[24..28], &(-1000.0f32).to_le_bytes());
     assert_eq!(&blob[len - 4..len], &u[14].to_le_bytes());
     // Misaligned: the same bytes one byte further.
-    let mut store2 = aligned(len + 1);
-    let b2 = bytes_mut(&mut store2);
+    let mut store2 = AlignedBlob::zeroed(len + 1);
+    let b2 = store2.as_bytes_mut();
     b2[1..len + 1].copy_from_slice(&blob);
     assert_eq!(
         parse_surrogate(&b2[1..len + 1]).unwrap_err(),
@@ -591,8 +586,8 @@ fn surrogate_round_trip_and_rejections() {
     // Non-finite U with a fresh CRC.
     let mut bad = u.clone();
     bad[4] = f32::NAN;
-    let mut store3 = aligned(len);
-    let b3 = bytes_mut(&mut store3);
+    let mut store3 = AlignedBlob::zeroed(len);
+    let b3 = store3.as_bytes_mut();
     encode_surrogate(n, m, &lo, &hi, &bad, b3).unwrap();
     assert_eq!(
         parse_surrogate(&b3[..len]).unwrap_err(),
@@ -612,8 +607,8 @@ fn surrogate_round_trip_and_rejections() {
         encode_surrogate(513, 1, &[-1.0], &[1.0], &[0.0; 513], b3).unwrap_err(),
         BlobError::Capacity("surrogate size")
     );
-    let mut store4 = aligned(len);
-    let b4 = bytes_mut(&mut store4);
+    let mut store4 = AlignedBlob::zeroed(len);
+    let b4 = store4.as_bytes_mut();
     b4[..len].copy_from_slice(&blob);
     b4[40] ^= 4;
     assert!(matches!(

@@ -314,12 +314,8 @@ pub fn run(
     let sb =
         sapo::agent::surrogate_blob(surrogate).map_err(|e| SimError::Setup(format!("{e:#}")))?;
     // U is borrowed as f32 from the blob: give it 4-byte aligned storage.
-    let mut words = vec![0u32; sb.len().div_ceil(4)];
-    for (i, b) in sb.iter().enumerate() {
-        words[i / 4] |= (*b as u32) << (8 * (i % 4));
-    }
-    // SAFETY: u8 has no alignment or validity requirements; sb.len() <= 4 * words.len().
-    let aligned = unsafe { std::slice::from_raw_parts(words.as_ptr() as *const u8, sb.len()) };
+    let store = sapo_core::model::blob::AlignedBlob::from_bytes(&sb);
+    let aligned = store.as_bytes();
     let sv = parse_surrogate(aligned).map_err(|e| SimError::Setup(e.to_string()))?;
     let plant = sv.plant().map_err(|e| SimError::Setup(e.to_string()))?;
     let net = match weights {
@@ -703,12 +699,9 @@ pub fn fault_matrix(
 ) -> Result<(Vec<FaultRow>, Vec<LoopResult>), SimError> {
     let sb =
         sapo::agent::surrogate_blob(surrogate).map_err(|e| SimError::Setup(format!("{e:#}")))?;
-    let mut words = vec![0u32; sb.len().div_ceil(4)];
-    for (i, b) in sb.iter().enumerate() {
-        words[i / 4] |= (*b as u32) << (8 * (i % 4));
-    }
-    // SAFETY: u8 has no alignment or validity requirements; sb.len() <= 4 * words.len().
-    let aligned = unsafe { std::slice::from_raw_parts(words.as_ptr() as *const u8, sb.len()) };
+    // U is borrowed as f32 from the blob: give it 4-byte aligned storage.
+    let store = sapo_core::model::blob::AlignedBlob::from_bytes(&sb);
+    let aligned = store.as_bytes();
     let sv = parse_surrogate(aligned).map_err(|e| SimError::Setup(e.to_string()))?;
     let plant = sv.plant().map_err(|e| SimError::Setup(e.to_string()))?;
     let net = match weights {

@@ -203,19 +203,6 @@ pub fn replies(bytes: &[u8]) -> Vec<PlanReply> {
     out
 }
 
-pub fn aligned(bytes: &[u8]) -> Vec<u32> {
-    let mut v = vec![0u32; bytes.len().div_ceil(4)];
-    for (i, b) in bytes.iter().enumerate() {
-        v[i / 4] |= (*b as u32) << (8 * (i % 4));
-    }
-    v
-}
-
-pub fn as_bytes(v: &[u32], len: usize) -> &[u8] {
-    // SAFETY: u8 has no alignment or validity requirements; len <= 4 * v.len().
-    unsafe { std::slice::from_raw_parts(v.as_ptr() as *const u8, len) }
-}
-
 /// Builds the `sapo` binary (release, the workspace's target directory) and returns its path.
 pub fn sapo_binary() -> PathBuf {
     let status = Command::new(env!("CARGO"))

@@ -24,11 +24,11 @@ use sapo::agent::{
 use sapo::link::Transport;
 use sapo_core::clock::NoClock;
 use sapo_core::controller::{Controller, ControllerMemory, Identity};
-use sapo_core::model::blob::{parse_qnet_bound, parse_surrogate, weights_fingerprint};
+use sapo_core::model::blob::{parse_qnet_bound, parse_surrogate, weights_fingerprint, AlignedBlob};
 use sapo_core::wire::msg::{InfoRequest, PlanRequest, Reply, Request, Search, Status, StopRule};
 use sapo_tests::{
-    aligned, as_bytes, build_firmware, build_images, fits_the_part, missing, root, sapo_binary,
-    stack_headroom, NullBank, FIRMWARE_TOOLS,
+    build_firmware, build_images, fits_the_part, missing, root, sapo_binary, stack_headroom,
+    NullBank, FIRMWARE_TOOLS,
 };
 use std::path::PathBuf;
 use std::process::Command;
@@ -54,15 +54,14 @@ fn run(cmd: &mut Command) -> (Option<i32>, String, String) {
     )
 }
 
-/// The desktop controller on an image's blobs (the surrogate aligned in `store`, `sb_len`
-/// bytes, and the weights): the same core code, bound as the image's.
+/// The desktop controller on an image's blobs (the surrogate aligned in `store`, and the
+/// weights): the same core code, bound as the image's.
 fn desktop<'a>(
-    store: &'a [u32],
-    sb_len: usize,
+    store: &'a AlignedBlob,
     wb: &'a [u8],
     mem: &'a mut ControllerMemory,
 ) -> Controller<'a> {
-    let sb = as_bytes(store, sb_len);
+    let sb = store.as_bytes();
     let sv = parse_surrogate(sb).unwrap();
     let (q, bound) = parse_qnet_bound(wb).unwrap();
     let id = Identity {
@@ -157,9 +156,9 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
     assert_eq!(pairs.len(), 30);
 
     // The desktop controller: the same core code on the same blobs.
-    let store = aligned(&sb);
+    let store = AlignedBlob::from_bytes(&sb);
     let mut mem = Box::new(ControllerMemory::new());
-    let mut ctrl = desktop(&store, sb.len(), &wb, &mut mem);
+    let mut ctrl = desktop(&store, &wb, &mut mem);
     let mut same = 0;
     for (k, (row, p)) in rows.iter().zip(&pairs).enumerate() {
         assert_eq!(row["name"].as_str().unwrap(), p.name);
@@ -396,9 +395,9 @@ fn the_stm32f4_image_serves_info_and_plans_on_usart2_in_netduinoplus2() {
 
     // The desktop controller on the same blobs, and three real test pairs with the default
     // search, at M = 5 and for the spec 0.03.
-    let store = aligned(&sb);
+    let store = AlignedBlob::from_bytes(&sb);
     let mut mem = Box::new(ControllerMemory::new());
-    let mut ctrl = desktop(&store, sb.len(), &wb, &mut mem);
+    let mut ctrl = desktop(&store, &wb, &mut mem);
     let c = sapo_core::plan::planner::PlannerConfig::SEARCH;
     let pairs = inst.pairs_of(Some(sapo::Split::Test));
     let mut n = 0;

@@ -25,11 +25,11 @@
 
 use sapo_core::clock::NoClock;
 use sapo_core::controller::{Controller, ControllerMemory};
-use sapo_core::model::blob::{parse_qnet, parse_surrogate};
+use sapo_core::model::blob::{parse_qnet, parse_surrogate, AlignedBlob};
 use sapo_core::wire::msg::{PlanReply, PlanRequest, Status, StopRule};
 use sapo_tests::{
-    aligned, as_bytes, build_firmware, elf_sizes, episode_instructions, fits_the_part, frames,
-    missing, ms_at_168mhz, replies, root, stack_headroom, NullBank, FIRMWARE_TOOLS,
+    build_firmware, elf_sizes, episode_instructions, fits_the_part, frames, missing, ms_at_168mhz,
+    replies, root, stack_headroom, NullBank, FIRMWARE_TOOLS,
 };
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -147,8 +147,8 @@ fn qemu_image_matches_the_desktop_controller() {
     let root = root();
     let sb = std::fs::read(root.join("firmware/model/surrogate.bin")).unwrap();
     let wb = std::fs::read(root.join("firmware/model/weights.bin")).unwrap();
-    let sv_store = aligned(&sb);
-    let sv = parse_surrogate(as_bytes(&sv_store, sb.len())).unwrap();
+    let sv_store = AlignedBlob::from_bytes(&sb);
+    let sv = parse_surrogate(sv_store.as_bytes()).unwrap();
     let plant = sv.plant().unwrap();
     let q = parse_qnet(&wb).unwrap();
     let mut mem = Box::new(ControllerMemory::new());

@@ -26,14 +26,14 @@ use sapo::agent::{export_blob, surrogate_blob, FloatNet, Rounding, CALIBRATION_S
 use sapo::link::Transport;
 use sapo_core::clock::NoClock;
 use sapo_core::controller::{Controller, ControllerMemory};
-use sapo_core::model::blob::{parse_qnet, parse_surrogate};
+use sapo_core::model::blob::{parse_qnet, parse_surrogate, AlignedBlob};
 use sapo_core::plan::planner::PlannerConfig;
 use sapo_core::wire::msg::{
     MeasureRequest, PlanReply, PlanRequest, Reply, Request, Search, SearchCut, Status, StopRule,
 };
 use sapo_tests::{
-    aligned, as_bytes, build_firmware, episode_instructions, episode_ms, fits_the_part, frames,
-    missing, ms_at_168mhz, replies, root, stack_headroom, NullBank, FIRMWARE_TOOLS,
+    build_firmware, episode_instructions, episode_ms, fits_the_part, frames, missing, ms_at_168mhz,
+    replies, root, stack_headroom, NullBank, FIRMWARE_TOOLS,
 };
 
 /// Least headroom of the stack at its painted peak.
@@ -198,8 +198,8 @@ impl Image {
     /// the requests must carry no deadline): same status and actuators, MG to 1e-4 relative,
     /// forces to 1e-3 lbf, the same LP solve count.
     fn check_against_desktop(&self, reqs: &[PlanRequest], got: &[PlanReply]) {
-        let sv_store = aligned(&self.sb);
-        let sv = parse_surrogate(as_bytes(&sv_store, self.sb.len())).unwrap();
+        let sv_store = AlignedBlob::from_bytes(&self.sb);
+        let sv = parse_surrogate(sv_store.as_bytes()).unwrap();
         let plant = sv.plant().unwrap();
         let q = parse_qnet(&self.wb).unwrap();
         let mut mem = Box::new(ControllerMemory::new());

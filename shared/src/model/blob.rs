@@ -79,20 +79,18 @@
 //! includes it with an aligned wrapper; a misaligned blob is rejected, never copied). Every
 //! value must be finite; the bounds as for the weights.
 //!
+//! On the host, [`AlignedBlob`] (feature `std`) is that buffer:
+//!
 //! ```
-//! use sapo_core::model::blob::{encode_surrogate, parse_surrogate, surrogate_blob_len};
+//! # #[cfg(feature = "std")] {
+//! use sapo_core::model::blob::{encode_surrogate, parse_surrogate, surrogate_blob_len, AlignedBlob};
 //! let u = [1.0e-3f32, 2.0e-3, 3.0e-3, 4.0e-3, 5.0e-3, 6.0e-3];
-//! // An aligned buffer: u32 storage viewed as bytes.
-//! let mut store = [0u32; 64];
 //! let len = surrogate_blob_len(3, 2);
-//! let bytes: &mut [u8] = bytemuck_like(&mut store);
-//! let written = encode_surrogate(3, 2, &[-1000.0; 2], &[1000.0; 2], &u, bytes).unwrap();
+//! let mut blob = AlignedBlob::zeroed(len);
+//! let written = encode_surrogate(3, 2, &[-1000.0; 2], &[1000.0; 2], &u, blob.as_bytes_mut()).unwrap();
 //! assert_eq!(written, len);
-//! let s = parse_surrogate(&bytes[..len]).unwrap();
+//! let s = parse_surrogate(blob.as_bytes()).unwrap();
 //! assert_eq!(s.u(), &u);
-//! # fn bytemuck_like(s: &mut [u32]) -> &mut [u8] {
-//! #     // SAFETY: u8 has no alignment or validity requirements.
-//! #     unsafe { core::slice::from_raw_parts_mut(s.as_mut_ptr() as *mut u8, s.len() * 4) }
 //! # }
 //! ```
 
@@ -705,6 +703,67 @@ pub fn parse_surrogate(bytes: &[u8]) -> Result<SurrogateView<'_>, BlobError> {
         return Err(BlobError::Value("U not finite"));
     }
     Ok(SurrogateView { n, m, lo, hi, u })
+}
+
+/// Bytes at a 4-byte aligned address: what [`parse_surrogate`] needs to borrow `U` as `&[f32]`
+/// in place (neither a `Vec<u8>` nor `include_bytes!` promises any alignment). The host's one
+/// aligned buffer (feature `std`; the firmware includes its blobs with an aligned wrapper):
+/// the simulator, the tests and the fuzz targets hold a blob in one instead of each viewing
+/// `u32` storage as bytes with `unsafe`. Safe code: the buffer is 3 bytes longer than the blob
+/// and the view starts at its first aligned offset (the heap buffer never moves: it is never
+/// grown, and a clone is a fresh aligned copy).
+#[cfg(feature = "std")]
+#[derive(Debug, PartialEq, Eq)]
+pub struct AlignedBlob {
+    buf: std::vec::Vec<u8>,
+    start: usize,
+    len: usize,
+}
+
+#[cfg(feature = "std")]
+impl AlignedBlob {
+    /// `len` zero bytes.
+    pub fn zeroed(len: usize) -> AlignedBlob {
+        let buf = std::vec![0u8; len + 3];
+        // At run time `align_offset` of a byte pointer is exact (< 4); the `min` only keeps the
+        // view in bounds (a misaligned view would be refused by the parser, never misread).
+        let start = buf.as_ptr().align_offset(4).min(3);
+        AlignedBlob { buf, start, len }
+    }
+
+    /// An aligned copy of `bytes`.
+    pub fn from_bytes(bytes: &[u8]) -> AlignedBlob {
+        let mut b = AlignedBlob::zeroed(bytes.len());
+        b.as_bytes_mut().copy_from_slice(bytes);
+        b
+    }
+
+    /// The blob's bytes (4-byte aligned).
+    pub fn as_bytes(&self) -> &[u8] {
+        &self.buf[self.start..self.start + self.len]
+    }
+
+    /// The blob's bytes, to write into (an encoder's output).
+    pub fn as_bytes_mut(&mut self) -> &mut [u8] {
+        &mut self.buf[self.start..self.start + self.len]
+    }
+
+    /// Length in bytes.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether the blob is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+#[cfg(feature = "std")]
+impl Clone for AlignedBlob {
+    fn clone(&self) -> AlignedBlob {
+        AlignedBlob::from_bytes(self.as_bytes())
+    }
 }
 
 /// Borrows little-endian f32 data in place (needs 4-byte alignment and a little-endian target).
