@@ -152,35 +152,7 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<Surrogate, DataError> {
     limit("u", &f.u, LENGTH_LIMIT)?;
     limit("lo", &f.lo, FORCE_LIMIT)?;
     limit("hi", &f.hi, FORCE_LIMIT)?;
-    if let Some(j) = (0..f.m).find(|&j| !(f.lo[j] <= 0.0 && 0.0 <= f.hi[j] && f.lo[j] < f.hi[j])) {
-        return Err(bad(
-            path,
-            format!(
-                "actuator {j}: bounds [{}, {}] must satisfy lo < hi with 0 inside",
-                f.lo[j], f.hi[j]
-            ),
-        ));
-    }
-    // A usable force range: the controller works in f32, where a subnormal bound is lost (5e-324
-    // is 0 in f32) and a range narrower than MIN_FORCE_RANGE leaves the LP nothing to move.
-    for j in 0..f.m {
-        let (lo, hi) = (f.lo[j], f.hi[j]);
-        if let Some(v) = [lo, hi]
-            .into_iter()
-            .find(|&v| v != 0.0 && v.abs() < f32::MIN_POSITIVE as f64)
-        {
-            return Err(bad(
-                path,
-                format!("actuator {j}: bound {v:e} is subnormal (nonzero bounds are at least {:e} lbf in magnitude)", f32::MIN_POSITIVE),
-            ));
-        }
-        if hi - lo < MIN_FORCE_RANGE {
-            return Err(bad(
-                path,
-                format!("actuator {j}: bounds [{lo:e}, {hi:e}] leave a force range below {MIN_FORCE_RANGE:e} lbf"),
-            ));
-        }
-    }
+    check_bounds(path, &f.lo, &f.hi)?;
     let s = Surrogate {
         n: f.n,
         m: f.m,
@@ -200,4 +172,39 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<Surrogate, DataError> {
         ));
     }
     Ok(s)
+}
+
+/// Each actuator's bounds: `lo < hi` with zero inside, no subnormal bound, and a force range of
+/// at least [`MIN_FORCE_RANGE`] (the file and the actuator named).
+fn check_bounds(path: &Path, lo: &[f64], hi: &[f64]) -> Result<(), DataError> {
+    if let Some(j) = (0..lo.len()).find(|&j| !(lo[j] <= 0.0 && 0.0 <= hi[j] && lo[j] < hi[j])) {
+        return Err(bad(
+            path,
+            format!(
+                "actuator {j}: bounds [{}, {}] must satisfy lo < hi with 0 inside",
+                lo[j], hi[j]
+            ),
+        ));
+    }
+    // A usable force range: the controller works in f32, where a subnormal bound is lost (5e-324
+    // is 0 in f32) and a range narrower than MIN_FORCE_RANGE leaves the LP nothing to move.
+    for j in 0..lo.len() {
+        let (lo, hi) = (lo[j], hi[j]);
+        if let Some(v) = [lo, hi]
+            .into_iter()
+            .find(|&v| v != 0.0 && v.abs() < f32::MIN_POSITIVE as f64)
+        {
+            return Err(bad(
+                path,
+                format!("actuator {j}: bound {v:e} is subnormal (nonzero bounds are at least {:e} lbf in magnitude)", f32::MIN_POSITIVE),
+            ));
+        }
+        if hi - lo < MIN_FORCE_RANGE {
+            return Err(bad(
+                path,
+                format!("actuator {j}: bounds [{lo:e}, {hi:e}] leave a force range below {MIN_FORCE_RANGE:e} lbf"),
+            ));
+        }
+    }
+    Ok(())
 }
