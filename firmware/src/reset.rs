@@ -21,65 +21,8 @@
 //! inferred (no valid record), not read; an overflow of the record's words by a wild write
 //! before a reset makes the record invalid, which reads as a power-on.
 
-use core::fmt;
-
-/// Why the chip last reset. The discriminants are the wire codes ([`ResetCause::code`]).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-#[repr(u8)]
-pub enum ResetCause {
-    /// No source says (a reset the image did not note and the chip does not flag).
-    Unknown = 0,
-    /// Power-on or brown-out: the supply came up and SRAM lost its content.
-    PowerOn = 1,
-    /// The reset pin (NRST), with no other flag: a reset button or a debugger.
-    Pin = 2,
-    /// The hardware watchdog expired: the image stopped feeding it (hung or too slow).
-    Watchdog = 3,
-    /// The image asked for the reset (`SCB::sys_reset`, AIRCR.SYSRESETREQ).
-    Software = 4,
-    /// A HardFault, a panic or a lockup ended the previous run.
-    Fault = 5,
-}
-
-impl ResetCause {
-    /// Every cause, in code order.
-    pub const ALL: [ResetCause; 6] = [
-        ResetCause::Unknown,
-        ResetCause::PowerOn,
-        ResetCause::Pin,
-        ResetCause::Watchdog,
-        ResetCause::Software,
-        ResetCause::Fault,
-    ];
-
-    /// The one-byte code for a reply.
-    pub const fn code(self) -> u8 {
-        self as u8
-    }
-
-    /// The cause of a code, `None` for a code no cause has.
-    pub fn from_code(code: u8) -> Option<ResetCause> {
-        ResetCause::ALL.into_iter().find(|c| c.code() == code)
-    }
-
-    /// A short lower-case name (`"watchdog"`).
-    pub const fn name(self) -> &'static str {
-        match self {
-            ResetCause::Unknown => "unknown",
-            ResetCause::PowerOn => "power-on",
-            ResetCause::Pin => "pin",
-            ResetCause::Watchdog => "watchdog",
-            ResetCause::Software => "software",
-            ResetCause::Fault => "fault",
-        }
-    }
-}
-
-impl fmt::Display for ResetCause {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
+/// Why the chip last reset: the core's type, as `info` and `status` report it.
+pub use sapo_core::wire::msg::ResetCause;
 
 /// The reset record's first word when it is valid.
 pub const MAGIC: u32 = 0x5A90_C0DE;

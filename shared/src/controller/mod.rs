@@ -41,6 +41,7 @@
 //! loop's fit of what the actuators actually delivered. It uses everything below (the link's
 //! frames and messages, the planner, the network) and nothing in the core uses it.
 
+pub mod actuation;
 pub mod residual;
 use crate::clock::Clock;
 use crate::lp::LpError;

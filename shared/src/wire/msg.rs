@@ -243,6 +243,13 @@ pub enum Status {
     Actuator,
     /// The controller has no usable model (surrogate or weights failed to load).
     NoModel,
+    /// The actuators already move to (or hold) this plan's forces: nothing changed.
+    AlreadyApplied,
+    /// A safe stop or fault is latched (`detail` = its [`Fault::code`]): `clear` first.
+    Latched,
+    /// Not while a force is non-zero or a ramp is under way (`configure`), or the value
+    /// is out of range (`detail` 1: ramp rate, 2: heartbeat timeout).
+    Busy,
 }
 
 impl fmt::Display for Status {
@@ -258,6 +265,9 @@ impl fmt::Display for Status {
             Status::Deadline => "deadline exceeded",
             Status::Actuator => "actuator fault",
             Status::NoModel => "no model",
+            Status::AlreadyApplied => "already applied",
+            Status::Latched => "a safe stop is latched (clear it first)",
+            Status::Busy => "busy or out of range",
         };
         f.write_str(s)
     }
@@ -547,6 +557,133 @@ impl MeasureReply {
 pub const REQUEST_MAX_SIZE: usize = Request::POSTCARD_MAX_SIZE;
 /// Largest postcard encoding of a [`Reply`].
 pub const REPLY_MAX_SIZE: usize = Reply::POSTCARD_MAX_SIZE;
+
+/// Why the chip last reset (the discriminants are the wire codes, [`ResetCause::code`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, MaxSize)]
+#[repr(u8)]
+pub enum ResetCause {
+    /// No source says (a reset the image did not note and the chip does not flag).
+    Unknown = 0,
+    /// Power-on or brown-out: the supply came up and SRAM lost its content.
+    PowerOn = 1,
+    /// The reset pin (NRST), with no other flag: a reset button or a debugger.
+    Pin = 2,
+    /// The hardware watchdog expired: the image stopped feeding it (hung or too slow).
+    Watchdog = 3,
+    /// The image asked for the reset (`SCB::sys_reset`, AIRCR.SYSRESETREQ).
+    Software = 4,
+    /// A HardFault, a panic or a lockup ended the previous run.
+    Fault = 5,
+}
+
+impl ResetCause {
+    /// Every cause, in code order.
+    pub const ALL: [ResetCause; 6] = [
+        ResetCause::Unknown,
+        ResetCause::PowerOn,
+        ResetCause::Pin,
+        ResetCause::Watchdog,
+        ResetCause::Software,
+        ResetCause::Fault,
+    ];
+
+    /// The one-byte code.
+    pub const fn code(self) -> u8 {
+        self as u8
+    }
+
+    /// The cause of a code, `None` for a code no cause has.
+    pub fn from_code(code: u8) -> Option<ResetCause> {
+        ResetCause::ALL.into_iter().find(|c| c.code() == code)
+    }
+
+    /// A short lower-case name (`"watchdog"`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            ResetCause::Unknown => "unknown",
+            ResetCause::PowerOn => "power-on",
+            ResetCause::Pin => "pin",
+            ResetCause::Watchdog => "watchdog",
+            ResetCause::Software => "software",
+            ResetCause::Fault => "fault",
+        }
+    }
+}
+
+impl fmt::Display for ResetCause {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// What the control tick does when the host's heartbeat stops.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub enum SafeAction {
+    /// Every actuator holds its present force (a ramp stops where it is).
+    Hold,
+    /// Every actuator ramps to zero at the ramp rate.
+    Release,
+}
+
+/// The actuation settings (only while every force is zero).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, MaxSize)]
+pub struct ConfigureRequest {
+    /// Ramp rate (lbf/s, `> 0`, at most the image's limit, [`crate::controller::actuation::Limits`]).
+    pub ramp_lbf_s: f32,
+    /// The heartbeat timeout (ms; 10 ticks to 60 s).
+    pub heartbeat_ms: u32,
+    /// The safe action on a lost heartbeat.
+    pub on_loss: SafeAction,
+}
+
+/// The actuation state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub enum State {
+    /// Every force zero, no plan waiting.
+    Idle,
+    /// Every force zero, a plan waiting for `apply`.
+    Planned,
+    /// Forces moving to their targets at the ramp rate.
+    Ramping,
+    /// Forces steady (some non-zero).
+    Holding,
+    /// The heartbeat was lost or the request loop hung: the safe action, latched.
+    SafeStop,
+    /// An actuator refused a command: every other one ramps to zero, latched.
+    Faulted,
+}
+
+/// A latched fault.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, MaxSize)]
+pub enum Fault {
+    /// No request within the heartbeat timeout while a force was non-zero.
+    HeartbeatLost,
+    /// The request loop stopped coming back to its link (the watchdog resets it next).
+    Hung,
+    /// This actuator refused a command.
+    Actuator(u8),
+}
+
+impl Fault {
+    /// A one-number code for [`Status::Latched`]'s detail (1, 2, 16 + actuator).
+    pub fn code(self) -> u32 {
+        match self {
+            Fault::HeartbeatLost => 1,
+            Fault::Hung => 2,
+            Fault::Actuator(j) => 16 + j as u32,
+        }
+    }
+}
+
+impl fmt::Display for Fault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Fault::HeartbeatLost => f.write_str("heartbeat lost"),
+            Fault::Hung => f.write_str("request loop hung"),
+            Fault::Actuator(j) => write!(f, "actuator {j} refused a command"),
+        }
+    }
+}
 
 #[cfg(test)]
 mod tests {
