@@ -122,6 +122,21 @@ fn toward(x: f32, c: f32) -> f32 {
     f32::from_bits(if away { b + 1 } else { b - 1 })
 }
 
+/// One step from `c` towards `t` of at most `step`: `t` when within it, and the realised
+/// change checked exactly (f64 of two f32), so rounding never takes it beyond the step.
+fn step_from(c: f32, t: f32, step: f32) -> f32 {
+    let d = t - c;
+    let mut next = if d.abs() <= step {
+        t
+    } else {
+        c + step.copysign(d)
+    };
+    while (next as f64 - c as f64).abs() > step as f64 {
+        next = toward(next, c);
+    }
+    next
+}
+
 impl Actuation {
     /// No actuators (for a `static`; [`Actuation::setup`] gives it the plant's).
     pub const fn new() -> Actuation {
@@ -418,17 +433,7 @@ impl Actuation {
             if c == t {
                 continue;
             }
-            let d = t - c;
-            let mut next = if d.abs() <= step {
-                t
-            } else {
-                c + step.copysign(d)
-            };
-            // The realised change, exactly (f64 of two f32), within the step.
-            while (next as f64 - c as f64).abs() > step as f64 {
-                next = toward(next, c);
-            }
-            let next = next.max(self.lo[j]).min(self.hi[j]);
+            let next = step_from(c, t, step).max(self.lo[j]).min(self.hi[j]);
             match bank.command(j, next) {
                 Ok(()) => {
                     let moved = (next as f64 - c as f64).abs() as f32;
@@ -686,16 +691,9 @@ mod tests {
             (0.0, -1e-6),
         ] {
             let step = 0.2f32;
-            let d = t - c;
-            let mut next = if d.abs() <= step {
-                t
-            } else {
-                c + step.copysign(d)
-            };
-            while (next as f64 - c as f64).abs() > step as f64 {
-                next = toward(next, c);
-            }
+            let next = step_from(c, t, step);
             assert!((next as f64 - c as f64).abs() <= step as f64);
+            assert!(next != c, "{c} -> {t}: no progress");
         }
         assert_eq!(toward(1.0, 0.0), f32::from_bits(1.0f32.to_bits() - 1));
         assert_eq!(toward(-1.0, 0.0), f32::from_bits((-1.0f32).to_bits() - 1));
