@@ -236,6 +236,13 @@ fn every_output_path_is_checked_before_any_work() {
             vec!["plot", "counts", "--eval", "x.json", "--out", u],
             "--out",
         ),
+        (
+            vec!["rank", "models/sapo-rl-m5.safetensors", "--json", u],
+            "--json",
+        ),
+        (vec!["demo", "--out", u], "--out"),
+        (vec!["train", "--out", u], "--out"),
+        (vec!["demos", "-M", "5", "--out", u], "--out"),
     ];
     for (args, option) in cases {
         let (code, out, err) = sapo(&args);

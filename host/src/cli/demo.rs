@@ -192,7 +192,7 @@ fn relative(v: f64, reference: f64) -> String {
 
 /// Runs the demo.
 pub fn run(a: Args) -> anyhow::Result<()> {
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    crate::output::check_output_dir(&a.out, "--out")?;
     let data: Vec<String> = match &a.data {
         Some(d) => vec!["--data".into(), s(d)],
         None => vec![],

@@ -82,7 +82,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.threads == Some(0) {
         return Err(Error::Input("--threads must be at least 1".into()).into());
     }
-    super::train::prepare_output(&args.out, "--out")?;
+    crate::output::check_output(&args.out, "--out")?;
     let inst = args.data.load_for_training()?;
     let m = inst.surrogate.m;
     let spec = DemoSpec {

@@ -64,6 +64,9 @@ struct Row {
 pub fn run(args: Args) -> anyhow::Result<()> {
     // With `--json -` the JSON is the result on standard output and the table goes to stderr.
     let to_stderr = args.json.as_deref().is_some_and(crate::output::is_stdout);
+    if let Some(j) = &args.json {
+        crate::output::check_output(j, "--json")?;
+    }
     let inst = args.data.load_for_training()?;
     let file = match &args.demos_file {
         Some(p) => Some(

@@ -383,26 +383,6 @@ impl rl::Progress for Bar {
     }
 }
 
-/// Makes the folder of an output file and checks that the file can be written there, before
-/// any work (a run must not train for minutes and then fail to write). An existing file is
-/// left as it is until the run replaces it.
-pub(crate) fn prepare_output(path: &Path, option: &str) -> anyhow::Result<()> {
-    let bad = |why: String| crate::Error::Input(format!("{option} {}: {why}", path.display()));
-    if path.is_dir() {
-        return Err(bad("is a folder".into()).into());
-    }
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    std::fs::create_dir_all(&dir).map_err(|e| bad(format!("cannot make its folder: {e}")))?;
-    // A probe file beside it: the folder is writable.
-    let probe = dir.join(format!(".sapo-probe-{}", std::process::id()));
-    std::fs::write(&probe, b"").map_err(|e| bad(format!("cannot write in its folder: {e}")))?;
-    let _ = std::fs::remove_file(&probe);
-    Ok(())
-}
-
 fn write_curves(path: &std::path::Path, history: &[EvalPoint]) -> anyhow::Result<()> {
     crate::curve::write_csv(path, history).with_context(|| format!("writing {}", path.display()))
 }
@@ -633,9 +613,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .into());
     }
     // Every output is checked before any work.
-    prepare_output(&args.out, "--out")?;
+    crate::output::check_output(&args.out, "--out")?;
     if let Some(c) = &args.curves {
-        prepare_output(c, "--curves")?;
+        crate::output::check_output(c, "--curves")?;
     }
     let inst = args.data.load_for_training()?;
     let method = match args.method {
