@@ -127,6 +127,36 @@ mod app {
     /// `Controller::poll` in flash).
     type OnReply<'a> = dyn FnMut(&Reply, Stats, &mut RecordingBank) + 'a;
 
+    /// Instructions per SysTick tick, as calibrated at boot (the profile's unit).
+    static PER_TICK: core::sync::atomic::AtomicU32 = core::sync::atomic::AtomicU32::new(1);
+
+    /// With the `profile` feature: the request's per-phase account as one console line,
+    /// `profile PHASE=INSTRUCTIONS/EVENTS/OPS ...` (phases with any count), then the counters
+    /// cleared for the next request.
+    fn write_profile(out: &mut semi::File) {
+        if !cfg!(feature = "profile") {
+            return;
+        }
+        let a = sapo_core::profile::snapshot();
+        let per = PER_TICK.load(core::sync::atomic::Ordering::Relaxed) as u64;
+        let _ = write!(out, "  profile");
+        for p in sapo_core::profile::Phase::ALL {
+            let i = p as usize;
+            if a.ticks[i] != 0 || a.events[i] != 0 || a.ops[i] != 0 {
+                let _ = write!(
+                    out,
+                    " {}={}/{}/{}",
+                    p.name(),
+                    a.ticks[i] as u64 * per,
+                    a.events[i],
+                    a.ops[i]
+                );
+            }
+        }
+        let _ = writeln!(out);
+        sapo_core::profile::reset();
+    }
+
     /// Nominal core clock of the target (STM32F407).
     const CORE_HZ: f64 = 168.0e6;
 
@@ -152,6 +182,7 @@ mod app {
         let mut counter = Counter::start(cp.SYST);
         let (ticks, per_tick) = counter.calibrate(1_000_000);
         let _ = writeln!(out, "counter: 2000000 loop instructions = {ticks} SysTick ticks -> {per_tick} instructions per tick");
+        PER_TICK.store(per_tick as u32, core::sync::atomic::Ordering::Relaxed);
 
         // SAFETY: `main` runs once, so this is the only reference to the static ever made.
         let mem = unsafe { &mut *core::ptr::addr_of_mut!(MEMORY) };
@@ -341,6 +372,7 @@ mod app {
         let _ = write!(out, "  bank=[");
         write_forces(out, &bank.forces[..bank.m]);
         let _ = writeln!(out, "]");
+        write_profile(out);
     }
 
     /// Forces as a comma-separated list with two decimals (lbf), for the console.
@@ -378,6 +410,7 @@ mod app {
             },
         };
         let mut link = SemiLink::new(input, sink);
+        sapo_core::profile::reset();
         let mut console = match semi::File::stdout() {
             Ok(f) => f,
             Err(_) => return false,
@@ -454,6 +487,35 @@ mod app {
             {
                 bad += 1;
             }
+            // The four-lane dot product.
+            let mut lanes = [0f32; 4];
+            for (i, (&x, &y)) in a[..len].iter().zip(&b[..len]).enumerate() {
+                let l = if i < 4 * (len / 4) { i % 4 } else { 0 };
+                lanes[l] = core::hint::black_box(lanes[l] + x * y);
+            }
+            let want = (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]);
+            cases += 1;
+            if f32::dot(&a[..len], &b[..len]).to_bits() != want.to_bits() {
+                bad += 1;
+            }
+            // The ratio test's scan: the first `|r + t w| >= dd` (a NaN stops it too), with
+            // thresholds that stop it at various places and never.
+            for (q, dd) in [0.25f32, 1.0, 4.0, f32::INFINITY].into_iter().enumerate() {
+                if q == 1 && len > 2 {
+                    a[len / 2] = f32::NAN;
+                }
+                let t = libm::fabsf(s[0]);
+                let want = (0..len)
+                    .position(|i| {
+                        let v = libm::fabsf(core::hint::black_box(a[i] + t * b[i]));
+                        v.partial_cmp(&dd) != Some(core::cmp::Ordering::Less)
+                    })
+                    .unwrap_or(len);
+                cases += 1;
+                if f32::count_below(&a[..len], &b[..len], t, dd) != want {
+                    bad += 1;
+                }
+            }
         }
         (cases, bad)
     }
@@ -528,7 +590,7 @@ mod app {
         let (fcases, fbad) = fpu_kernel_check();
         let _ = writeln!(
             out,
-            "kernel: VLDM/VMLA mul_add1/mul_add4 vs the scalar f32 loop: {fcases} cases, {fbad} bit mismatches"
+            "kernel: VLDM/VMLA mul_add1/mul_add4/dot/count_below vs the scalar f32 loop: {fcases} cases, {fbad} mismatches"
         );
         ok &= fbad == 0;
         if let Some(q) = ctrl.qnet() {

@@ -526,6 +526,7 @@ impl<'m> Controller<'m> {
                 let (consumed, decoded) = match self.mem.rx.feed(rest) {
                     Feed::Pending => (rest.len(), None),
                     Feed::Frame { consumed, frame } => {
+                        let _p = crate::profile::span(crate::profile::Phase::Frame);
                         (consumed, Some(decode_msg::<Request>(frame)))
                     }
                     Feed::Oversize { consumed } => (consumed, Some(Err(FrameError::Oversize))),
@@ -580,6 +581,7 @@ impl<'m> Controller<'m> {
 
     /// Encodes `reply` as a frame into the controller's buffer and returns it.
     pub fn encode_reply(&mut self, reply: &Reply) -> &[u8] {
+        let _p = crate::profile::span(crate::profile::Phase::Frame);
         let ControllerMemory { enc, tx, .. } = &mut *self.mem;
         match encode_msg(reply, enc, tx) {
             Ok(n) => &tx[..n],
@@ -607,6 +609,7 @@ impl<'m> Controller<'m> {
     ) -> PlanReply {
         self.stats = Stats::default();
         self.last = None;
+        let _p = crate::profile::span(crate::profile::Phase::Request);
         let t0 = clock.now();
         let reply = match self.plan_and_command(req, bank, clock) {
             Ok(reply) => {

@@ -37,6 +37,7 @@ pub mod msg;
 pub mod planner;
 pub mod plant;
 pub mod policy;
+pub mod profile;
 pub mod qnet;
 pub mod qpolicy;
 pub mod quantise;

@@ -50,6 +50,7 @@ use crate::episode::{StepContext, Stop};
 use crate::lp::{LpBasis, LpError, LpSolver};
 use crate::plant::{Plant, PlantError};
 use crate::policy::{Policy, PolicyError};
+use crate::profile::{self, Phase as Work};
 use crate::real::Real;
 use crate::state::{ProjectionState, StateError};
 use crate::M_MAX;
@@ -413,6 +414,7 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
         if !self.with_state {
             return Ok(());
         }
+        let _p = profile::span(Work::State);
         let have = ws.state_order.len();
         let prefix = ws.state_valid && have <= order.len() && ws.state_order[..] == order[..have];
         if !prefix {
@@ -465,7 +467,10 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
         };
         let mut scores = [T::ZERO; M_MAX];
         let t0 = self.clock.now();
-        self.policy.rank(&ctx, &mut scores)?;
+        {
+            let _p = profile::span(Work::PolicyOther);
+            self.policy.rank(&ctx, &mut scores)?;
+        }
         self.policy_ticks += self.clock.now().saturating_sub(t0);
         self.policy_calls += 1;
         for &e in &order[..len] {
@@ -781,6 +786,7 @@ pub fn plan<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized>(
     clock: &mut C,
     ws: &mut PlannerWorkspace<T>,
 ) -> Result<PlanOutcome<T>, PlannerError> {
+    let _p = profile::span(Work::Planner);
     cfg.check()?;
     stop.check(plant.m()).map_err(|_| PlannerError::BadStop)?;
     let all = if plant.m() >= 32 {

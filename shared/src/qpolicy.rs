@@ -20,6 +20,7 @@ use crate::episode::StepContext;
 use crate::lp::LpSolver;
 use crate::plant::Plant;
 use crate::policy::{Policy, PolicyError};
+use crate::profile::{self, Phase};
 use crate::qnet::{
     round_half_away, F32Net, Features, QNet, QNetError, QScratch, BLOCKS_MAX, H_MAX,
 };
@@ -168,9 +169,8 @@ fn fold_column<T: Real>(
         if let Some((_, _, coef)) = state.basis(k) {
             let c = coef[e].to_f32();
             if c != 0.0 {
-                for (zc, &yc) in z[..h].iter_mut().zip(&y[k * h..(k + 1) * h]) {
-                    *zc -= c * yc;
-                }
+                // `z - c y = z + (-c) y` exactly: the f32 kernel (assembly on the M4F).
+                f32::mul_add1(&mut z[..h], &y[k * h..(k + 1) * h], -c);
             }
         }
     }
@@ -273,58 +273,73 @@ impl<T: Real> Policy<T> for QNetPolicy<'_, '_, T> {
         } = &mut *self.buf;
         // The shared blocks, once per step.
         let ds = (features.blocks() - 1) * n;
-        state
-            .shared_blocks_f32(delta, &mut shared[..ds])
-            .map_err(|_| PolicyError::Mismatch("state row"))?;
-        self.net
-            .begin_step(&shared[..ds], scratch)
-            .map_err(model_error)?;
+        {
+            let _p = profile::span(Phase::PolicyShared);
+            profile::ops(Phase::PolicyShared, h * ds);
+            state
+                .shared_blocks_f32(delta, &mut shared[..ds])
+                .map_err(|_| PolicyError::Mismatch("state row"))?;
+            self.net
+                .begin_step(&shared[..ds], scratch)
+                .map_err(model_error)?;
+        }
         // Y_k from the Gram-Schmidt history.
         let kb = state.basis_len();
-        for k in 0..kb {
-            let Some((e, inv, _)) = state.basis(k) else {
-                break;
-            };
-            fold_column(state, g, y, e as usize, k, h, z);
-            let inv = inv.to_f32();
-            for (yc, &zc) in y[k * h..(k + 1) * h].iter_mut().zip(&z[..h]) {
-                *yc = zc * inv;
-            }
-        }
-        // Candidates, two at a time (one pass over layer 2's weights for both).
         let mut pending: Option<usize> = None;
-        for e in 0..m {
-            if candidates & (1 << e) == 0 {
-                continue;
-            }
-            let dst = if pending.is_none() {
-                &mut acc[..h]
-            } else {
-                &mut acc2[..h]
-            };
-            match state.candidate_inv_norm(e) {
-                None => dst.iter_mut().for_each(|a| *a = 0),
-                Some(inv) => {
-                    fold_column(state, g, y, e, kb, h, z);
-                    let inv = inv.to_f32();
-                    for (a, &zc) in dst.iter_mut().zip(&z[..h]) {
-                        *a = round_half_away(zc * inv);
-                    }
+        {
+            let _fold = profile::span(Phase::PolicyFold);
+            profile::ops(Phase::PolicyFold, h * kb * kb / 2);
+            for k in 0..kb {
+                let Some((e, inv, _)) = state.basis(k) else {
+                    break;
+                };
+                fold_column(state, g, y, e as usize, k, h, z);
+                let inv = inv.to_f32();
+                for (yc, &zc) in y[k * h..(k + 1) * h].iter_mut().zip(&z[..h]) {
+                    *yc = zc * inv;
                 }
             }
-            match pending.take() {
-                None => pending = Some(e),
-                Some(a) => {
-                    let (sa, sb) = self
-                        .net
-                        .advantage_pair_from_u_acc(&acc[..h], &acc2[..h], scratch)
-                        .map_err(model_error)?;
-                    scores[a] = T::from_f32(sa);
-                    scores[e] = T::from_f32(sb);
+            // Candidates, two at a time (one pass over layer 2's weights for both).
+            for e in 0..m {
+                if candidates & (1 << e) == 0 {
+                    continue;
+                }
+                let dst = if pending.is_none() {
+                    &mut acc[..h]
+                } else {
+                    &mut acc2[..h]
+                };
+                match state.candidate_inv_norm(e) {
+                    None => dst.iter_mut().for_each(|a| *a = 0),
+                    Some(inv) => {
+                        profile::ops(Phase::PolicyFold, h * kb);
+                        fold_column(state, g, y, e, kb, h, z);
+                        let inv = inv.to_f32();
+                        for (a, &zc) in dst.iter_mut().zip(&z[..h]) {
+                            *a = round_half_away(zc * inv);
+                        }
+                    }
+                }
+                match pending.take() {
+                    None => pending = Some(e),
+                    Some(a) => {
+                        let _p = profile::span(Phase::PolicyTail);
+                        let (h1, h2) = self.net.hidden();
+                        profile::ops(Phase::PolicyTail, 2 * h2 * (h1 + 1));
+                        let (sa, sb) = self
+                            .net
+                            .advantage_pair_from_u_acc(&acc[..h], &acc2[..h], scratch)
+                            .map_err(model_error)?;
+                        scores[a] = T::from_f32(sa);
+                        scores[e] = T::from_f32(sb);
+                    }
                 }
             }
         }
         if let Some(a) = pending {
+            let _p = profile::span(Phase::PolicyTail);
+            let (h1, h2) = self.net.hidden();
+            profile::ops(Phase::PolicyTail, h2 * (h1 + 1));
             scores[a] = T::from_f32(
                 self.net
                     .advantage_from_u_acc(&acc[..h], scratch)
@@ -332,6 +347,7 @@ impl<T: Real> Policy<T> for QNetPolicy<'_, '_, T> {
             );
         }
         if features.duals() {
+            let _p = profile::span(Phase::PolicyDuals);
             add_duals_term(ctx, candidates, self.net.duals_weight(), scores);
         }
         Ok(())

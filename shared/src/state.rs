@@ -119,6 +119,7 @@ impl<T: Real> ProjectionState<T> {
     pub fn reset(&mut self, plant: &Plant<T>, psi: &[T]) -> Result<(), StateError> {
         plant.check_psi(psi)?;
         let (n, m) = (plant.n(), plant.m());
+        crate::profile::ops(crate::profile::Phase::State, n * (m + 1));
         self.n = n;
         self.m = m;
         self.chosen = 0;
@@ -140,6 +141,10 @@ impl<T: Real> ProjectionState<T> {
             return Err(StateError::BadActuator(e));
         }
         let n = self.n;
+        crate::profile::ops(
+            crate::profile::Phase::State,
+            2 * n * (self.m - self.chosen.count_ones() as usize),
+        );
         self.chosen |= 1 << eu;
         let mut q = [T::ZERO; N_MAX];
         q[..n].copy_from_slice(&self.p[eu * n..(eu + 1) * n]);
