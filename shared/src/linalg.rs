@@ -33,31 +33,19 @@ pub type Augmented<T> = [[T; K_MAX + 1]; K_MAX];
 /// Dot product over the shorter length, with four independent accumulators (pipelines well on
 /// an FPU): element `i` goes to accumulator `i mod 4` over the whole blocks of four, the tail
 /// to the first, and the sum is `(s0 + s1) + (s2 + s3)`.
+/// ([`Real::dot`]: assembly on the Cortex-M4F, the same bits.)
 #[inline]
 pub fn dot<T: Real>(a: &[T], b: &[T]) -> T {
-    let len = a.len().min(b.len());
-    let (mut s0, mut s1, mut s2, mut s3) = (T::ZERO, T::ZERO, T::ZERO, T::ZERO);
-    let chunks = len / 4;
-    for c in 0..chunks {
-        let i = 4 * c;
-        s0 += a[i] * b[i];
-        s1 += a[i + 1] * b[i + 1];
-        s2 += a[i + 2] * b[i + 2];
-        s3 += a[i + 3] * b[i + 3];
-    }
-    for i in 4 * chunks..len {
-        s0 += a[i] * b[i];
-    }
-    (s0 + s1) + (s2 + s3)
+    T::dot(a, b)
 }
 
 /// `y[i] -= a x[i]` over the shorter length (one multiply and one subtraction per element, in
 /// index order): the Gram-Schmidt step that takes a component off a vector.
 #[inline]
 pub fn sub_scaled<T: Real>(y: &mut [T], x: &[T], a: T) {
-    for (c, &xi) in y.iter_mut().zip(x) {
-        *c -= a * xi;
-    }
+    // `y - a x = y + (-a) x` exactly (negation is exact and rounding symmetric):
+    // [`Real::mul_add1`], assembly on the Cortex-M4F.
+    T::mul_add1(y, x, -a);
 }
 
 /// Solves the `kk x kk` system held in `a` (augmented with the right-hand side in column `kk`)
@@ -123,6 +111,7 @@ pub fn gauss_jordan_inverse<T: Real>(
     kk: usize,
     tiny: T,
 ) -> Result<(), NoPivot> {
+    let kk = kk.min(K_MAX);
     // `orig[pos]`: the original row now at row `pos` (rows are swapped).
     let mut orig = [0usize; K_MAX];
     for (i, o) in orig.iter_mut().enumerate().take(kk) {
@@ -144,17 +133,26 @@ pub fn gauss_jordan_inverse<T: Real>(
         inv.swap(col, p);
         orig.swap(col, p);
         let piv = a[col][col];
-        for c in 0..kk {
-            a[col][c] = a[col][c] / piv;
-            inv[col][c] = inv[col][c] / piv;
+        // Columns left of `col` of `a` are zero from here on (each earlier column was
+        // eliminated to exactly 0 everywhere but its pivot row: `x - x * 1`), and `col`
+        // itself is never read again, so only `col + 1..` of `a` is carried along: `inv`,
+        // the result, comes out bit for bit as with the whole rows.
+        for v in a[col][col + 1..kk].iter_mut() {
+            *v = *v / piv;
         }
+        for v in inv[col][..kk].iter_mut() {
+            *v = *v / piv;
+        }
+        let (pa, pi) = (a[col], inv[col]);
         for r in 0..kk {
             if r != col {
                 let f = a[r][col];
                 if f != T::ZERO {
-                    for c in 0..kk {
-                        a[r][c] -= f * a[col][c];
-                        inv[r][c] -= f * inv[col][c];
+                    for (x, &y) in a[r][col + 1..kk].iter_mut().zip(&pa[col + 1..kk]) {
+                        *x -= f * y;
+                    }
+                    for (x, &y) in inv[r][..kk].iter_mut().zip(&pi[..kk]) {
+                        *x -= f * y;
                     }
                 }
             }
@@ -202,17 +200,15 @@ pub fn product_form_update<T: Real>(
     alpha: T,
     kk: usize,
 ) {
-    for r in 0..kk {
-        binv[r][q] = binv[r][q] / alpha;
-    }
-    for c in 0..kk {
-        if c != q {
-            let f = row[c];
-            if f != T::ZERO {
-                for r in 0..kk {
-                    let v = binv[r][q];
-                    binv[r][c] -= f * v;
-                }
+    let kk = kk.min(K_MAX);
+    // Every entry is updated once, from the new column `q`: row by row gives the same bits
+    // as the column order of the description.
+    for br in binv[..kk].iter_mut() {
+        br[q] = br[q] / alpha;
+        let v = br[q];
+        for (c, (x, &f)) in br[..kk].iter_mut().zip(&row[..kk]).enumerate() {
+            if c != q && f != T::ZERO {
+                *x -= f * v;
             }
         }
     }

@@ -57,6 +57,7 @@
 
 use crate::linalg::{self, NoPivot};
 use crate::plant::{Plant, PlantError};
+use crate::profile::{self, Phase};
 use crate::real::Real;
 use crate::{K_MAX, M_MAX, N_MAX};
 use core::fmt;
@@ -270,6 +271,67 @@ impl Progress {
     }
 }
 
+/// The running state of pass 1 of the ratio test (`LpSolver::harris_bound`).
+struct Harris<T> {
+    /// The relaxed step bound so far.
+    tmax: T,
+    /// `tmax * loose`: an item with `slack > tl * rate` can neither lower the bound nor be
+    /// noted (its `s = slack > 0` exceeds `tmax * rate * loose` up to a rounding far inside
+    /// `loose`, and `s + feas` exceeds `tmax * rate`), so it is rejected with one multiply and
+    /// one compare; most items are.
+    tl: T,
+    /// Whether any item has bounded the step.
+    have: bool,
+    /// Items noted in the short list.
+    nc: usize,
+    /// The short list overflowed.
+    overflow: bool,
+    loose: T,
+    piv_tol: T,
+    feas: T,
+}
+
+impl<T: Real> Harris<T> {
+    /// One item `(slack, rate)` of pass 1: rates at most `piv_tol` never block; the bound is
+    /// `min (max(slack, 0) + feas) / rate` (Harris), and every item whose exact ratio is
+    /// within the running bound is noted in `cand`. `(s + feas) / rate < tmax` is tested as
+    /// `s + feas < tmax * rate` (rate > 0), so the division runs only when the bound improves
+    /// (a few times per pass).
+    #[inline(always)]
+    fn consider(
+        &mut self,
+        item: Active,
+        slack: T,
+        rate: T,
+        cand: &mut [(Active, T, T); RATIO_LIST],
+    ) {
+        if rate > self.piv_tol {
+            if self.have && slack > self.tl * rate {
+                return;
+            }
+            let s = slack.max(T::ZERO);
+            let lhs = s + self.feas;
+            let tr = self.tmax * rate;
+            let note = if !self.have || lhs < tr {
+                self.tmax = lhs / rate;
+                self.tl = self.tmax * self.loose;
+                self.have = true;
+                true
+            } else {
+                s <= tr * self.loose
+            };
+            if note {
+                if self.nc < RATIO_LIST {
+                    cand[self.nc] = (item, s, rate);
+                    self.nc += 1;
+                } else {
+                    self.overflow = true;
+                }
+            }
+        }
+    }
+}
+
 /// The max-gap LP solver and its last solution (the warm start for the next solve).
 #[derive(Clone, Debug)]
 pub struct LpSolver<T: Real> {
@@ -374,6 +436,8 @@ impl<T: Real> LpSolver<T> {
         set: &[u8],
         forces: &[T],
     ) -> Result<(), LpError> {
+        let _p = profile::span(Phase::LpSetup);
+        profile::ops(Phase::LpSetup, plant.n() * set.len());
         self.solved = false;
         self.psi_inf = check_psi_max(plant, psi)?;
         if set.len() > M_MAX {
@@ -586,6 +650,8 @@ impl<T: Real> LpSolver<T> {
     /// Warm start: adds actuator `e` to the last solved set and re-solves. The previous optimum
     /// with `F_e = 0` is feasible and its working set stays valid.
     pub fn add(&mut self, plant: &Plant<T>, psi: &[T], e: u8) -> Result<(), LpError> {
+        let _p = profile::span(Phase::LpSetup);
+        profile::ops(Phase::LpSetup, plant.n() * (self.k + 1));
         if !self.solved || self.n != plant.n() {
             return Err(LpError::NotSolved);
         }
@@ -773,9 +839,9 @@ impl<T: Real> LpSolver<T> {
                 let i = i as usize;
                 let n = self.n;
                 let u = plant.u();
-                for j in 0..k {
-                    let v = self.hsj(j) * u[self.set[j] as usize * n + i];
-                    out[j] = if neg { -v } else { v };
+                for (j, (o, &e)) in out[..k].iter_mut().zip(&self.set[..k]).enumerate() {
+                    let v = self.hsj(j) * u.get(e as usize * n + i).copied().unwrap_or(T::ZERO);
+                    *o = if neg { -v } else { v };
                 }
                 out[k] = -T::ONE;
             }
@@ -814,6 +880,8 @@ impl<T: Real> LpSolver<T> {
     /// item (see [`Self::refactor_repair`]) and returns `false` so that the caller refactors.
     fn factor(&mut self, plant: &Plant<T>, repair: bool) -> bool {
         let kk = self.k + 1;
+        let _p = profile::span(Phase::LpRefactor);
+        profile::ops(Phase::LpRefactor, 2 * kk * kk * kk);
         let mut a = [[T::ZERO; K_MAX]; K_MAX];
         let mut nrm = [T::ZERO; K_MAX];
         let mut scale = T::ZERO;
@@ -910,7 +978,12 @@ impl<T: Real> LpSolver<T> {
             } else {
                 tol.dual
             };
-            let Some(leave) = self.price(dual_tol, pr.bland, pr.blocked) else {
+            let priced = {
+                let _p = profile::span(Phase::LpPricing);
+                profile::ops(Phase::LpPricing, kk);
+                self.price(dual_tol, pr.bland, pr.blocked)
+            };
+            let Some(leave) = priced else {
                 // Confirm optimality on a freshly factored B^-1 (the product-form updates
                 // accumulate error in the multipliers).
                 if pr.since_refactor == 0 {
@@ -923,13 +996,28 @@ impl<T: Real> LpSolver<T> {
                 return Err(LpError::IterationLimit);
             }
             self.pivots += 1;
-            let (p, pd) = self.direction(plant, leave, &mut w);
+            let (p, pd) = {
+                let _p = profile::span(Phase::LpDirection);
+                profile::ops(Phase::LpDirection, n * self.k);
+                self.direction(plant, leave, &mut w)
+            };
             let feas = tol.feas * self.d.max(T::ONE);
-            let piv_tol = tol.pivot * self.rate_scale(&w[..n], &p, pd);
-            let (item, t) = self.ratio_test(&w[..n], pd, &p, piv_tol, feas, pr.bland)?;
-            self.step(item, t, &p, pd, &w[..n]);
-            pr.note_step(t, pd, self.d, kk);
-            self.swap_item(leave, item);
+            let (item, t, piv_tol) = {
+                let _p = profile::span(Phase::LpRatio);
+                profile::ops(Phase::LpRatio, 2 * (n + self.k));
+                let piv_tol = tol.pivot * self.rate_scale(&w[..n], &p, pd);
+                let (item, t) = self.ratio_test(&w[..n], pd, &p, piv_tol, feas, pr.bland)?;
+                (item, t, piv_tol)
+            };
+            {
+                let _p = profile::span(Phase::LpStep);
+                profile::ops(Phase::LpStep, n + self.k);
+                self.step(item, t, &p, pd, &w[..n]);
+                pr.note_step(t, pd, self.d, kk);
+                self.swap_item(leave, item);
+            }
+            let _p = profile::span(Phase::LpUpdate);
+            profile::ops(Phase::LpUpdate, 2 * kk * kk);
             self.update_inverse(plant, psi, leave, item, piv_tol, &mut pr)?;
         }
     }
@@ -1065,47 +1153,60 @@ impl<T: Real> LpSolver<T> {
         feas: T,
         cand: &mut [(Active, T, T); RATIO_LIST],
     ) -> Option<(T, usize, bool)> {
-        let mut tmax = T::ZERO;
-        let mut have = false;
-        let loose = T::ONE + T::from_f64(16.0) * T::EPSILON;
-        // `tmax * loose`: an item with `slack > tl * rate` can neither lower the bound nor
-        // be noted (its `s = slack > 0` exceeds `tmax * rate * loose` up to a rounding far
-        // inside `loose`, and `s + feas` exceeds `tmax * rate`), so it is rejected with
-        // one multiply and one compare; most of the 2n rows are.
-        let mut tl = T::ZERO;
-        let mut nc = 0usize;
-        let mut overflow = false;
-        // `(s + feas) / rate < tmax` is tested as `s + feas < tmax * rate` (rate > 0), so
-        // the division runs only when the bound improves (a few times per pass).
-        let consider = |item: Active, slack: T, rate: T| {
-            if rate > piv_tol {
-                if have && slack > tl * rate {
-                    return;
-                }
-                let s = slack.max(T::ZERO);
-                let lhs = s + feas;
-                let tr = tmax * rate;
-                let note = if !have || lhs < tr {
-                    tmax = lhs / rate;
-                    tl = tmax * loose;
-                    have = true;
-                    true
-                } else {
-                    s <= tr * loose
-                };
-                if note {
-                    if nc < RATIO_LIST {
-                        cand[nc] = (item, s, rate);
-                        nc += 1;
-                    } else {
-                        overflow = true;
-                    }
+        let mut h = Harris {
+            tmax: T::ZERO,
+            tl: T::ZERO,
+            have: false,
+            nc: 0,
+            overflow: false,
+            loose: T::ONE + T::from_f64(16.0) * T::EPSILON,
+            piv_tol,
+            feas,
+        };
+        // The rows, each row's two sides at once: a row whose predicted residual at the
+        // step bound `tl` is inside the predicted gap, `|r_i + tl w_i| < d + tl p_d`, has
+        // both slacks above `tl` times their rates (`slack_+ - tl rate_+ = (d + tl p_d) -
+        // (r_i + tl w_i)`, `slack_- - tl rate_- = (d + tl p_d) + (r_i + tl w_i)`), so neither
+        // side could lower the bound or be noted (see `Harris::consider`): the scan
+        // ([`Real::count_below`]) passes over such rows with one multiply-add and one compare
+        // each, and the per-side test runs on the few that remain. The threshold is lowered by
+        // `16 eps (d + tl |p_d|)`, more than the rounding of both sides of the comparison, so
+        // that a row the per-side test would use is never passed over: the same choices as
+        // the per-side test on every row, bit for bit.
+        let n = w.len();
+        let r = &self.r[..n];
+        let flags = &self.row_flags[..n];
+        let d = self.d;
+        let slack_tol = T::from_f64(16.0) * T::EPSILON;
+        let mut dd = T::ZERO;
+        let mut i = 0;
+        while i < n {
+            if h.have {
+                i += T::count_below(&r[i..], &w[i..], h.tl, dd);
+                if i >= n {
+                    break;
                 }
             }
-        };
-        self.ratio_items(w, pd, p, consider);
-        if have {
-            Some((tmax, nc, overflow))
+            let (ri, wi, fl) = (r[i], w[i], flags[i]);
+            let row = i as u16;
+            if fl & 1 == 0 {
+                h.consider(Active::Row { i: row, neg: false }, d - ri, wi - pd, cand);
+            }
+            if fl & 2 == 0 {
+                h.consider(Active::Row { i: row, neg: true }, d + ri, -wi - pd, cand);
+            }
+            if h.have {
+                dd = (d + h.tl * pd) - slack_tol * (d + h.tl * pd.abs());
+            }
+            i += 1;
+        }
+        for (j, (&xj, &pj)) in self.x.iter().zip(p).enumerate() {
+            let j = j as u8;
+            h.consider(Active::Upper(j), T::ONE - xj, pj, cand);
+            h.consider(Active::Lower(j), T::ONE + xj, -pj, cand);
+        }
+        if h.have {
+            Some((h.tmax, h.nc, h.overflow))
         } else {
             None
         }
@@ -1234,9 +1335,23 @@ impl<T: Real> LpSolver<T> {
     #[inline(always)]
     fn product_form(&mut self, plant: &Plant<T>, leave: usize, item: Active, piv_tol: T) -> bool {
         let kk = self.k + 1;
-        let mut nq = [T::ZERO; K_MAX];
-        self.normal(plant, item, &mut nq);
-        let row = linalg::row_times(&nq, &self.binv, kk); // n_q^T B^-1
+        // n_q^T B^-1; a bound or free item's normal is a unit vector, whose product is a row
+        // of B^-1 (`0 + x`: the sum's bits, zero's sign included).
+        let row = match item {
+            Active::Row { .. } => {
+                let mut nq = [T::ZERO; K_MAX];
+                self.normal(plant, item, &mut nq);
+                linalg::row_times(&nq, &self.binv, kk)
+            }
+            Active::Upper(j) | Active::Free(j) | Active::Lower(j) => {
+                let neg = matches!(item, Active::Lower(_));
+                let mut row = [T::ZERO; K_MAX];
+                for (o, &v) in row[..kk].iter_mut().zip(&self.binv[j as usize][..kk]) {
+                    *o = T::ZERO + if neg { -v } else { v };
+                }
+                row
+            }
+        };
         let alpha = row[leave];
         if !(alpha.abs() > piv_tol * T::from_f64(1e-3)) {
             return false;
@@ -1331,6 +1446,8 @@ impl<T: Real> LpSolver<T> {
     /// working set the point has left means nothing). If not, the solve continues from the
     /// reported point with a fresh working set (a restart, as after a breakdown).
     fn finish_checked(&mut self, plant: &Plant<T>, psi: &[T]) -> Result<(), LpError> {
+        let _p = profile::span(Phase::LpFinish);
+        profile::ops(Phase::LpFinish, self.n * (self.k + 1));
         self.finish(plant, psi);
         // Slack of the loosest working-set row at the reported point (caller units; NaN-safe:
         // a NaN slack counts as drifted).
@@ -1466,6 +1583,8 @@ impl<T: Real> LpSolver<T> {
     /// A snapshot that does not fit the plant (an index out of range, a repeated actuator, a
     /// working-set item naming a missing variable or row) is refused.
     pub fn restore(&mut self, plant: &Plant<T>, psi: &[T], b: &LpBasis<T>) -> Result<(), LpError> {
+        let _p = profile::span(Phase::LpRestore);
+        profile::ops(Phase::LpRestore, plant.n() * (b.k as usize + 1));
         self.solved = false;
         self.psi_inf = check_psi_max(plant, psi)?;
         let k = b.k as usize;

@@ -75,6 +75,56 @@ pub trait Real:
     fn mul_add4(out: &mut [Self], c: [&[Self]; 4], s: [Self; 4]) {
         mul_add4_portable(out, c, s);
     }
+    /// The number of leading `i` (over the shorter length) with `|r[i] + t w[i]| < dd`
+    /// (multiply, round, add, round; a NaN is not below): the LP ratio test's scan for the
+    /// next row that could block a step of length `t`.
+    #[inline]
+    fn count_below(r: &[Self], w: &[Self], t: Self, dd: Self) -> usize {
+        count_below_portable(r, w, t, dd)
+    }
+    /// Dot product over the shorter length with four accumulators (pipelines well on an
+    /// FPU): element `i` goes to accumulator `i mod 4` over the whole blocks of four, the
+    /// tail to the first, and the sum is `(s0 + s1) + (s2 + s3)` (products rounded before
+    /// each addition). Every target computes the same bits.
+    #[inline]
+    fn dot(a: &[Self], b: &[Self]) -> Self {
+        let len = a.len().min(b.len());
+        let chunks = len / 4;
+        let s = dot4_portable(&a[..4 * chunks], &b[..4 * chunks], [Self::ZERO; 4]);
+        dot_finish(s, &a[4 * chunks..len], &b[4 * chunks..len])
+    }
+}
+
+/// The four lanes of [`Real::dot`] over whole blocks of four, from `s`.
+#[inline]
+fn dot4_portable<T: Real>(a: &[T], b: &[T], mut s: [T; 4]) -> [T; 4] {
+    for (x, y) in a.chunks_exact(4).zip(b.chunks_exact(4)) {
+        s[0] += x[0] * y[0];
+        s[1] += x[1] * y[1];
+        s[2] += x[2] * y[2];
+        s[3] += x[3] * y[3];
+    }
+    s
+}
+
+/// The tail of [`Real::dot`] into the first lane, and the lanes' sum.
+#[inline]
+fn dot_finish<T: Real>(mut s: [T; 4], a: &[T], b: &[T]) -> T {
+    for (&x, &y) in a.iter().zip(b) {
+        s[0] += x * y;
+    }
+    (s[0] + s[1]) + (s[2] + s[3])
+}
+
+/// The portable loop of [`Real::count_below`] (the default, and the tail of the assembly one).
+#[inline]
+fn count_below_portable<T: Real>(r: &[T], w: &[T], t: T, dd: T) -> usize {
+    for (i, (&a, &b)) in r.iter().zip(w).enumerate() {
+        if !((a + t * b).abs() < dd) {
+            return i;
+        }
+    }
+    r.len().min(w.len())
 }
 
 /// The portable loop of [`Real::mul_add1`] (the default, and the tail of the assembly one).
@@ -191,6 +241,32 @@ impl Real for f32 {
         let t = 4 * blocks;
         mul_add4_portable(&mut out[t..n], c.map(|c| &c[t..n]), s);
     }
+    #[cfg(target_arch = "arm")]
+    #[inline]
+    fn dot(a: &[f32], b: &[f32]) -> f32 {
+        let len = a.len().min(b.len());
+        let blocks = len / 4;
+        let mut s = [0f32; 4];
+        if blocks > 0 {
+            // SAFETY: `sapo_dot4_f32` reads 4 * blocks floats at `a` and at `b`, within the
+            // slices (4 * blocks <= len), and writes the four lanes to `s`.
+            unsafe { arm::sapo_dot4_f32(a.as_ptr(), b.as_ptr(), blocks, s.as_mut_ptr()) };
+        }
+        dot_finish(s, &a[4 * blocks..len], &b[4 * blocks..len])
+    }
+    #[cfg(target_arch = "arm")]
+    #[inline]
+    fn count_below(r: &[f32], w: &[f32], t: f32, dd: f32) -> usize {
+        let n = r.len().min(w.len());
+        let blocks = n / 4;
+        let mut done = 0;
+        if blocks > 0 {
+            // SAFETY: `sapo_count_below_f32` reads at most 4 * blocks floats at `r` and at
+            // `w`, within the slices (4 * blocks <= n).
+            done = 4 * unsafe { arm::sapo_count_below_f32(r.as_ptr(), w.as_ptr(), blocks, t, dd) };
+        }
+        done + count_below_portable(&r[done..n], &w[done..n], t, dd)
+    }
 }
 
 /// The Cortex-M4F kernels of [`Real::mul_add1`] and [`Real::mul_add4`] for `f32`: four
@@ -262,6 +338,66 @@ mod arm {
         "pop {{r4, r5}}",
         "bx lr",
         ".size sapo_mul_add4_f32, .-sapo_mul_add4_f32",
+        "",
+        ".section .text.sapo_count_below_f32,\"ax\",%progbits",
+        ".global sapo_count_below_f32",
+        ".type sapo_count_below_f32,%function",
+        ".thumb_func",
+        "sapo_count_below_f32:",
+        "mov r3, r2",
+        "1:",
+        "vldm r0!, {{s4-s7}}",
+        "vldm r1!, {{s8-s11}}",
+        "vmla.f32 s4, s0, s8",
+        "vmla.f32 s5, s0, s9",
+        "vmla.f32 s6, s0, s10",
+        "vmla.f32 s7, s0, s11",
+        "vabs.f32 s4, s4",
+        "vabs.f32 s5, s5",
+        "vabs.f32 s6, s6",
+        "vabs.f32 s7, s7",
+        // `bpl`: not below (>=, or unordered for a NaN) ends the scan in this block.
+        "vcmp.f32 s4, s1",
+        "vmrs APSR_nzcv, fpscr",
+        "bpl 2f",
+        "vcmp.f32 s5, s1",
+        "vmrs APSR_nzcv, fpscr",
+        "bpl 2f",
+        "vcmp.f32 s6, s1",
+        "vmrs APSR_nzcv, fpscr",
+        "bpl 2f",
+        "vcmp.f32 s7, s1",
+        "vmrs APSR_nzcv, fpscr",
+        "bpl 2f",
+        "subs r3, r3, #1",
+        "bne 1b",
+        "2:",
+        "subs r0, r2, r3",
+        "bx lr",
+        ".size sapo_count_below_f32, .-sapo_count_below_f32",
+        "",
+        ".section .text.sapo_dot4_f32,\"ax\",%progbits",
+        ".global sapo_dot4_f32",
+        ".type sapo_dot4_f32,%function",
+        ".thumb_func",
+        "sapo_dot4_f32:",
+        "vmov.f32 s0, #1.0",
+        "vsub.f32 s0, s0, s0",
+        "vmov.f32 s1, s0",
+        "vmov.f32 s2, s0",
+        "vmov.f32 s3, s0",
+        "1:",
+        "vldm r0!, {{s4-s7}}",
+        "vldm r1!, {{s8-s11}}",
+        "vmla.f32 s0, s4, s8",
+        "vmla.f32 s1, s5, s9",
+        "vmla.f32 s2, s6, s10",
+        "vmla.f32 s3, s7, s11",
+        "subs r2, r2, #1",
+        "bne 1b",
+        "vstm r3, {{s0-s3}}",
+        "bx lr",
+        ".size sapo_dot4_f32, .-sapo_dot4_f32",
     );
 
     extern "C" {
@@ -278,6 +414,19 @@ mod arm {
             s2: f32,
             s3: f32,
         );
+        /// The four lanes of a dot product over `4 blocks` elements (`blocks >= 1`), lane
+        /// `i mod 4` for element `i`, from +0, into `lanes[0..4]`.
+        pub fn sapo_dot4_f32(a: *const f32, b: *const f32, blocks: usize, lanes: *mut f32);
+        /// The number of whole blocks of 4 (of `blocks`) whose every element has
+        /// `|r[i] + t w[i]| < dd` (unfused `VMLA.F32`), stopping at the first block with one
+        /// that has not.
+        pub fn sapo_count_below_f32(
+            r: *const f32,
+            w: *const f32,
+            blocks: usize,
+            t: f32,
+            dd: f32,
+        ) -> usize;
     }
 }
 
