@@ -62,6 +62,8 @@ use crate::real::Real;
 use crate::{K_MAX, M_MAX, N_MAX};
 use core::fmt;
 
+mod dual;
+
 /// Why a solve failed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[non_exhaustive]
@@ -1503,10 +1505,25 @@ impl<T: Real> LpSolver<T> {
     /// and a residual, only when the drift exceeds the round-off of evaluating `r` (see
     /// [`Self::finish_checked`]).
     fn snap_to_vertex(&mut self, plant: &Plant<T>, psi: &[T]) {
+        let saved_x = self.x;
+        let saved_d = self.d;
+        if !self.move_to_vertex(plant, psi) {
+            return;
+        }
+        self.finish(plant, psi);
+        if !(self.d < saved_d) {
+            self.x = saved_x;
+            self.finish(plant, psi);
+        }
+    }
+
+    /// Sets the forces to the vertex of the working set, `x = B^-1 b` (clamped to the box) on a
+    /// fresh factorisation; `false` (nothing changed) if the working set is singular.
+    fn move_to_vertex(&mut self, plant: &Plant<T>, psi: &[T]) -> bool {
         let k = self.k;
         let kk = k + 1;
         if !self.refactor(plant) {
-            return;
+            return false;
         }
         // Right-hand sides of the working set's equations in the internal units:
         // row `s (psi'_i + sum_j a_ij x_j) = d` with `psi' = psi + U c`, bound `+-x_j = 1`,
@@ -1533,17 +1550,11 @@ impl<T: Real> LpSolver<T> {
                 Active::Free(j) => self.x[j as usize],
             };
         }
-        let saved_x = self.x;
-        let saved_d = self.d;
         for j in 0..k {
             let z = linalg::row_dot(&self.binv, j, &rhs[..kk]);
             self.x[j] = z.max(-T::ONE).min(T::ONE);
         }
-        self.finish(plant, psi);
-        if !(self.d < saved_d) {
-            self.x = saved_x;
-            self.finish(plant, psi);
-        }
+        true
     }
 
     /// Recomputes the residual from the final forces (no drift from the incremental updates)

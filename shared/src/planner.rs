@@ -587,20 +587,8 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
         if !self.may_continue() {
             return Ok(false);
         }
-        ws.trial.restore(self.plant, self.psi, &node.basis)?;
-        let set = node.basis.set();
-        let mut sub = [0u8; M_MAX];
-        let mut forces = [T::ZERO; M_MAX];
-        let mut len = 0;
-        for (i, &e) in set.iter().enumerate() {
-            if i != j {
-                sub[len] = e;
-                forces[len] = ws.trial.force(i);
-                len += 1;
-            }
-        }
-        ws.lp
-            .solve_from(self.plant, self.psi, &sub[..len], &forces[..len])?;
+        ws.lp.restore(self.plant, self.psi, &node.basis)?;
+        ws.lp.remove(self.plant, self.psi, j)?;
         self.lp_solves += 1;
         Ok(true)
     }
