@@ -7,7 +7,7 @@ use crate::bank::RecordingBank;
 use crate::fixed::Fixed;
 use core::fmt::Write;
 use sapo_core::controller::Stats;
-use sapo_core::msg::{PlanReply, Reply};
+use sapo_core::wire::msg::{PlanReply, Reply};
 
 /// Nominal core clock of the target (STM32F407).
 pub const CORE_HZ: f64 = 168.0e6;

@@ -17,10 +17,11 @@ use crate::bank::RecordingBank;
 use crate::console::report;
 use crate::fixed::Fixed;
 use core::fmt::Write;
-use sapo_core::controller::{Clock, Controller};
-use sapo_core::msg::{PlanRequest, Status, StopRule};
-use sapo_core::qnet::{kernel, QNet, QScratch};
+use sapo_core::clock::Clock;
+use sapo_core::controller::Controller;
+use sapo_core::net::qnet::{kernel, QNet, QScratch};
 use sapo_core::real::Real;
+use sapo_core::wire::msg::{PlanRequest, Status, StopRule};
 use sapo_core::N_MAX;
 
 /// Runs every check, printing one line (or a reply's lines) each; whether all passed.
@@ -79,7 +80,7 @@ fn quantised_pass<C: Clock>(q: &QNet<'_>, clock: &mut C, out: &mut impl Write) -
     let r2 = q.row_advantage_pair(&x[..n], &x[n..2 * n], &mut scratch);
     let t3 = clock.now();
     // The controller's path: layer 1's u block folded through U (accumulators given).
-    let acc = [1000i32; sapo_core::qnet::H_MAX];
+    let acc = [1000i32; sapo_core::net::qnet::H_MAX];
     let h1 = q.hidden().0;
     let t4 = clock.now();
     let r3 = q.advantage_pair_from_u_acc(&acc[..h1], &acc[..h1], &mut scratch);
@@ -129,7 +130,7 @@ fn episodes<C: Clock>(
         (4, StopRule::Spec { mg: 0.0, max: 10 }, 1),
     ] {
         req.id = id;
-        req.check_top = top;
+        req.search.check_top = top;
         req.stop = match stop {
             StopRule::Spec { max, .. } => StopRule::Spec {
                 mg: 1.5 * mg10,
@@ -160,7 +161,7 @@ fn episodes<C: Clock>(
     // A bad measurement is refused and zeroes every actuator.
     req.id = 9;
     req.stop = StopRule::Count(10);
-    req.check_top = 1;
+    req.search.check_top = 1;
     req.psi[7] = f32::NAN;
     let reply = ctrl.handle_request(&req, bank, clock);
     let (_, zeroed) = bank.take_commands();
@@ -310,7 +311,8 @@ fn fpu_kernel_check() -> (u32, u32) {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use sapo_core::controller::{ControllerMemory, NoClock};
+    use sapo_core::clock::NoClock;
+    use sapo_core::controller::ControllerMemory;
     use std::boxed::Box;
     use std::string::String;
 

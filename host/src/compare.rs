@@ -22,7 +22,7 @@ use crate::ppo::{self, PpoConfig};
 use crate::problem::{Instance, Split};
 use crate::rl::{self, env::StopRule, Features, Hyper, Method, TrainConfig};
 use anyhow::Context;
-use sapo_core::episode::{run_episode, EpisodeWorkspace};
+use sapo_core::plan::episode::{run_episode, EpisodeWorkspace};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -474,7 +474,7 @@ pub fn write_outputs(
     instance: &Instance,
     cfg: &CompareConfig,
     ppo_cfg: &PpoConfig,
-    provenance: &crate::cli::Provenance,
+    provenance: &crate::output::Provenance,
     runs: &[(CompareMethod, MethodRun)],
 ) -> anyhow::Result<Vec<PathBuf>> {
     let mut written = Vec::new();

@@ -4,10 +4,10 @@
 
 use crate::exact::{exact_count, exact_spec};
 use crate::problem::{Metrics, Pair, Surrogate};
-use sapo_core::controller::Clock;
-use sapo_core::episode::{run_layout, EpisodeWorkspace, Stop};
-use sapo_core::planner::{plan, Cut, PlannerConfig, PlannerWorkspace, Swap};
-use sapo_core::policy::{all_layout, uniform_layout, Greedy, Policy};
+use sapo_core::clock::Clock;
+use sapo_core::plan::episode::{run_layout, EpisodeWorkspace, Stop};
+use sapo_core::plan::planner::{plan, Cut, PlannerConfig, PlannerWorkspace, Swap};
+use sapo_core::plan::policy::{all_layout, uniform_layout, Greedy, Policy};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -70,6 +70,16 @@ pub fn config_label(cfg: &PlannerConfig) -> String {
     parts.join(" ")
 }
 
+/// The label of a core planner in tables: `sapo-rl` or `sapo-rl (W=4 K=3 swap=best)`.
+pub fn planner_label(name: &str, cfg: &PlannerConfig) -> String {
+    let l = config_label(cfg);
+    if l.is_empty() {
+        name.to_string()
+    } else {
+        format!("{name} ({l})")
+    }
+}
+
 /// Anything that plans forces for a measured gap.
 pub trait Planner {
     /// A short name for tables (`greedy`, `exact`, `sapo-rl`, ...).
@@ -91,7 +101,7 @@ fn plan_of(set: &[u8], forces_by_actuator: &[f64]) -> Plan {
 }
 
 /// A core [`Policy`] (greedy, learned agents) run through the core planner
-/// ([`sapo_core::planner`]): the plain episode, the top-K episode, or a beam and local search.
+/// ([`sapo_core::plan::planner`]): the plain episode, the top-K episode, or a beam and local search.
 #[derive(Debug)]
 pub struct EpisodePlanner<P> {
     /// The policy.

@@ -21,9 +21,11 @@
 use sapo::agent::{
     export_blob, plant_fingerprint, surrogate_blob, FloatNet, Rounding, CALIBRATION_STATES,
 };
-use sapo_core::blob::{parse_qnet_bound, parse_surrogate, weights_fingerprint};
-use sapo_core::controller::{Controller, ControllerMemory, Identity, NoClock};
-use sapo_core::msg::{PlanRequest, Reply, Request, Status, StopRule};
+use sapo::link::Transport;
+use sapo_core::clock::NoClock;
+use sapo_core::controller::{Controller, ControllerMemory, Identity};
+use sapo_core::model::blob::{parse_qnet_bound, parse_surrogate, weights_fingerprint};
+use sapo_core::wire::msg::{InfoRequest, PlanRequest, Reply, Request, Search, Status, StopRule};
 use sapo_tests::{
     aligned, as_bytes, build_firmware, build_images, fits_the_part, missing, root, sapo_binary,
     stack_headroom, NullBank, FIRMWARE_TOOLS,
@@ -65,7 +67,7 @@ fn desktop<'a>(
     let (q, bound) = parse_qnet_bound(wb).unwrap();
     let id = Identity {
         version: (0, 1, 0),
-        plant: sapo_core::blob::plant_fingerprint(sb).unwrap(),
+        plant: sapo_core::model::blob::plant_fingerprint(sb).unwrap(),
         weights: weights_fingerprint(wb),
         weights_plant: bound,
     };
@@ -199,12 +201,7 @@ fn sapo_controller_over_the_emulated_uart_matches_the_desktop_controller() {
     let mut client =
         sapo::link::Client::qemu(&elf, Some(&uart_log), std::time::Duration::from_secs(60))
             .unwrap();
-    let mut call = |req: &sapo_core::msg::Request| {
-        client
-            .call(req)
-            .map_err(|e| sim::SimError::Link(format!("{e:#}")))
-    };
-    let (rows, runs) = sim::fault_matrix_via(&mut call, s, &pairs, &base, 5e-4, true).unwrap();
+    let (rows, runs) = sim::fault_matrix_via(&mut client, s, &pairs, &base, 5e-4, true).unwrap();
     drop(client);
     // The stack over the whole matrix (plans, measures, re-plans) on UART0.
     let (used, size, headroom) = stack_headroom(&std::fs::read_to_string(&uart_log).unwrap());
@@ -377,7 +374,7 @@ fn the_stm32f4_image_serves_info_and_plans_on_usart2_in_netduinoplus2() {
         let mut probe =
             sapo::link::Client::socket(&sock, std::time::Duration::from_secs(2)).unwrap();
         for _ in 0..15 {
-            match probe.call(&Request::Info { id: 7 }) {
+            match probe.call(&Request::Info(InfoRequest { id: 7 })) {
                 Ok(Reply::Info(i)) => {
                     info = Some(i);
                     break;
@@ -402,7 +399,7 @@ fn the_stm32f4_image_serves_info_and_plans_on_usart2_in_netduinoplus2() {
     let store = aligned(&sb);
     let mut mem = Box::new(ControllerMemory::new());
     let mut ctrl = desktop(&store, sb.len(), &wb, &mut mem);
-    let c = sapo_core::planner::PlannerConfig::SEARCH;
+    let c = sapo_core::plan::planner::PlannerConfig::SEARCH;
     let pairs = inst.pairs_of(Some(sapo::Split::Test));
     let mut n = 0;
     for (k, p) in pairs.iter().take(3).enumerate() {
@@ -410,13 +407,7 @@ fn the_stm32f4_image_serves_info_and_plans_on_usart2_in_netduinoplus2() {
         for stop in [StopRule::Count(5), StopRule::Spec { mg: 0.03, max: 18 }] {
             let req = PlanRequest::new(100 + n, stop, c.check_top, &psi)
                 .unwrap()
-                .with_search(
-                    c.beam,
-                    sapo_core::msg::SwapMode::Best,
-                    c.swap_top,
-                    c.lp_budget.unwrap_or(0),
-                    0,
-                );
+                .with_search(Search::try_from(c).unwrap());
             n += 1;
             let got = match client.call(&Request::Plan(req.clone())).unwrap() {
                 Reply::Plan(r) => r,

@@ -23,9 +23,10 @@
 //! the tests print a notice and pass, unless env `CI` is set, where they fail.
 #![allow(clippy::unwrap_used)]
 
-use sapo_core::blob::{parse_qnet, parse_surrogate};
-use sapo_core::controller::{Controller, ControllerMemory, NoClock};
-use sapo_core::msg::{PlanReply, PlanRequest, Status, StopRule};
+use sapo_core::clock::NoClock;
+use sapo_core::controller::{Controller, ControllerMemory};
+use sapo_core::model::blob::{parse_qnet, parse_surrogate};
+use sapo_core::wire::msg::{PlanReply, PlanRequest, Status, StopRule};
 use sapo_tests::{
     aligned, as_bytes, build_firmware, elf_sizes, episode_instructions, fits_the_part, frames,
     missing, ms_at_168mhz, replies, root, stack_headroom, NullBank, FIRMWARE_TOOLS,
@@ -207,14 +208,9 @@ fn the_uart_mode_closes_the_loop_with_a_quarter_of_the_stack_to_spare() {
     let log = std::env::temp_dir().join(format!("sapo-qemu-uart-{}.log", std::process::id()));
     let mut client =
         sapo::link::Client::qemu(&elf, Some(&log), std::time::Duration::from_secs(60)).unwrap();
-    let mut call = |req: &sapo_core::msg::Request| {
-        client
-            .call(req)
-            .map_err(|e| sim::SimError::Link(format!("{e:#}")))
-    };
     let base = sim::SimConfig::default(); // M = 10, plain policy
     let (rows, _) =
-        sim::fault_matrix_via(&mut call, &inst.surrogate, &pairs, &base, 5e-4, false).unwrap();
+        sim::fault_matrix_via(&mut client, &inst.surrogate, &pairs, &base, 5e-4, false).unwrap();
     drop(client);
     let console = std::fs::read_to_string(&log).unwrap();
     std::fs::remove_file(&log).unwrap();

@@ -23,8 +23,8 @@
 //! outside `j`'s bounds) falls back to `solve_from` from the remaining forces, so a removal is
 //! never less robust than the solve it replaces.
 
+use super::linalg;
 use super::{add_columns, check_psi_max, Active, LpError, LpSolver, Tol};
-use crate::linalg;
 use crate::plant::Plant;
 use crate::profile::{self, Phase};
 use crate::real::Real;
