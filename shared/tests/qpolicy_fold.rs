@@ -34,10 +34,16 @@ fn plant_data() -> Vec<f64> {
 }
 
 /// The reference score of candidate `e`: its f64 candidate block times the int8 weights.
-fn reference(q: &QNet<'_>, ws: &EpisodeWorkspace<f64>, e: usize, s: &mut QScratch) -> f32 {
+fn reference(
+    q: &QNet<'_>,
+    plant: &Plant<f64>,
+    ws: &EpisodeWorkspace<f64>,
+    e: usize,
+    s: &mut QScratch,
+) -> f32 {
     let n = q.n();
     let mut blk = vec![0f64; n];
-    ws.state().candidate_block(e, &mut blk).unwrap();
+    ws.state().candidate_block(plant, e, &mut blk).unwrap();
     let l1 = q.layers()[0];
     let (h, d) = (l1.out_dim(), l1.in_dim());
     let inv = 1.0 / q.input_scale(0) as f64;
@@ -94,7 +100,7 @@ fn folded_scores_equal_the_direct_candidate_blocks() {
             let (mut lo_s, mut hi_s) = (f32::INFINITY, f32::NEG_INFINITY);
             for e in 0..M {
                 if cand & (1 << e) != 0 {
-                    want[e] = reference(&q, &ws, e, &mut s);
+                    want[e] = reference(&q, &plant, &ws, e, &mut s);
                     gotf[e] = got[e] as f32;
                     lo_s = lo_s.min(want[e]);
                     hi_s = hi_s.max(want[e]);

@@ -65,7 +65,8 @@ pub fn elf_sizes(bytes: &[u8]) -> (u64, u64) {
 }
 
 /// Prints the image's flash and static RAM ([`elf_sizes`]) and asserts they fit the part
-/// (256 KiB of flash, 96 KiB of static RAM); `(flash, ram)`.
+/// (256 KiB of flash, 64 KiB of static RAM: issue 23's budget, the rest of the 128 KiB is the
+/// stack's); `(flash, ram)`.
 pub fn fits_the_part(elf: &Path, what: &str) -> (u64, u64) {
     let (flash, ram) = elf_sizes(&std::fs::read(elf).unwrap());
     eprintln!(
@@ -74,8 +75,8 @@ pub fn fits_the_part(elf: &Path, what: &str) -> (u64, u64) {
         ram as f64 / 1024.0
     );
     assert!(
-        flash <= 256 * 1024 && ram <= 96 * 1024,
-        "{what}: {flash} B flash (budget 256 KiB), {ram} B static RAM (budget 96 KiB)"
+        flash <= 256 * 1024 && ram <= 64 * 1024,
+        "{what}: {flash} B flash (budget 256 KiB), {ram} B static RAM (budget 64 KiB, issue 23)"
     );
     (flash, ram)
 }

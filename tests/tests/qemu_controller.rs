@@ -296,7 +296,7 @@ impl Drop for Qemu {
 
 /// Both images with the largest model, the trained M = 5 agent (hidden 92, 108.9 KB of
 /// weights) on the real surrogate, fit the part (flash: the ELF's allocated PROGBITS sections
-/// <= 256 KiB; static RAM: .data, .bss <= 96 KiB); and the STM32F4 image boots in QEMU's
+/// <= 256 KiB; static RAM: .data, .bss <= 64 KiB); and the STM32F4 image boots in QEMU's
 /// `netduinoplus2` (an STM32F405, no RCC: the clock set-up falls back to the HSI), serves on
 /// USART2 (QEMU's second serial port, through `firmware/qemu-run.sh --board stm32f4`) and
 /// answers `Info` and plans (the default search, M = 5 and a spec) as the desktop controller

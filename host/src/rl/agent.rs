@@ -91,6 +91,7 @@ impl Agent {
             r
         });
         write_rows(
+            ctx.plant,
             state,
             ctx.lp.delta(),
             ctx.chosen,

@@ -284,6 +284,7 @@ impl<'a> PlacementEnv<'a> {
         let duals = features.duals().then(|| self.duals_feature());
         let ws = &self.ws;
         write_rows(
+            &self.plant,
             ws.state(),
             ws.lp().delta(),
             ws.chosen(),
@@ -305,7 +306,7 @@ impl<'a> PlacementEnv<'a> {
         self.scratch.reset(&self.plant, &p.psi)?;
         for e in 0..self.m() {
             if set & (1 << e) != 0 {
-                self.scratch.push(e as u8)?;
+                self.scratch.push(&self.plant, e as u8)?;
             }
         }
         Ok(())
@@ -334,6 +335,7 @@ impl<'a> PlacementEnv<'a> {
         }
         let duals = |snap: &Snapshot| features.duals().then_some(snap.duals);
         write_rows(
+            &self.plant,
             &self.scratch,
             &self.delta,
             t.state.set,
@@ -364,13 +366,14 @@ impl<'a> PlacementEnv<'a> {
         let extra = t.next.set & !t.state.set;
         for e in 0..m {
             if extra & (1 << e) != 0 {
-                self.scratch.push(e as u8)?;
+                self.scratch.push(&self.plant, e as u8)?;
             }
         }
         if features.delta() {
             self.plant.apply(psi, &t.next.forces[..m], &mut self.delta);
         }
         write_rows(
+            &self.plant,
             &self.scratch,
             &self.delta,
             t.next.set,
@@ -400,6 +403,7 @@ impl<'a> PlacementEnv<'a> {
         }
         let (m, features) = (self.m(), self.features);
         write_rows(
+            &self.plant,
             &self.scratch,
             &self.delta,
             snap.set,
@@ -418,6 +422,7 @@ impl<'a> PlacementEnv<'a> {
 /// length of one full row (`features.blocks() x n`).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn write_rows(
+    plant: &Plant<f64>,
     proj: &ProjectionState<f64>,
     delta: &[f64],
     chosen: u32,
@@ -450,7 +455,7 @@ pub(crate) fn write_rows(
     };
     let first = rows.start;
     for e in rows {
-        proj.features_row(e, delta, row)?;
+        proj.features_row(plant, e, delta, row)?;
         batch.u.extend(row[..n].iter().map(|&x| x as f32));
         batch
             .mask

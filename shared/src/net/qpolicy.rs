@@ -403,7 +403,7 @@ impl<'a, T: Real> F32NetPolicy<'a, T> {
         };
         let d = self.features.blocks() * self.n;
         state
-            .features_row(e, delta, &mut self.row[..d])
+            .features_row(ctx.plant, e, delta, &mut self.row[..d])
             .map_err(|_| PolicyError::Mismatch("state row"))?;
         for (o, &v) in self.rowf[..d].iter_mut().zip(&self.row[..d]) {
             *o = v.to_f32();

@@ -232,14 +232,14 @@ impl<T: Real> EpisodeWorkspace<T> {
         }
         self.lp.add(plant, psi, e)?;
         self.lp_solves += 1;
-        self.commit(e)?;
+        self.commit(plant, e)?;
         Ok(self.lp.mg())
     }
 
-    fn commit(&mut self, e: u8) -> Result<(), EpisodeError> {
+    fn commit(&mut self, plant: &Plant<T>, e: u8) -> Result<(), EpisodeError> {
         self.chosen |= 1 << e;
         if self.with_state {
-            self.state.push(e)?;
+            self.state.push(plant, e)?;
         }
         let _ = self.trace.push(self.lp.mg());
         Ok(())
@@ -340,7 +340,7 @@ impl<T: Real> EpisodeWorkspace<T> {
             }
         }
         core::mem::swap(&mut self.lp, &mut self.best);
-        self.commit(best_e)?;
+        self.commit(plant, best_e)?;
         Ok(best_e)
     }
 

@@ -42,7 +42,7 @@
 //! [`LpBasis`] (~170 bytes for f32) and the node is rebuilt from it ([`LpSolver::restore`],
 //! `O(n k)`) when it is expanded, and the projection state is replayed from the node's pick
 //! order (only the missing picks when the state already holds a prefix, as it does at W = 1).
-//! The workspace is two LP solvers, one projection state and `2 BEAM_MAX` nodes: 55.9 KB for
+//! The workspace is two LP solvers, one projection state and `2 BEAM_MAX` nodes: 20.5 KB for
 //! f32 at the default capacities. Keep it in a `static` on the controller.
 
 use crate::clock::Clock;
@@ -536,7 +536,7 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
             ws.state_valid = true;
         }
         for &e in &order[ws.state_order.len()..] {
-            ws.state.push(e)?;
+            ws.state.push(self.plant, e)?;
             // At most m <= M_MAX picks.
             let _ = ws.state_order.push(e);
         }

@@ -8,11 +8,22 @@
 //! give zero rows, and a bit mask marks them.
 //!
 //! # Incremental update
-//! Modified Gram-Schmidt without storing `Q`: when `e` joins `S`, `q = P_e / |P_e|` and every
-//! other column and `psi_o` lose their component along `q` (`P_j -= q (q . P_j)`), `O(nm)` per
-//! pick. Because each `P_j` has already been orthogonalised against every earlier `q`, this is
-//! MGS; its loss of orthogonality (`~ eps cond(U_S)`) only perturbs network features, which the
-//! int8 network quantises to 1/127 anyway. The LP never reads this state.
+//! Gram-Schmidt through the raw columns, without storing `U_o` or `Q`: the basis is kept in
+//! the coordinates of the chosen columns (`q_k = sum_l T[k][l] u_{e_l}`, an `M_MAX x M_MAX`
+//! triangle), and for every column `j` the coefficients `coef_k[j] = q_k . u_j` and
+//! `|P_j|^2 = |u_j|^2 - sum_k coef_k[j]^2`. When `e` joins `S`, `P_e = u_e - sum_k coef_k[e]
+//! q_k` is formed once from `U` (`O(n k)`), orthogonalised once more against the basis (CGS2:
+//! the second pass keeps `Q` orthogonal to `~eps` whatever `cond(U_S)`), normalised, and every
+//! unchosen column gets its coefficient (`O(nm)` dot products, no update of the columns);
+//! `psi_o` loses its component along `q` (modified Gram-Schmidt on the gap). A candidate's
+//! block `P_e / |P_e|` is formed on demand the same way (the host's f32 network); the
+//! controller's int8 network never forms it (it folds layer 1 through `U` and these
+//! coefficients, [`crate::net::qpolicy`]). The LP never reads this state.
+//!
+//! Against the modified Gram-Schmidt over stored columns that this replaced (36.9 KB of
+//! `U_o` at the default capacities): the 30 real test pairs' controller replies are
+//! identical (chosen sets, MG, LP solves; M = 10 and M = 5 agents, plain and default search,
+//! count and spec 0.03 stop rules).
 //!
 //! # Ambiguities in the paper, and what is chosen here
 //! - The paper calls `U_o` "projecting onto the subspace `U_S`" but defines it as orthogonal
@@ -24,7 +35,9 @@
 //!   derived from this struct: [`ProjectionState::features_row`] and
 //!   [`ProjectionState::chosen_mask`].
 //!
-//! **Note:** memory is `(N_MAX x M_MAX + N_MAX) x size_of::<T>()`, 38 KB for f32; no heap.
+//! **Note:** memory is `N_MAX + 2 M_MAX^2 + 4 M_MAX` values, 4.9 KB for f32; no heap. Every
+//! method that reads `U` takes the plant given to [`ProjectionState::reset`] (its shape is
+//! checked).
 
 use crate::lp::linalg;
 use crate::plant::{Plant, PlantError};
@@ -41,6 +54,8 @@ pub enum StateError {
     BadActuator(u8),
     /// The output buffer has the wrong length (expected, got).
     Length(usize, usize),
+    /// The plant is not the one of the last reset (its `n`, `m`).
+    OtherPlant(usize, usize),
 }
 
 impl core::fmt::Display for StateError {
@@ -49,6 +64,12 @@ impl core::fmt::Display for StateError {
             StateError::Plant(e) => write!(f, "{e}"),
             StateError::BadActuator(e) => write!(f, "state: actuator {e} out of range or chosen"),
             StateError::Length(e, g) => write!(f, "state: buffer length {g}, expected {e}"),
+            StateError::OtherPlant(n, m) => {
+                write!(
+                    f,
+                    "state: a {n} x {m} plant is not the one the state was reset for"
+                )
+            }
         }
     }
 }
@@ -67,19 +88,20 @@ impl From<PlantError> for StateError {
 pub struct ProjectionState<T: Real> {
     n: usize,
     m: usize,
-    /// Projected columns, column-major `n x m`.
-    p: [T; N_MAX * M_MAX],
-    /// Squared norms of the original columns (for the relative zero test).
+    /// `|u_j|^2`, the reference of every relative zero test.
     u_norm2: [T; M_MAX],
+    /// `|P u_j|^2 = |u_j|^2 - sum_k coef_k[j]^2`, kept for the unchosen columns.
+    p_norm2: [T; M_MAX],
     psi_o: [T; N_MAX],
     psi_norm2: T,
     chosen: u32,
-    /// The Gram-Schmidt history (see [`ProjectionState::basis`]): basis vector `k` came from
-    /// actuator `basis_e[k]`, with `1 / |P u_e|` = `basis_inv[k]` and the coefficients
-    /// `basis_coef[k][j]` it took off every column `j` that was unchosen then (0 otherwise).
+    /// For each basis vector `q_k`: the actuator it came from, `1 / |P u_e|`, and the
+    /// coefficient `q_k . u_j` it takes off every column unchosen then.
     basis_e: [u8; M_MAX],
     basis_inv: [T; M_MAX],
     basis_coef: [[T; M_MAX]; M_MAX],
+    /// `q_k = sum_{l <= k} basis_u[k][l] u_{basis_e[l]}`: the basis in the raw columns.
+    basis_u: [[T; M_MAX]; M_MAX],
     basis_len: usize,
 }
 
@@ -90,19 +112,20 @@ impl<T: Real> Default for ProjectionState<T> {
 }
 
 impl<T: Real> ProjectionState<T> {
-    /// An empty state (call [`ProjectionState::reset`] before use).
+    /// An empty state (call [`Self::reset`] before use).
     pub const fn new() -> Self {
         ProjectionState {
             n: 0,
             m: 0,
-            p: [T::ZERO; N_MAX * M_MAX],
             u_norm2: [T::ZERO; M_MAX],
+            p_norm2: [T::ZERO; M_MAX],
             psi_o: [T::ZERO; N_MAX],
             psi_norm2: T::ZERO,
             chosen: 0,
             basis_e: [0; M_MAX],
             basis_inv: [T::ZERO; M_MAX],
             basis_coef: [[T::ZERO; M_MAX]; M_MAX],
+            basis_u: [[T::ZERO; M_MAX]; M_MAX],
             basis_len: 0,
         }
     }
@@ -126,33 +149,79 @@ impl<T: Real> ProjectionState<T> {
         self.basis_len = 0;
         for j in 0..m {
             let col = plant.column(j);
-            self.p[j * n..(j + 1) * n].copy_from_slice(col);
             self.u_norm2[j] = dot(col, col);
+            self.p_norm2[j] = self.u_norm2[j];
         }
         self.psi_o[..n].copy_from_slice(psi);
         self.psi_norm2 = dot(psi, psi);
         Ok(())
     }
 
-    /// Adds actuator `e` to `S` and projects every other column and `psi_o` off its direction.
-    pub fn push(&mut self, e: u8) -> Result<(), StateError> {
+    /// The plant `reset` was given (its dimensions, the one check possible here).
+    fn check_plant(&self, plant: &Plant<T>) -> Result<(), StateError> {
+        if plant.n() != self.n || plant.m() != self.m {
+            return Err(StateError::OtherPlant(plant.n(), plant.m()));
+        }
+        Ok(())
+    }
+
+    /// `out = u_e - sum_k coef_k[e] q_k` over the first `kmax` basis vectors, through the raw
+    /// columns (`q_k` in `basis_u`); `w` returns the coordinates taken off, per basis column.
+    fn project_into(&self, plant: &Plant<T>, e: usize, out: &mut [T], w: &mut [T; M_MAX]) {
+        let kb = self.basis_len;
+        *w = [T::ZERO; M_MAX];
+        for k in 0..kb {
+            let c = self.basis_coef[k][e];
+            for (wl, &t) in w[..=k].iter_mut().zip(&self.basis_u[k][..=k]) {
+                *wl += c * t;
+            }
+        }
+        out.copy_from_slice(plant.column(e));
+        for (l, &wl) in w[..kb].iter().enumerate() {
+            linalg::sub_scaled(out, plant.column(self.basis_e[l] as usize), wl);
+        }
+    }
+
+    /// Adds actuator `e` to `S`: `q = P u_e / |P u_e|` (classical Gram-Schmidt through the raw
+    /// columns, reorthogonalised once), its coefficient on every other column, and `psi_o`
+    /// projected off it. `plant` is the one given to [`Self::reset`].
+    pub fn push(&mut self, plant: &Plant<T>, e: u8) -> Result<(), StateError> {
+        self.check_plant(plant)?;
         let eu = e as usize;
         if eu >= self.m || self.chosen & (1 << eu) != 0 {
             return Err(StateError::BadActuator(e));
         }
-        let n = self.n;
+        let (n, kb) = (self.n, self.basis_len);
         crate::profile::ops(
             crate::profile::Phase::State,
-            2 * n * (self.m - self.chosen.count_ones() as usize),
+            n * (self.m - self.chosen.count_ones() as usize + 4 * kb + 2),
         );
         self.chosen |= 1 << eu;
+        self.p_norm2[eu] = T::ZERO;
         let mut q = [T::ZERO; N_MAX];
-        q[..n].copy_from_slice(&self.p[eu * n..(eu + 1) * n]);
-        let nq2 = dot(&q[..n], &q[..n]);
-        // Zero the chosen column in any case.
-        for v in self.p[eu * n..(eu + 1) * n].iter_mut() {
-            *v = T::ZERO;
+        let mut w = [T::ZERO; M_MAX];
+        self.project_into(plant, eu, &mut q[..n], &mut w);
+        // Once more against the basis (CGS2): `d_l = u_{b_l} . q`, `c_k = q_k . q`.
+        let mut d = [T::ZERO; M_MAX];
+        for (l, dl) in d[..kb].iter_mut().enumerate() {
+            *dl = dot(plant.column(self.basis_e[l] as usize), &q[..n]);
         }
+        let mut w2 = [T::ZERO; M_MAX];
+        for k in 0..kb {
+            let mut c = T::ZERO;
+            for (&t, &dl) in self.basis_u[k][..=k].iter().zip(&d[..=k]) {
+                c += t * dl;
+            }
+            self.basis_coef[k][eu] += c;
+            for (wl, &t) in w2[..=k].iter_mut().zip(&self.basis_u[k][..=k]) {
+                *wl += c * t;
+            }
+        }
+        for (l, &wl) in w2[..kb].iter().enumerate() {
+            linalg::sub_scaled(&mut q[..n], plant.column(self.basis_e[l] as usize), wl);
+            w[l] += wl;
+        }
+        let nq2 = dot(&q[..n], &q[..n]);
         if !(nq2 > Self::rel_zero() * self.u_norm2[eu]) || !(nq2 > T::ZERO) {
             // u_e already lies in span(U_S): the subspace does not grow.
             return Ok(());
@@ -161,20 +230,25 @@ impl<T: Real> ProjectionState<T> {
         for v in q[..n].iter_mut() {
             *v *= inv;
         }
-        // At most m pushes grow the basis (each chosen actuator once), so k < M_MAX.
-        let k = self.basis_len;
-        self.basis_e[k] = e;
-        self.basis_inv[k] = inv;
-        self.basis_coef[k] = [T::ZERO; M_MAX];
+        // At most m pushes grow the basis (each chosen actuator once), so kb < M_MAX.
+        self.basis_e[kb] = e;
+        self.basis_inv[kb] = inv;
+        self.basis_coef[kb] = [T::ZERO; M_MAX];
+        let mut row = [T::ZERO; M_MAX];
+        for (r, &wl) in row[..kb].iter_mut().zip(&w[..kb]) {
+            *r = -(wl * inv);
+        }
+        row[kb] = inv;
+        self.basis_u[kb] = row;
         self.basis_len += 1;
         for j in 0..self.m {
             if self.chosen & (1 << j) != 0 {
                 continue;
             }
-            let col = &mut self.p[j * n..(j + 1) * n];
-            let a = dot(&q[..n], col);
-            self.basis_coef[k][j] = a;
-            linalg::sub_scaled(col, &q[..n], a);
+            let a = dot(&q[..n], plant.column(j));
+            self.basis_coef[kb][j] = a;
+            let p2 = self.p_norm2[j] - a * a;
+            self.p_norm2[j] = if p2 > T::ZERO { p2 } else { T::ZERO };
         }
         let a = dot(&q[..n], &self.psi_o[..n]);
         linalg::sub_scaled(&mut self.psi_o[..n], &q[..n], a);
@@ -189,11 +263,6 @@ impl<T: Real> ProjectionState<T> {
     /// Bit `e` set for every chosen actuator.
     pub fn chosen_mask(&self) -> u32 {
         self.chosen
-    }
-
-    /// The projected column `P_e` (unnormalised; zero for chosen actuators).
-    pub fn column(&self, e: usize) -> &[T] {
-        &self.p[e * self.n..(e + 1) * self.n]
     }
 
     /// Basis vectors of `span(U_S)` so far (chosen actuators whose column was not already
@@ -225,7 +294,7 @@ impl<T: Real> ProjectionState<T> {
         if e >= self.m || self.chosen & (1 << e) != 0 {
             return None;
         }
-        Self::inv_norm(self.column(e), self.u_norm2[e])
+        Self::inv_of(self.p_norm2[e], self.u_norm2[e])
     }
 
     /// The blocks of a row after the candidate block (the same for every candidate of a
@@ -277,8 +346,10 @@ impl<T: Real> ProjectionState<T> {
         if e >= self.m || self.u_norm2[e] == T::ZERO {
             return T::ZERO;
         }
-        let c = self.column(e);
-        (dot(c, c) / self.u_norm2[e]).sqrt()
+        if self.chosen & (1 << e) != 0 {
+            return T::ZERO;
+        }
+        (self.p_norm2[e] / self.u_norm2[e]).sqrt()
     }
 
     /// `|psi_o| / |psi|`.
@@ -313,7 +384,11 @@ impl<T: Real> ProjectionState<T> {
     /// `1 / |v|`, or `None` when `v` is zero relative to `ref_norm2` (the one zero test of every
     /// normalised block).
     fn inv_norm(v: &[T], ref_norm2: T) -> Option<T> {
-        let n2 = dot(v, v);
+        Self::inv_of(dot(v, v), ref_norm2)
+    }
+
+    /// `1 / sqrt(n2)`, or `None` when `n2` is zero relative to `ref_norm2`.
+    fn inv_of(n2: T, ref_norm2: T) -> Option<T> {
         if n2 > Self::rel_zero() * ref_norm2 && n2 > T::ZERO {
             Some(T::ONE / n2.sqrt())
         } else {
@@ -326,6 +401,7 @@ impl<T: Real> ProjectionState<T> {
     /// give a zero `u` block.
     pub fn features_row(
         &self,
+        plant: &Plant<T>,
         e: usize,
         delta: Option<&[T]>,
         out: &mut [T],
@@ -335,14 +411,20 @@ impl<T: Real> ProjectionState<T> {
         if out.len() != want {
             return Err(StateError::Length(want, out.len()));
         }
-        self.candidate_block(e, &mut out[..n])?;
+        self.candidate_block(plant, e, &mut out[..n])?;
         self.shared_blocks(delta, &mut out[n..])
     }
 
     /// The candidate block alone, `u_o,norm^e` (zero for a chosen actuator), into `out`
     /// (length n): the first block of [`Self::features_row`], for callers whose other blocks
     /// are the same for every candidate of a step (the int8 policy scores them once per step).
-    pub fn candidate_block(&self, e: usize, out: &mut [T]) -> Result<(), StateError> {
+    pub fn candidate_block(
+        &self,
+        plant: &Plant<T>,
+        e: usize,
+        out: &mut [T],
+    ) -> Result<(), StateError> {
+        self.check_plant(plant)?;
         let n = self.n;
         if out.len() != n {
             return Err(StateError::Length(n, out.len()));
@@ -355,7 +437,12 @@ impl<T: Real> ProjectionState<T> {
                 *o = T::ZERO;
             }
         } else {
-            Self::write_normalised(self.column(e), self.u_norm2[e], out);
+            let mut w = [T::ZERO; M_MAX];
+            self.project_into(plant, e, out, &mut w);
+            let inv = Self::inv_of(self.p_norm2[e], self.u_norm2[e]).unwrap_or(T::ZERO);
+            for o in out.iter_mut() {
+                *o *= inv;
+            }
         }
         Ok(())
     }
@@ -384,28 +471,81 @@ mod tests {
         let plant = Plant::new(n, m, &u, &lo, &hi).unwrap();
         let mut st = ProjectionState::<f64>::new();
         st.reset(&plant, &psi).unwrap();
-        st.push(2).unwrap();
+        st.push(&plant, 2).unwrap();
         let delta = [0.5f64; 7];
         let mut row = [0.0; 21];
         let mut blk = [1.0; 7];
         for e in 0..m {
-            st.features_row(e, Some(&delta), &mut row).unwrap();
-            st.candidate_block(e, &mut blk).unwrap();
+            st.features_row(&plant, e, Some(&delta), &mut row).unwrap();
+            st.candidate_block(&plant, e, &mut blk).unwrap();
             assert_eq!(&row[..n], &blk[..], "actuator {e}");
         }
         assert!(blk.iter().any(|&x| x != 0.0));
-        st.candidate_block(2, &mut blk).unwrap();
+        st.candidate_block(&plant, 2, &mut blk).unwrap();
         assert!(
             blk.iter().all(|&x| x == 0.0),
             "a chosen actuator has a zero block"
         );
         assert_eq!(
-            st.candidate_block(9, &mut blk),
+            st.candidate_block(&plant, 9, &mut blk),
             Err(StateError::BadActuator(9))
         );
         assert_eq!(
-            st.candidate_block(0, &mut row),
+            st.candidate_block(&plant, 0, &mut row),
             Err(StateError::Length(7, 21))
         );
+    }
+
+    /// The coefficient form equals modified Gram-Schmidt over explicitly stored columns (f64,
+    /// to 1e-12), and a column spanned by the chosen ones has a zero block.
+    #[test]
+    fn coefficients_reproduce_the_projected_columns() {
+        let (n, m) = (9usize, 5usize);
+        let mut u: [f64; 45] = core::array::from_fn(|i| ((i * 29 % 13) as f64 - 6.0) * 1e-3);
+        for i in 0..n {
+            u[4 * n + i] = 2.0 * u[n + i] - 0.5 * u[3 * n + i]; // in span{u_1, u_3}
+        }
+        let psi: [f64; 9] = core::array::from_fn(|i| (i as f64 * 0.3).cos());
+        let plant = Plant::new(n, m, &u, &[-1e3; 5], &[1e3; 5]).unwrap();
+        let mut st = ProjectionState::<f64>::new();
+        st.reset(&plant, &psi).unwrap();
+        // The reference: every column stored and projected off each new q (MGS).
+        let mut p = u;
+        let mut chosen = 0u32;
+        for e in [3usize, 1] {
+            st.push(&plant, e as u8).unwrap();
+            chosen |= 1 << e;
+            let mut q = [0.0; 9];
+            q.copy_from_slice(&p[e * n..(e + 1) * n]);
+            let nq = dot(&q, &q).sqrt();
+            q.iter_mut().for_each(|v| *v /= nq);
+            for j in 0..m {
+                let a = dot(&q, &p[j * n..(j + 1) * n]);
+                for i in 0..n {
+                    p[j * n + i] -= a * q[i];
+                }
+            }
+        }
+        let mut blk = [0.0; 9];
+        for j in [0usize, 2] {
+            st.candidate_block(&plant, j, &mut blk).unwrap();
+            let c = &p[j * n..(j + 1) * n];
+            let nc = dot(c, c).sqrt();
+            for (b, &r) in blk.iter().zip(c) {
+                assert!((b - r / nc).abs() < 1e-12, "column {j}: {b} vs {}", r / nc);
+            }
+            let rel = nc / dot(&u[j * n..(j + 1) * n], &u[j * n..(j + 1) * n]).sqrt();
+            assert!((st.relative_norm(j) - rel).abs() < 1e-12);
+        }
+        st.candidate_block(&plant, 4, &mut blk).unwrap();
+        assert!(
+            blk.iter().all(|&x| x == 0.0),
+            "a spanned column has a zero block"
+        );
+        assert_eq!(st.candidate_inv_norm(4), None);
+        assert_eq!(st.chosen_mask(), chosen);
+        // A plant of another shape is refused.
+        let small = Plant::new(n, m - 1, &u[..36], &[-1e3; 4], &[1e3; 4]).unwrap();
+        assert_eq!(st.push(&small, 0), Err(StateError::OtherPlant(n, m - 1)));
     }
 }
