@@ -23,6 +23,7 @@ pub mod link;
 pub mod lpcampaign;
 pub mod output;
 pub mod plot;
+pub mod pool;
 pub mod ppo;
 pub mod problem;
 pub mod reference;
@@ -32,4 +33,4 @@ pub mod stats;
 
 pub use problem::{Instance, Metrics, Pair, Shape, Source, Split, Surrogate};
 
-pub use error::Error;
+pub use error::{Error, Result};
