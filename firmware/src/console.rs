@@ -88,6 +88,38 @@ pub fn report(out: &mut impl Write, reply: &PlanReply, st: Stats, bank: &mut Rec
     let _ = write!(out, "  bank=[");
     write_forces(out, &bank.forces[..bank.m]);
     let _ = writeln!(out, "]");
+    profile_line(out);
+}
+
+/// With the `profile` feature, the request's per-phase account (`sapo_core::profile`) as one
+/// line, `  profile PHASE=INSTRUCTIONS/ENTRIES/OPERATIONS ...` for every phase with a count
+/// (the QEMU tests sum them over requests), then the counters cleared for the next request;
+/// without it, nothing.
+pub fn profile_line(out: &mut impl Write) {
+    if !cfg!(feature = "profile") {
+        return;
+    }
+    let a = sapo_core::profile::snapshot();
+    #[cfg(target_os = "none")]
+    let per = crate::counter::per_tick();
+    #[cfg(not(target_os = "none"))]
+    let per = 1u64;
+    let _ = write!(out, "  profile");
+    for p in sapo_core::profile::Phase::ALL {
+        let i = p as usize;
+        if a.ticks[i] != 0 || a.events[i] != 0 || a.ops[i] != 0 {
+            let _ = write!(
+                out,
+                " {}={}/{}/{}",
+                p.name(),
+                a.ticks[i] as u64 * per,
+                a.events[i],
+                a.ops[i]
+            );
+        }
+    }
+    let _ = writeln!(out);
+    sapo_core::profile::reset();
 }
 
 /// Forces as a comma-separated list with two decimals (lbf), for the console.

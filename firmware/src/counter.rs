@@ -15,6 +15,13 @@ use sapo_core::clock::Clock;
 
 const RELOAD: u32 = 0x00FF_FFFF;
 static WRAPS: AtomicU32 = AtomicU32::new(0);
+/// Instructions per tick as last calibrated (the unit of `sapo_core::profile`'s ticks).
+static PER_TICK: AtomicU32 = AtomicU32::new(1);
+
+/// Instructions (cycles) per SysTick tick as last calibrated ([`Counter::calibrate`]).
+pub fn per_tick() -> u64 {
+    PER_TICK.load(Ordering::Relaxed) as u64
+}
 
 /// The SysTick exception's work: counts a wrap. Each image's `SysTick` handler calls it (the
 /// handler is defined in the binary, where the linker is sure to keep it).
@@ -87,6 +94,7 @@ impl Counter {
         let ticks = t1.saturating_sub(t0).max(1);
         let insns = 2 * iterations as u64;
         self.per_tick = (insns + ticks / 2) / ticks;
+        PER_TICK.store(self.per_tick.min(u32::MAX as u64) as u32, Ordering::Relaxed);
         (ticks, self.per_tick)
     }
 

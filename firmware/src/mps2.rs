@@ -246,6 +246,7 @@ mod target {
             return false;
         }
         let mut link = SemiLink::new(input, sink);
+        sapo_core::profile::reset();
         let mut console = match File::stdout() {
             Ok(f) => f,
             Err(_) => return false,

@@ -50,7 +50,7 @@ pub fn run<C: Clock>(
     let (fcases, fbad) = fpu_kernel_check();
     let _ = writeln!(
         out,
-        "kernel: VLDM/VMLA mul_add1/mul_add4 vs the scalar f32 loop: {fcases} cases, {fbad} bit mismatches"
+        "kernel: VLDM/VMLA mul_add1/mul_add4/dot/count_below vs the scalar f32 loops: {fcases} cases, {fbad} bit mismatches"
     );
     ok &= fbad == 0;
     if let Some(q) = ctrl.qnet() {
@@ -226,8 +226,9 @@ fn kernel_check() -> (u32, u32) {
     (cases, bad)
 }
 
-/// The LP's f32 kernels ([`Real::mul_add1`], [`Real::mul_add4`]; assembly on the target)
-/// against the scalar loop `o = o + s x` one column after another, bit for bit, over lengths
+/// The LP's f32 kernels ([`Real::mul_add1`], [`Real::mul_add4`], [`Real::dot`],
+/// [`Real::count_below`]; assembly on the target) against their scalar loops (`o = o + s x`
+/// one column after another, the four-lane dot product, the scan), bit for bit, over lengths
 /// around the 4-element blocks and values spanning many binades; `(cases, mismatches)`.
 #[inline(never)]
 fn fpu_kernel_check() -> (u32, u32) {
@@ -272,6 +273,35 @@ fn fpu_kernel_check() -> (u32, u32) {
             .any(|(x, y)| x.to_bits() != y.to_bits())
         {
             bad += 1;
+        }
+        // The four-lane dot product ([`Real::dot`]).
+        let mut lanes = [0f32; 4];
+        for (i, (&x, &y)) in a[..len].iter().zip(&b[..len]).enumerate() {
+            let l = if i < 4 * (len / 4) { i % 4 } else { 0 };
+            lanes[l] = core::hint::black_box(lanes[l] + x * y);
+        }
+        let want = (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]);
+        cases += 1;
+        if f32::dot(&a[..len], &b[..len]).to_bits() != want.to_bits() {
+            bad += 1;
+        }
+        // The ratio test's scan ([`Real::count_below`]): the first `|r + t w| >= dd` (a NaN
+        // stops it too), with thresholds that stop it at various places and never.
+        for (q, dd) in [0.25f32, 1.0, 4.0, f32::INFINITY].into_iter().enumerate() {
+            if q == 1 && len > 2 {
+                a[len / 2] = f32::NAN;
+            }
+            let t = libm::fabsf(s[0]);
+            let want = (0..len)
+                .position(|i| {
+                    let v = libm::fabsf(core::hint::black_box(a[i] + t * b[i]));
+                    v.partial_cmp(&dd) != Some(core::cmp::Ordering::Less)
+                })
+                .unwrap_or(len);
+            cases += 1;
+            if f32::count_below(&a[..len], &b[..len], t, dd) != want {
+                bad += 1;
+            }
         }
     }
     (cases, bad)

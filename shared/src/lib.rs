@@ -42,6 +42,7 @@ pub mod model;
 pub mod net;
 pub mod plan;
 pub mod plant;
+pub mod profile;
 pub mod real;
 pub mod wire;
 

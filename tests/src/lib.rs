@@ -65,7 +65,8 @@ pub fn elf_sizes(bytes: &[u8]) -> (u64, u64) {
 }
 
 /// Prints the image's flash and static RAM ([`elf_sizes`]) and asserts they fit the part
-/// (256 KiB of flash, 96 KiB of static RAM); `(flash, ram)`.
+/// (256 KiB of flash, 64 KiB of static RAM: issue 23's budget, the rest of the 128 KiB is the
+/// stack's); `(flash, ram)`.
 pub fn fits_the_part(elf: &Path, what: &str) -> (u64, u64) {
     let (flash, ram) = elf_sizes(&std::fs::read(elf).unwrap());
     eprintln!(
@@ -74,8 +75,8 @@ pub fn fits_the_part(elf: &Path, what: &str) -> (u64, u64) {
         ram as f64 / 1024.0
     );
     assert!(
-        flash <= 256 * 1024 && ram <= 96 * 1024,
-        "{what}: {flash} B flash (budget 256 KiB), {ram} B static RAM (budget 96 KiB)"
+        flash <= 256 * 1024 && ram <= 64 * 1024,
+        "{what}: {flash} B flash (budget 256 KiB), {ram} B static RAM (budget 64 KiB, issue 23)"
     );
     (flash, ram)
 }
@@ -95,6 +96,16 @@ pub fn build_images(
     target_dir: &Path,
     bins: &[&str],
 ) -> Option<Vec<PathBuf>> {
+    build_images_with(model, target_dir, bins, &[])
+}
+
+/// [`build_images`] with extra cargo arguments (`--features profile`: the per-phase account).
+pub fn build_images_with(
+    model: Option<&Path>,
+    target_dir: &Path,
+    bins: &[&str],
+    extra: &[&str],
+) -> Option<Vec<PathBuf>> {
     let mut cmd = Command::new(env!("CARGO"));
     if let Some(m) = model {
         cmd.env("SAPO_FIRMWARE_MODEL", m);
@@ -113,6 +124,7 @@ pub fn build_images(
     for b in bins {
         cmd.args(["--bin", b]);
     }
+    cmd.args(extra);
     if !cmd.status().ok()?.success() {
         return None;
     }

@@ -42,7 +42,7 @@
 //! [`LpBasis`] (~170 bytes for f32) and the node is rebuilt from it ([`LpSolver::restore`],
 //! `O(n k)`) when it is expanded, and the projection state is replayed from the node's pick
 //! order (only the missing picks when the state already holds a prefix, as it does at W = 1).
-//! The workspace is two LP solvers, one projection state and `2 BEAM_MAX` nodes: 55.9 KB for
+//! The workspace is two LP solvers, one projection state and `2 BEAM_MAX` nodes: 20.5 KB for
 //! f32 at the default capacities. Keep it in a `static` on the controller.
 
 use crate::clock::Clock;
@@ -51,6 +51,7 @@ use crate::plan::episode::{StepContext, Stop};
 use crate::plan::policy::{Policy, PolicyError};
 use crate::plan::state::{ProjectionState, StateError};
 use crate::plant::{Plant, PlantError};
+use crate::profile::{self, Phase as Work};
 use crate::real::Real;
 use crate::{K_MAX, M_MAX};
 use core::fmt;
@@ -526,6 +527,7 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
         if !self.with_state {
             return Ok(());
         }
+        let _p = profile::span(Work::State);
         let have = ws.state_order.len();
         let prefix = ws.state_valid && have <= order.len() && ws.state_order[..] == order[..have];
         if !prefix {
@@ -534,7 +536,7 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
             ws.state_valid = true;
         }
         for &e in &order[ws.state_order.len()..] {
-            ws.state.push(e)?;
+            ws.state.push(self.plant, e)?;
             // At most m <= M_MAX picks.
             let _ = ws.state_order.push(e);
         }
@@ -578,7 +580,10 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
         };
         let mut scores = [T::ZERO; M_MAX];
         let t0 = self.clock.now();
-        self.policy.rank(&ctx, &mut scores)?;
+        {
+            let _p = profile::span(Work::PolicyOther);
+            self.policy.rank(&ctx, &mut scores)?;
+        }
         self.policy_ticks += self.clock.now().saturating_sub(t0);
         self.policy_calls += 1;
         for &e in &order[..len] {
@@ -695,20 +700,8 @@ impl<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized> Run<'_, '_, T, P, C> {
         if !self.may_continue() {
             return Ok(false);
         }
-        ws.trial.restore(self.plant, self.psi, &node.basis)?;
-        let set = node.basis.set();
-        let mut sub = [0u8; M_MAX];
-        let mut forces = [T::ZERO; M_MAX];
-        let mut len = 0;
-        for (i, &e) in set.iter().enumerate() {
-            if i != j {
-                sub[len] = e;
-                forces[len] = ws.trial.force(i);
-                len += 1;
-            }
-        }
-        ws.lp
-            .solve_from(self.plant, self.psi, &sub[..len], &forces[..len])?;
+        ws.lp.restore(self.plant, self.psi, &node.basis)?;
+        ws.lp.remove(self.plant, self.psi, j)?;
         self.lp_solves += 1;
         Ok(true)
     }
@@ -894,6 +887,7 @@ pub fn plan<T: Real, P: Policy<T> + ?Sized, C: Clock + ?Sized>(
     clock: &mut C,
     ws: &mut PlannerWorkspace<T>,
 ) -> Result<PlanOutcome<T>, PlannerError> {
+    let _p = profile::span(Work::Planner);
     cfg.check()?;
     stop.check(plant.m()).map_err(|_| PlannerError::BadStop)?;
     let all = if plant.m() >= 32 {
