@@ -25,15 +25,18 @@ use std::sync::OnceLock;
 static SURROGATE: &[u8] = include_bytes!("../../firmware/model/surrogate.bin");
 static WEIGHTS: &[u8] = include_bytes!("../../firmware/model/weights.bin");
 
-/// A 4-byte aligned copy (the surrogate view borrows `U` as `&[f32]`).
-fn aligned(b: &'static [u8]) -> &'static [u8] {
-    let blob: &'static AlignedBlob = Box::leak(Box::new(AlignedBlob::from_bytes(b)));
-    blob.as_bytes()
-}
-
+/// 4-byte aligned copies (the surrogate view borrows `U` as `&[f32]`), kept in a static so that
+/// they stay reachable (LeakSanitizer reports a leaked box whose only pointer is into its
+/// contents).
 fn blobs() -> (&'static [u8], &'static [u8]) {
-    static B: OnceLock<(&'static [u8], &'static [u8])> = OnceLock::new();
-    *B.get_or_init(|| (aligned(SURROGATE), aligned(WEIGHTS)))
+    static B: OnceLock<(AlignedBlob, AlignedBlob)> = OnceLock::new();
+    let (s, w) = B.get_or_init(|| {
+        (
+            AlignedBlob::from_bytes(SURROGATE),
+            AlignedBlob::from_bytes(WEIGHTS),
+        )
+    });
+    (s.as_bytes(), w.as_bytes())
 }
 
 struct Bank {
